@@ -1,0 +1,98 @@
+//! Multi-layer perceptrons built from named candle `Var`s.
+//!
+//! `y = relu(... relu(x W1^T + b1) ...) Wk^T + bk`, `x: (batch, in)`, `y: (batch, out)`.
+//! Weights are initialised like PyTorch's `nn.Linear` (`U(-1/sqrt(in), 1/sqrt(in))`)
+//! from a strata [`Rng`], not candle's unseedable CPU generator, so a seed fixes the run.
+//! Tensors are named `{prefix}.fc{i}.weight` / `.bias`, which is how checkpoints read.
+
+use crate::rng::Rng;
+use candle_core::{DType, Device, Result, Tensor, Var};
+
+pub struct Linear {
+    weight: Var,
+    bias: Var,
+}
+
+impl Linear {
+    fn new(inputs: usize, outputs: usize, rng: &mut Rng) -> Result<Self> {
+        let bound = 1.0 / (inputs as f32).sqrt();
+        let mut draw = |n: usize| (0..n).map(|_| rng.uniform_in(-bound, bound)).collect::<Vec<f32>>();
+        let weight = Var::from_tensor(&Tensor::from_vec(draw(outputs * inputs), (outputs, inputs), &Device::Cpu)?)?;
+        let bias = Var::from_tensor(&Tensor::from_vec(draw(outputs), outputs, &Device::Cpu)?)?;
+        Ok(Self { weight, bias })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.matmul(&self.weight.as_tensor().t()?)?.broadcast_add(self.bias.as_tensor())
+    }
+}
+
+pub struct Mlp {
+    prefix: String,
+    layers: Vec<Linear>,
+}
+
+impl Mlp {
+    /// `sizes = [in, hidden.., out]`.
+    pub fn new(prefix: &str, sizes: &[usize], rng: &mut Rng) -> Result<Self> {
+        let layers = sizes.windows(2).map(|w| Linear::new(w[0], w[1], rng)).collect::<Result<_>>()?;
+        Ok(Self { prefix: prefix.to_string(), layers })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            h = layer.forward(&h)?;
+            if i + 1 < self.layers.len() {
+                h = h.relu()?;
+            }
+        }
+        Ok(h)
+    }
+
+    pub fn vars(&self) -> Vec<Var> {
+        self.layers.iter().flat_map(|l| [l.weight.clone(), l.bias.clone()]).collect()
+    }
+
+    pub fn named_vars(&self) -> Vec<(String, Var)> {
+        self.layers
+            .iter()
+            .enumerate()
+            .flat_map(|(i, l)| {
+                [
+                    (format!("{}.fc{}.weight", self.prefix, i + 1), l.weight.clone()),
+                    (format!("{}.fc{}.bias", self.prefix, i + 1), l.bias.clone()),
+                ]
+            })
+            .collect()
+    }
+
+    /// Overwrite every weight with `other`'s (same shapes).
+    pub fn copy_from(&self, other: &Mlp) -> Result<()> {
+        for (dst, src) in self.vars().iter().zip(other.vars()) {
+            dst.set(&src.as_tensor().copy()?)?;
+        }
+        Ok(())
+    }
+
+    /// Polyak averaging: `self <- (1 - tau) self + tau source`.
+    pub fn polyak_towards(&self, source: &Mlp, tau: f64) -> Result<()> {
+        for (dst, src) in self.vars().iter().zip(source.vars()) {
+            let mixed = ((dst.as_tensor() * (1.0 - tau))? + (src.as_tensor() * tau)?)?;
+            dst.set(&mixed)?;
+        }
+        Ok(())
+    }
+}
+
+/// A `(rows, cols)` f32 tensor on the CPU from host data.
+pub fn matrix(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
+    Tensor::from_vec(data, (rows, cols), &Device::Cpu)
+}
+
+/// Total number of f32 values held by a set of vars (for sanity checks on loads).
+pub fn scalar_count(vars: &[Var]) -> usize {
+    vars.iter().map(|v| v.as_tensor().elem_count()).sum()
+}
+
+pub const DTYPE: DType = DType::F32;

@@ -1,0 +1,225 @@
+//! Rollout logic: draw `z` every `T` steps, reset every `H` steps, and show the policy
+//! and discriminator `x = s - s0` (state normalisation, thesis section 5.2.4) where
+//! `s0` is the state the current skill started in.
+
+use crate::env::{EnvConfig, EnvError, Environment};
+use crate::policy::Policy;
+use crate::rng::Rng;
+use crate::skill::SkillPrior;
+use crate::transport::TransitionBatch;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RolloutConfig {
+    /// Skill length T: a new `z` every T steps.
+    pub skill_length: usize,
+    /// Episode length H: the environment resets every H steps.
+    pub episode_length: usize,
+    /// Show `s - s0` instead of `s`.
+    pub state_norm: bool,
+}
+
+pub fn normalise(obs: &[f32], s0: &[f32], state_norm: bool) -> Vec<f32> {
+    if state_norm { obs.iter().zip(s0).map(|(s, s0)| s - s0).collect() } else { obs.to_vec() }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Slot {
+    obs: Vec<f32>,
+    s0: Vec<f32>,
+    z: Vec<f32>,
+    t_skill: usize,
+    t_episode: usize,
+}
+
+/// Everything a [`Collector`] needs to continue exactly where it stopped.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CollectorState {
+    rng: Rng,
+    slots: Vec<Slot>,
+    env_states: Vec<Vec<f32>>,
+}
+
+/// Steps several environments with one batched policy forward per step.
+pub struct Collector {
+    envs: Vec<Box<dyn Environment>>,
+    prior: SkillPrior,
+    config: RolloutConfig,
+    slots: Vec<Slot>,
+    rng: Rng,
+}
+
+impl Collector {
+    pub fn new(env: &EnvConfig, num_envs: usize, prior: SkillPrior, config: RolloutConfig, mut rng: Rng) -> Result<Self, EnvError> {
+        let mut envs = (0..num_envs).map(|_| env.build()).collect::<Result<Vec<_>, _>>()?;
+        let slots = envs
+            .iter_mut()
+            .map(|e| {
+                let obs = e.reset(&mut rng);
+                Slot { s0: obs.clone(), obs, z: prior.sample(&mut rng), t_skill: 0, t_episode: 0 }
+            })
+            .collect();
+        Ok(Self { envs, prior, config, slots, rng })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.envs[0].obs_dim()
+    }
+
+    pub fn action_dim(&self) -> usize {
+        self.envs[0].action_dim()
+    }
+
+    /// Collect exactly `steps` transitions (a multiple of the number of environments).
+    pub fn collect(&mut self, policy: &Policy, steps: usize, policy_version: u64) -> candle_core::Result<TransitionBatch> {
+        let n = self.envs.len();
+        let mut batch = TransitionBatch::new(self.obs_dim(), self.prior.input_dim(), self.action_dim());
+        batch.policy_version = policy_version;
+        let RolloutConfig { skill_length, episode_length, state_norm } = self.config;
+        while batch.len() < steps {
+            let xs: Vec<Vec<f32>> = self.slots.iter().map(|s| normalise(&s.obs, &s.s0, state_norm)).collect();
+            let inputs: Vec<f32> = xs.iter().zip(&self.slots).flat_map(|(x, s)| x.iter().chain(&s.z).copied()).collect();
+            let actions = policy.act(inputs, n, Some(&mut self.rng))?;
+            let m = self.action_dim();
+            for (i, (env, slot)) in self.envs.iter_mut().zip(self.slots.iter_mut()).enumerate() {
+                if batch.len() == steps {
+                    break;
+                }
+                let action = &actions[i * m..(i + 1) * m];
+                let next = env.step(action);
+                slot.t_skill += 1;
+                slot.t_episode += 1;
+                let episode_end = slot.t_episode >= episode_length;
+                let skill_end = slot.t_skill >= skill_length;
+                batch.push(&xs[i], &slot.z, action, &normalise(&next, &slot.s0, state_norm), skill_end || episode_end);
+                slot.obs = if episode_end { env.reset(&mut self.rng) } else { next };
+                if episode_end {
+                    slot.t_episode = 0;
+                }
+                if skill_end || episode_end {
+                    slot.z = self.prior.sample(&mut self.rng);
+                    slot.s0 = slot.obs.clone();
+                    slot.t_skill = 0;
+                }
+            }
+        }
+        Ok(batch)
+    }
+
+    pub fn state(&self) -> CollectorState {
+        CollectorState { rng: self.rng.clone(), slots: self.slots.clone(), env_states: self.envs.iter().map(|e| e.state()).collect() }
+    }
+
+    pub fn restore(&mut self, state: CollectorState) -> Result<(), EnvError> {
+        if state.slots.len() != self.envs.len() || state.env_states.len() != self.envs.len() {
+            return Err(EnvError::State { got: state.slots.len(), expected: self.envs.len() });
+        }
+        for (env, s) in self.envs.iter_mut().zip(&state.env_states) {
+            env.set_state(s)?;
+        }
+        self.slots = state.slots;
+        self.rng = state.rng;
+        Ok(())
+    }
+}
+
+/// Positions (coverage coordinates) of one rollout per skill, start included:
+/// each rollout resets the environment, holds its `z` for `steps` steps with state
+/// normalisation from the start, and acts with the mean action unless `rng` is given.
+pub fn skill_trajectories(
+    env: &EnvConfig,
+    policy: &Policy,
+    skills: &[Vec<f32>],
+    steps: usize,
+    state_norm: bool,
+    start_rng: &mut Rng,
+    mut action_rng: Option<&mut Rng>,
+) -> candle_core::Result<Vec<Vec<Vec<f32>>>> {
+    let build = |_| env.build().map_err(|e| candle_core::Error::Msg(e.to_string()));
+    let mut envs = (0..skills.len()).map(build).collect::<candle_core::Result<Vec<_>>>()?;
+    let mut obs: Vec<Vec<f32>> = envs.iter_mut().map(|e| e.reset(start_rng)).collect();
+    let s0 = obs.clone();
+    let mut paths: Vec<Vec<Vec<f32>>> = envs.iter().map(|e| vec![e.position()]).collect();
+    for _ in 0..steps {
+        let inputs: Vec<f32> = obs.iter().zip(&s0).zip(skills).flat_map(|((o, s0), z)| normalise(o, s0, state_norm).into_iter().chain(z.iter().copied())).collect();
+        let actions = policy.act(inputs, skills.len(), action_rng.as_deref_mut())?;
+        let m = policy.action_dim();
+        for (i, env) in envs.iter_mut().enumerate() {
+            obs[i] = env.step(&actions[i * m..(i + 1) * m]);
+            paths[i].push(env.position());
+        }
+    }
+    Ok(paths)
+}
+
+/// Positions of `count` rollouts of uniformly random actions, start included.
+pub fn random_trajectories(env: &EnvConfig, count: usize, steps: usize, rng: &mut Rng) -> Result<Vec<Vec<Vec<f32>>>, EnvError> {
+    let mut paths = Vec::with_capacity(count);
+    for _ in 0..count {
+        let mut e = env.build()?;
+        e.reset(rng);
+        let mut path = vec![e.position()];
+        for _ in 0..steps {
+            let a: Vec<f32> = (0..e.action_dim()).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
+            e.step(&a);
+            path.push(e.position());
+        }
+        paths.push(path);
+    }
+    Ok(paths)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::NavConfig;
+
+    fn collector(state_norm: bool, t: usize, h: usize, n: usize) -> (Collector, Policy) {
+        let mut rng = Rng::new(9);
+        let policy = Policy::new(4, 2, &[16], (-5.0, 2.0), &mut rng).unwrap();
+        let cfg = RolloutConfig { skill_length: t, episode_length: h, state_norm };
+        let c = Collector::new(&EnvConfig::Nav(NavConfig::default()), n, SkillPrior::Continuous { dim: 2 }, cfg, rng).unwrap();
+        (c, policy)
+    }
+
+    #[test]
+    fn state_normalisation_starts_every_skill_at_zero_and_done_marks_skill_ends() {
+        let (mut c, policy) = collector(true, 5, 12, 1);
+        let b = c.collect(&policy, 24, 3).unwrap();
+        assert_eq!(b.len(), 24);
+        assert_eq!(b.policy_version, 3);
+        let done: Vec<usize> = (0..24).filter(|&i| b.done[i] == 1.0).collect();
+        // Skills end every 5 steps and are cut short by the episode end at 12.
+        assert_eq!(done, vec![4, 9, 11, 16, 21, 23]);
+        for i in [0, 5, 10, 12, 17, 22] {
+            assert_eq!(&b.obs[2 * i..2 * i + 2], &[0.0, 0.0], "transition {i} starts a skill");
+        }
+        // Within a skill z is constant and x' of one step is x of the next.
+        for i in 0..23 {
+            if b.done[i] == 0.0 {
+                assert_eq!(&b.skill[2 * i..2 * i + 2], &b.skill[2 * i + 2..2 * i + 4]);
+                assert_eq!(&b.next_obs[2 * i..2 * i + 2], &b.obs[2 * i + 2..2 * i + 4]);
+            }
+        }
+    }
+
+    #[test]
+    fn without_normalisation_observations_are_raw_positions() {
+        let (mut c, policy) = collector(false, 5, 100, 1);
+        let b = c.collect(&policy, 10, 0).unwrap();
+        // The skill that starts at step 5 starts where the last one ended, not at 0.
+        assert_eq!(&b.obs[10..12], &b.next_obs[8..10]);
+        assert_ne!(&b.obs[10..12], &[0.0, 0.0]);
+    }
+
+    #[test]
+    fn restored_state_continues_identically() {
+        let (mut a, policy) = collector(true, 7, 20, 4);
+        a.collect(&policy, 40, 0).unwrap();
+        let saved = a.state();
+        let first = a.collect(&policy, 40, 0).unwrap();
+        let (mut b, _) = collector(true, 7, 20, 4);
+        b.restore(saved).unwrap();
+        assert_eq!(b.collect(&policy, 40, 0).unwrap(), first);
+    }
+}
