@@ -50,6 +50,15 @@ impl Mlp {
         Ok(h)
     }
 
+    /// Multiply the last layer's weights and bias by `factor` (small-output initialisation).
+    pub fn scale_output_layer(&self, factor: f64) -> Result<()> {
+        if let Some(last) = self.layers.last() {
+            last.weight.set(&(last.weight.as_tensor() * factor)?)?;
+            last.bias.set(&(last.bias.as_tensor() * factor)?)?;
+        }
+        Ok(())
+    }
+
     pub fn vars(&self) -> Vec<Var> {
         self.layers.iter().flat_map(|l| [l.weight.clone(), l.bias.clone()]).collect()
     }

@@ -32,9 +32,13 @@ fn softplus(x: &Tensor) -> Result<Tensor> {
 }
 
 impl Policy {
-    pub fn new(input_dim: usize, action_dim: usize, hidden: &[usize], log_std_range: (f64, f64), rng: &mut Rng) -> Result<Self> {
+    /// `output_init_scale` multiplies the last layer's initial weights: small values make
+    /// every skill start as an unbiased random walk instead of sharing one drift.
+    pub fn new(input_dim: usize, action_dim: usize, hidden: &[usize], log_std_range: (f64, f64), output_init_scale: f64, rng: &mut Rng) -> Result<Self> {
         let sizes: Vec<usize> = std::iter::once(input_dim).chain(hidden.iter().copied()).chain([2 * action_dim]).collect();
-        Ok(Self { net: Mlp::new("actor", &sizes, rng)?, action_dim, log_std_min: log_std_range.0, log_std_max: log_std_range.1 })
+        let net = Mlp::new("actor", &sizes, rng)?;
+        net.scale_output_layer(output_init_scale)?;
+        Ok(Self { net, action_dim, log_std_min: log_std_range.0, log_std_max: log_std_range.1 })
     }
 
     pub fn action_dim(&self) -> usize {
@@ -89,6 +93,23 @@ impl Policy {
     pub fn copy_from(&self, other: &Policy) -> Result<()> {
         self.net.copy_from(&other.net)
     }
+
+    /// Load published weights by name; every tensor of this policy must be present with its shape.
+    pub fn set_weights(&self, weights: &[(String, Tensor)]) -> Result<()> {
+        for (name, var) in self.named_vars() {
+            let t = weights.iter().find(|(n, _)| *n == name).map(|(_, t)| t).ok_or_else(|| candle_core::Error::Msg(format!("policy weights lack `{name}`")))?;
+            if t.dims() != var.as_tensor().dims() {
+                return Err(candle_core::Error::Msg(format!("policy weight `{name}` has shape {:?}, expected {:?}", t.dims(), var.as_tensor().dims())));
+            }
+            var.set(t)?;
+        }
+        Ok(())
+    }
+
+    /// The current weights, named, for publishing to actors.
+    pub fn weights(&self) -> Result<Vec<(String, Tensor)>> {
+        self.named_vars().into_iter().map(|(n, v)| Ok((n, v.as_tensor().copy()?))).collect()
+    }
 }
 
 #[cfg(test)]
@@ -99,7 +120,7 @@ mod tests {
     #[test]
     fn log_prob_matches_the_change_of_variables() {
         let mut rng = Rng::new(4);
-        let policy = Policy::new(3, 2, &[8], (-5.0, 2.0), &mut rng).unwrap();
+        let policy = Policy::new(3, 2, &[8], (-5.0, 2.0), 1.0, &mut rng).unwrap();
         let input = matrix(vec![0.1, -0.2, 0.3, 0.5, 0.5, -0.9], 2, 3).unwrap();
         let noise = matrix(vec![0.3, -1.2, 2.0, 0.1], 2, 2).unwrap();
         let s = policy.sample(&input, &noise).unwrap();
@@ -122,7 +143,7 @@ mod tests {
     #[test]
     fn actions_are_squashed_and_deterministic_without_rng() {
         let mut rng = Rng::new(4);
-        let policy = Policy::new(4, 2, &[16, 16], (-5.0, 2.0), &mut rng).unwrap();
+        let policy = Policy::new(4, 2, &[16, 16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
         let inputs: Vec<f32> = (0..12).map(|i| i as f32 * 0.7 - 3.0).collect();
         let a = policy.act(inputs.clone(), 3, Some(&mut rng)).unwrap();
         assert_eq!(a.len(), 6);

@@ -176,7 +176,7 @@ mod tests {
 
     fn collector(state_norm: bool, t: usize, h: usize, n: usize) -> (Collector, Policy) {
         let mut rng = Rng::new(9);
-        let policy = Policy::new(4, 2, &[16], (-5.0, 2.0), &mut rng).unwrap();
+        let policy = Policy::new(4, 2, &[16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
         let cfg = RolloutConfig { skill_length: t, episode_length: h, state_norm };
         let c = Collector::new(&EnvConfig::Nav(NavConfig::default()), n, SkillPrior::Continuous { dim: 2 }, cfg, rng).unwrap();
         (c, policy)

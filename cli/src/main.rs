@@ -1,0 +1,116 @@
+//! `strata`: discover skills without rewards.
+//!
+//! `strata train --config configs/nav2d.toml` runs a whole job in this process;
+//! `strata bench` times the pieces of an epoch and prints JSON.
+
+mod bench;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use strata_learner::{Config, RunOptions, RunOutcome};
+
+#[derive(Parser)]
+#[command(name = "strata", version, about = "Unsupervised hierarchical skill discovery (cDIAYN)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train skills in this process (the embedded default; no cluster needed).
+    Train {
+        /// The run's TOML config (omit with --resume).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override a config key, e.g. --set sac.lr=1e-3 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Seed of the run (same as --set seed=N).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run directory; default runs/<config name>-seed<N>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Continue the run in this directory from its latest checkpoint.
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "set", "seed", "out"])]
+        resume: Option<PathBuf>,
+        /// Stop, resumably, once this many epochs are done in total.
+        #[arg(long, value_name = "EPOCHS")]
+        stop_after: Option<usize>,
+        /// No progress bar (one log line per epoch instead).
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Time one default epoch's phases and print JSON.
+    Bench(bench::BenchArgs),
+}
+
+fn main() -> Result<()> {
+    // One gemm thread: on 2 cores a second thread made these small MLPs slower.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: set before any thread is started.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG").unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
+    match Cli::parse().command {
+        Command::Train { config, set, seed, out, resume, stop_after, quiet } => train(config, set, seed, out, resume, stop_after, quiet),
+        Command::Bench(args) => bench::run(args),
+    }
+}
+
+fn train(config: Option<PathBuf>, mut set: Vec<String>, seed: Option<u64>, out: Option<PathBuf>, resume: Option<PathBuf>, stop_after: Option<usize>, quiet: bool) -> Result<()> {
+    let (config, out, resuming) = match resume {
+        Some(dir) => (None, dir, true),
+        None => {
+            let Some(path) = config else { bail!("strata train needs --config FILE (or --resume DIR)") };
+            if let Some(s) = seed {
+                set.push(format!("seed={s}"));
+            }
+            let c = Config::load(&path, &set).with_context(|| format!("loading {}", path.display()))?;
+            let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string();
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{name}-seed{}", c.seed)));
+            (Some(c), out, false)
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("\nstopping after this epoch (checkpoint kept; Ctrl-C again to abort now)");
+    })
+    .context("installing the Ctrl-C handler")?;
+    let opts = RunOptions { out: out.clone(), resume: resuming, stop_after, stop };
+
+    let bar = ProgressBar::hidden();
+    if !quiet {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+        bar.set_style(ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed} < {eta}]").map_err(|e| anyhow::anyhow!("{e}"))?);
+    }
+    let mut on_epoch = |m: &strata_learner::EpochMetrics, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(m.epoch as u64);
+        let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
+        let msg = format!("log q {:.2} reward {:.2}{cov}", m.log_q, m.intrinsic_reward);
+        if quiet || bar.is_hidden() {
+            eprintln!("epoch {}/{total} {msg} ({:.2} s)", m.epoch, m.time_epoch);
+        }
+        bar.set_message(msg);
+    };
+    let outcome = strata_learner::train(config, &opts, &mut on_epoch).with_context(|| format!("run {}", out.display()));
+    bar.finish_and_clear();
+    match outcome? {
+        RunOutcome::Finished(summary) => {
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            eprintln!("run finished: {}", out.display());
+        }
+        RunOutcome::Stopped { epoch } => eprintln!("stopped after epoch {epoch}; continue with: strata train --resume {}", out.display()),
+    }
+    Ok(())
+}

@@ -1,0 +1,455 @@
+//! The run configuration: one TOML file, every key documented here, unknown keys refused.
+//!
+//! `--set a.b=value` overrides are applied to the TOML tree before it is read, so they
+//! are checked exactly like the file. [`Config::validate`] rejects impossible values
+//! before any work starts; its errors name the key.
+
+use serde::{Deserialize, Serialize};
+use strata_actor::{EnvConfig, SkillPrior};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("reading config {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("config: {0}")]
+    Parse(String),
+    #[error("config key `{key}`: {message}")]
+    Invalid { key: String, message: String },
+    #[error("--set {0}: expected key=value")]
+    Override(String),
+}
+
+fn invalid(key: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { key: key.into(), message: message.into() }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Seed of every random stream in the run.
+    pub seed: u64,
+    /// The environment (`kind = "nav"` or `"maze"`).
+    pub env: EnvConfig,
+    pub skills: SkillsConfig,
+    pub collect: CollectConfig,
+    pub train: TrainConfig,
+    pub discriminator: DiscriminatorConfig,
+    pub reward: RewardConfig,
+    pub sac: SacConfig,
+    pub alpha: AlphaConfig,
+    pub eval: EvalConfig,
+    pub checkpoint: CheckpointConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            env: EnvConfig::default(),
+            skills: SkillsConfig::default(),
+            collect: CollectConfig::default(),
+            train: TrainConfig::default(),
+            discriminator: DiscriminatorConfig::default(),
+            reward: RewardConfig::default(),
+            sac: SacConfig::default(),
+            alpha: AlphaConfig::default(),
+            eval: EvalConfig::default(),
+            checkpoint: CheckpointConfig::default(),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SkillKind {
+    /// cDIAYN: `z ~ U([-1, 1]^dim)`.
+    Continuous,
+    /// DIAYN: one of `count` skills, one-hot.
+    Discrete,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SkillsConfig {
+    pub kind: SkillKind,
+    /// Latent dimension d (continuous).
+    pub dim: usize,
+    /// Number of skills K (discrete).
+    pub count: usize,
+    /// Skill length T: steps a skill is held before a new one is drawn.
+    pub length: usize,
+    /// Episode length H: the environment resets every H steps.
+    pub episode_length: usize,
+    /// Policy and discriminator see `s - s0` (s0: state at the skill's start) instead of `s`.
+    pub state_norm: bool,
+}
+
+impl Default for SkillsConfig {
+    fn default() -> Self {
+        Self { kind: SkillKind::Continuous, dim: 2, count: 8, length: 20, episode_length: 20, state_norm: true }
+    }
+}
+
+impl SkillsConfig {
+    pub fn prior(&self) -> SkillPrior {
+        match self.kind {
+            SkillKind::Continuous => SkillPrior::Continuous { dim: self.dim },
+            SkillKind::Discrete => SkillPrior::Discrete { count: self.count },
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CollectConfig {
+    /// Transitions collected per epoch (M).
+    pub steps_per_epoch: usize,
+    /// Environments stepped together with one batched policy forward.
+    pub num_envs: usize,
+}
+
+impl Default for CollectConfig {
+    fn default() -> Self {
+        Self { steps_per_epoch: 1000, num_envs: 1 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Number of epochs (collect, discriminator, SAC).
+    pub epochs: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self { epochs: 50 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DiscriminatorConfig {
+    /// Hidden layer widths of q(z|x).
+    pub hidden: Vec<usize>,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Minibatch steps per epoch.
+    pub steps: usize,
+    pub batch_size: usize,
+    /// FIFO of the most recent transitions the discriminator trains on.
+    pub buffer_size: usize,
+    /// Fixed standard deviation of the (pre-tanh) Gaussian q(z|x).
+    pub sigma: f64,
+}
+
+impl Default for DiscriminatorConfig {
+    fn default() -> Self {
+        Self { hidden: vec![128, 128], lr: 1e-3, steps: 32, batch_size: 128, buffer_size: 1000, sigma: 0.1 }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardKind {
+    /// Thesis eq. 5.3: `log q(z|x') - log((q(z|x') + sum_i q(z_i|x')) / (L+1))`, `z_i ~ p(z)`.
+    Thesis,
+    /// The same ratio with its denominator's exact value: `E_p[q(z_i|x')] = p(z) = 2^-d`,
+    /// so `r = log q(z|x') - log p(z)`. No sampling noise and no `log(L+1)` ceiling.
+    Exact,
+    /// The thesis form with the L-sample sum replaced by its expectation `L p(z)`:
+    /// `r = log(L+1) - log(1 + L exp(clip(log p(z) - log q(z|x'), -50, 50)))`.
+    /// Same ceiling and floor as the thesis reward, without its sampling noise.
+    Expected,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    pub kind: RewardKind,
+    /// Prior samples L of the thesis reward.
+    pub prior_samples: usize,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self { kind: RewardKind::Thesis, prior_samples: 400 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    /// Hidden widths of the actor and of each critic.
+    pub hidden: Vec<usize>,
+    /// Adam learning rate of actor, critics and temperature.
+    pub lr: f64,
+    /// Discount. 1.0 as in the thesis: skills are short and the target stops at skill ends.
+    pub gamma: f64,
+    /// Polyak rate of the target critics, applied every step.
+    pub tau: f64,
+    /// Gradient steps per epoch.
+    pub steps: usize,
+    pub batch_size: usize,
+    /// Replay buffer (FIFO) capacity.
+    pub buffer_size: usize,
+    /// Range the actor's log-std is squashed into.
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    /// Factor on the actor's initial last-layer weights (1: PyTorch's default init).
+    pub actor_init_scale: f64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self { hidden: vec![128, 128], lr: 3e-4, gamma: 1.0, tau: 0.005, steps: 128, batch_size: 128, buffer_size: 1000, log_std_min: -5.0, log_std_max: 2.0, actor_init_scale: 1.0 }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlphaScheduleKind {
+    Fixed,
+    Linear,
+    Cyclical,
+    Learned,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlphaConfig {
+    pub schedule: AlphaScheduleKind,
+    /// `a0`: the fixed value, the start of an anneal, or the learned alpha's initial value.
+    pub initial: f64,
+    /// `a_T`: the end of an anneal.
+    pub final_value: f64,
+    /// SAC gradient steps over which alpha goes from `initial` to `final_value`.
+    pub anneal_steps: u64,
+    /// Cyclical schedule: the anneal restarts every `period` SAC steps.
+    pub period: u64,
+    /// Learned schedule: target entropy; `-action_dim` when absent.
+    pub target_entropy: Option<f64>,
+}
+
+impl Default for AlphaConfig {
+    fn default() -> Self {
+        Self { schedule: AlphaScheduleKind::Linear, initial: 3.0, final_value: 0.1, anneal_steps: 4000, period: 4000, target_entropy: None }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Evaluation rollouts (skills) for the coverage metric; the same number of random-action rollouts.
+    pub rollouts: usize,
+    /// Width of the coverage grid's cells.
+    pub cell: f64,
+    /// Evaluate coverage every this many epochs (and always at the last).
+    pub every: usize,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { rollouts: 64, cell: 0.1, every: 1 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CheckpointConfig {
+    /// Checkpoint every this many epochs (and always at the end or when stopped).
+    pub every: usize,
+    /// How many checkpoints to keep.
+    pub keep: usize,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        Self { every: 10, keep: 3 }
+    }
+}
+
+/// Read a value written after `=` in `--set key=value`: a TOML value, or a bare string.
+fn parse_value(text: &str) -> toml::Value {
+    toml::from_str::<toml::Table>(&format!("v = {text}")).ok().and_then(|mut t| t.remove("v")).unwrap_or_else(|| toml::Value::String(text.to_string()))
+}
+
+/// Apply `key.path=value` overrides to a TOML tree.
+pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<(), ConfigError> {
+    for o in overrides {
+        let (key, value) = o.split_once('=').ok_or_else(|| ConfigError::Override(o.clone()))?;
+        let parts: Vec<&str> = key.trim().split('.').collect();
+        if parts.iter().any(|p| p.is_empty()) {
+            return Err(ConfigError::Override(o.clone()));
+        }
+        let mut node = &mut *table;
+        for part in &parts[..parts.len() - 1] {
+            let entry = node.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            node = entry.as_table_mut().ok_or_else(|| invalid(key, format!("`{part}` is not a table")))?;
+        }
+        node.insert(parts[parts.len() - 1].to_string(), parse_value(value.trim()));
+    }
+    Ok(())
+}
+
+impl Config {
+    /// Parse TOML text with overrides, then validate.
+    pub fn from_toml(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        apply_overrides(&mut table, overrides)?;
+        // `env.kind` defaults to nav, like every other key defaults (serde cannot default a tag).
+        if let Some(env) = table.get_mut("env").and_then(|e| e.as_table_mut()) {
+            env.entry("kind").or_insert_with(|| toml::Value::String("nav".into()));
+        }
+        let config: Config = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn load(path: &std::path::Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
+        Self::from_toml(&text, overrides)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# could not serialise config: {e}\n"))
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.env.validate().map_err(|e| match e {
+            strata_actor::EnvError::Config(m) => invalid(&m.split_whitespace().next().unwrap_or("env").to_string(), m),
+            other => invalid("env", other.to_string()),
+        })?;
+        let s = &self.skills;
+        match s.kind {
+            SkillKind::Continuous if s.dim == 0 => return Err(invalid("skills.dim", "must be at least 1")),
+            SkillKind::Discrete if s.count < 2 => return Err(invalid("skills.count", "a discrete prior needs at least 2 skills")),
+            _ => {}
+        }
+        positive("skills.length", s.length)?;
+        positive("skills.episode_length", s.episode_length)?;
+        positive("collect.steps_per_epoch", self.collect.steps_per_epoch)?;
+        positive("collect.num_envs", self.collect.num_envs)?;
+        if self.collect.steps_per_epoch % self.collect.num_envs != 0 {
+            return Err(invalid("collect.steps_per_epoch", format!("must be a multiple of collect.num_envs ({})", self.collect.num_envs)));
+        }
+        positive("train.epochs", self.train.epochs)?;
+        let d = &self.discriminator;
+        hidden("discriminator.hidden", &d.hidden)?;
+        rate("discriminator.lr", d.lr)?;
+        positive("discriminator.batch_size", d.batch_size)?;
+        positive("discriminator.buffer_size", d.buffer_size)?;
+        if d.batch_size > d.buffer_size {
+            return Err(invalid("discriminator.batch_size", format!("{} is larger than discriminator.buffer_size ({})", d.batch_size, d.buffer_size)));
+        }
+        if !(d.sigma > 0.0 && d.sigma.is_finite()) {
+            return Err(invalid("discriminator.sigma", format!("must be positive, got {}", d.sigma)));
+        }
+        if matches!(self.reward.kind, RewardKind::Thesis | RewardKind::Expected) {
+            positive("reward.prior_samples", self.reward.prior_samples)?;
+        }
+        let q = &self.sac;
+        hidden("sac.hidden", &q.hidden)?;
+        rate("sac.lr", q.lr)?;
+        if !(0.0..=1.0).contains(&q.gamma) {
+            return Err(invalid("sac.gamma", format!("must be in [0, 1], got {}", q.gamma)));
+        }
+        if !(q.tau > 0.0 && q.tau <= 1.0) {
+            return Err(invalid("sac.tau", format!("must be in (0, 1], got {}", q.tau)));
+        }
+        positive("sac.batch_size", q.batch_size)?;
+        positive("sac.buffer_size", q.buffer_size)?;
+        if q.batch_size > q.buffer_size {
+            return Err(invalid("sac.batch_size", format!("{} is larger than sac.buffer_size ({})", q.batch_size, q.buffer_size)));
+        }
+        if !(q.actor_init_scale >= 0.0 && q.actor_init_scale.is_finite()) {
+            return Err(invalid("sac.actor_init_scale", format!("must be >= 0 and finite, got {}", q.actor_init_scale)));
+        }
+        if !(q.log_std_min < q.log_std_max) {
+            return Err(invalid("sac.log_std_min", "must be below sac.log_std_max"));
+        }
+        let a = &self.alpha;
+        if !(a.initial > 0.0 && a.initial.is_finite()) {
+            return Err(invalid("alpha.initial", format!("must be positive, got {}", a.initial)));
+        }
+        if matches!(a.schedule, AlphaScheduleKind::Linear | AlphaScheduleKind::Cyclical) {
+            if !(a.final_value >= 0.0 && a.final_value.is_finite()) {
+                return Err(invalid("alpha.final_value", format!("must be >= 0, got {}", a.final_value)));
+            }
+            if a.anneal_steps == 0 {
+                return Err(invalid("alpha.anneal_steps", "must be at least 1"));
+            }
+        }
+        if a.schedule == AlphaScheduleKind::Cyclical && a.period == 0 {
+            return Err(invalid("alpha.period", "must be at least 1"));
+        }
+        positive("eval.rollouts", self.eval.rollouts)?;
+        if !(self.eval.cell > 0.0 && self.eval.cell.is_finite()) {
+            return Err(invalid("eval.cell", format!("must be positive, got {}", self.eval.cell)));
+        }
+        positive("eval.every", self.eval.every)?;
+        positive("checkpoint.every", self.checkpoint.every)?;
+        positive("checkpoint.keep", self.checkpoint.keep)?;
+        Ok(())
+    }
+}
+
+fn positive(key: &str, v: usize) -> Result<(), ConfigError> {
+    if v == 0 { Err(invalid(key, "must be at least 1, got 0")) } else { Ok(()) }
+}
+
+fn rate(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v > 0.0 && v.is_finite() { Ok(()) } else { Err(invalid(key, format!("must be positive and finite, got {v}"))) }
+}
+
+fn hidden(key: &str, sizes: &[usize]) -> Result<(), ConfigError> {
+    if sizes.contains(&0) { Err(invalid(key, "hidden widths must be at least 1")) } else { Ok(()) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(text: &str, sets: &[&str]) -> String {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Config::from_toml(text, &sets).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn defaults_are_valid_and_round_trip() {
+        let c = Config::from_toml("", &[]).unwrap();
+        assert_eq!(c, Config::default());
+        assert_eq!(Config::from_toml(&c.to_toml(), &[]).unwrap(), c);
+    }
+
+    #[test]
+    fn unknown_keys_are_named() {
+        assert!(err("[sac]\nlearning_rate = 1.0\n", &[]).contains("learning_rate"));
+        assert!(err("bogus = 1\n", &[]).contains("bogus"));
+        assert!(err("[env]\nkind = \"nav\"\nspeed = 2\n", &[]).contains("speed"));
+        assert!(err("", &["sac.nope=3"]).contains("nope"));
+    }
+
+    #[test]
+    fn impossible_values_are_rejected_with_their_key() {
+        let e = err("", &["env.delta=0"]);
+        assert!(e.contains("env.delta"), "{e}");
+        assert!(err("", &["env.delta=-0.5"]).contains("env.delta"));
+        assert!(err("", &["skills.length=0"]).contains("skills.length"));
+        assert!(err("", &["reward.prior_samples=0"]).contains("reward.prior_samples"));
+        assert!(err("", &["sac.batch_size=2000"]).contains("sac.batch_size"));
+        assert!(err("", &["discriminator.batch_size=5000"]).contains("discriminator.batch_size"));
+        assert!(err("", &["skills.dim=0"]).contains("skills.dim"));
+        assert!(err("", &["sac.gamma=1.5"]).contains("sac.gamma"));
+        assert!(err("", &["collect.steps_per_epoch=1001", "collect.num_envs=4"]).contains("collect.steps_per_epoch"));
+    }
+
+    #[test]
+    fn overrides_take_toml_values_and_bare_strings() {
+        let c = Config::from_toml("", &["sac.lr=1e-3".into(), "skills.kind=discrete".into(), "discriminator.hidden=[64, 64]".into()]).unwrap();
+        assert_eq!(c.sac.lr, 1e-3);
+        assert_eq!(c.skills.kind, SkillKind::Discrete);
+        assert_eq!(c.discriminator.hidden, vec![64, 64]);
+        assert!(matches!(Config::from_toml("", &["sac.lr".into()]), Err(ConfigError::Override(_))));
+    }
+}

@@ -1,0 +1,187 @@
+//! The skill discriminator `q(z | x)`.
+//!
+//! Continuous (cDIAYN): an MLP gives `mu(x) in R^d`; `q` is a Gaussian of fixed std
+//! `sigma` around `mu` pushed through `tanh`, so its support is `(-1, 1)^d`:
+//! `log q(z|x) = log N(atanh(z); mu(x), sigma^2 I) - sum_j log(1 - z_j^2)`, with `z`
+//! clipped to `+-(1 - 1e-6)` before `atanh`.
+//! Discrete (DIAYN): the MLP gives `K` logits and `log q(z|x) = log_softmax(logits)[z]`.
+//! Both train by maximising `log q(z|x')` on the most recent transitions.
+
+use crate::adam::{Adam, scalar};
+use crate::snapshot::{Checkpointable, Snapshot, SnapshotError, restore_var};
+use candle_core::{D, Result, Tensor};
+use strata_actor::nn::{Mlp, matrix};
+use strata_actor::{Rng, SkillPrior, TransitionBatch};
+
+pub const Z_CLIP: f32 = 1.0 - 1e-6;
+const HALF_LN_TAU: f64 = 0.918_938_533_204_672_8; // 0.5 ln(2 pi)
+
+/// `atanh(clip(z))` and `sum_j log(1 - clip(z_j)^2)` of one skill vector.
+pub fn squash_terms(z: &[f32]) -> (Vec<f32>, f32) {
+    let clipped: Vec<f32> = z.iter().map(|v| v.clamp(-Z_CLIP, Z_CLIP)).collect();
+    let u = clipped.iter().map(|v| v.atanh()).collect();
+    let log_jac = clipped.iter().map(|v| (1.0 - v * v).ln()).sum();
+    (u, log_jac)
+}
+
+/// Host-side `log q(z|x)` of the tanh-squashed Gaussian with mean `mu`.
+pub fn tanh_gaussian_log_density(z: &[f32], mu: &[f32], sigma: f64) -> f64 {
+    let (u, log_jac) = squash_terms(z);
+    let quad: f64 = u.iter().zip(mu).map(|(&u, &m)| ((u - m) as f64 / sigma).powi(2)).sum();
+    -0.5 * quad - z.len() as f64 * (sigma.ln() + HALF_LN_TAU) - log_jac as f64
+}
+
+pub struct Discriminator {
+    prior: SkillPrior,
+    net: Mlp,
+    sigma: f64,
+    opt: Adam,
+}
+
+/// What one round of discriminator training did.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DiscriminatorMetrics {
+    pub loss: f64,
+    pub log_q: f64,
+}
+
+impl Discriminator {
+    pub fn new(prior: SkillPrior, obs_dim: usize, hidden: &[usize], sigma: f64, lr: f64, rng: &mut Rng) -> Result<Self> {
+        let sizes: Vec<usize> = std::iter::once(obs_dim).chain(hidden.iter().copied()).chain([prior.input_dim()]).collect();
+        let net = Mlp::new("disc", &sizes, rng)?;
+        let opt = Adam::new("disc", net.named_vars(), lr)?;
+        Ok(Self { prior, net, sigma, opt })
+    }
+
+    pub fn prior(&self) -> SkillPrior {
+        self.prior
+    }
+
+    pub fn sigma(&self) -> f64 {
+        self.sigma
+    }
+
+    /// `mu(x)` (continuous) or the logits (discrete), `(batch, skill_dim)`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.net.forward(x)
+    }
+
+    /// `log q(z|x)` per row, `(batch,)`, differentiable in the network's weights.
+    pub fn log_q(&self, x: &Tensor, z: &[f32]) -> Result<Tensor> {
+        let out = self.forward(x)?;
+        let (batch, d) = out.dims2()?;
+        match self.prior {
+            SkillPrior::Continuous { .. } => {
+                let mut u = Vec::with_capacity(batch * d);
+                let mut log_jac = Vec::with_capacity(batch);
+                for row in z.chunks(d) {
+                    let (ur, j) = squash_terms(row);
+                    u.extend(ur);
+                    log_jac.push(j);
+                }
+                let quad = ((matrix(u, batch, d)? - &out)? / self.sigma)?.sqr()?.sum(D::Minus1)?;
+                let constant = d as f64 * (self.sigma.ln() + HALF_LN_TAU);
+                let log_n = ((quad * -0.5)? - constant)?;
+                log_n - Tensor::from_vec(log_jac, batch, out.device())?
+            }
+            SkillPrior::Discrete { .. } => {
+                let log_p = candle_nn::ops::log_softmax(&out, D::Minus1)?;
+                (log_p * matrix(z.to_vec(), batch, d)?)?.sum(D::Minus1)
+            }
+        }
+    }
+
+    /// One Adam step maximising `log q(z|x')` on a minibatch; returns (loss, mean log q).
+    pub fn train_step(&mut self, batch: &TransitionBatch) -> Result<DiscriminatorMetrics> {
+        let x = matrix(batch.next_obs.clone(), batch.len(), batch.obs_dim)?;
+        let log_q = self.log_q(&x, &batch.skill)?;
+        let loss = log_q.mean_all()?.neg()?;
+        self.opt.step(&loss.backward()?)?;
+        let loss = scalar(&loss)?;
+        Ok(DiscriminatorMetrics { loss, log_q: -loss })
+    }
+
+    /// Host copy of the network output for a batch of observations.
+    pub fn output_rows(&self, x: Vec<f32>, rows: usize, cols: usize) -> Result<Vec<f32>> {
+        self.forward(&matrix(x, rows, cols)?)?.flatten_all()?.to_vec1()
+    }
+}
+
+impl Checkpointable for Discriminator {
+    fn save(&self, snap: &mut Snapshot) -> std::result::Result<(), SnapshotError> {
+        for (name, var) in self.net.named_vars() {
+            snap.put_tensor(format!("weights/{name}"), var.as_tensor())?;
+        }
+        self.opt.save(snap)
+    }
+
+    fn restore(&mut self, snap: &Snapshot) -> std::result::Result<(), SnapshotError> {
+        for (name, var) in self.net.named_vars() {
+            restore_var(snap, &format!("weights/{name}"), &var)?;
+        }
+        self.opt.restore(snap)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The density integrates to one over (-1, 1) and its CDF matches the Gaussian's
+    /// through atanh, also for a mean far past the box edge.
+    #[test]
+    fn tanh_gaussian_density_integrates_to_one() {
+        for (mu, sigma) in [(0.0f32, 0.1), (0.7, 0.1), (1.5, 0.1), (-0.3, 0.5)] {
+            // Integrate in u = atanh(z) space is circular; integrate in z directly with a fine midpoint rule.
+            let n = 2_000_000;
+            let h = 2.0 / n as f64;
+            let (mut total, mut below_half) = (0.0, 0.0);
+            for i in 0..n {
+                let z = -1.0 + (i as f64 + 0.5) * h;
+                let p = tanh_gaussian_log_density(&[z as f32], &[mu], sigma).exp() * h;
+                total += p;
+                if z < 0.5 {
+                    below_half += p;
+                }
+            }
+            assert!((total - 1.0).abs() < 2e-3, "mu {mu}: integral {total}");
+            // P(z < 0.5) = Phi((atanh 0.5 - mu) / sigma).
+            let t = ((0.5f64).atanh() - mu as f64) / sigma;
+            let phi = 0.5 * (1.0 + erf(t / std::f64::consts::SQRT_2));
+            assert!((below_half - phi).abs() < 2e-3, "mu {mu}: cdf {below_half} vs {phi}");
+        }
+    }
+
+    fn erf(x: f64) -> f64 {
+        // Abramowitz-Stegun 7.1.26, |error| < 1.5e-7.
+        let t = 1.0 / (1.0 + 0.327_591_1 * x.abs());
+        let y = 1.0 - (((((1.061_405_429 * t - 1.453_152_027) * t) + 1.421_413_741) * t - 0.284_496_736) * t + 0.254_829_592) * t * (-x * x).exp();
+        if x >= 0.0 { y } else { -y }
+    }
+
+    #[test]
+    fn tensor_log_q_matches_the_host_formula_and_training_raises_it() {
+        let mut rng = Rng::new(3);
+        let mut d = Discriminator::new(SkillPrior::Continuous { dim: 2 }, 2, &[32, 32], 0.1, 1e-3, &mut rng).unwrap();
+        let mut batch = TransitionBatch::new(2, 2, 2);
+        for _ in 0..128 {
+            let z = SkillPrior::Continuous { dim: 2 }.sample(&mut rng);
+            // States that encode the skill: x' = 0.5 z plus a little noise.
+            let x: Vec<f32> = z.iter().map(|v| 0.5 * v + 0.01 * rng.normal()).collect();
+            batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &x, false);
+        }
+        let x = matrix(batch.next_obs.clone(), 128, 2).unwrap();
+        let lq = d.log_q(&x, &batch.skill).unwrap().to_vec1::<f32>().unwrap();
+        let mu = d.output_rows(batch.next_obs.clone(), 128, 2).unwrap();
+        for i in 0..4 {
+            let host = tanh_gaussian_log_density(&batch.skill[2 * i..2 * i + 2], &mu[2 * i..2 * i + 2], 0.1);
+            assert!((lq[i] as f64 - host).abs() < 1e-3 * host.abs().max(1.0), "{} vs {host}", lq[i]);
+        }
+        let first = d.train_step(&batch).unwrap().log_q;
+        let mut last = first;
+        for _ in 0..300 {
+            last = d.train_step(&batch).unwrap().log_q;
+        }
+        assert!(last > first + 10.0, "log q {first} -> {last}");
+    }
+}

@@ -1,0 +1,224 @@
+//! The run's figures (PNG): `skills.png`, `discriminator.png`, `coverage.png`, `curves.png`.
+
+mod canvas;
+
+use crate::config::Config;
+use crate::eval::{Evaluator, Paths};
+use crate::learner::{EpochMetrics, Learner};
+use canvas::{BLACK, Canvas, GREY, LIGHT, Panel, diverging, fmt, hue};
+use std::path::Path;
+use strata_actor::env::Wall;
+use strata_actor::rollout::skill_trajectories;
+use strata_actor::{Rng, SkillPrior};
+
+const FIGURE_STREAM: u64 = 201;
+
+pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Evaluator, rows: &[EpochMetrics]) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let env = config.env.build().map_err(|e| e.to_string())?;
+    let walls = env.walls();
+    let prior = config.skills.prior();
+    let err = |e: candle_core::Error| e.to_string();
+
+    // Skills: the grid (or the first 16 evaluation skills), 3 stochastic rollouts each.
+    let mut skills = prior.grid();
+    if skills.is_empty() {
+        skills = evaluator.skills().iter().take(16).cloned().collect();
+    }
+    let repeated: Vec<Vec<f32>> = skills.iter().flat_map(|z| std::iter::repeat_n(z.clone(), 3)).collect();
+    let mut rng = Rng::stream(config.seed, FIGURE_STREAM);
+    let mut action_rng = Rng::stream(config.seed, FIGURE_STREAM + 1);
+    let paths = skill_trajectories(&config.env, learner.policy(), &repeated, config.skills.length, config.skills.state_norm, &mut rng, Some(&mut action_rng)).map_err(err)?;
+    let colours: Vec<canvas::Rgb> = skills.iter().enumerate().map(|(i, z)| skill_colour(prior, z, i, skills.len())).collect();
+    let learned = evaluator.skill_paths(learner.policy()).map_err(err)?;
+    let random = evaluator.random_paths().map_err(|e| e.to_string())?;
+    let extent = extent(env.bounds(), &[&paths, &learned, &random]);
+
+    let mut c = Canvas::new(720, 760);
+    let panel = Panel::equal(70.0, 60.0, 620.0, 640.0, extent.0, extent.1);
+    draw_walls(&mut c, &panel, &walls);
+    for (k, path) in paths.iter().enumerate() {
+        draw_path(&mut c, &panel, path, colours[k / 3]);
+    }
+    if let Some(start) = paths.first().and_then(|p| p.first()) {
+        let (x, y) = panel.px(start[0] as f64, start.get(1).copied().unwrap_or(0.0) as f64);
+        c.dot(x, y, 6.0, BLACK, 1.0);
+    }
+    panel.axes(&mut c, &format!("skills: {} z x 3 rollouts, T = {}", skills.len(), config.skills.length));
+    c.save(&dir.join("skills.png"))?;
+
+    // Coverage: evaluation rollouts of the skills beside a uniformly random policy.
+    let mut c = Canvas::new(1300, 700);
+    for (i, (name, ps)) in [("skills", &learned), ("random policy", &random)].into_iter().enumerate() {
+        let p = Panel::equal(70.0 + i as f64 * 640.0, 60.0, 580.0, 600.0, extent.0, extent.1);
+        draw_walls(&mut c, &p, &walls);
+        for path in ps.iter() {
+            for s in path {
+                let (x, y) = p.px(s[0] as f64, s.get(1).copied().unwrap_or(0.0) as f64);
+                c.dot(x, y, 2.0, if i == 0 { [20, 110, 60] } else { [40, 70, 200] }, 0.6);
+            }
+        }
+        p.axes(&mut c, &format!("{name}: {} cells", evaluator.coverage(ps)));
+    }
+    c.save(&dir.join("coverage.png"))?;
+
+    discriminator_map(dir, config, learner, env.as_ref(), extent, &walls)?;
+    curves(&dir.join("curves.png"), rows)
+}
+
+fn skill_colour(prior: SkillPrior, z: &[f32], i: usize, n: usize) -> canvas::Rgb {
+    match (prior, z) {
+        (SkillPrior::Continuous { dim: 2 }, [a, b]) => {
+            let angle = (*b as f64).atan2(*a as f64) / std::f64::consts::TAU;
+            hue(angle, 0.45 + 0.55 * ((a * a + b * b).sqrt() as f64 / 1.07).min(1.0))
+        }
+        _ => hue(i as f64 / n as f64, 0.85),
+    }
+}
+
+type Extent = ((f64, f64), (f64, f64));
+
+fn extent(bounds: Option<Vec<(f32, f32)>>, sets: &[&Paths]) -> Extent {
+    if let Some(b) = bounds {
+        let y = b.get(1).copied().unwrap_or((-1.0, 1.0));
+        return ((b[0].0 as f64, b[0].1 as f64), (y.0 as f64, y.1 as f64));
+    }
+    let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+    for s in sets.iter().flat_map(|p| p.iter().flatten()) {
+        for k in 0..2 {
+            let v = s.get(k).copied().unwrap_or(0.0) as f64;
+            lo[k] = lo[k].min(v);
+            hi[k] = hi[k].max(v);
+        }
+    }
+    let pad = 0.05 * (hi[0] - lo[0]).max(hi[1] - lo[1]).max(0.1);
+    ((lo[0] - pad, hi[0] + pad), (lo[1] - pad, hi[1] + pad))
+}
+
+fn draw_walls(c: &mut Canvas, p: &Panel, walls: &[Wall]) {
+    for w in walls {
+        let (x0, y0) = p.px(w.x0 as f64, w.y0 as f64);
+        let (x1, y1) = p.px(w.x1 as f64, w.y1 as f64);
+        c.line(x0, y0, x1, y1, 4.0, BLACK, 1.0);
+    }
+}
+
+fn draw_path(c: &mut Canvas, p: &Panel, path: &[Vec<f32>], colour: canvas::Rgb) {
+    let pt = |s: &Vec<f32>| p.px(s[0] as f64, s.get(1).copied().unwrap_or(0.0) as f64);
+    for w in path.windows(2) {
+        let ((x0, y0), (x1, y1)) = (pt(&w[0]), pt(&w[1]));
+        c.line(x0, y0, x1, y1, 2.0, colour, 0.8);
+    }
+    if let Some(end) = path.last() {
+        let (x, y) = pt(end);
+        c.dot(x, y, 3.5, colour, 1.0);
+    }
+}
+
+/// Mean of `q(z|x)` per latent dimension over a grid of states (thesis fig. 6.4b); for a
+/// discrete prior, the most likely skill per state.
+fn discriminator_map(dir: &Path, config: &Config, learner: &Learner, env: &dyn strata_actor::Environment, extent: Extent, walls: &[Wall]) -> Result<(), String> {
+    let disc = learner.discriminator();
+    let obs_dim = env.obs_dim();
+    let mut start_env = config.env.build().map_err(|e| e.to_string())?;
+    let s0 = start_env.reset(&mut Rng::stream(config.seed, FIGURE_STREAM + 2));
+    let n = 80;
+    let (xs, ys) = extent;
+    let mut states = Vec::with_capacity(n * n * obs_dim);
+    for iy in 0..n {
+        for ix in 0..n {
+            let mut s = s0.clone();
+            s[0] = (xs.0 + (ix as f64 + 0.5) / n as f64 * (xs.1 - xs.0)) as f32;
+            if obs_dim > 1 {
+                s[1] = (ys.1 - (iy as f64 + 0.5) / n as f64 * (ys.1 - ys.0)) as f32;
+            }
+            states.extend(strata_actor::rollout::normalise(&s, &s0, config.skills.state_norm));
+        }
+    }
+    let out = disc.output_rows(states, n * n, obs_dim).map_err(|e| e.to_string())?;
+    let k = disc.prior().input_dim();
+    let panels = match disc.prior() {
+        SkillPrior::Continuous { dim } => dim.min(4),
+        SkillPrior::Discrete { .. } => 1,
+    };
+    let mut c = Canvas::new(40 + panels * 520, 600);
+    for j in 0..panels {
+        let p = Panel::equal(60.0 + j as f64 * 520.0, 60.0, 460.0, 480.0, xs, ys);
+        let (cw, ch) = (p.width / n as f64, p.height / n as f64);
+        for iy in 0..n {
+            for ix in 0..n {
+                let row = &out[(iy * n + ix) * k..(iy * n + ix + 1) * k];
+                let colour = match disc.prior() {
+                    SkillPrior::Continuous { .. } => diverging(tanh_gaussian_mean(row[j] as f64, disc.sigma())),
+                    SkillPrior::Discrete { count } => hue(SkillPrior::index_of(row) as f64 / count as f64, 0.9),
+                };
+                let (x, y) = (p.left + ix as f64 * cw, p.top + iy as f64 * ch);
+                c.fill(x, y, x + cw + 1.0, y + ch + 1.0, colour);
+            }
+        }
+        draw_walls(&mut c, &p, walls);
+        let title = match disc.prior() {
+            SkillPrior::Continuous { .. } => format!("E[z{}|x] (blue -1, red +1)", j + 1),
+            SkillPrior::Discrete { .. } => "argmax q(z|x)".to_string(),
+        };
+        p.axes(&mut c, &title);
+    }
+    c.save(&dir.join("discriminator.png"))
+}
+
+/// `E[tanh(u)]`, `u ~ N(mu, sigma^2)`, by 5-point Gauss-Hermite quadrature.
+fn tanh_gaussian_mean(mu: f64, sigma: f64) -> f64 {
+    const NODES: [(f64, f64); 5] = [(0.0, 0.945_308_720_482_942), (0.958_572_464_613_819, 0.393_619_323_152_241), (-0.958_572_464_613_819, 0.393_619_323_152_241), (2.020_182_870_456_086, 0.019_953_242_059_046), (-2.020_182_870_456_086, 0.019_953_242_059_046)];
+    NODES.iter().map(|(x, w)| w * (mu + std::f64::consts::SQRT_2 * sigma * x).tanh()).sum::<f64>() / std::f64::consts::PI.sqrt()
+}
+
+fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), String> {
+    type Get = fn(&EpochMetrics) -> Option<f64>;
+    let series: [(&str, Get); 8] = [
+        ("log q", |m| Some(m.log_q)),
+        ("intrinsic reward", |m| Some(m.intrinsic_reward)),
+        ("coverage (cells)", |m| m.coverage.map(|c| c as f64)),
+        ("alpha", |m| Some(m.alpha)),
+        ("discriminator loss", |m| Some(m.disc_loss)),
+        ("critic loss", |m| Some(m.critic_loss)),
+        ("actor loss", |m| Some(m.actor_loss)),
+        ("policy entropy", |m| Some(m.entropy)),
+    ];
+    let mut c = Canvas::new(1400, 680);
+    for (i, (name, get)) in series.iter().enumerate() {
+        let pts: Vec<(f64, f64)> = rows.iter().filter_map(|m| get(m).map(|v| (m.epoch as f64, v))).collect();
+        let (col, row) = (i % 4, i / 4);
+        let (left, top, w, h) = (70.0 + col as f64 * 340.0, 50.0 + row as f64 * 320.0, 270.0, 240.0);
+        let x = (pts.first().map_or(0.0, |p| p.0), pts.last().map_or(1.0, |p| p.0).max(pts.first().map_or(0.0, |p| p.0) + 1.0));
+        let (lo, hi) = pts.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
+        let y = if pts.is_empty() { (0.0, 1.0) } else if hi - lo < 1e-9 { (lo - 0.5, hi + 0.5) } else { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) };
+        let p = Panel { left, top, width: w, height: h, x, y };
+        if y.0 < 0.0 && y.1 > 0.0 {
+            let (x0, y0) = p.px(x.0, 0.0);
+            c.line(x0, y0, left + w, y0, 1.0, LIGHT, 1.0);
+        }
+        for pair in pts.windows(2) {
+            let ((x0, y0), (x1, y1)) = (p.px(pair[0].0, pair[0].1), p.px(pair[1].0, pair[1].1));
+            c.line(x0, y0, x1, y1, 2.0, [30, 90, 180], 1.0);
+        }
+        p.axes(&mut c, name);
+        c.text(left + w / 2.0 - 20.0, top + h + 16.0, "epoch", 1, GREY);
+        if let Some(last) = pts.last() {
+            c.text(left + 4.0, top + 4.0, &format!("last {}", fmt(last.1)), 1, GREY);
+        }
+    }
+    c.save(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gauss_hermite_mean_of_tanh() {
+        assert!(tanh_gaussian_mean(0.0, 0.1).abs() < 1e-12);
+        // Small sigma: close to tanh(mu); large mu: close to 1.
+        assert!((tanh_gaussian_mean(0.5, 0.01) - 0.5f64.tanh()).abs() < 1e-4);
+        assert!(tanh_gaussian_mean(5.0, 0.1) > 0.999);
+    }
+}

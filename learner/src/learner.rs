@@ -1,0 +1,237 @@
+//! One cDIAYN epoch (thesis Algorithm 3): collect `M` transitions, train the
+//! discriminator on the most recent ones, then SAC on replay batches relabelled with the
+//! current discriminator's intrinsic reward. The caller publishes the new policy.
+
+use crate::alpha::AlphaSchedule;
+use crate::config::{Config, RewardKind};
+use crate::discriminator::{Discriminator, DiscriminatorMetrics};
+use crate::replay::Replay;
+use crate::reward::{PriorSamples, discrete_reward, exact_reward, expected_reward, thesis_reward};
+use crate::sac::{Sac, SacBatch, SacMetrics};
+use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
+use candle_core::{Device, Tensor};
+use std::time::Instant;
+use strata_actor::nn::matrix;
+use strata_actor::transport::{TransitionSource, TransportError, WeightsSink};
+use strata_actor::{Rng, SkillPrior, TransitionBatch};
+
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error("{what} is {value} at epoch {epoch} (step {step}); the run stops and the last good checkpoint is kept")]
+    NonFinite { what: &'static str, value: f64, epoch: usize, step: usize },
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+/// Per-epoch scalars; averaged over the epoch's minibatches.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EpochMetrics {
+    pub epoch: usize,
+    pub env_steps: u64,
+    pub sac_steps: u64,
+    pub disc_loss: f64,
+    pub log_q: f64,
+    pub intrinsic_reward: f64,
+    pub alpha: f64,
+    pub alpha_loss: f64,
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub entropy: f64,
+    pub q: f64,
+    pub policy_version: u64,
+    /// Filled by the run when it evaluates.
+    pub coverage: Option<usize>,
+    pub time_collect: f64,
+    pub time_disc: f64,
+    pub time_reward: f64,
+    pub time_sac: f64,
+    pub time_eval: f64,
+    pub time_epoch: f64,
+}
+
+/// Seed-stream id of the learner's own randomness (minibatches, SAC noise, prior samples).
+const LEARNER_STREAM: u64 = 1;
+
+pub struct Learner {
+    config: Config,
+    obs_dim: usize,
+    sac: Sac,
+    disc: Discriminator,
+    replay: Replay,
+    fifo: Replay,
+    rng: Rng,
+    epoch: usize,
+    env_steps: u64,
+    version: u64,
+}
+
+impl Learner {
+    pub fn new(config: &Config, obs_dim: usize, action_dim: usize) -> candle_core::Result<Self> {
+        let prior = config.skills.prior();
+        let skill_dim = prior.input_dim();
+        let mut rng = Rng::stream(config.seed, LEARNER_STREAM);
+        let schedule = AlphaSchedule::from_config(&config.alpha, action_dim);
+        let sac = Sac::new(obs_dim + skill_dim, action_dim, &config.sac, schedule, &mut rng)?;
+        let d = &config.discriminator;
+        let disc = Discriminator::new(prior, obs_dim, &d.hidden, d.sigma, d.lr, &mut rng)?;
+        Ok(Self {
+            config: config.clone(),
+            obs_dim,
+            sac,
+            disc,
+            replay: Replay::new("replay", config.sac.buffer_size, obs_dim, skill_dim, action_dim),
+            fifo: Replay::new("disc_fifo", d.buffer_size, obs_dim, skill_dim, action_dim),
+            rng,
+            epoch: 0,
+            env_steps: 0,
+            version: 0,
+        })
+    }
+
+    pub fn epoch(&self) -> usize {
+        self.epoch
+    }
+
+    pub fn policy(&self) -> &strata_actor::Policy {
+        self.sac.actor()
+    }
+
+    pub fn discriminator(&self) -> &Discriminator {
+        &self.disc
+    }
+
+    /// Publish the current policy (also used once at start so actors act with version 0).
+    pub fn publish(&self, sink: &mut dyn WeightsSink) -> Result<(), LearnerError> {
+        sink.publish(self.version, &self.sac.actor().weights()?)?;
+        Ok(())
+    }
+
+    #[tracing::instrument(skip_all, fields(epoch = self.epoch + 1))]
+    pub fn train_epoch(&mut self, source: &mut dyn TransitionSource) -> Result<EpochMetrics, LearnerError> {
+        let start = Instant::now();
+        self.epoch += 1;
+        let epoch = self.epoch;
+        let mut m = EpochMetrics { epoch, ..Default::default() };
+
+        let batch = tracing::info_span!("collect").in_scope(|| source.next_transitions(self.config.collect.steps_per_epoch))?;
+        self.env_steps += batch.len() as u64;
+        self.replay.push(&batch);
+        self.fifo.push(&batch);
+        m.time_collect = start.elapsed().as_secs_f64();
+
+        let t = Instant::now();
+        let disc_steps = self.config.discriminator.steps;
+        let mut d_sum = DiscriminatorMetrics::default();
+        for step in 0..disc_steps {
+            let mb = self.fifo.sample(self.config.discriminator.batch_size, &mut self.rng);
+            let dm = self.disc.train_step(&mb)?;
+            finite("discriminator loss", dm.loss, epoch, step)?;
+            d_sum.loss += dm.loss;
+            d_sum.log_q += dm.log_q;
+        }
+        m.disc_loss = d_sum.loss / disc_steps.max(1) as f64;
+        m.log_q = d_sum.log_q / disc_steps.max(1) as f64;
+        m.time_disc = t.elapsed().as_secs_f64();
+
+        let t = Instant::now();
+        let sac_steps = self.config.sac.steps;
+        let (mut s_sum, mut reward_sum, mut reward_time) = (SacMetrics::default(), 0.0, 0.0);
+        for step in 0..sac_steps {
+            let mb = self.replay.sample(self.config.sac.batch_size, &mut self.rng);
+            let tr = Instant::now();
+            let reward = self.intrinsic_reward(&mb)?;
+            reward_time += tr.elapsed().as_secs_f64();
+            let mean_reward = reward.iter().map(|&r| r as f64).sum::<f64>() / reward.len() as f64;
+            finite("intrinsic reward", mean_reward, epoch, step)?;
+            let sac_batch = self.sac_batch(&mb, reward)?;
+            let sm = self.sac.update(&sac_batch)?;
+            finite("critic loss", sm.critic_loss, epoch, step)?;
+            finite("actor loss", sm.actor_loss, epoch, step)?;
+            reward_sum += mean_reward;
+            for (acc, v) in [
+                (&mut s_sum.critic_loss, sm.critic_loss),
+                (&mut s_sum.actor_loss, sm.actor_loss),
+                (&mut s_sum.alpha, sm.alpha),
+                (&mut s_sum.alpha_loss, sm.alpha_loss),
+                (&mut s_sum.entropy, sm.entropy),
+                (&mut s_sum.q, sm.q),
+            ] {
+                *acc += v;
+            }
+        }
+        let n = sac_steps.max(1) as f64;
+        (m.critic_loss, m.actor_loss, m.alpha, m.alpha_loss, m.entropy, m.q) =
+            (s_sum.critic_loss / n, s_sum.actor_loss / n, s_sum.alpha / n, s_sum.alpha_loss / n, s_sum.entropy / n, s_sum.q / n);
+        m.intrinsic_reward = reward_sum / n;
+        m.time_reward = reward_time;
+        m.time_sac = t.elapsed().as_secs_f64() - reward_time;
+
+        self.version += 1;
+        m.policy_version = self.version;
+        m.env_steps = self.env_steps;
+        m.sac_steps = self.sac.steps();
+        m.time_epoch = start.elapsed().as_secs_f64();
+        Ok(m)
+    }
+
+    /// The reward of each transition under the current discriminator, from `x'`.
+    fn intrinsic_reward(&mut self, mb: &TransitionBatch) -> candle_core::Result<Vec<f32>> {
+        let out = self.disc.output_rows(mb.next_obs.clone(), mb.len(), self.obs_dim)?;
+        Ok(match self.disc.prior() {
+            SkillPrior::Discrete { count } => discrete_reward(&out, &mb.skill, count),
+            SkillPrior::Continuous { dim } => match self.config.reward.kind {
+                RewardKind::Exact => exact_reward(&out, &mb.skill, dim, self.disc.sigma()),
+                RewardKind::Expected => expected_reward(&out, &mb.skill, dim, self.disc.sigma(), self.config.reward.prior_samples),
+                RewardKind::Thesis => {
+                    let samples = PriorSamples::draw(self.config.reward.prior_samples, dim, &mut self.rng);
+                    thesis_reward(&out, &mb.skill, self.disc.sigma(), &samples)
+                }
+            },
+        })
+    }
+
+    fn sac_batch(&mut self, mb: &TransitionBatch, reward: Vec<f32>) -> candle_core::Result<SacBatch> {
+        let (n, o, z, a) = (mb.len(), mb.obs_dim, mb.skill_dim, mb.action_dim);
+        let with_skill = |obs: &[f32]| -> Vec<f32> { (0..n).flat_map(|i| obs[i * o..(i + 1) * o].iter().chain(&mb.skill[i * z..(i + 1) * z]).copied()).collect() };
+        Ok(SacBatch {
+            input: matrix(with_skill(&mb.obs), n, o + z)?,
+            action: matrix(mb.action.clone(), n, a)?,
+            reward: Tensor::from_vec(reward, n, &Device::Cpu)?,
+            next_input: matrix(with_skill(&mb.next_obs), n, o + z)?,
+            done: Tensor::from_vec(mb.done.clone(), n, &Device::Cpu)?,
+            noise: matrix(self.rng.normals(n * a), n, a)?,
+            next_noise: matrix(self.rng.normals(n * a), n, a)?,
+        })
+    }
+}
+
+fn finite(what: &'static str, value: f64, epoch: usize, step: usize) -> Result<(), LearnerError> {
+    if value.is_finite() { Ok(()) } else { Err(LearnerError::NonFinite { what, value, epoch, step }) }
+}
+
+impl Checkpointable for Learner {
+    fn save(&self, snap: &mut Snapshot) -> Result<(), SnapshotError> {
+        self.sac.save(snap)?;
+        self.disc.save(snap)?;
+        self.replay.save(snap)?;
+        self.fifo.save(snap)?;
+        snap.put("learner/rng", &self.rng)?;
+        snap.put("learner/epoch", &self.epoch)?;
+        snap.put("learner/env_steps", &self.env_steps)?;
+        snap.put("learner/version", &self.version)
+    }
+
+    fn restore(&mut self, snap: &Snapshot) -> Result<(), SnapshotError> {
+        self.sac.restore(snap)?;
+        self.disc.restore(snap)?;
+        self.replay.restore(snap)?;
+        self.fifo.restore(snap)?;
+        self.rng = snap.get("learner/rng")?;
+        self.epoch = snap.get("learner/epoch")?;
+        self.env_steps = snap.get("learner/env_steps")?;
+        self.version = snap.get("learner/version")?;
+        Ok(())
+    }
+}

@@ -1,0 +1,147 @@
+//! A FIFO ring of transitions. The SAC replay buffer and the discriminator's on-policy
+//! FIFO (the last `buffer_size` transitions) are both one of these.
+
+use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
+use candle_core::{Device, Tensor};
+use strata_actor::{Rng, TransitionBatch};
+
+pub struct Replay {
+    name: String,
+    capacity: usize,
+    /// Next slot to overwrite once full.
+    head: usize,
+    data: TransitionBatch,
+}
+
+impl Replay {
+    pub fn new(name: &str, capacity: usize, obs_dim: usize, skill_dim: usize, action_dim: usize) -> Self {
+        Self { name: name.into(), capacity, head: 0, data: TransitionBatch::new(obs_dim, skill_dim, action_dim) }
+    }
+
+    pub fn len(&self) -> usize {
+        self.data.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    pub fn push(&mut self, batch: &TransitionBatch) {
+        let d = &mut self.data;
+        let (o, z, a) = (d.obs_dim, d.skill_dim, d.action_dim);
+        for i in 0..batch.len() {
+            let row = |v: &[f32], w: usize| v[i * w..(i + 1) * w].to_vec();
+            if d.len() < self.capacity {
+                d.push(&row(&batch.obs, o), &row(&batch.skill, z), &row(&batch.action, a), &row(&batch.next_obs, o), batch.done[i] == 1.0);
+            } else {
+                let h = self.head;
+                d.obs[h * o..(h + 1) * o].copy_from_slice(&batch.obs[i * o..(i + 1) * o]);
+                d.skill[h * z..(h + 1) * z].copy_from_slice(&batch.skill[i * z..(i + 1) * z]);
+                d.action[h * a..(h + 1) * a].copy_from_slice(&batch.action[i * a..(i + 1) * a]);
+                d.next_obs[h * o..(h + 1) * o].copy_from_slice(&batch.next_obs[i * o..(i + 1) * o]);
+                d.done[h] = batch.done[i];
+                self.head = (h + 1) % self.capacity;
+            }
+        }
+    }
+
+    /// `n` transitions drawn uniformly with replacement.
+    pub fn sample(&self, n: usize, rng: &mut Rng) -> TransitionBatch {
+        let d = &self.data;
+        let (o, z, a) = (d.obs_dim, d.skill_dim, d.action_dim);
+        let mut out = TransitionBatch::new(o, z, a);
+        for _ in 0..n {
+            let i = rng.below(d.len());
+            out.push(&d.obs[i * o..(i + 1) * o], &d.skill[i * z..(i + 1) * z], &d.action[i * a..(i + 1) * a], &d.next_obs[i * o..(i + 1) * o], d.done[i] == 1.0);
+        }
+        out
+    }
+}
+
+impl Checkpointable for Replay {
+    fn save(&self, snap: &mut Snapshot) -> Result<(), SnapshotError> {
+        let d = &self.data;
+        let n = d.len();
+        snap.put(&format!("{}/len", self.name), &n)?;
+        snap.put(&format!("{}/head", self.name), &self.head)?;
+        if n > 0 {
+            let t = |v: &[f32], w: usize| Tensor::from_slice(v, (n, w), &Device::Cpu);
+            snap.put_tensor(format!("{}/obs", self.name), &t(&d.obs, d.obs_dim)?)?;
+            snap.put_tensor(format!("{}/skill", self.name), &t(&d.skill, d.skill_dim)?)?;
+            snap.put_tensor(format!("{}/action", self.name), &t(&d.action, d.action_dim)?)?;
+            snap.put_tensor(format!("{}/next_obs", self.name), &t(&d.next_obs, d.obs_dim)?)?;
+            snap.put_tensor(format!("{}/done", self.name), &Tensor::from_slice(&d.done, n, &Device::Cpu)?)?;
+        }
+        Ok(())
+    }
+
+    fn restore(&mut self, snap: &Snapshot) -> Result<(), SnapshotError> {
+        let n: usize = snap.get(&format!("{}/len", self.name))?;
+        let head: usize = snap.get(&format!("{}/head", self.name))?;
+        if n > self.capacity || head >= self.capacity.max(1) {
+            return Err(SnapshotError::Mismatch { name: self.name.clone(), message: format!("{n} transitions (head {head}) do not fit capacity {}", self.capacity) });
+        }
+        let d = &mut self.data;
+        let read = |field: &str, w: usize| -> Result<Vec<f32>, SnapshotError> {
+            let name = format!("{}/{field}", self.name);
+            let t = snap.tensor(&name)?;
+            if t.elem_count() != n * w {
+                return Err(SnapshotError::Mismatch { name, message: format!("{} values, expected {}", t.elem_count(), n * w) });
+            }
+            Ok(t.flatten_all()?.to_vec1()?)
+        };
+        if n > 0 {
+            d.obs = read("obs", d.obs_dim)?;
+            d.skill = read("skill", d.skill_dim)?;
+            d.action = read("action", d.action_dim)?;
+            d.next_obs = read("next_obs", d.obs_dim)?;
+            d.done = read("done", 1)?;
+        }
+        self.head = head;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(range: std::ops::Range<usize>) -> TransitionBatch {
+        let mut b = TransitionBatch::new(1, 1, 1);
+        for i in range {
+            let v = i as f32;
+            b.push(&[v], &[v], &[v], &[v], i % 2 == 0);
+        }
+        b
+    }
+
+    #[test]
+    fn keeps_the_most_recent_capacity_transitions() {
+        let mut r = Replay::new("r", 5, 1, 1, 1);
+        r.push(&batch(0..3));
+        r.push(&batch(3..9));
+        assert_eq!(r.len(), 5);
+        let mut kept = r.data.obs.clone();
+        kept.sort_by(f32::total_cmp);
+        assert_eq!(kept, vec![4.0, 5.0, 6.0, 7.0, 8.0]);
+        let s = r.sample(100, &mut Rng::new(0));
+        assert!(s.obs.iter().all(|&v| v >= 4.0));
+        for i in 0..100 {
+            assert_eq!(s.done[i] == 1.0, (s.obs[i] as usize) % 2 == 0);
+        }
+    }
+
+    #[test]
+    fn survives_a_snapshot() {
+        let mut r = Replay::new("r", 5, 1, 1, 1);
+        r.push(&batch(0..7));
+        let mut snap = Snapshot::default();
+        r.save(&mut snap).unwrap();
+        let mut back = Replay::new("r", 5, 1, 1, 1);
+        back.restore(&snap).unwrap();
+        assert_eq!(back.data, r.data);
+        assert_eq!(back.head, r.head);
+        let mut small = Replay::new("r", 3, 1, 1, 1);
+        assert!(small.restore(&snap).is_err());
+    }
+}

@@ -1,0 +1,127 @@
+//! End-to-end tests of `strata train`: they run the real binary on small budgets with
+//! fixed seeds, so every number they check is deterministic.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn strata(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_strata")).args(args).current_dir(repo()).output().expect("running strata")
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
+}
+
+fn ok(out: &Output) {
+    assert!(out.status.success(), "strata failed:\nstdout: {}\nstderr: {}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).expect("summary is JSON")
+}
+
+/// metrics.csv without the wall-clock columns.
+fn deterministic_metrics(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let keep: Vec<usize> = (0..header.len()).filter(|&i| !header[i].starts_with("time_")).collect();
+    text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap_or("")).collect::<Vec<_>>().join(",")).collect()
+}
+
+const SMALL: [&str; 6] = ["--set", "collect.steps_per_epoch=200", "--set", "sac.steps=16", "--set", "discriminator.steps=8"];
+
+#[test]
+fn default_config_learns_skills_that_cover_more_than_a_random_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let o = strata(&["train", "--config", "configs/nav2d.toml", "--seed", "1", "--set", "train.epochs=15", "--out", out.to_str().unwrap(), "--quiet"]);
+    ok(&o);
+    let s = summary(&out);
+    let ratio = s["coverage_ratio"].as_f64().unwrap();
+    // The full 50-epoch runs reach >= 2.5 (README); 15 epochs is 30% of the budget.
+    assert!(ratio >= 1.8, "coverage ratio {ratio} after 15 epochs: {s}");
+    assert!(s["grid_final_mean_distance"].as_f64().unwrap() >= 0.4, "{s}");
+    assert_eq!(s["env_steps"].as_u64(), Some(15_000));
+    for f in ["skills.png", "discriminator.png", "coverage.png", "curves.png"] {
+        let png = std::fs::read(out.join("figures").join(f)).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{f}");
+    }
+    assert_eq!(deterministic_metrics(&out).len(), 16);
+    assert!(std::fs::read_dir(out.join("tensorboard")).unwrap().count() >= 1);
+    assert!(out.join("checkpoints/latest").exists());
+    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(config.contains("[sac]") && config.contains("seed = 1"), "config.toml is fully resolved");
+}
+
+#[test]
+fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let dir = tmp.path().join(name);
+        let mut args = vec!["train", "--config", "configs/nav2d.toml", "--seed", "7", "--set", "train.epochs=6", "--out", dir.to_str().unwrap(), "--quiet"];
+        args.extend_from_slice(&SMALL);
+        args.extend_from_slice(extra);
+        ok(&strata(&args));
+        dir
+    };
+    let a = run("a", &[]);
+    let b = run("b", &[]);
+    assert_eq!(deterministic_metrics(&a), deterministic_metrics(&b));
+
+    let c = run("c", &["--stop-after", "3"]);
+    assert!(!c.join("summary.json").exists(), "a stopped run has no summary yet");
+    assert_eq!(deterministic_metrics(&c).len(), 4);
+    ok(&strata(&["train", "--resume", c.to_str().unwrap(), "--quiet"]));
+    // Weights, optimiser moments, replay, RNG streams and the actor's episode state are all
+    // restored, so the resumed run is bit-identical, not merely close.
+    assert_eq!(deterministic_metrics(&a), deterministic_metrics(&c));
+    assert_eq!(summary(&a)["coverage"], summary(&c)["coverage"]);
+}
+
+#[test]
+fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("bad");
+    let o = strata(&["train", "--config", "configs/nav2d.toml", "--set", "sac.learning_rate=1", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("learning_rate"), "{}", stderr(&o));
+    assert!(!out.exists(), "nothing is created for a bad config");
+    for (set, key) in [
+        ("env.delta=0", "env.delta"),
+        ("skills.length=0", "skills.length"),
+        ("reward.prior_samples=0", "reward.prior_samples"),
+        ("sac.batch_size=5000", "sac.batch_size"),
+        ("skills.dim=0", "skills.dim"),
+    ] {
+        let o = strata(&["train", "--config", "configs/nav2d.toml", "--set", set, "--out", out.to_str().unwrap()]);
+        assert!(!o.status.success() && stderr(&o).contains(key), "{set}: {}", stderr(&o));
+    }
+
+    // A good run that stops after epoch 2 leaves a checkpoint.
+    let run = tmp.path().join("run");
+    let mut args = vec!["train", "--config", "configs/nav2d.toml", "--set", "train.epochs=5", "--set", "checkpoint.every=1", "--stop-after", "2", "--out", run.to_str().unwrap(), "--quiet"];
+    args.extend_from_slice(&SMALL);
+    ok(&strata(&args));
+    // The same --out again is refused.
+    let o = strata(&["train", "--config", "configs/nav2d.toml", "--out", run.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("--resume"), "{}", stderr(&o));
+
+    // An absurd learning rate makes the next epoch's losses non-finite: the run stops with
+    // an error naming the epoch and the epoch-2 checkpoint stays the latest, loadable.
+    let cfg = run.join("config.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("lr = 0.0003", "lr = 1e30");
+    std::fs::write(&cfg, text).unwrap();
+    let o = strata(&["train", "--resume", run.to_str().unwrap(), "--quiet"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("at epoch 3"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(run.join("checkpoints/latest")).unwrap(), "epoch-000002");
+
+    // A corrupt checkpoint is named in the error.
+    std::fs::write(run.join("checkpoints/epoch-000002/tensors.safetensors"), b"not safetensors").unwrap();
+    let o = strata(&["train", "--resume", run.to_str().unwrap(), "--quiet"]);
+    assert!(!o.status.success() && stderr(&o).contains("tensors.safetensors"), "{}", stderr(&o));
+}
