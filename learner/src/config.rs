@@ -145,7 +145,8 @@ pub struct DiscriminatorConfig {
 
 impl Default for DiscriminatorConfig {
     fn default() -> Self {
-        Self { hidden: vec![128, 128], lr: 1e-3, steps: 32, batch_size: 128, buffer_size: 1000, sigma: 0.1 }
+        // 128 x 256 rather than the thesis's 32 x 128: see README, Stability.
+        Self { hidden: vec![128, 128], lr: 1e-3, steps: 128, batch_size: 256, buffer_size: 1000, sigma: 0.1 }
     }
 }
 
@@ -420,6 +421,12 @@ mod tests {
         let c = Config::from_toml("", &[]).unwrap();
         assert_eq!(c, Config::default());
         assert_eq!(Config::from_toml(&c.to_toml(), &[]).unwrap(), c);
+    }
+
+    #[test]
+    fn the_shipped_default_config_is_the_built_in_default() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/nav2d.toml");
+        assert_eq!(Config::load(&path, &[]).unwrap(), Config::default());
     }
 
     #[test]

@@ -321,20 +321,22 @@ mod tests {
 
     #[test]
     fn no_sequence_of_steps_leaves_the_maze_or_crosses_the_divider_outside_the_gap() {
-        let mut m = bottleneck();
-        let mut rng = Rng::new(5);
-        m.reset(&mut rng);
-        let mut prev = m.position();
-        for _ in 0..20_000 {
-            let a = [rng.uniform_in(-1.0, 1.0), rng.uniform_in(-1.0, 1.0)];
-            let s = m.step(&a);
-            assert!(s[0] > 0.0 && s[0] < 4.0 && s[1] > 0.0 && s[1] < 4.0, "{s:?}");
-            let crossed_divider = (prev[0] - 2.0) * (s[0] - 2.0) < 0.0;
-            if crossed_divider {
-                let y_at = prev[1] + (s[1] - prev[1]) * (2.0 - prev[0]) / (s[0] - prev[0]);
-                assert!((2.0..=3.0).contains(&y_at), "crossed the divider at y = {y_at}");
+        for delta in [0.1, 0.5, 0.9] {
+            let mut m = Maze::new(MazeConfig { delta, ..Default::default() }).unwrap();
+            let mut rng = Rng::new(5);
+            m.reset(&mut rng);
+            let mut prev = m.position();
+            for _ in 0..20_000 {
+                let a = [rng.uniform_in(-1.0, 1.0), rng.uniform_in(-1.0, 1.0)];
+                let s = m.step(&a);
+                assert!(s[0] > 0.0 && s[0] < 4.0 && s[1] > 0.0 && s[1] < 4.0, "{s:?}");
+                let crossed_divider = (prev[0] - 2.0) * (s[0] - 2.0) < 0.0;
+                if crossed_divider {
+                    let y_at = prev[1] + (s[1] - prev[1]) * (2.0 - prev[0]) / (s[0] - prev[0]);
+                    assert!((2.0..=3.0).contains(&y_at), "delta {delta}: crossed the divider at y = {y_at}");
+                }
+                prev = s;
             }
-            prev = s;
         }
     }
 
