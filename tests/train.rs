@@ -58,6 +58,16 @@ fn default_config_learns_skills_that_cover_more_than_a_random_policy() {
 }
 
 #[test]
+fn maze_skills_cover_more_than_a_random_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("maze");
+    ok(&strata(&["train", "--config", "configs/maze-bottleneck.toml", "--set", "train.epochs=10", "--out", out.to_str().unwrap(), "--quiet"]));
+    let s = summary(&out);
+    // 2.2 at 10 epochs, 2.7 at 50 (README).
+    assert!(s["coverage_ratio"].as_f64().unwrap() >= 1.5, "{s}");
+}
+
+#[test]
 fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let run = |name: &str, extra: &[&str]| {

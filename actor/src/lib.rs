@@ -2,9 +2,10 @@
 //!
 //! An actor steps environments ([`env`]), draws a skill `z` every `T` steps and
 //! normalises states by the state the skill started in ([`rollout`]), and runs the
-//! skill-conditioned policy ([`policy`]) to choose actions. What it collects leaves
-//! through a [`transport::TransitionSink`]; the learner never knows whether that
-//! sink is an in-process call, shared memory or a network stream.
+//! skill-conditioned policy ([`policy`]) to choose actions. The learner reads what it
+//! collects through a [`transport::TransitionSource`] and sends it weights through a
+//! [`transport::WeightsSink`]; it never knows whether those are an in-process call,
+//! shared memory or a network stream.
 
 pub mod env;
 pub mod nn;

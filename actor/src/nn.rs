@@ -6,7 +6,7 @@
 //! Tensors are named `{prefix}.fc{i}.weight` / `.bias`, which is how checkpoints read.
 
 use crate::rng::Rng;
-use candle_core::{DType, Device, Result, Tensor, Var};
+use candle_core::{Device, Result, Tensor, Var};
 
 pub struct Linear {
     weight: Var,
@@ -98,10 +98,3 @@ impl Mlp {
 pub fn matrix(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
     Tensor::from_vec(data, (rows, cols), &Device::Cpu)
 }
-
-/// Total number of f32 values held by a set of vars (for sanity checks on loads).
-pub fn scalar_count(vars: &[Var]) -> usize {
-    vars.iter().map(|v| v.as_tensor().elem_count()).sum()
-}
-
-pub const DTYPE: DType = DType::F32;

@@ -90,10 +90,6 @@ impl Policy {
         self.net.named_vars()
     }
 
-    pub fn copy_from(&self, other: &Policy) -> Result<()> {
-        self.net.copy_from(&other.net)
-    }
-
     /// Load published weights by name; every tensor of this policy must be present with its shape.
     pub fn set_weights(&self, weights: &[(String, Tensor)]) -> Result<()> {
         for (name, var) in self.named_vars() {
@@ -134,7 +130,7 @@ mod tests {
                 let u = m + ls.exp() * e;
                 let normal = -0.5 * ((u - m) / ls.exp()).powi(2) - ls - 0.5 * (2.0 * std::f64::consts::PI).ln();
                 expected += normal - (1.0 - u.tanh().powi(2)).ln();
-                assert!(ls >= -5.0 && ls <= 2.0);
+                assert!((-5.0..=2.0).contains(&ls));
             }
             assert!((lp[b] as f64 - expected).abs() < 1e-4, "{} vs {expected}", lp[b]);
         }

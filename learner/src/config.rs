@@ -318,7 +318,10 @@ impl Config {
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.env.validate().map_err(|e| match e {
-            strata_actor::EnvError::Config(m) => invalid(&m.split_whitespace().next().unwrap_or("env").to_string(), m),
+            strata_actor::EnvError::Config(m) => {
+                let key = m.split_whitespace().next().unwrap_or("env").to_string();
+                invalid(&key, m)
+            }
             other => invalid("env", other.to_string()),
         })?;
         let s = &self.skills;
@@ -331,7 +334,7 @@ impl Config {
         positive("skills.episode_length", s.episode_length)?;
         positive("collect.steps_per_epoch", self.collect.steps_per_epoch)?;
         positive("collect.num_envs", self.collect.num_envs)?;
-        if self.collect.steps_per_epoch % self.collect.num_envs != 0 {
+        if !self.collect.steps_per_epoch.is_multiple_of(self.collect.num_envs) {
             return Err(invalid("collect.steps_per_epoch", format!("must be a multiple of collect.num_envs ({})", self.collect.num_envs)));
         }
         positive("train.epochs", self.train.epochs)?;
@@ -366,7 +369,7 @@ impl Config {
         if !(q.actor_init_scale >= 0.0 && q.actor_init_scale.is_finite()) {
             return Err(invalid("sac.actor_init_scale", format!("must be >= 0 and finite, got {}", q.actor_init_scale)));
         }
-        if !(q.log_std_min < q.log_std_max) {
+        if q.log_std_min.partial_cmp(&q.log_std_max) != Some(std::cmp::Ordering::Less) {
             return Err(invalid("sac.log_std_min", "must be below sac.log_std_max"));
         }
         let a = &self.alpha;

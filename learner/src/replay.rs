@@ -127,7 +127,7 @@ mod tests {
         let s = r.sample(100, &mut Rng::new(0));
         assert!(s.obs.iter().all(|&v| v >= 4.0));
         for i in 0..100 {
-            assert_eq!(s.done[i] == 1.0, (s.obs[i] as usize) % 2 == 0);
+            assert_eq!(s.done[i] == 1.0, (s.obs[i] as usize).is_multiple_of(2));
         }
     }
 

@@ -47,6 +47,8 @@ pub enum RunError {
     Candle(#[from] candle_core::Error),
     #[error("figures: {0}")]
     Figures(String),
+    #[error("summary: {0}")]
+    Summary(String),
 }
 
 pub fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
@@ -175,7 +177,7 @@ pub fn train(config: Option<Config>, opts: &RunOptions, on_epoch: &mut dyn FnMut
 
     let summary = summarise(&config, &parts, metrics.rows())?;
     let path = out.join("summary.json");
-    let text = serde_json::to_string_pretty(&summary).map_err(|e| RunError::Figures(e.to_string()))?;
+    let text = serde_json::to_string_pretty(&summary).map_err(|e| RunError::Summary(e.to_string()))?;
     std::fs::write(&path, text + "\n").map_err(io_err(&path))?;
     figures::write_all(&out.join("figures"), &config, &parts.learner, &parts.evaluator, metrics.rows()).map_err(|e| RunError::Figures(e.to_string()))?;
     Ok(RunOutcome::Finished(summary))

@@ -102,11 +102,11 @@ impl MazeLayout {
             .collect();
         let err = |line: usize, message: String| EnvError::Layout { source_name: source_name.into(), line, message };
         let first_line = lines.first().map(|(n, _)| *n).unwrap_or(1);
-        if lines.len() < 3 || lines.len() % 2 == 0 {
+        if lines.len() < 3 || lines.len().is_multiple_of(2) {
             return Err(err(first_line, format!("expected an odd number (>= 3) of grid lines, found {}", lines.len())));
         }
         let width = lines[0].1.len();
-        if width < 3 || width % 2 == 0 {
+        if width < 3 || width.is_multiple_of(2) {
             return Err(err(first_line, format!("grid lines must have odd width >= 3, found {width}")));
         }
         let (rows, cols) = ((lines.len() - 1) / 2, (width - 1) / 2);
@@ -204,10 +204,6 @@ impl Maze {
         let layout = config.load_layout()?;
         let pos = layout.start_centre();
         Ok(Self { config, layout, pos })
-    }
-
-    pub fn layout(&self) -> &MazeLayout {
-        &self.layout
     }
 }
 

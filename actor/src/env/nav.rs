@@ -40,7 +40,7 @@ impl NavConfig {
         if !(self.delta > 0.0 && self.delta.is_finite()) {
             return bad(format!("env.delta must be positive and finite, got {}", self.delta));
         }
-        if !self.unbounded && !(self.box_size > 0.0 && self.box_size.is_finite()) {
+        if !(self.unbounded || self.box_size > 0.0 && self.box_size.is_finite()) {
             return bad(format!("env.box must be positive and finite, got {}", self.box_size));
         }
         if !self.start.is_empty() && self.start.len() != self.dim {
