@@ -8,6 +8,7 @@ mod bench;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -83,7 +84,8 @@ fn train(config: Option<PathBuf>, mut set: Vec<String>, seed: Option<u64>, out: 
         if flag.swap(true, Ordering::SeqCst) {
             std::process::exit(130);
         }
-        eprintln!("\nstopping after this epoch (checkpoint kept; Ctrl-C again to abort now)");
+        // Ignore write errors: stderr may be a pipe that the same Ctrl-C just closed.
+        let _ = writeln!(std::io::stderr(), "\nstopping after this epoch (checkpoint kept; Ctrl-C again to abort now)");
     })
     .context("installing the Ctrl-C handler")?;
     let opts = RunOptions { out: out.clone(), resume: resuming, stop_after, stop };
@@ -99,7 +101,7 @@ fn train(config: Option<PathBuf>, mut set: Vec<String>, seed: Option<u64>, out: 
         let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
         let msg = format!("log q {:.2} reward {:.2}{cov}", m.log_q, m.intrinsic_reward);
         if quiet || bar.is_hidden() {
-            eprintln!("epoch {}/{total} {msg} ({:.2} s)", m.epoch, m.time_epoch);
+            let _ = writeln!(std::io::stderr(), "epoch {}/{total} {msg} ({:.2} s)", m.epoch, m.time_epoch);
         }
         bar.set_message(msg);
     };
