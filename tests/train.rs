@@ -68,6 +68,18 @@ fn maze_skills_cover_more_than_a_random_policy() {
 }
 
 #[test]
+fn discrete_diayn_learns_skills_its_discriminator_tells_apart() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("diayn");
+    let args = ["train", "--config", "configs/nav2d-diayn.toml", "--set", "train.epochs=8", "--set", "alpha.schedule=fixed", "--set", "alpha.initial=0.1", "--out", out.to_str().unwrap(), "--quiet"];
+    ok(&strata(&args));
+    let s = summary(&out);
+    // Chance is log(1/8) = -2.08; this run reaches about -0.39 by epoch 8.
+    assert!(s["final_log_q"].as_f64().unwrap() > -1.0, "{s}");
+    assert!(s["skills_final_min_distance"].is_number() && s["grid_final_mean_distance"].is_null(), "{s}");
+}
+
+#[test]
 fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let run = |name: &str, extra: &[&str]| {
