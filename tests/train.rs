@@ -105,6 +105,35 @@ fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
 }
 
 #[test]
+fn a_killed_run_resumes_from_its_last_checkpoint_and_ends_as_an_uninterrupted_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let args = |dir: &Path| -> Vec<String> {
+        let mut a: Vec<String> = ["train", "--config", "configs/nav2d.toml", "--seed", "3", "--set", "train.epochs=40", "--set", "checkpoint.every=1", "--quiet", "--out"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        a.push(dir.to_str().unwrap().to_string());
+        a.extend(SMALL.iter().map(|s| s.to_string()));
+        a
+    };
+    let whole = tmp.path().join("whole");
+    ok(&strata(&args(&whole).iter().map(String::as_str).collect::<Vec<_>>()));
+
+    let killed = tmp.path().join("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_strata")).args(args(&killed)).current_dir(repo()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let latest = killed.join("checkpoints/latest");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while !std::fs::read_to_string(&latest).is_ok_and(|l| l.trim() >= "epoch-000003") {
+        assert!(std::time::Instant::now() < deadline, "no checkpoint appeared");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL: no chance to clean up
+    child.wait().unwrap();
+    ok(&strata(&["train", "--resume", killed.to_str().unwrap(), "--quiet"]));
+    assert_eq!(deterministic_metrics(&whole), deterministic_metrics(&killed));
+}
+
+#[test]
 fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("bad");

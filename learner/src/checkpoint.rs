@@ -55,7 +55,14 @@ fn epochs(dir: &Path) -> Result<Vec<usize>, CheckpointError> {
     Ok(found)
 }
 
+/// Drop old checkpoints, and half-written ones a killed process left behind.
 fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
+    for entry in std::fs::read_dir(dir).map_err(io(dir))?.filter_map(|e| e.ok()) {
+        if entry.file_name().to_str().is_some_and(|n| n.starts_with(".tmp-")) {
+            let p = entry.path();
+            std::fs::remove_dir_all(&p).map_err(io(&p))?;
+        }
+    }
     let all = epochs(dir)?;
     for &e in all.iter().take(all.len().saturating_sub(keep)) {
         let p = dir.join(name(e));
@@ -91,6 +98,12 @@ mod tests {
             save(dir.path(), epoch, &snap, 2).unwrap();
         }
         assert_eq!(epochs(dir.path()).unwrap(), vec![30, 40]);
+        std::fs::create_dir(dir.path().join(".tmp-epoch-000050")).unwrap();
+        save(dir.path(), 45, &Snapshot::default(), 2).unwrap();
+        assert!(!dir.path().join(".tmp-epoch-000050").exists(), "half-written checkpoints are removed");
+        assert_eq!(epochs(dir.path()).unwrap(), vec![40, 45]);
+        std::fs::remove_dir_all(dir.path().join("epoch-000045")).unwrap();
+        std::fs::write(dir.path().join("latest"), "epoch-000040").unwrap();
         let (epoch, snap) = load_latest(dir.path()).unwrap();
         assert_eq!(epoch, 40);
         assert_eq!(snap.tensor("w").unwrap().to_vec1::<f32>().unwrap(), vec![40.0]);
