@@ -13,7 +13,7 @@
 
 use crate::checkpoint::{self, CheckpointError};
 use crate::config::{Config, ConfigError};
-use crate::eval::{Evaluator, final_position_spread};
+use crate::eval::{Evaluator, Paths, final_position_spread};
 use crate::figures;
 use crate::learner::{EpochMetrics, Learner, LearnerError};
 use crate::local::LocalActor;
@@ -95,7 +95,8 @@ struct Parts {
     learner: Learner,
     actor: LocalActor,
     evaluator: Evaluator,
-    random_coverage: usize,
+    /// The random-action baseline's rollouts: fixed by the seed, so drawn once per process.
+    random_paths: Paths,
 }
 
 fn build(config: &Config) -> Result<Parts, RunError> {
@@ -110,8 +111,8 @@ fn build(config: &Config) -> Result<Parts, RunError> {
     let mut actor = LocalActor::new(collector, policy);
     learner.publish(&mut actor)?;
     let evaluator = Evaluator::new(config.env.clone(), prior, config.eval.rollouts, config.skills.length, config.skills.state_norm, config.seed, config.eval.cell);
-    let random_coverage = evaluator.coverage(&evaluator.random_paths()?);
-    Ok(Parts { learner, actor, evaluator, random_coverage })
+    let random_paths = evaluator.random_paths()?;
+    Ok(Parts { learner, actor, evaluator, random_paths })
 }
 
 fn save(parts: &Parts, out: &Path, keep: usize) -> Result<(), RunError> {
@@ -175,22 +176,24 @@ pub fn train(config: Option<Config>, opts: &RunOptions, on_epoch: &mut dyn FnMut
         }
     }
 
-    let summary = summarise(&config, &parts, metrics.rows())?;
+    // The final policy's evaluation rollouts serve the summary and the figures.
+    let learned = parts.evaluator.skill_paths(parts.learner.policy())?;
+    let summary = summarise(&config, &parts, metrics.rows(), &learned)?;
     let path = out.join("summary.json");
     let text = serde_json::to_string_pretty(&summary).map_err(|e| RunError::Summary(e.to_string()))?;
     std::fs::write(&path, text + "\n").map_err(io_err(&path))?;
-    figures::write_all(&out.join("figures"), &config, &parts.learner, &parts.evaluator, metrics.rows()).map_err(|e| RunError::Figures(e.to_string()))?;
+    figures::write_all(&out.join("figures"), &config, &parts.learner, &parts.evaluator, &learned, &parts.random_paths, metrics.rows()).map_err(|e| RunError::Figures(e.to_string()))?;
     Ok(RunOutcome::Finished(summary))
 }
 
-fn summarise(config: &Config, parts: &Parts, rows: &[EpochMetrics]) -> Result<Summary, RunError> {
+fn summarise(config: &Config, parts: &Parts, rows: &[EpochMetrics], paths: &Paths) -> Result<Summary, RunError> {
     let last = rows.last().cloned().unwrap_or_default();
     let coverage = last.coverage.unwrap_or(0);
     let mut times: Vec<f64> = rows.iter().map(|r| r.time_epoch).collect();
     times.sort_by(f64::total_cmp);
     let median = if times.is_empty() { 0.0 } else { times[times.len() / 2] };
     let prior = config.skills.prior();
-    let paths = parts.evaluator.skill_paths(parts.learner.policy())?;
+    let random_coverage = parts.evaluator.coverage(&parts.random_paths);
     let (grid, discrete) = match prior {
         SkillPrior::Continuous { .. } => {
             let n = prior.grid().len().min(paths.len());
@@ -200,8 +203,8 @@ fn summarise(config: &Config, parts: &Parts, rows: &[EpochMetrics]) -> Result<Su
     };
     Ok(Summary {
         coverage,
-        random_coverage: parts.random_coverage,
-        coverage_ratio: coverage as f64 / parts.random_coverage.max(1) as f64,
+        random_coverage,
+        coverage_ratio: coverage as f64 / random_coverage.max(1) as f64,
         final_log_q: last.log_q,
         final_intrinsic_reward: last.intrinsic_reward,
         env_steps: last.env_steps,

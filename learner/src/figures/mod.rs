@@ -13,7 +13,8 @@ use strata_actor::{Rng, SkillPrior};
 
 const FIGURE_STREAM: u64 = 201;
 
-pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Evaluator, rows: &[EpochMetrics]) -> Result<(), String> {
+/// `learned` and `random` are the evaluation rollouts of the final skills and of the random policy.
+pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Evaluator, learned: &Paths, random: &Paths, rows: &[EpochMetrics]) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let env = config.env.build().map_err(|e| e.to_string())?;
     let walls = env.walls();
@@ -30,9 +31,7 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
     let mut action_rng = Rng::stream(config.seed, FIGURE_STREAM + 1);
     let paths = skill_trajectories(&config.env, learner.policy(), &repeated, config.skills.length, config.skills.state_norm, &mut rng, Some(&mut action_rng)).map_err(err)?;
     let colours: Vec<canvas::Rgb> = skills.iter().enumerate().map(|(i, z)| skill_colour(prior, z, i, skills.len())).collect();
-    let learned = evaluator.skill_paths(learner.policy()).map_err(err)?;
-    let random = evaluator.random_paths().map_err(|e| e.to_string())?;
-    let extent = extent(env.bounds(), &[&paths, &learned, &random]);
+    let extent = extent(env.bounds(), &[&paths, learned, random]);
 
     let mut c = Canvas::new(720, 760);
     let panel = Panel::equal(70.0, 60.0, 620.0, 640.0, extent.0, extent.1);
@@ -49,7 +48,7 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
 
     // Coverage: evaluation rollouts of the skills beside a uniformly random policy.
     let mut c = Canvas::new(1300, 700);
-    for (i, (name, ps)) in [("skills", &learned), ("random policy", &random)].into_iter().enumerate() {
+    for (i, (name, ps)) in [("skills", learned), ("random policy", random)].into_iter().enumerate() {
         let p = Panel::equal(70.0 + i as f64 * 640.0, 60.0, 580.0, 600.0, extent.0, extent.1);
         draw_walls(&mut c, &p, &walls);
         for path in ps.iter() {
