@@ -68,15 +68,17 @@ fn maze_skills_cover_more_than_a_random_policy() {
 }
 
 #[test]
-fn discrete_diayn_learns_skills_its_discriminator_tells_apart() {
+fn discrete_diayn_learns_eight_skills_that_end_apart() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("diayn");
-    let args = ["train", "--config", "configs/nav2d-diayn.toml", "--set", "train.epochs=8", "--set", "alpha.schedule=fixed", "--set", "alpha.initial=0.1", "--out", out.to_str().unwrap(), "--quiet"];
-    ok(&strata(&args));
+    ok(&strata(&["train", "--config", "configs/nav2d-diayn.toml", "--set", "train.epochs=12", "--out", out.to_str().unwrap(), "--quiet"]));
     let s = summary(&out);
-    // Chance is log(1/8) = -2.08; this run reaches about -0.39 by epoch 8.
+    // Chance is log(1/8) = -2.08; this run reaches about -0.6 by epoch 12, and its closest
+    // two end points are 0.41 apart (0.39-0.43 at 50 epochs over seeds 1-5, README).
     assert!(s["final_log_q"].as_f64().unwrap() > -1.0, "{s}");
-    assert!(s["skills_final_min_distance"].is_number() && s["grid_final_mean_distance"].is_null(), "{s}");
+    let min = s["skills_final_min_distance"].as_f64().unwrap();
+    assert!(min >= 0.2, "two of the 8 skills end {min} apart: {s}");
+    assert!(s["grid_final_mean_distance"].is_null(), "{s}");
 }
 
 #[test]

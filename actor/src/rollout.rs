@@ -87,11 +87,12 @@ impl Collector {
                 }
                 let action = &actions[i * m..(i + 1) * m];
                 let next = env.step(action);
+                let steps_left = (skill_length - slot.t_skill).min(episode_length - slot.t_episode);
                 slot.t_skill += 1;
                 slot.t_episode += 1;
                 let episode_end = slot.t_episode >= episode_length;
                 let skill_end = slot.t_skill >= skill_length;
-                batch.push(&xs[i], &slot.z, action, &normalise(&next, &slot.s0, state_norm), skill_end || episode_end);
+                batch.push(&xs[i], &slot.z, action, &normalise(&next, &slot.s0, state_norm), steps_left);
                 slot.obs = if episode_end { env.reset(&mut self.rng) } else { next };
                 if episode_end {
                     slot.t_episode = 0;
@@ -191,6 +192,8 @@ mod tests {
         let done: Vec<usize> = (0..24).filter(|&i| b.done[i] == 1.0).collect();
         // Skills end every 5 steps and are cut short by the episode end at 12.
         assert_eq!(done, vec![4, 9, 11, 16, 21, 23]);
+        let left: Vec<f32> = b.steps_left[..13].to_vec();
+        assert_eq!(left, vec![5.0, 4.0, 3.0, 2.0, 1.0, 5.0, 4.0, 3.0, 2.0, 1.0, 2.0, 1.0, 5.0]);
         for i in [0, 5, 10, 12, 17, 22] {
             assert_eq!(&b.obs[2 * i..2 * i + 2], &[0.0, 0.0], "transition {i} starts a skill");
         }

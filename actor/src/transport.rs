@@ -20,7 +20,7 @@ pub enum TransportError {
     Collect(String),
 }
 
-/// A batch of transitions `(x, z, a, x', done)`, each field row-major with one row per transition.
+/// A batch of transitions `(x, z, a, x', done, steps_left)`, each field row-major with one row per transition.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TransitionBatch {
     pub obs_dim: usize,
@@ -34,6 +34,9 @@ pub struct TransitionBatch {
     pub next_obs: Vec<f32>,
     /// 1 for the last transition of a skill or episode: the SAC target never bootstraps past it.
     pub done: Vec<f32>,
+    /// Transitions left in the current skill, this one included (1 where `done`). With
+    /// `gamma = 1` the critic's target, the reward left in the skill, depends on it.
+    pub steps_left: Vec<f32>,
     /// Which policy version produced this batch.
     pub policy_version: u64,
 }
@@ -51,12 +54,31 @@ impl TransitionBatch {
         self.done.is_empty()
     }
 
-    pub fn push(&mut self, obs: &[f32], skill: &[f32], action: &[f32], next_obs: &[f32], done: bool) {
+    /// Append one transition; it ends its skill (`done`) when `steps_left` is 1.
+    pub fn push(&mut self, obs: &[f32], skill: &[f32], action: &[f32], next_obs: &[f32], steps_left: usize) {
         self.obs.extend_from_slice(obs);
         self.skill.extend_from_slice(skill);
         self.action.extend_from_slice(action);
         self.next_obs.extend_from_slice(next_obs);
-        self.done.push(if done { 1.0 } else { 0.0 });
+        self.done.push(if steps_left <= 1 { 1.0 } else { 0.0 });
+        self.steps_left.push(steps_left as f32);
+    }
+
+    /// Append row `i` of `other`.
+    pub fn push_row(&mut self, other: &TransitionBatch, i: usize) {
+        let (o, z, a) = (other.obs_dim, other.skill_dim, other.action_dim);
+        self.push(&other.obs[i * o..(i + 1) * o], &other.skill[i * z..(i + 1) * z], &other.action[i * a..(i + 1) * a], &other.next_obs[i * o..(i + 1) * o], other.steps_left[i] as usize);
+    }
+
+    /// Overwrite row `i` with row `j` of `other`.
+    pub fn set_row(&mut self, i: usize, other: &TransitionBatch, j: usize) {
+        let (o, z, a) = (self.obs_dim, self.skill_dim, self.action_dim);
+        self.obs[i * o..(i + 1) * o].copy_from_slice(&other.obs[j * o..(j + 1) * o]);
+        self.skill[i * z..(i + 1) * z].copy_from_slice(&other.skill[j * z..(j + 1) * z]);
+        self.action[i * a..(i + 1) * a].copy_from_slice(&other.action[j * a..(j + 1) * a]);
+        self.next_obs[i * o..(i + 1) * o].copy_from_slice(&other.next_obs[j * o..(j + 1) * o]);
+        self.done[i] = other.done[j];
+        self.steps_left[i] = other.steps_left[j];
     }
 }
 

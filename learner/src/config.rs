@@ -199,11 +199,14 @@ pub struct SacConfig {
     pub log_std_max: f64,
     /// Factor on the actor's initial last-layer weights (1: PyTorch's default init).
     pub actor_init_scale: f64,
+    /// The critics also see the fraction of the skill left. With `gamma = 1` the target is
+    /// the reward left in the skill, which `[x, z]` alone cannot tell (the thesis: false).
+    pub critic_time: bool,
 }
 
 impl Default for SacConfig {
     fn default() -> Self {
-        Self { hidden: vec![128, 128], lr: 3e-4, gamma: 1.0, tau: 0.005, steps: 128, batch_size: 128, buffer_size: 1000, log_std_min: -5.0, log_std_max: 2.0, actor_init_scale: 1.0 }
+        Self { hidden: vec![128, 128], lr: 3e-4, gamma: 1.0, tau: 0.005, steps: 128, batch_size: 128, buffer_size: 1000, log_std_min: -5.0, log_std_max: 2.0, actor_init_scale: 1.0, critic_time: true }
     }
 }
 

@@ -168,7 +168,7 @@ mod tests {
             let z = SkillPrior::Continuous { dim: 2 }.sample(&mut rng);
             // States that encode the skill: x' = 0.5 z plus a little noise.
             let x: Vec<f32> = z.iter().map(|v| 0.5 * v + 0.01 * rng.normal()).collect();
-            batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &x, false);
+            batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &x, 2);
         }
         let x = matrix(batch.next_obs.clone(), 128, 2).unwrap();
         let lq = d.log_q(&x, &batch.skill).unwrap().to_vec1::<f32>().unwrap();

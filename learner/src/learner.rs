@@ -73,7 +73,8 @@ impl Learner {
         let skill_dim = prior.input_dim();
         let mut rng = Rng::stream(config.seed, LEARNER_STREAM);
         let schedule = AlphaSchedule::from_config(&config.alpha, action_dim);
-        let sac = Sac::new(obs_dim + skill_dim, action_dim, &config.sac, schedule, &mut rng)?;
+        let critic_input_dim = obs_dim + skill_dim + usize::from(config.sac.critic_time);
+        let sac = Sac::new(obs_dim + skill_dim, critic_input_dim, action_dim, &config.sac, schedule, &mut rng)?;
         let d = &config.discriminator;
         let disc = Discriminator::new(prior, obs_dim, &d.hidden, d.sigma, d.lr, &mut rng)?;
         Ok(Self {
@@ -195,11 +196,23 @@ impl Learner {
     fn sac_batch(&mut self, mb: &TransitionBatch, reward: Vec<f32>) -> candle_core::Result<SacBatch> {
         let (n, o, z, a) = (mb.len(), mb.obs_dim, mb.skill_dim, mb.action_dim);
         let with_skill = |obs: &[f32]| -> Vec<f32> { (0..n).flat_map(|i| obs[i * o..(i + 1) * o].iter().chain(&mb.skill[i * z..(i + 1) * z]).copied()).collect() };
+        let (input, next_input) = (matrix(with_skill(&mb.obs), n, o + z)?, matrix(with_skill(&mb.next_obs), n, o + z)?);
+        // The critics' time feature: the fraction of the skill left before (x) and after (x') the step.
+        let (critic_input, next_critic_input) = if self.config.sac.critic_time {
+            let t = self.config.skills.length as f32;
+            let left = Tensor::from_vec(mb.steps_left.iter().map(|s| s / t).collect(), (n, 1), &Device::Cpu)?;
+            let next_left = Tensor::from_vec(mb.steps_left.iter().map(|s| (s - 1.0) / t).collect(), (n, 1), &Device::Cpu)?;
+            (Tensor::cat(&[&input, &left], 1)?, Tensor::cat(&[&next_input, &next_left], 1)?)
+        } else {
+            (input.clone(), next_input.clone())
+        };
         Ok(SacBatch {
-            input: matrix(with_skill(&mb.obs), n, o + z)?,
+            input,
+            critic_input,
             action: matrix(mb.action.clone(), n, a)?,
             reward: Tensor::from_vec(reward, n, &Device::Cpu)?,
-            next_input: matrix(with_skill(&mb.next_obs), n, o + z)?,
+            next_input,
+            next_critic_input,
             done: Tensor::from_vec(mb.done.clone(), n, &Device::Cpu)?,
             noise: matrix(self.rng.normals(n * a), n, a)?,
             next_noise: matrix(self.rng.normals(n * a), n, a)?,

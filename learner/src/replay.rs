@@ -27,20 +27,12 @@ impl Replay {
     }
 
     pub fn push(&mut self, batch: &TransitionBatch) {
-        let d = &mut self.data;
-        let (o, z, a) = (d.obs_dim, d.skill_dim, d.action_dim);
         for i in 0..batch.len() {
-            let row = |v: &[f32], w: usize| v[i * w..(i + 1) * w].to_vec();
-            if d.len() < self.capacity {
-                d.push(&row(&batch.obs, o), &row(&batch.skill, z), &row(&batch.action, a), &row(&batch.next_obs, o), batch.done[i] == 1.0);
+            if self.data.len() < self.capacity {
+                self.data.push_row(batch, i);
             } else {
-                let h = self.head;
-                d.obs[h * o..(h + 1) * o].copy_from_slice(&batch.obs[i * o..(i + 1) * o]);
-                d.skill[h * z..(h + 1) * z].copy_from_slice(&batch.skill[i * z..(i + 1) * z]);
-                d.action[h * a..(h + 1) * a].copy_from_slice(&batch.action[i * a..(i + 1) * a]);
-                d.next_obs[h * o..(h + 1) * o].copy_from_slice(&batch.next_obs[i * o..(i + 1) * o]);
-                d.done[h] = batch.done[i];
-                self.head = (h + 1) % self.capacity;
+                self.data.set_row(self.head, batch, i);
+                self.head = (self.head + 1) % self.capacity;
             }
         }
     }
@@ -48,11 +40,9 @@ impl Replay {
     /// `n` transitions drawn uniformly with replacement.
     pub fn sample(&self, n: usize, rng: &mut Rng) -> TransitionBatch {
         let d = &self.data;
-        let (o, z, a) = (d.obs_dim, d.skill_dim, d.action_dim);
-        let mut out = TransitionBatch::new(o, z, a);
+        let mut out = TransitionBatch::new(d.obs_dim, d.skill_dim, d.action_dim);
         for _ in 0..n {
-            let i = rng.below(d.len());
-            out.push(&d.obs[i * o..(i + 1) * o], &d.skill[i * z..(i + 1) * z], &d.action[i * a..(i + 1) * a], &d.next_obs[i * o..(i + 1) * o], d.done[i] == 1.0);
+            out.push_row(d, rng.below(d.len()));
         }
         out
     }
@@ -71,6 +61,7 @@ impl Checkpointable for Replay {
             snap.put_tensor(format!("{}/action", self.name), &t(&d.action, d.action_dim)?)?;
             snap.put_tensor(format!("{}/next_obs", self.name), &t(&d.next_obs, d.obs_dim)?)?;
             snap.put_tensor(format!("{}/done", self.name), &Tensor::from_slice(&d.done, n, &Device::Cpu)?)?;
+            snap.put_tensor(format!("{}/steps_left", self.name), &Tensor::from_slice(&d.steps_left, n, &Device::Cpu)?)?;
         }
         Ok(())
     }
@@ -96,6 +87,7 @@ impl Checkpointable for Replay {
             d.action = read("action", d.action_dim)?;
             d.next_obs = read("next_obs", d.obs_dim)?;
             d.done = read("done", 1)?;
+            d.steps_left = read("steps_left", 1)?;
         }
         self.head = head;
         Ok(())
@@ -110,7 +102,7 @@ mod tests {
         let mut b = TransitionBatch::new(1, 1, 1);
         for i in range {
             let v = i as f32;
-            b.push(&[v], &[v], &[v], &[v], i % 2 == 0);
+            b.push(&[v], &[v], &[v], &[v], if i % 2 == 0 { 1 } else { 2 });
         }
         b
     }

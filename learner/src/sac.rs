@@ -12,14 +12,17 @@ use strata_actor::{Policy, Rng};
 
 /// One minibatch, already relabelled with intrinsic rewards.
 pub struct SacBatch {
-    /// `[x, z]`, `(batch, obs_dim + skill_dim)`.
+    /// The actor's input `[x, z]`, `(batch, obs_dim + skill_dim)`.
     pub input: Tensor,
+    /// The critics' input: `[x, z]`, or `[x, z, time left in the skill]`.
+    pub critic_input: Tensor,
     /// `(batch, action_dim)`.
     pub action: Tensor,
     /// `(batch,)`.
     pub reward: Tensor,
-    /// `[x', z]`.
+    /// `[x', z]` and the critics' `[x', z (, time left)]`.
     pub next_input: Tensor,
+    pub next_critic_input: Tensor,
     /// `(batch,)`: 1 at the last step of a skill or episode.
     pub done: Tensor,
     /// `eps ~ N(0, I)` for `a ~ pi(.|x)` and for `a' ~ pi(.|x')`, `(batch, action_dim)`.
@@ -65,9 +68,9 @@ pub struct Sac {
 }
 
 impl Sac {
-    pub fn new(input_dim: usize, action_dim: usize, config: &SacConfig, schedule: AlphaSchedule, rng: &mut Rng) -> Result<Self> {
+    pub fn new(input_dim: usize, critic_input_dim: usize, action_dim: usize, config: &SacConfig, schedule: AlphaSchedule, rng: &mut Rng) -> Result<Self> {
         let actor = Policy::new(input_dim, action_dim, &config.hidden, (config.log_std_min, config.log_std_max), config.actor_init_scale, rng)?;
-        let sizes: Vec<usize> = std::iter::once(input_dim + action_dim).chain(config.hidden.iter().copied()).chain([1]).collect();
+        let sizes: Vec<usize> = std::iter::once(critic_input_dim + action_dim).chain(config.hidden.iter().copied()).chain([1]).collect();
         let (q1, q2) = (Mlp::new("q1", &sizes, rng)?, Mlp::new("q2", &sizes, rng)?);
         let (q1_target, q2_target) = (Mlp::new("q1_target", &sizes, rng)?, Mlp::new("q2_target", &sizes, rng)?);
         q1_target.copy_from(&q1)?;
@@ -104,12 +107,12 @@ impl Sac {
 
         // 1. TD target from the target critics and a fresh next action, no gradients.
         let next = self.actor.sample(&b.next_input, &b.next_noise)?;
-        let next_sa = Tensor::cat(&[&b.next_input, &next.action], 1)?;
+        let next_sa = Tensor::cat(&[&b.next_critic_input, &next.action], 1)?;
         let next_q_min = self.q1_target.forward(&next_sa)?.minimum(&self.q2_target.forward(&next_sa)?)?.squeeze(1)?;
         let y = td_target(&b.reward, &b.done, &next_q_min, &next.log_prob, self.gamma, alpha)?.detach();
 
         // 2. Critics regress on the target.
-        let sa = Tensor::cat(&[&b.input, &b.action], 1)?;
+        let sa = Tensor::cat(&[&b.critic_input, &b.action], 1)?;
         let q1 = self.q1.forward(&sa)?.squeeze(1)?;
         let q2 = self.q2.forward(&sa)?.squeeze(1)?;
         let critic_loss = ((&q1 - &y)?.sqr()?.mean_all()? + (&q2 - &y)?.sqr()?.mean_all()?)?;
@@ -117,7 +120,7 @@ impl Sac {
 
         // 3. Actor maximises min_j Q_j(x, a) - alpha log pi(a|x), a ~ pi(.|x) reparameterised.
         let pi = self.actor.sample(&b.input, &b.noise)?;
-        let pi_sa = Tensor::cat(&[&b.input, &pi.action], 1)?;
+        let pi_sa = Tensor::cat(&[&b.critic_input, &pi.action], 1)?;
         let q_pi = self.q1.forward(&pi_sa)?.minimum(&self.q2.forward(&pi_sa)?)?.squeeze(1)?;
         let actor_loss = ((&pi.log_prob * alpha)? - &q_pi)?.mean_all()?;
         self.actor_opt.step(&actor_loss.backward()?)?;
@@ -203,12 +206,57 @@ mod tests {
         }
     }
 
+    /// Skills of 4 steps that never move (`x = 0` throughout), reward 1 per step, so the
+    /// true `Q` is the number of steps left. A critic that sees only `[x, z]` cannot
+    /// tell them apart; with the time feature it fits them.
+    fn critic_loss_on_a_standing_skill(critic_time: bool) -> f64 {
+        let mut rng = Rng::new(5);
+        let config = SacConfig { hidden: vec![32, 32], lr: 3e-3, tau: 0.05, ..Default::default() };
+        let critic_dim = 1 + usize::from(critic_time);
+        let mut sac = Sac::new(1, critic_dim, 1, &config, AlphaSchedule::Fixed(0.0), &mut rng).unwrap();
+        let n = 64;
+        let critic_input = |left: &[f32]| -> Tensor {
+            let rows: Vec<f32> = left.iter().flat_map(|&l| if critic_time { vec![0.0, l / 4.0] } else { vec![0.0] }).collect();
+            matrix(rows, n, critic_dim).unwrap()
+        };
+        let mut loss = 0.0;
+        for _ in 0..600 {
+            let left: Vec<f32> = (0..n).map(|_| 1.0 + rng.below(4) as f32).collect();
+            let next_left: Vec<f32> = left.iter().map(|l| l - 1.0).collect();
+            let done: Vec<f32> = left.iter().map(|&l| if l == 1.0 { 1.0 } else { 0.0 }).collect();
+            let input = matrix(vec![0.0; n], n, 1).unwrap();
+            let batch = SacBatch {
+                input: input.clone(),
+                critic_input: critic_input(&left),
+                action: matrix(rng.normals(n), n, 1).unwrap(),
+                reward: Tensor::ones(n, candle_core::DType::F32, &Device::Cpu).unwrap(),
+                next_input: input,
+                next_critic_input: critic_input(&next_left),
+                done: Tensor::new(done.as_slice(), &Device::Cpu).unwrap(),
+                noise: matrix(rng.normals(n), n, 1).unwrap(),
+                next_noise: matrix(rng.normals(n), n, 1).unwrap(),
+            };
+            loss = sac.update(&batch).unwrap().critic_loss;
+        }
+        loss
+    }
+
+    #[test]
+    fn with_the_time_feature_the_critic_fits_the_reward_left_in_the_skill() {
+        // The blind critic's fixed point is Q = 1 + 3/4 Q = 4, where its targets are 5 (3 of 4
+        // transitions) and 1: squared error 3 per critic, 6 for the two.
+        let blind = critic_loss_on_a_standing_skill(false);
+        let timed = critic_loss_on_a_standing_skill(true);
+        assert!(blind > 4.0, "a critic without time cannot fit: loss {blind}");
+        assert!(timed < 0.1, "with time it fits: loss {timed}");
+    }
+
     /// A one-step bandit: reward = -|a - 0.5|^2 per coordinate. SAC must learn to act near 0.5.
     #[test]
     fn sac_solves_a_one_step_bandit_and_learned_alpha_moves() {
         let mut rng = Rng::new(11);
         let config = SacConfig { hidden: vec![32, 32], lr: 3e-3, ..Default::default() };
-        let mut sac = Sac::new(1, 1, &config, AlphaSchedule::Learned { initial: 0.1, target_entropy: -1.0 }, &mut rng).unwrap();
+        let mut sac = Sac::new(1, 1, 1, &config, AlphaSchedule::Learned { initial: 0.1, target_entropy: -1.0 }, &mut rng).unwrap();
         let alpha0 = sac.alpha().unwrap();
         for _ in 0..600 {
             let n = 64;
@@ -217,9 +265,11 @@ mod tests {
             let reward: Vec<f32> = actions.iter().map(|a| -(a - 0.5) * (a - 0.5) * 10.0).collect();
             let batch = SacBatch {
                 input: input.clone(),
+                critic_input: input.clone(),
                 action: matrix(actions, n, 1).unwrap(),
                 reward: Tensor::new(reward.as_slice(), &Device::Cpu).unwrap(),
-                next_input: input,
+                next_input: input.clone(),
+                next_critic_input: input,
                 done: Tensor::ones(n, candle_core::DType::F32, &Device::Cpu).unwrap(),
                 noise: matrix(rng.normals(n), n, 1).unwrap(),
                 next_noise: matrix(rng.normals(n), n, 1).unwrap(),
