@@ -7,6 +7,7 @@
 //! [`transport::WeightsSink`]; it never knows whether those are an in-process call,
 //! shared memory or a network stream.
 
+pub mod config;
 pub mod env;
 pub mod nn;
 pub mod policy;
@@ -15,6 +16,7 @@ pub mod rollout;
 pub mod skill;
 pub mod transport;
 
+pub use config::Config;
 pub use env::{EnvConfig, EnvError, Environment};
 pub use policy::Policy;
 pub use rng::Rng;

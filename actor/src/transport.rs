@@ -12,6 +12,8 @@
 
 use candle_core::Tensor;
 
+pub mod shm;
+
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
     #[error("transport closed: {0}")]
@@ -68,6 +70,36 @@ impl TransitionBatch {
     pub fn push_row(&mut self, other: &TransitionBatch, i: usize) {
         let (o, z, a) = (other.obs_dim, other.skill_dim, other.action_dim);
         self.push(&other.obs[i * o..(i + 1) * o], &other.skill[i * z..(i + 1) * z], &other.action[i * a..(i + 1) * a], &other.next_obs[i * o..(i + 1) * o], other.steps_left[i] as usize);
+    }
+
+    /// Append all of `other`; the result's policy version is the older of the two (the lag that counts).
+    pub fn append(&mut self, other: &TransitionBatch) {
+        self.policy_version = if self.is_empty() { other.policy_version } else { self.policy_version.min(other.policy_version) };
+        self.obs.extend_from_slice(&other.obs);
+        self.skill.extend_from_slice(&other.skill);
+        self.action.extend_from_slice(&other.action);
+        self.next_obs.extend_from_slice(&other.next_obs);
+        self.done.extend_from_slice(&other.done);
+        self.steps_left.extend_from_slice(&other.steps_left);
+    }
+
+    /// Remove and return the first `n` transitions (all of them if there are fewer).
+    pub fn split_off_front(&mut self, n: usize) -> TransitionBatch {
+        let n = n.min(self.len());
+        let (o, z, a) = (self.obs_dim, self.skill_dim, self.action_dim);
+        let front = |v: &mut Vec<f32>, w: usize| -> Vec<f32> { v.drain(..n * w).collect() };
+        TransitionBatch {
+            obs_dim: o,
+            skill_dim: z,
+            action_dim: a,
+            obs: front(&mut self.obs, o),
+            skill: front(&mut self.skill, z),
+            action: front(&mut self.action, a),
+            next_obs: front(&mut self.next_obs, o),
+            done: front(&mut self.done, 1),
+            steps_left: front(&mut self.steps_left, 1),
+            policy_version: self.policy_version,
+        }
     }
 
     /// Overwrite row `i` with row `j` of `other`.

@@ -47,7 +47,7 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Time one default epoch's phases and print JSON.
+    /// Time one default epoch's phases, or the transport (`strata bench transport`); print JSON.
     Bench(bench::BenchArgs),
 }
 

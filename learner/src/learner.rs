@@ -41,6 +41,9 @@ pub struct EpochMetrics {
     pub entropy: f64,
     pub q: f64,
     pub policy_version: u64,
+    /// The learner's policy version minus the oldest version that produced this epoch's
+    /// transitions (0 in-process; actor processes run ahead by up to their buffer).
+    pub policy_lag: u64,
     /// Filled by the run when it evaluates.
     pub coverage: Option<usize>,
     pub time_collect: f64,
@@ -118,6 +121,7 @@ impl Learner {
 
         let batch = tracing::info_span!("collect").in_scope(|| source.next_transitions(self.config.collect.steps_per_epoch))?;
         self.env_steps += batch.len() as u64;
+        m.policy_lag = self.version.saturating_sub(batch.policy_version);
         self.replay.push(&batch);
         self.fifo.push(&batch);
         m.time_collect = start.elapsed().as_secs_f64();

@@ -8,13 +8,15 @@
 pub mod adam;
 pub mod alpha;
 pub mod checkpoint;
-pub mod config;
+/// The run configuration lives beside the actors, which read it too.
+pub use strata_actor::config;
 pub mod discriminator;
 pub mod eval;
 pub mod figures;
 pub mod learner;
 pub mod local;
 pub mod metrics;
+pub mod remote;
 pub mod replay;
 pub mod reward;
 pub mod run;

@@ -7,8 +7,8 @@ use crate::tensorboard::EventWriter;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-pub const COLUMNS: [&str; 20] = [
-    "epoch", "env_steps", "sac_steps", "policy_version", "disc_loss", "log_q", "intrinsic_reward", "alpha", "alpha_loss", "critic_loss", "actor_loss",
+pub const COLUMNS: [&str; 21] = [
+    "epoch", "env_steps", "sac_steps", "policy_version", "policy_lag", "disc_loss", "log_q", "intrinsic_reward", "alpha", "alpha_loss", "critic_loss", "actor_loss",
     "entropy", "q", "coverage", "time_collect_s", "time_disc_s", "time_reward_s", "time_sac_s", "time_eval_s", "time_epoch_s",
 ];
 
@@ -19,6 +19,7 @@ fn to_row(m: &EpochMetrics) -> String {
         m.env_steps.to_string(),
         m.sac_steps.to_string(),
         m.policy_version.to_string(),
+        m.policy_lag.to_string(),
         m.disc_loss.to_string(),
         m.log_q.to_string(),
         m.intrinsic_reward.to_string(),
@@ -50,22 +51,23 @@ fn from_row(line: &str) -> Option<EpochMetrics> {
         env_steps: f[1].parse().ok()?,
         sac_steps: f[2].parse().ok()?,
         policy_version: f[3].parse().ok()?,
-        disc_loss: n(4)?,
-        log_q: n(5)?,
-        intrinsic_reward: n(6)?,
-        alpha: n(7)?,
-        alpha_loss: n(8)?,
-        critic_loss: n(9)?,
-        actor_loss: n(10)?,
-        entropy: n(11)?,
-        q: n(12)?,
-        coverage: f[13].parse().ok(),
-        time_collect: n(14)?,
-        time_disc: n(15)?,
-        time_reward: n(16)?,
-        time_sac: n(17)?,
-        time_eval: n(18)?,
-        time_epoch: n(19)?,
+        policy_lag: f[4].parse().ok()?,
+        disc_loss: n(5)?,
+        log_q: n(6)?,
+        intrinsic_reward: n(7)?,
+        alpha: n(8)?,
+        alpha_loss: n(9)?,
+        critic_loss: n(10)?,
+        actor_loss: n(11)?,
+        entropy: n(12)?,
+        q: n(13)?,
+        coverage: f[14].parse().ok(),
+        time_collect: n(15)?,
+        time_disc: n(16)?,
+        time_reward: n(17)?,
+        time_sac: n(18)?,
+        time_eval: n(19)?,
+        time_epoch: n(20)?,
     })
 }
 
@@ -123,6 +125,7 @@ impl MetricsLog {
             ("sac/entropy", m.entropy),
             ("sac/q", m.q),
             ("progress/env_steps", m.env_steps as f64),
+            ("progress/policy_lag", m.policy_lag as f64),
             ("time/collect_s", m.time_collect),
             ("time/discriminator_s", m.time_disc),
             ("time/reward_s", m.time_reward),
@@ -146,7 +149,7 @@ mod tests {
 
     #[test]
     fn rows_round_trip() {
-        let m = EpochMetrics { epoch: 3, env_steps: 3000, log_q: -1.25, coverage: Some(17), time_epoch: 0.5, ..Default::default() };
+        let m = EpochMetrics { epoch: 3, env_steps: 3000, policy_lag: 2, log_q: -1.25, coverage: Some(17), time_epoch: 0.5, ..Default::default() };
         assert_eq!(from_row(&to_row(&m)).unwrap(), m);
         let none = EpochMetrics { coverage: None, ..m };
         assert_eq!(from_row(&to_row(&none)).unwrap().coverage, None);

@@ -23,6 +23,7 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use strata_actor::transport::{TransitionSource, WeightsSink};
 use strata_actor::{Collector, Policy, Rng, RolloutConfig, SkillPrior};
 
 #[derive(Debug, thiserror::Error)]
@@ -39,6 +40,8 @@ pub enum RunError {
     Env(#[from] strata_actor::EnvError),
     #[error(transparent)]
     Learner(#[from] LearnerError),
+    #[error(transparent)]
+    Shm(#[from] strata_actor::transport::shm::ShmError),
     #[error(transparent)]
     Snapshot(#[from] SnapshotError),
     #[error(transparent)]
@@ -88,28 +91,58 @@ pub enum RunOutcome {
     Stopped { epoch: usize },
 }
 
+/// Where a run's transitions come from and its weights go: the in-process actor of
+/// `strata train`, or actor processes over shared memory.
+pub trait Actors: TransitionSource + WeightsSink {
+    /// What of the actors' state a checkpoint holds: the in-process actor's episodes, so
+    /// that a resume is exact; nothing for actor processes, which carry on by themselves.
+    fn save(&self, _snap: &mut Snapshot) -> Result<(), SnapshotError> {
+        Ok(())
+    }
+    fn restore(&mut self, _snap: &Snapshot) -> Result<(), SnapshotError> {
+        Ok(())
+    }
+}
+
+impl Actors for LocalActor {
+    fn save(&self, snap: &mut Snapshot) -> Result<(), SnapshotError> {
+        Checkpointable::save(self, snap)
+    }
+    fn restore(&mut self, snap: &Snapshot) -> Result<(), SnapshotError> {
+        Checkpointable::restore(self, snap)
+    }
+}
+
+/// Builds a run's actors from its config.
+pub type ActorsFactory<'a> = &'a dyn Fn(&Config) -> Result<Box<dyn Actors>, RunError>;
+
 /// Seed-stream id of the in-process actor.
 const ACTOR_STREAM: u64 = 2;
 
+/// The in-process actor: the embedded default.
+pub fn local_actors(config: &Config) -> Result<Box<dyn Actors>, RunError> {
+    let prior = config.skills.prior();
+    let rollout = RolloutConfig { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm };
+    let collector = Collector::new(&config.env, config.collect.num_envs, prior, rollout, Rng::stream(config.seed, ACTOR_STREAM))?;
+    // The actor's copy starts with whatever weights; the learner publishes before the first collect.
+    let policy = Policy::new(collector.obs_dim() + prior.input_dim(), collector.action_dim(), &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
+    Ok(Box::new(LocalActor::new(collector, policy)))
+}
+
 struct Parts {
     learner: Learner,
-    actor: LocalActor,
+    actor: Box<dyn Actors>,
     evaluator: Evaluator,
     /// The random-action baseline's rollouts: fixed by the seed, so drawn once per process.
     random_paths: Paths,
 }
 
-fn build(config: &Config) -> Result<Parts, RunError> {
+fn build(config: &Config, actors: ActorsFactory) -> Result<Parts, RunError> {
     let prior = config.skills.prior();
-    let rollout = RolloutConfig { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm };
-    let collector = Collector::new(&config.env, config.collect.num_envs, prior, rollout, Rng::stream(config.seed, ACTOR_STREAM))?;
-    let (obs_dim, action_dim) = (collector.obs_dim(), collector.action_dim());
-    let learner = Learner::new(config, obs_dim, action_dim)?;
-    let input_dim = obs_dim + prior.input_dim();
-    // The actor's copy starts with whatever weights; the learner publishes before the first collect.
-    let policy = Policy::new(input_dim, action_dim, &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
-    let mut actor = LocalActor::new(collector, policy);
-    learner.publish(&mut actor)?;
+    let env = config.env.build()?;
+    let learner = Learner::new(config, env.obs_dim(), env.action_dim())?;
+    let mut actor = actors(config)?;
+    learner.publish(actor.as_mut())?;
     let evaluator = Evaluator::new(config.env.clone(), prior, config.eval.rollouts, config.skills.length, config.skills.state_norm, config.seed, config.eval.cell);
     let random_paths = evaluator.random_paths()?;
     Ok(Parts { learner, actor, evaluator, random_paths })
@@ -123,8 +156,13 @@ fn save(parts: &Parts, out: &Path, keep: usize) -> Result<(), RunError> {
     Ok(())
 }
 
-/// Train (or resume) a run; `on_epoch` sees every epoch's metrics (progress display).
+/// Train (or resume) a run with the in-process actor; `on_epoch` sees every epoch's metrics.
 pub fn train(config: Option<Config>, opts: &RunOptions, on_epoch: &mut dyn FnMut(&EpochMetrics, usize)) -> Result<RunOutcome, RunError> {
+    train_with(config, opts, &local_actors, on_epoch)
+}
+
+/// Train (or resume) a run with the actors `actors` builds.
+pub fn train_with(config: Option<Config>, opts: &RunOptions, actors: ActorsFactory, on_epoch: &mut dyn FnMut(&EpochMetrics, usize)) -> Result<RunOutcome, RunError> {
     let out = &opts.out;
     let config_path = out.join("config.toml");
     let config = if opts.resume {
@@ -143,21 +181,21 @@ pub fn train(config: Option<Config>, opts: &RunOptions, on_epoch: &mut dyn FnMut
         config
     };
 
-    let mut parts = build(&config)?;
+    let mut parts = build(&config, actors)?;
     let mut metrics = MetricsLog::open(out, opts.resume)?;
     if opts.resume {
         let (epoch, snap) = checkpoint::load_latest(&out.join("checkpoints"))?;
         parts.learner.restore(&snap)?;
         parts.actor.restore(&snap)?;
-        parts.learner.publish(&mut parts.actor)?;
+        parts.learner.publish(parts.actor.as_mut())?;
         metrics.truncate_after(epoch)?;
         tracing::info!(epoch, "resumed from checkpoint");
     }
 
     let total = config.train.epochs;
     while parts.learner.epoch() < total {
-        let mut m = parts.learner.train_epoch(&mut parts.actor)?;
-        parts.learner.publish(&mut parts.actor)?;
+        let mut m = parts.learner.train_epoch(parts.actor.as_mut())?;
+        parts.learner.publish(parts.actor.as_mut())?;
         if m.epoch % config.eval.every == 0 || m.epoch == total {
             let t = std::time::Instant::now();
             let _span = tracing::info_span!("eval", epoch = m.epoch).entered();

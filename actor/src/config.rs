@@ -1,11 +1,12 @@
 //! The run configuration: one TOML file, every key documented here, unknown keys refused.
+//! Every process of a run reads the same file (the learner all of it, actors their part).
 //!
 //! `--set a.b=value` overrides are applied to the TOML tree before it is read, so they
 //! are checked exactly like the file. [`Config::validate`] rejects impossible values
 //! before any work starts; its errors name the key.
 
 use serde::{Deserialize, Serialize};
-use strata_actor::{EnvConfig, SkillPrior};
+use crate::{EnvConfig, SkillPrior};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -106,11 +107,13 @@ pub struct CollectConfig {
     pub steps_per_epoch: usize,
     /// Environments stepped together with one batched policy forward.
     pub num_envs: usize,
+    /// Transitions per batch an actor process sends to the learner (distributed runs).
+    pub actor_batch: usize,
 }
 
 impl Default for CollectConfig {
     fn default() -> Self {
-        Self { steps_per_epoch: 1000, num_envs: 1 }
+        Self { steps_per_epoch: 1000, num_envs: 1, actor_batch: 200 }
     }
 }
 
@@ -321,7 +324,7 @@ impl Config {
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.env.validate().map_err(|e| match e {
-            strata_actor::EnvError::Config(m) => {
+            crate::EnvError::Config(m) => {
                 let key = m.split_whitespace().next().unwrap_or("env").to_string();
                 invalid(&key, m)
             }
@@ -337,6 +340,7 @@ impl Config {
         positive("skills.episode_length", s.episode_length)?;
         positive("collect.steps_per_epoch", self.collect.steps_per_epoch)?;
         positive("collect.num_envs", self.collect.num_envs)?;
+        positive("collect.actor_batch", self.collect.actor_batch)?;
         if !self.collect.steps_per_epoch.is_multiple_of(self.collect.num_envs) {
             return Err(invalid("collect.steps_per_epoch", format!("must be a multiple of collect.num_envs ({})", self.collect.num_envs)));
         }

@@ -1,0 +1,108 @@
+//! `strata-actor`: one rollout process of a distributed run. It steps `--envs`
+//! environments with batched policy inference, sends transition batches to the learner
+//! over shared memory, and applies the newest policy weights between batches.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use strata_actor::transport::shm::{ShmConfig, ShmError, TransitionPublisher, WeightsSubscriber};
+use strata_actor::{Collector, Config, Policy, Rng, RolloutConfig};
+
+#[derive(Parser)]
+#[command(name = "strata-actor", version, about = "A rollout process of a distributed strata run")]
+struct Args {
+    /// The run's TOML config (the same file the learner reads).
+    #[arg(long)]
+    config: PathBuf,
+    /// Override a config key (repeatable; use the learner's overrides).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Run id: names the shared-memory streams of the run.
+    #[arg(long)]
+    run: u64,
+    #[arg(long, default_value_t = 1)]
+    layer: u32,
+    /// This actor's id in the run: its random streams and its counters at the learner.
+    #[arg(long)]
+    actor: u32,
+    /// Environments stepped together (must divide collect.actor_batch).
+    #[arg(long, default_value_t = 8)]
+    envs: usize,
+    /// Actor processes the streams admit (as the learner's --max-actors).
+    #[arg(long, default_value_t = 16)]
+    max_actors: usize,
+    /// Seconds to wait for a learner (absent or behind) before exiting.
+    #[arg(long, default_value_t = 30)]
+    learner_timeout: u64,
+}
+
+/// Seed streams of actor processes start here, away from the learner's and `strata train`'s.
+const ACTOR_STREAMS: u64 = 1000;
+
+fn main() -> Result<()> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: set before any thread is started.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG").unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
+    let args = Args::parse();
+    let config = Config::load(&args.config, &args.set).with_context(|| format!("loading {}", args.config.display()))?;
+    config.validate()?;
+    if args.envs == 0 || !config.collect.actor_batch.is_multiple_of(args.envs) {
+        bail!("--envs {} must divide collect.actor_batch ({})", args.envs, config.collect.actor_batch);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGTERM handler")?;
+
+    let timeout = Duration::from_secs(args.learner_timeout);
+    // A send waits up to 5 s for a learner that is behind (backpressure), then drops the
+    // batch: that bounds what a SIGKILLed learner costs. The actor exits only once no
+    // learner has been there for --learner-timeout.
+    let shm = ShmConfig { send_timeout: timeout.min(Duration::from_secs(5)), ..ShmConfig::for_run(&config, args.run, args.layer, args.max_actors) };
+    let prior = config.skills.prior();
+    let rollout = RolloutConfig { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm };
+    let mut collector = Collector::new(&config.env, args.envs, prior, rollout, Rng::stream(config.seed, ACTOR_STREAMS + args.actor as u64))?;
+    let dims = (collector.obs_dim(), prior.input_dim(), collector.action_dim());
+    let policy = Policy::new(dims.0 + dims.1, dims.2, &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
+    let mut weights = WeightsSubscriber::new(&shm)?;
+    // A restarted actor is a new stream for the learner, whatever its id.
+    let incarnation = (std::process::id() as u64) << 32 ^ std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos() as u64).unwrap_or(0);
+    let mut out = TransitionPublisher::new(&shm, args.actor, incarnation, dims)?;
+
+    // Act only with the learner's policy: wait for its first weights.
+    let start = Instant::now();
+    let mut version = loop {
+        if let Some((v, w)) = weights.latest()? {
+            policy.set_weights(&w)?;
+            break v;
+        }
+        if start.elapsed() > timeout || stop.load(Ordering::SeqCst) {
+            bail!("no policy weights from a learner of run {} layer {} within {timeout:?}", args.run, args.layer);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let (mut sent, mut lost, mut learner_seen) = (0u64, 0u64, Instant::now());
+    while !stop.load(Ordering::SeqCst) {
+        if let Some((v, w)) = weights.latest()? {
+            policy.set_weights(&w)?;
+            version = v;
+        }
+        let batch = tracing::info_span!("collect").in_scope(|| collector.collect(&policy, config.collect.actor_batch, version))?;
+        match out.send(&batch) {
+            Ok(()) => (sent, learner_seen) = (sent + 1, Instant::now()),
+            Err(ShmError::Undelivered(_)) => (lost, learner_seen) = (lost + 1, Instant::now()),
+            Err(ShmError::NoLearner(_)) if learner_seen.elapsed() < timeout => lost += 1,
+            Err(ShmError::NoLearner(_)) => {
+                eprintln!("actor {}: no learner for {timeout:?}; exiting after {sent} batches ({lost} lost)", args.actor);
+                return Ok(());
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    eprintln!("actor {}: stopped after {sent} batches ({lost} lost)", args.actor);
+    Ok(())
+}

@@ -1,0 +1,78 @@
+//! `strata-learner`: the learner process of a distributed run. It trains on the transitions
+//! actor processes send over shared memory and publishes its policy back to them, with the
+//! same algorithm code as `strata train`; the run directory is the same too.
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use strata_actor::transport::shm::ShmConfig;
+use strata_learner::remote::ShmActors;
+use strata_learner::run::{Actors, RunError, train_with};
+use strata_learner::{Config, RunOptions, RunOutcome};
+
+#[derive(Parser)]
+#[command(name = "strata-learner", version, about = "The learner process of a distributed strata run")]
+struct Args {
+    /// The run's TOML config (omit with --resume).
+    #[arg(long, required_unless_present = "resume")]
+    config: Option<PathBuf>,
+    /// Override a config key (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Run directory, as `strata train --out`.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out from its latest checkpoint.
+    #[arg(long, conflicts_with_all = ["config", "set"])]
+    resume: bool,
+    /// Run id: names the shared-memory streams this run's actors use.
+    #[arg(long)]
+    run: u64,
+    /// Hierarchy layer this learner trains.
+    #[arg(long, default_value_t = 1)]
+    layer: u32,
+    /// Actor processes the streams admit, replacements included.
+    #[arg(long, default_value_t = 16)]
+    max_actors: usize,
+    /// Seconds without a transition before the learner gives up.
+    #[arg(long, default_value_t = 30)]
+    receive_timeout: u64,
+}
+
+fn main() -> Result<()> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: set before any thread is started.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG").unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
+    let args = Args::parse();
+    let config = match &args.config {
+        Some(path) if !args.resume => Some(Config::load(path, &args.set).with_context(|| format!("loading {}", path.display()))?),
+        _ => None,
+    };
+    // SIGTERM and Ctrl-C: finish the epoch, checkpoint, stop.
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGTERM handler")?;
+    let opts = RunOptions { out: args.out.clone(), resume: args.resume, stop_after: None, stop };
+
+    let (run, layer, max_actors, timeout) = (args.run, args.layer, args.max_actors, Duration::from_secs(args.receive_timeout));
+    let actors = move |config: &Config| -> Result<Box<dyn Actors>, RunError> {
+        let env = config.env.build()?;
+        let dims = (env.obs_dim(), config.skills.prior().input_dim(), env.action_dim());
+        let shm = ShmConfig { receive_timeout: timeout, ..ShmConfig::for_run(config, run, layer, max_actors) };
+        Ok(Box::new(ShmActors::new(&shm, dims, 1 << 16)?))
+    };
+    let mut on_epoch = |m: &strata_learner::EpochMetrics, total: usize| {
+        let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
+        eprintln!("epoch {}/{total} log q {:.2} reward {:.2}{cov} ({:.2} s)", m.epoch, m.log_q, m.intrinsic_reward, m.time_epoch);
+    };
+    match train_with(config, &opts, &actors, &mut on_epoch).with_context(|| format!("run {}", args.out.display()))? {
+        RunOutcome::Finished(summary) => println!("{}", serde_json::to_string_pretty(&summary)?),
+        RunOutcome::Stopped { epoch } => eprintln!("stopped after epoch {epoch}; continue with --resume"),
+    }
+    Ok(())
+}
