@@ -1,0 +1,424 @@
+//! The run registry: one SQLite file under the data dir holding every run, its state and
+//! the events that changed it, its checkpoints, its last metrics and summary, and the
+//! processes that serve it. Schema changes are numbered migrations, applied in order when
+//! the file is opened (SQLite's `user_version` counts those already applied).
+
+use rusqlite::{Connection, OptionalExtension, params};
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+/// Each entry upgrades the schema by one version. Never edit one that has shipped: append.
+const MIGRATIONS: &[&str] = &[
+    "CREATE TABLE runs (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL,
+        config TEXT NOT NULL,
+        state TEXT NOT NULL,
+        reason TEXT,
+        out_dir TEXT NOT NULL,
+        created_at INTEGER NOT NULL,
+        updated_at INTEGER NOT NULL
+    );
+    CREATE TABLE events (
+        id INTEGER PRIMARY KEY,
+        run INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+        at INTEGER NOT NULL,
+        kind TEXT NOT NULL,
+        detail TEXT NOT NULL
+    );
+    CREATE INDEX events_by_run ON events(run, id);",
+    "ALTER TABLE runs ADD COLUMN layer INTEGER NOT NULL DEFAULT 1;
+    ALTER TABLE runs ADD COLUMN epoch INTEGER NOT NULL DEFAULT 0;
+    ALTER TABLE runs ADD COLUMN env_steps INTEGER NOT NULL DEFAULT 0;
+    ALTER TABLE runs ADD COLUMN metrics TEXT;
+    ALTER TABLE runs ADD COLUMN summary TEXT;
+    CREATE TABLE checkpoints (
+        run INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+        layer INTEGER NOT NULL,
+        epoch INTEGER NOT NULL,
+        path TEXT NOT NULL,
+        at INTEGER NOT NULL,
+        PRIMARY KEY (run, layer, epoch)
+    );
+    CREATE TABLE members (
+        run INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+        role TEXT NOT NULL,
+        slot INTEGER NOT NULL,
+        pid INTEGER NOT NULL,
+        started_at INTEGER NOT NULL,
+        last_heartbeat INTEGER NOT NULL,
+        PRIMARY KEY (run, role, slot)
+    );",
+];
+
+#[derive(Debug, thiserror::Error)]
+pub enum RegistryError {
+    #[error("run registry {path}: {source}")]
+    Open { path: PathBuf, source: rusqlite::Error },
+    #[error("run registry {path} has schema version {found}, newer than this strata understands ({known})")]
+    TooNew { path: PathBuf, found: i64, known: i64 },
+    #[error("run {0} not found")]
+    NotFound(i64),
+    #[error("run {id} is {from}; it cannot become {to}")]
+    Transition { id: i64, from: RunState, to: RunState },
+    #[error("run {id} is {state}; stop it before deleting it")]
+    Live { id: i64, state: RunState },
+    #[error("run registry: {0}")]
+    Sql(#[from] rusqlite::Error),
+    #[error("run registry holds an unknown state `{0}`")]
+    UnknownState(String),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum RunState {
+    Pending,
+    Running,
+    Stopping,
+    Stopped,
+    Succeeded,
+    Failed,
+}
+
+impl RunState {
+    pub const ALL: [RunState; 6] = [Self::Pending, Self::Running, Self::Stopping, Self::Stopped, Self::Succeeded, Self::Failed];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Pending => "PENDING",
+            Self::Running => "RUNNING",
+            Self::Stopping => "STOPPING",
+            Self::Stopped => "STOPPED",
+            Self::Succeeded => "SUCCEEDED",
+            Self::Failed => "FAILED",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|st| st.as_str() == s)
+    }
+
+    /// Stopped, succeeded and failed runs never change again.
+    pub fn is_final(self) -> bool {
+        matches!(self, Self::Stopped | Self::Succeeded | Self::Failed)
+    }
+
+    pub fn can_become(self, next: RunState) -> bool {
+        use RunState::*;
+        matches!((self, next), (Pending, Running | Stopping | Stopped | Failed) | (Running, Stopping | Succeeded | Failed) | (Stopping, Stopped | Failed))
+    }
+}
+
+impl std::fmt::Display for RunState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunRecord {
+    pub id: i64,
+    pub name: String,
+    /// The run's TOML config, fully resolved.
+    pub config: String,
+    pub state: RunState,
+    /// Why a run failed or was stopped.
+    pub reason: Option<String>,
+    pub out_dir: String,
+    pub created_at: i64,
+    pub updated_at: i64,
+    pub layer: u32,
+    pub epoch: u64,
+    pub env_steps: u64,
+    /// The last epoch's metrics, as JSON.
+    pub metrics: Option<String>,
+    /// `summary.json` once the run has finished.
+    pub summary: Option<String>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Event {
+    pub at: i64,
+    pub kind: String,
+    pub detail: String,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Member {
+    pub role: String,
+    pub slot: u32,
+    pub pid: u32,
+    pub started_at: i64,
+    pub last_heartbeat: i64,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Checkpoint {
+    pub layer: u32,
+    pub epoch: u64,
+    pub path: String,
+}
+
+fn now() -> i64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0)
+}
+
+const RUN_COLUMNS: &str = "id, name, config, state, reason, out_dir, created_at, updated_at, layer, epoch, env_steps, metrics, summary";
+
+fn run_from_row(row: &rusqlite::Row) -> rusqlite::Result<(RunRecord, String)> {
+    let state: String = row.get(3)?;
+    Ok((
+        RunRecord {
+            id: row.get(0)?,
+            name: row.get(1)?,
+            config: row.get(2)?,
+            state: RunState::Pending,
+            reason: row.get(4)?,
+            out_dir: row.get(5)?,
+            created_at: row.get(6)?,
+            updated_at: row.get(7)?,
+            layer: row.get(8)?,
+            epoch: row.get(9)?,
+            env_steps: row.get(10)?,
+            metrics: row.get(11)?,
+            summary: row.get(12)?,
+        },
+        state,
+    ))
+}
+
+fn with_state((mut run, state): (RunRecord, String)) -> Result<RunRecord, RegistryError> {
+    run.state = RunState::parse(&state).ok_or(RegistryError::UnknownState(state))?;
+    Ok(run)
+}
+
+pub struct Registry {
+    conn: Connection,
+}
+
+impl Registry {
+    /// Open (creating if needed) the registry file and bring its schema up to date.
+    pub fn open(path: &Path) -> Result<Self, RegistryError> {
+        let open_err = |source| RegistryError::Open { path: path.to_path_buf(), source };
+        let mut conn = Connection::open(path).map_err(open_err)?;
+        // A file that is not a database fails here, with its name, before anything is written.
+        let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0)).map_err(open_err)?;
+        let known = MIGRATIONS.len() as i64;
+        if version > known {
+            return Err(RegistryError::TooNew { path: path.to_path_buf(), found: version, known });
+        }
+        conn.execute_batch("PRAGMA foreign_keys = ON; PRAGMA journal_mode = WAL; PRAGMA busy_timeout = 5000;").map_err(open_err)?;
+        for (i, sql) in MIGRATIONS.iter().enumerate().skip(version as usize) {
+            let tx = conn.transaction().map_err(open_err)?;
+            tx.execute_batch(sql).map_err(open_err)?;
+            tx.pragma_update(None, "user_version", i as i64 + 1).map_err(open_err)?;
+            tx.commit().map_err(open_err)?;
+        }
+        Ok(Self { conn })
+    }
+
+    pub fn schema_version(&self) -> Result<i64, RegistryError> {
+        Ok(self.conn.query_row("PRAGMA user_version", [], |r| r.get(0))?)
+    }
+
+    pub fn create_run(&self, name: &str, config: &str, out_dir: &str) -> Result<RunRecord, RegistryError> {
+        let t = now();
+        self.conn.execute("INSERT INTO runs (name, config, state, out_dir, created_at, updated_at) VALUES (?1, ?2, ?3, ?4, ?5, ?5)", params![name, config, RunState::Pending.as_str(), out_dir, t])?;
+        let id = self.conn.last_insert_rowid();
+        self.event(id, "state", RunState::Pending.as_str())?;
+        self.get(id)
+    }
+
+    pub fn get(&self, id: i64) -> Result<RunRecord, RegistryError> {
+        let row = self.conn.query_row(&format!("SELECT {RUN_COLUMNS} FROM runs WHERE id = ?1"), [id], run_from_row).optional()?;
+        with_state(row.ok_or(RegistryError::NotFound(id))?)
+    }
+
+    /// Every run, oldest first; only those in `states` when it is not empty.
+    pub fn list(&self, states: &[RunState]) -> Result<Vec<RunRecord>, RegistryError> {
+        let mut stmt = self.conn.prepare(&format!("SELECT {RUN_COLUMNS} FROM runs ORDER BY id"))?;
+        let rows = stmt.query_map([], run_from_row)?.collect::<Result<Vec<_>, _>>()?;
+        let runs = rows.into_iter().map(with_state).collect::<Result<Vec<_>, _>>()?;
+        Ok(runs.into_iter().filter(|r| states.is_empty() || states.contains(&r.state)).collect())
+    }
+
+    /// Move a run to `next`, if its state allows it, and record why.
+    pub fn set_state(&self, id: i64, next: RunState, reason: Option<&str>) -> Result<RunRecord, RegistryError> {
+        let run = self.get(id)?;
+        if !run.state.can_become(next) {
+            return Err(RegistryError::Transition { id, from: run.state, to: next });
+        }
+        self.conn.execute("UPDATE runs SET state = ?2, reason = COALESCE(?3, reason), updated_at = ?4 WHERE id = ?1", params![id, next.as_str(), reason, now()])?;
+        let detail = match reason {
+            Some(r) => format!("{next}: {r}"),
+            None => next.to_string(),
+        };
+        self.event(id, "state", &detail)?;
+        self.get(id)
+    }
+
+    pub fn record_progress(&self, id: i64, layer: u32, epoch: u64, env_steps: u64, metrics_json: &str) -> Result<(), RegistryError> {
+        let n = self.conn.execute("UPDATE runs SET layer = ?2, epoch = ?3, env_steps = ?4, metrics = ?5, updated_at = ?6 WHERE id = ?1", params![id, layer, epoch, env_steps, metrics_json, now()])?;
+        if n == 0 { Err(RegistryError::NotFound(id)) } else { Ok(()) }
+    }
+
+    pub fn set_summary(&self, id: i64, summary_json: &str) -> Result<(), RegistryError> {
+        let n = self.conn.execute("UPDATE runs SET summary = ?2, updated_at = ?3 WHERE id = ?1", params![id, summary_json, now()])?;
+        if n == 0 { Err(RegistryError::NotFound(id)) } else { Ok(()) }
+    }
+
+    pub fn record_checkpoint(&self, id: i64, layer: u32, epoch: u64, path: &str) -> Result<(), RegistryError> {
+        self.get(id)?;
+        self.conn.execute("INSERT OR REPLACE INTO checkpoints (run, layer, epoch, path, at) VALUES (?1, ?2, ?3, ?4, ?5)", params![id, layer, epoch, path, now()])?;
+        Ok(())
+    }
+
+    pub fn last_checkpoint(&self, id: i64) -> Result<Option<Checkpoint>, RegistryError> {
+        self.get(id)?;
+        Ok(self
+            .conn
+            .query_row("SELECT layer, epoch, path FROM checkpoints WHERE run = ?1 ORDER BY layer DESC, epoch DESC LIMIT 1", [id], |r| Ok(Checkpoint { layer: r.get(0)?, epoch: r.get(1)?, path: r.get(2)? }))
+            .optional()?)
+    }
+
+    /// A process joined the run (`role` "learner" or "actor", `slot` its index), or replaced
+    /// the one in that slot.
+    pub fn join(&self, id: i64, role: &str, slot: u32, pid: u32) -> Result<(), RegistryError> {
+        self.get(id)?;
+        let t = now();
+        self.conn.execute("INSERT OR REPLACE INTO members (run, role, slot, pid, started_at, last_heartbeat) VALUES (?1, ?2, ?3, ?4, ?5, ?5)", params![id, role, slot, pid, t])?;
+        self.event(id, "joined", &format!("{role} {slot} (pid {pid})"))
+    }
+
+    pub fn heartbeat(&self, id: i64, role: &str, slot: u32) -> Result<(), RegistryError> {
+        self.conn.execute("UPDATE members SET last_heartbeat = ?4 WHERE run = ?1 AND role = ?2 AND slot = ?3", params![id, role, slot, now()])?;
+        Ok(())
+    }
+
+    /// A process left the run; `why` goes into the run's events ("exited 0", "killed by signal 9").
+    pub fn leave(&self, id: i64, role: &str, slot: u32, why: &str) -> Result<(), RegistryError> {
+        self.conn.execute("DELETE FROM members WHERE run = ?1 AND role = ?2 AND slot = ?3", params![id, role, slot])?;
+        self.event(id, "left", &format!("{role} {slot}: {why}"))
+    }
+
+    pub fn members(&self, id: i64) -> Result<Vec<Member>, RegistryError> {
+        let mut stmt = self.conn.prepare("SELECT role, slot, pid, started_at, last_heartbeat FROM members WHERE run = ?1 ORDER BY role, slot")?;
+        let rows = stmt.query_map([id], |r| Ok(Member { role: r.get(0)?, slot: r.get(1)?, pid: r.get(2)?, started_at: r.get(3)?, last_heartbeat: r.get(4)? }))?;
+        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+    }
+
+    pub fn event(&self, id: i64, kind: &str, detail: &str) -> Result<(), RegistryError> {
+        self.conn.execute("INSERT INTO events (run, at, kind, detail) VALUES (?1, ?2, ?3, ?4)", params![id, now(), kind, detail])?;
+        Ok(())
+    }
+
+    /// The run's events after event number `after` (0: all), oldest first, with their numbers.
+    pub fn events(&self, id: i64, after: i64) -> Result<Vec<(i64, Event)>, RegistryError> {
+        self.get(id)?;
+        let mut stmt = self.conn.prepare("SELECT id, at, kind, detail FROM events WHERE run = ?1 AND id > ?2 ORDER BY id")?;
+        let rows = stmt.query_map(params![id, after], |r| Ok((r.get(0)?, Event { at: r.get(1)?, kind: r.get(2)?, detail: r.get(3)? })))?;
+        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+    }
+
+    /// Forget a finished run (its run directory stays on disk); refused while it is live.
+    pub fn delete(&self, id: i64) -> Result<(), RegistryError> {
+        let run = self.get(id)?;
+        if !run.state.is_final() {
+            return Err(RegistryError::Live { id, state: run.state });
+        }
+        self.conn.execute("DELETE FROM runs WHERE id = ?1", [id])?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn registry() -> (tempfile::TempDir, PathBuf, Registry) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("registry.db");
+        let r = Registry::open(&path).unwrap();
+        (dir, path, r)
+    }
+
+    #[test]
+    fn runs_move_through_their_states_and_nothing_else() {
+        let (_d, _p, r) = registry();
+        let run = r.create_run("nav", "seed = 1", "/tmp/out").unwrap();
+        assert_eq!((run.state, run.epoch, run.layer), (RunState::Pending, 0, 1));
+        r.set_state(run.id, RunState::Running, None).unwrap();
+        let err = r.set_state(run.id, RunState::Pending, None).unwrap_err().to_string();
+        assert_eq!(err, format!("run {} is RUNNING; it cannot become PENDING", run.id));
+        assert!(matches!(r.delete(run.id), Err(RegistryError::Live { state: RunState::Running, .. })));
+        r.set_state(run.id, RunState::Failed, Some("learner exited 1")).unwrap();
+        let failed = r.get(run.id).unwrap();
+        assert_eq!((failed.state, failed.reason.as_deref()), (RunState::Failed, Some("learner exited 1")));
+        assert!(r.set_state(run.id, RunState::Running, None).is_err(), "final states are final");
+        let kinds: Vec<String> = r.events(run.id, 0).unwrap().into_iter().map(|(_, e)| e.detail).collect();
+        assert_eq!(kinds, vec!["PENDING", "RUNNING", "FAILED: learner exited 1"]);
+        r.delete(run.id).unwrap();
+        assert!(matches!(r.get(run.id), Err(RegistryError::NotFound(_))));
+        assert!(matches!(r.set_state(99, RunState::Running, None), Err(RegistryError::NotFound(99))));
+    }
+
+    #[test]
+    fn progress_checkpoints_and_members_are_kept_and_survive_a_reopen() {
+        let (_d, path, r) = registry();
+        let a = r.create_run("a", "", "/a").unwrap();
+        let b = r.create_run("b", "", "/b").unwrap();
+        r.set_state(b.id, RunState::Running, None).unwrap();
+        r.record_progress(b.id, 1, 7, 7000, "{\"log_q\": -3.5}").unwrap();
+        r.record_checkpoint(b.id, 1, 5, "/b/checkpoints/epoch-000005").unwrap();
+        r.record_checkpoint(b.id, 1, 6, "/b/checkpoints/epoch-000006").unwrap();
+        r.join(b.id, "learner", 0, 100).unwrap();
+        r.join(b.id, "actor", 0, 101).unwrap();
+        r.join(b.id, "actor", 1, 102).unwrap();
+        r.leave(b.id, "actor", 0, "killed by signal 9").unwrap();
+        r.join(b.id, "actor", 0, 103).unwrap();
+        drop(r);
+
+        let r = Registry::open(&path).unwrap();
+        assert_eq!(r.schema_version().unwrap(), MIGRATIONS.len() as i64);
+        assert_eq!(r.list(&[]).unwrap().iter().map(|x| x.id).collect::<Vec<_>>(), vec![a.id, b.id]);
+        assert_eq!(r.list(&[RunState::Running]).unwrap().len(), 1);
+        let run = r.get(b.id).unwrap();
+        assert_eq!((run.epoch, run.env_steps, run.metrics.as_deref()), (7, 7000, Some("{\"log_q\": -3.5}")));
+        assert_eq!(r.last_checkpoint(b.id).unwrap().unwrap().epoch, 6);
+        assert_eq!(r.last_checkpoint(a.id).unwrap(), None);
+        let pids: Vec<(String, u32, u32)> = r.members(b.id).unwrap().into_iter().map(|m| (m.role, m.slot, m.pid)).collect();
+        assert_eq!(pids, vec![("actor".into(), 0, 103), ("actor".into(), 1, 102), ("learner".into(), 0, 100)]);
+        let events = r.events(b.id, 0).unwrap();
+        assert!(events.iter().any(|(_, e)| e.detail == "actor 0: killed by signal 9"));
+        let after = events[2].0;
+        assert_eq!(r.events(b.id, after).unwrap().len(), events.len() - 3);
+    }
+
+    #[test]
+    fn an_older_schema_is_migrated_and_a_foreign_file_is_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("old.db");
+        {
+            // A registry written by a strata that knew only the first migration.
+            let conn = Connection::open(&path).unwrap();
+            conn.execute_batch(MIGRATIONS[0]).unwrap();
+            conn.pragma_update(None, "user_version", 1).unwrap();
+            conn.execute("INSERT INTO runs (name, config, state, out_dir, created_at, updated_at) VALUES ('old', '', 'STOPPED', '/o', 0, 0)", []).unwrap();
+        }
+        let r = Registry::open(&path).unwrap();
+        assert_eq!(r.schema_version().unwrap(), MIGRATIONS.len() as i64);
+        let old = &r.list(&[]).unwrap()[0];
+        assert_eq!((old.name.as_str(), old.state, old.layer, old.epoch), ("old", RunState::Stopped, 1, 0));
+        drop(r);
+
+        let newer = Connection::open(&path).unwrap();
+        newer.pragma_update(None, "user_version", 99).unwrap();
+        drop(newer);
+        assert!(matches!(Registry::open(&path), Err(RegistryError::TooNew { found: 99, .. })));
+
+        let junk = dir.path().join("junk.db");
+        std::fs::write(&junk, vec![0x5a; 4096]).unwrap();
+        let err = Registry::open(&junk).err().unwrap().to_string();
+        assert!(err.contains("junk.db"), "{err}");
+        assert_eq!(std::fs::read(&junk).unwrap(), vec![0x5a; 4096], "a foreign file is left as it was");
+    }
+}
