@@ -71,7 +71,7 @@ fn main() -> Result<()> {
     let mut weights = WeightsSubscriber::new(&shm)?;
     // A restarted actor is a new stream for the learner, whatever its id.
     let incarnation = (std::process::id() as u64) << 32 ^ std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos() as u64).unwrap_or(0);
-    let mut out = TransitionPublisher::new(&shm, args.actor, incarnation, dims)?;
+    let mut out = TransitionPublisher::new(&shm, args.actor, incarnation, dims, stop.clone())?;
 
     // Act only with the learner's policy: wait for its first weights.
     let start = Instant::now();
@@ -80,7 +80,10 @@ fn main() -> Result<()> {
             policy.set_weights(&w)?;
             break v;
         }
-        if start.elapsed() > timeout || stop.load(Ordering::SeqCst) {
+        if stop.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        if start.elapsed() > timeout {
             bail!("no policy weights from a learner of run {} layer {} within {timeout:?}", args.run, args.layer);
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -100,6 +103,7 @@ fn main() -> Result<()> {
                 eprintln!("actor {}: no learner for {timeout:?}; exiting after {sent} batches ({lost} lost)", args.actor);
                 return Ok(());
             }
+            Err(ShmError::Aborted) => break,
             Err(e) => return Err(e.into()),
         }
     }

@@ -127,7 +127,7 @@ fn transport(args: TransportArgs) -> Result<()> {
             .map(|actor| {
                 let (config, ready, batch) = (config.clone(), ready.clone(), synthetic_batch(&args));
                 std::thread::spawn(move || -> Result<()> {
-                    let mut publisher = TransitionPublisher::new(&config, actor as u32, std::process::id() as u64, dims)?;
+                    let mut publisher = TransitionPublisher::new(&config, actor as u32, std::process::id() as u64, dims, Default::default())?;
                     ready.wait();
                     for _ in 0..per_publisher {
                         publisher.send(&batch)?;

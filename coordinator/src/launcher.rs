@@ -93,6 +93,18 @@ impl ProcessLauncher {
         self.children.iter().map(|(s, c)| (s.role.clone(), s.slot, c.id())).collect()
     }
 
+    /// SIGTERM the child in (`role`, `slot`), if it is running. Returns whether it was.
+    pub fn terminate(&self, role: &str, slot: u32) -> bool {
+        match self.children.iter().find(|(s, _)| s.role == role && s.slot == slot) {
+            Some((_, child)) => {
+                // SAFETY: kill(2) with a pid we spawned and have not yet waited for.
+                unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+                true
+            }
+            None => false,
+        }
+    }
+
     /// Wait for every child that has ended and return how each ended.
     pub fn reap(&mut self) -> Result<Vec<Ended>, LaunchError> {
         let mut ended = Vec::new();

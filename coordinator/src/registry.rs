@@ -228,6 +228,11 @@ impl Registry {
         self.get(id)
     }
 
+    pub fn set_out_dir(&self, id: i64, out_dir: &str) -> Result<(), RegistryError> {
+        let n = self.conn.execute("UPDATE runs SET out_dir = ?2 WHERE id = ?1", params![id, out_dir])?;
+        if n == 0 { Err(RegistryError::NotFound(id)) } else { Ok(()) }
+    }
+
     pub fn get(&self, id: i64) -> Result<RunRecord, RegistryError> {
         let row = self.conn.query_row(&format!("SELECT {RUN_COLUMNS} FROM runs WHERE id = ?1"), [id], run_from_row).optional()?;
         with_state(row.ok_or(RegistryError::NotFound(id))?)

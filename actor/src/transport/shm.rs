@@ -16,6 +16,8 @@ use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use std::collections::{HashMap, VecDeque};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use strata_proto::wire::{BatchHeader, WeightsHeader, fnv1a};
 
@@ -31,6 +33,8 @@ pub enum ShmError {
     Undelivered(Duration),
     #[error("no transitions arrived for {0:?}")]
     NoActors(Duration),
+    #[error("asked to stop while waiting for the learner")]
+    Aborted,
     #[error("a batch of {count} transitions is larger than the configured max_batch {max}")]
     BatchTooLarge { count: usize, max: usize },
     #[error("weights: {0}")]
@@ -135,32 +139,37 @@ pub struct TransitionPublisher {
     header: BatchHeader,
     max_batch: usize,
     send_timeout: Duration,
+    abort: Arc<AtomicBool>,
 }
 
 impl TransitionPublisher {
-    /// `incarnation` must differ between two processes that use the same `actor` id.
-    pub fn new(config: &ShmConfig, actor: u32, incarnation: u64, dims: (usize, usize, usize)) -> Result<Self, ShmError> {
+    /// `incarnation` must differ between two processes that use the same `actor` id; once
+    /// `abort` is set (the process is asked to stop) no send waits any longer.
+    pub fn new(config: &ShmConfig, actor: u32, incarnation: u64, dims: (usize, usize, usize), abort: Arc<AtomicBool>) -> Result<Self, ShmError> {
         let node = config.node("actor")?;
         clean_up_dead_nodes(&node);
         let service = config.transitions(&node)?;
         let (obs_dim, skill_dim, action_dim) = (dims.0 as u32, dims.1 as u32, dims.2 as u32);
         let header = BatchHeader { run: config.run, layer: config.layer, actor, incarnation, obs_dim, skill_dim, action_dim, ..Default::default() };
-        let timeout = config.send_timeout;
+        let (timeout, stop) = (config.send_timeout, abort.clone());
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(config.max_batch * header.row_len())
             .max_loaned_samples(1)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(move |info: &BackpressureInfo| if info.elapsed_time < timeout { BackpressureAction::Retry } else { BackpressureAction::DiscardDataAndFail })
+            .set_backpressure_handler(move |info: &BackpressureInfo| if info.elapsed_time < timeout && !stop.load(Ordering::Relaxed) { BackpressureAction::Retry } else { BackpressureAction::DiscardDataAndFail })
             .create()
             .map_err(ice("transition publisher"))?;
-        Ok(Self { node, service, publisher, header, max_batch: config.max_batch, send_timeout: config.send_timeout })
+        Ok(Self { node, service, publisher, header, max_batch: config.max_batch, send_timeout: config.send_timeout, abort })
     }
 
     /// Block until a learner subscribes, up to the send timeout.
     fn wait_for_learner(&self) -> Result<(), ShmError> {
         let start = Instant::now();
         while self.service.dynamic_config().number_of_subscribers() == 0 {
+            if self.abort.load(Ordering::Relaxed) {
+                return Err(ShmError::Aborted);
+            }
             if start.elapsed() > self.send_timeout {
                 return Err(ShmError::NoLearner(self.send_timeout));
             }
@@ -481,7 +490,7 @@ mod tests {
     fn batches_arrive_whole_in_order_and_the_rest_waits_for_the_next_call() {
         let c = config(1);
         let mut learner = TransitionSubscriber::new(&c, (2, 1, 1)).unwrap();
-        let mut actor = TransitionPublisher::new(&c, 7, 1, (2, 1, 1)).unwrap();
+        let mut actor = TransitionPublisher::new(&c, 7, 1, (2, 1, 1), Default::default()).unwrap();
         for k in 0..3 {
             actor.send(&batch(10, 10 * k, 5 + k as u64)).unwrap();
         }
@@ -537,7 +546,7 @@ mod tests {
     #[test]
     fn a_full_or_absent_learner_makes_the_actor_wait_then_fail_instead_of_overwriting() {
         let c = config(3);
-        let mut alone = TransitionPublisher::new(&c, 1, 1, (2, 1, 1)).unwrap();
+        let mut alone = TransitionPublisher::new(&c, 1, 1, (2, 1, 1), Default::default()).unwrap();
         let start = Instant::now();
         assert!(matches!(alone.send(&batch(2, 0, 0)), Err(ShmError::NoLearner(_))));
         assert!(start.elapsed() >= c.send_timeout);
