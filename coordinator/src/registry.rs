@@ -55,6 +55,8 @@ const MIGRATIONS: &[&str] = &[
 pub enum RegistryError {
     #[error("run registry {path}: {source}")]
     Open { path: PathBuf, source: rusqlite::Error },
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
     #[error("run registry {path} has schema version {found}, newer than this strata understands ({known})")]
     TooNew { path: PathBuf, found: i64, known: i64 },
     #[error("run {0} not found")]

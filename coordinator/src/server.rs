@@ -75,7 +75,8 @@ fn proto_state(s: RunState) -> v1::RunState {
 
 impl Coordinator {
     pub fn new(data_dir: &Path, bins: Binaries) -> Result<Self, RegistryError> {
-        std::fs::create_dir_all(data_dir.join("runs")).map_err(|e| RegistryError::Open { path: data_dir.to_path_buf(), source: rusqlite::Error::ToSqlConversionFailure(Box::new(e)) })?;
+        let runs = data_dir.join("runs");
+        std::fs::create_dir_all(&runs).map_err(|source| RegistryError::Io { path: runs, source })?;
         let registry = Registry::open(&data_dir.join("registry.db"))?;
         Ok(Self { inner: Arc::new(Mutex::new(Inner { registry, data_dir: data_dir.to_path_buf(), bins, processes: HashMap::new() })) })
     }
@@ -202,35 +203,34 @@ impl Inner {
         let run = self.registry.get(id)?;
         self.record_progress(&run)?;
         let ended = self.processes.get_mut(&id).map(|p| p.reap()).transpose()?.unwrap_or_default();
+        let mut learner_exit = None;
         for e in ended {
             self.registry.leave(id, &e.spec.role, e.spec.slot, &e.exit.to_string())?;
-            let state = self.registry.get(id)?.state;
-            if e.spec.role == "actor" {
-                if state == RunState::Running {
-                    tracing::info!(run = id, slot = e.spec.slot, exit = %e.exit, "replacing actor");
-                    self.launch(id, self.actor_spec(id, e.spec.slot))?;
-                }
-                continue;
+            if e.spec.role == "learner" {
+                learner_exit = Some(e);
+            } else if run.state == RunState::Running {
+                tracing::info!(run = id, slot = e.spec.slot, exit = %e.exit, "replacing actor");
+                self.launch(id, self.actor_spec(id, e.spec.slot))?;
             }
-            let summary = std::fs::read_to_string(Path::new(&run.out_dir).join("summary.json")).ok();
-            let (next, reason) = match (state, e.exit.success(), summary) {
-                (RunState::Running, true, Some(s)) => {
-                    self.registry.set_summary(id, s.trim())?;
-                    (RunState::Succeeded, None)
-                }
-                (RunState::Stopping, true, _) => (RunState::Stopped, Some("stopped on request".to_string())),
-                (RunState::Stopping, false, _) => (RunState::Stopped, Some(format!("stopped on request; learner {}", e.exit))),
-                _ => (RunState::Failed, Some(format!("learner {} (log: {})", e.exit, e.spec.log.display()))),
-            };
-            if let Some(mut p) = self.processes.remove(&id) {
-                for a in p.stop_all(Duration::from_secs(5))? {
-                    self.registry.leave(id, &a.spec.role, a.spec.slot, &a.exit.to_string())?;
-                }
-            }
-            self.record_progress(&self.registry.get(id)?)?;
-            self.registry.set_state(id, next, reason.as_deref())?;
-            break;
         }
+        let Some(e) = learner_exit else { return Ok(()) };
+        let summary = std::fs::read_to_string(Path::new(&run.out_dir).join("summary.json")).ok();
+        let (next, reason) = match (run.state, e.exit.success(), summary) {
+            (RunState::Running, true, Some(s)) => {
+                self.registry.set_summary(id, s.trim())?;
+                (RunState::Succeeded, None)
+            }
+            (RunState::Stopping, true, _) => (RunState::Stopped, Some("stopped on request".to_string())),
+            (RunState::Stopping, false, _) => (RunState::Stopped, Some(format!("stopped on request; learner {}", e.exit))),
+            _ => (RunState::Failed, Some(format!("learner {} (log: {})", e.exit, e.spec.log.display()))),
+        };
+        if let Some(mut p) = self.processes.remove(&id) {
+            for a in p.stop_all(Duration::from_secs(5))? {
+                self.registry.leave(id, &a.spec.role, a.spec.slot, &a.exit.to_string())?;
+            }
+        }
+        self.record_progress(&self.registry.get(id)?)?;
+        self.registry.set_state(id, next, reason.as_deref())?;
         Ok(())
     }
 }
