@@ -1,53 +1,16 @@
-//! End-to-end tests of `strata-coordinator`: a real server on loopback, real gRPC calls,
-//! and the learner and actor processes it launches.
+//! End-to-end tests of `strata-coordinator` at the gRPC level: a real server on loopback,
+//! real gRPC calls (the `strata run` CLI on top of it is tested in `cli.rs`).
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+mod common;
+
+use common::Coordinator;
+use strata_proto::v1::members_client::MembersClient;
 use strata_proto::v1::runs_client::RunsClient;
-use strata_proto::v1::{ListRunsRequest, Run, RunId, RunState, StartRunRequest};
+use strata_proto::v1::{GetLogsRequest, HeartbeatRequest, ListRunsRequest, Run, RunId, StartRunRequest, WatchRunRequest};
 use tonic::Code;
-use tonic::transport::Channel;
 
-struct Server {
-    child: Child,
-    addr: String,
-    _data: tempfile::TempDir,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        // SIGTERM: the coordinator stops its runs' processes before it exits.
-        sigterm(self.child.id());
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(15) {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn sigterm(pid: u32) {
-    let _ = Command::new("kill").arg("-TERM").arg(pid.to_string()).status();
-}
-
-fn start_server() -> Server {
-    let data = tempfile::tempdir().unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_strata-coordinator"))
-        .args(["--data-dir", data.path().to_str().unwrap(), "--listen", "127.0.0.1:0"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let addr = line.trim().rsplit(' ').next().unwrap().to_string();
-    assert!(addr.starts_with("127.0.0.1:"), "{line}");
-    Server { child, addr: format!("http://{addr}"), _data: data }
+fn start_server(data: &tempfile::TempDir) -> Coordinator {
+    Coordinator::start(env!("CARGO_BIN_EXE_strata-coordinator"), data.path())
 }
 
 /// The shipped default config, as a client would send it.
@@ -59,22 +22,11 @@ fn start(name: &str, epochs: usize) -> StartRunRequest {
     StartRunRequest { name: name.into(), config_toml: nav2d(), overrides: vec![format!("train.epochs={epochs}"), "checkpoint.every=1".into()], actors: 2 }
 }
 
-async fn wait_for(client: &mut RunsClient<Channel>, id: i64, limit: Duration, done: impl Fn(&Run) -> bool) -> Run {
-    let start = Instant::now();
-    loop {
-        let run = client.get_run(RunId { id }).await.unwrap().into_inner();
-        if done(&run) {
-            return run;
-        }
-        assert!(start.elapsed() < limit, "run {id} after {limit:?}: {run:?}");
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_get_the_right_code_and_name_the_problem() {
-    let server = start_server();
-    let mut c = RunsClient::connect(server.addr.clone()).await.unwrap();
+    let data = tempfile::tempdir().unwrap();
+    let server = start_server(&data);
+    let mut c = RunsClient::connect(server.url.clone()).await.unwrap();
     let err = |r: Result<tonic::Response<Run>, tonic::Status>| r.unwrap_err();
     let e = err(c.start_run(StartRunRequest { name: " ".into(), ..start("x", 5) }).await);
     assert_eq!((e.code(), e.message()), (Code::InvalidArgument, "name: must not be empty"));
@@ -94,41 +46,52 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
         assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
     }
     assert!(c.get_run(RunId { id: 1 }).await.is_err(), "the server is still up, and registered nothing");
+    let e = c.watch_run(WatchRunRequest { id: 42, after_event: 0 }).await.unwrap_err();
+    assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
+    let e = c.get_logs(GetLogsRequest { id: 42, role: "driver".into(), tail_bytes: 0 }).await.unwrap_err();
+    assert!(e.code() == Code::InvalidArgument && e.message().starts_with("role:"), "{e:?}");
+    // A process no live run knows (left over from a deleted run, say) is told to stop.
+    let mut members = MembersClient::connect(server.url.clone()).await.unwrap();
+    let reply = members.heartbeat(HeartbeatRequest { run_id: 42, role: "actor".into(), slot: 0, pid: std::process::id() }).await.unwrap().into_inner();
+    assert!(reply.stop);
     let e = c.list_runs(ListRunsRequest { states: vec![77] }).await.unwrap_err();
     assert_eq!(e.code(), Code::InvalidArgument);
     assert!(c.list_runs(ListRunsRequest::default()).await.unwrap().into_inner().runs.is_empty(), "nothing was registered");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_run_started_over_grpc_succeeds_and_another_stops_on_request() {
-    let server = start_server();
-    let mut c = RunsClient::connect(server.addr.clone()).await.unwrap();
-    let run = c.start_run(start("short", 15)).await.unwrap().into_inner();
-    assert_eq!(run.state, RunState::Running as i32);
-    assert_eq!(run.members.len(), 3, "a learner and two actors: {run:?}");
+async fn health_and_reflection_describe_the_services_without_the_proto_files() {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
 
-    let done = wait_for(&mut c, run.id, Duration::from_secs(240), |r| r.state != RunState::Running as i32).await;
-    assert_eq!(done.state, RunState::Succeeded as i32, "{done:?}");
-    let summary: serde_json::Value = serde_json::from_str(&done.summary_json).unwrap();
-    // The same bar as `strata train`'s 15-epoch test.
-    assert!(summary["coverage_ratio"].as_f64().unwrap() >= 1.8, "{summary}");
-    assert_eq!((done.epoch, done.env_steps), (15, 15_000));
-    assert!(done.members.is_empty() && done.last_checkpoint.ends_with("epoch-000015"), "{done:?}");
+    let data = tempfile::tempdir().unwrap();
+    let server = start_server(&data);
+    // Generated without tonic's transport feature: build the channel here.
+    let channel = tonic::transport::Endpoint::from_shared(server.url.clone()).unwrap().connect().await.unwrap();
+    let mut health = HealthClient::new(channel.clone());
+    for service in ["", "strata.v1.Runs", "strata.v1.Members"] {
+        let status = health.check(HealthCheckRequest { service: service.into() }).await.unwrap().into_inner().status;
+        assert_eq!(status, ServingStatus::Serving as i32, "{service}");
+    }
+    let e = health.check(HealthCheckRequest { service: "strata.v1.Nope".into() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
 
-    let long = c.start_run(start("long", 500)).await.unwrap().into_inner();
-    wait_for(&mut c, long.id, Duration::from_secs(120), |r| r.epoch >= 2).await;
-    let e = c.delete_run(RunId { id: long.id }).await.unwrap_err();
-    assert_eq!(e.code(), Code::FailedPrecondition, "a live run is not deleted");
-    let asked = Instant::now();
-    let stopping = c.stop_run(RunId { id: long.id }).await.unwrap().into_inner();
-    assert_eq!(stopping.state, RunState::Stopping as i32);
-    let stopped = wait_for(&mut c, long.id, Duration::from_secs(30), |r| r.state == RunState::Stopped as i32).await;
-    assert!(asked.elapsed() < Duration::from_secs(5), "stopped after {:?}", asked.elapsed());
-    assert!(stopped.epoch >= 2 && stopped.epoch < 500 && !stopped.last_checkpoint.is_empty() && stopped.members.is_empty(), "{stopped:?}");
-    assert!(std::path::Path::new(&stopped.last_checkpoint).exists());
-
-    let listed = c.list_runs(ListRunsRequest { states: vec![RunState::Succeeded as i32] }).await.unwrap().into_inner().runs;
-    assert_eq!(listed.iter().map(|r| r.id).collect::<Vec<_>>(), vec![run.id]);
-    c.delete_run(RunId { id: run.id }).await.unwrap();
-    assert_eq!(c.get_run(RunId { id: run.id }).await.unwrap_err().code(), Code::NotFound);
+    // What `grpcurl -plaintext ADDR list` and `describe` ask.
+    let mut reflection = ServerReflectionClient::new(channel);
+    let ask = |m: MessageRequest| ServerReflectionRequest { host: String::new(), message_request: Some(m) };
+    let requests = tokio_stream::iter([ask(MessageRequest::ListServices(String::new())), ask(MessageRequest::FileContainingSymbol("strata.v1.Runs".into()))]);
+    let mut replies = reflection.server_reflection_info(requests).await.unwrap().into_inner();
+    let Some(MessageResponse::ListServicesResponse(list)) = replies.message().await.unwrap().unwrap().message_response else { panic!("no service list") };
+    let mut names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    names.sort();
+    assert_eq!(names, ["grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection", "strata.v1.Members", "strata.v1.Runs"]);
+    let Some(MessageResponse::FileDescriptorResponse(files)) = replies.message().await.unwrap().unwrap().message_response else { panic!("no descriptor") };
+    let file = files.file_descriptor_proto.concat();
+    for name in ["StartRun", "WatchRun", "RunEvent", "strata/v1/strata.proto"] {
+        assert!(file.windows(name.len()).any(|w| w == name.as_bytes()), "{name} is not in the descriptor");
+    }
 }

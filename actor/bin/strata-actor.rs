@@ -2,11 +2,13 @@
 //! environments with batched policy inference, sends transition batches to the learner
 //! over shared memory, and applies the newest policy weights between batches.
 
+#[path = "../../cli/src/preamble.rs"]
+mod preamble;
+
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use strata_actor::transport::shm::{ShmConfig, ShmError, TransitionPublisher, WeightsSubscriber};
 use strata_actor::{Collector, Config, Policy, Rng, RolloutConfig};
@@ -37,27 +39,27 @@ struct Args {
     /// Seconds to wait for a learner (absent or behind) before exiting.
     #[arg(long, default_value_t = 30)]
     learner_timeout: u64,
+    /// The coordinator that launched this actor: heartbeats go there.
+    #[arg(long, requires = "run_id")]
+    coordinator: Option<String>,
+    /// The coordinator's id of the run.
+    #[arg(long, requires = "coordinator")]
+    run_id: Option<i64>,
 }
 
 /// Seed streams of actor processes start here, away from the learner's and `strata train`'s.
 const ACTOR_STREAMS: u64 = 1000;
 
 fn main() -> Result<()> {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // SAFETY: set before any thread is started.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-    }
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG").unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
+    preamble::init();
     let args = Args::parse();
+    let stop = preamble::stop_on_signal()?;
+    let _heartbeats = preamble::heartbeats(args.coordinator.as_deref(), args.run_id, "actor", args.actor, &stop)?;
     let config = Config::load(&args.config, &args.set).with_context(|| format!("loading {}", args.config.display()))?;
     config.validate()?;
     if args.envs == 0 || !config.collect.actor_batch.is_multiple_of(args.envs) {
         bail!("--envs {} must divide collect.actor_batch ({})", args.envs, config.collect.actor_batch);
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGTERM handler")?;
-
     let timeout = Duration::from_secs(args.learner_timeout);
     // A send waits up to 5 s for a learner that is behind (backpressure), then drops the
     // batch: that bounds what a SIGKILLed learner costs. The actor exits only once no

@@ -1,9 +1,12 @@
 //! `strata`: discover skills without rewards.
 //!
 //! `strata train --config configs/nav2d.toml` runs a whole job in this process;
+//! `strata up` starts a local coordinator and `strata run ...` talks to it;
 //! `strata bench` times the pieces of an epoch and prints JSON.
 
 mod bench;
+mod cluster;
+mod preamble;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -47,19 +50,20 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Start a local coordinator (gRPC) in the foreground; Ctrl-C stops it and its runs.
+    Up(cluster::UpArgs),
+    /// Start, stop, list, inspect and follow runs on a coordinator.
+    Run(cluster::RunArgs),
     /// Time one default epoch's phases, or the transport (`strata bench transport`); print JSON.
     Bench(bench::BenchArgs),
 }
 
 fn main() -> Result<()> {
-    // One gemm thread: on 2 cores a second thread made these small MLPs slower.
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // SAFETY: set before any thread is started.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-    }
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG").unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
+    preamble::init();
     match Cli::parse().command {
         Command::Train { config, set, seed, out, resume, stop_after, quiet } => train(config, set, seed, out, resume, stop_after, quiet),
+        Command::Up(args) => cluster::up(args),
+        Command::Run(args) => cluster::run(args),
         Command::Bench(args) => bench::run(args),
     }
 }

@@ -1,8 +1,11 @@
-//! Launching a run's processes on this host, noticing when they end, and stopping them.
-//! Every child is waited for (no zombies); its output goes to a log file in the run directory.
+//! Launching a run's processes on this host, noticing when they end or fall silent, and
+//! stopping them. Every child is waited for (no zombies); its output goes to a log file.
+//! Processes a previous coordinator launched are adopted by pid: they are no longer our
+//! children, so their end is seen from their pid disappearing or their heartbeats stopping,
+//! and a pid is only signalled once `/proc` shows it still runs the same command.
 
 use std::fs::OpenOptions;
-use std::os::unix::process::ExitStatusExt;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -34,6 +37,10 @@ pub struct ProcessSpec {
 pub enum Exit {
     Code(i32),
     Signal(i32),
+    /// An adopted process is gone; its exit status went to its real parent.
+    Gone,
+    /// No heartbeat within the limit: killed.
+    Silent(Duration),
 }
 
 impl Exit {
@@ -55,6 +62,8 @@ impl std::fmt::Display for Exit {
         match self {
             Exit::Code(c) => write!(f, "exited {c}"),
             Exit::Signal(s) => write!(f, "killed by signal {s}"),
+            Exit::Gone => write!(f, "ended (exit status unknown: a previous coordinator started it)"),
+            Exit::Silent(d) => write!(f, "no heartbeat for {} s; killed", d.as_secs()),
         }
     }
 }
@@ -66,9 +75,45 @@ pub struct Ended {
     pub exit: Exit,
 }
 
+struct Process {
+    spec: ProcessSpec,
+    pid: u32,
+    /// None for an adopted process.
+    child: Option<Child>,
+    /// Ours to signal: a child, or an adopted pid that runs the command we would launch.
+    ours: bool,
+    since: Instant,
+    heard: Option<Instant>,
+}
+
+impl Process {
+    fn signal(&self, sig: libc::c_int) {
+        if self.ours {
+            // SAFETY: kill(2) on a pid that is ours (see `ours`): never a recycled pid.
+            unsafe { libc::kill(self.pid as libc::pid_t, sig) };
+        }
+    }
+}
+
+/// Whether `pid` runs the program of `spec` for the same run (the same `--run` value).
+fn runs_spec(pid: u32, spec: &ProcessSpec) -> bool {
+    let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else { return false };
+    let argv: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+    let program = spec.program.file_name().map(|n| n.as_encoded_bytes());
+    let same_program = argv.first().is_some_and(|a| program.is_some_and(|p| a.ends_with(p)));
+    let run_of = |args: &[&[u8]]| args.windows(2).find(|w| w[0] == b"--run").map(|w| w[1].to_vec());
+    let wanted: Vec<&[u8]> = spec.args.iter().map(|a| a.as_bytes()).collect();
+    same_program && run_of(&argv).is_some_and(|r| Some(r) == run_of(&wanted))
+}
+
+fn pid_exists(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks that the process exists.
+    unsafe { libc::kill(pid as libc::pid_t, 0) == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM) }
+}
+
 #[derive(Default)]
 pub struct ProcessLauncher {
-    children: Vec<(ProcessSpec, Child)>,
+    processes: Vec<Process>,
 }
 
 impl ProcessLauncher {
@@ -80,65 +125,110 @@ impl ProcessLauncher {
             .stdin(Stdio::null())
             .stdout(log)
             .stderr(err)
+            // Its own process group: a Ctrl-C at the coordinator's terminal reaches only the
+            // coordinator, which then stops its children in order.
+            .process_group(0)
             .spawn()
             .map_err(|source| LaunchError::Spawn { program: spec.program.display().to_string(), source })?;
         let pid = child.id();
         tracing::info!(role = %spec.role, slot = spec.slot, pid, "launched");
-        self.children.push((spec, child));
+        self.processes.push(Process { spec, pid, child: Some(child), ours: true, since: Instant::now(), heard: None });
         Ok(pid)
     }
 
-    /// (role, slot, pid) of every child still running.
-    pub fn running(&self) -> Vec<(String, u32, u32)> {
-        self.children.iter().map(|(s, c)| (s.role.clone(), s.slot, c.id())).collect()
+    /// Follow a process that a previous coordinator launched from `spec`. A pid that no
+    /// longer runs that command is taken as gone at the next [`reap`](Self::reap).
+    pub fn adopt(&mut self, spec: ProcessSpec, pid: u32) {
+        let ours = runs_spec(pid, &spec);
+        tracing::info!(role = %spec.role, slot = spec.slot, pid, ours, "adopted");
+        self.processes.push(Process { spec, pid, child: None, ours, since: Instant::now(), heard: None });
     }
 
-    /// SIGTERM the child in (`role`, `slot`), if it is running. Returns whether it was.
-    pub fn terminate(&self, role: &str, slot: u32) -> bool {
-        match self.children.iter().find(|(s, _)| s.role == role && s.slot == slot) {
-            Some((_, child)) => {
-                // SAFETY: kill(2) with a pid we spawned and have not yet waited for.
-                unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    /// (role, slot, pid) of every process still running.
+    pub fn running(&self) -> Vec<(String, u32, u32)> {
+        self.processes.iter().map(|p| (p.spec.role.clone(), p.spec.slot, p.pid)).collect()
+    }
+
+    /// Record a heartbeat. False when no process of ours has that role, slot and pid.
+    pub fn heartbeat(&mut self, role: &str, slot: u32, pid: u32) -> bool {
+        match self.processes.iter_mut().find(|p| p.spec.role == role && p.spec.slot == slot && p.pid == pid) {
+            Some(p) => {
+                p.heard = Some(Instant::now());
                 true
             }
             None => false,
         }
     }
 
-    /// Wait for every child that has ended and return how each ended.
-    pub fn reap(&mut self) -> Result<Vec<Ended>, LaunchError> {
+    /// SIGTERM the process in (`role`, `slot`), if it is running. Returns whether it was.
+    pub fn terminate(&self, role: &str, slot: u32) -> bool {
+        match self.processes.iter().find(|p| p.spec.role == role && p.spec.slot == slot) {
+            Some(p) => {
+                p.signal(libc::SIGTERM);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Every process that has ended, with how it ended; and every process silent for longer
+    /// than `silence` (since its last heartbeat, or since it started when it never sent one),
+    /// which is killed.
+    pub fn reap(&mut self, silence: Duration) -> Result<Vec<Ended>, LaunchError> {
         let mut ended = Vec::new();
         let mut still = Vec::new();
-        for (spec, mut child) in self.children.drain(..) {
-            let pid = child.id();
-            match child.try_wait().map_err(|source| LaunchError::Wait { pid, source })? {
-                Some(status) => ended.push(Ended { spec, pid, exit: Exit::from_status(status) }),
-                None => still.push((spec, child)),
+        for mut p in self.processes.drain(..) {
+            let exit = match &mut p.child {
+                Some(child) => child.try_wait().map_err(|source| LaunchError::Wait { pid: p.pid, source })?.map(Exit::from_status),
+                None => (!p.ours || !pid_exists(p.pid)).then_some(Exit::Gone),
+            };
+            let quiet = p.heard.unwrap_or(p.since).elapsed();
+            match exit {
+                Some(exit) => ended.push(Ended { spec: p.spec, pid: p.pid, exit }),
+                None if quiet > silence => {
+                    tracing::warn!(role = %p.spec.role, slot = p.spec.slot, pid = p.pid, "no heartbeat for {quiet:?}");
+                    p.signal(libc::SIGKILL);
+                    match &mut p.child {
+                        Some(child) => drop(child.wait().map_err(|source| LaunchError::Wait { pid: p.pid, source })?),
+                        // Not ours to wait for: give its parent a moment to reap it, so that a
+                        // replacement does not meet it.
+                        None => {
+                            let start = Instant::now();
+                            while pid_exists(p.pid) && start.elapsed() < Duration::from_secs(2) {
+                                std::thread::sleep(Duration::from_millis(10));
+                            }
+                        }
+                    }
+                    ended.push(Ended { spec: p.spec, pid: p.pid, exit: Exit::Silent(silence) });
+                }
+                None => still.push(p),
             }
         }
-        self.children = still;
+        self.processes = still;
         Ok(ended)
     }
 
-    /// SIGTERM every child (learners checkpoint on it), SIGKILL those still running after
+    /// SIGTERM every process (learners checkpoint on it), SIGKILL those still running after
     /// `grace`, and wait for all of them.
     pub fn stop_all(&mut self, grace: Duration) -> Result<Vec<Ended>, LaunchError> {
-        for (_, child) in &self.children {
-            // SAFETY: kill(2) with a pid we spawned and have not yet waited for.
-            unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+        for p in &self.processes {
+            p.signal(libc::SIGTERM);
         }
         let start = Instant::now();
-        let mut ended = self.reap()?;
-        while !self.children.is_empty() && start.elapsed() < grace {
+        let never = Duration::MAX;
+        let mut ended = self.reap(never)?;
+        while !self.processes.is_empty() && start.elapsed() < grace {
             std::thread::sleep(Duration::from_millis(20));
-            ended.extend(self.reap()?);
+            ended.extend(self.reap(never)?);
         }
-        for (spec, mut child) in self.children.drain(..) {
-            let pid = child.id();
-            let _ = child.kill();
-            let status = child.wait().map_err(|source| LaunchError::Wait { pid, source })?;
-            tracing::warn!(role = %spec.role, slot = spec.slot, pid, "did not stop within {grace:?}; killed");
-            ended.push(Ended { spec, pid, exit: Exit::from_status(status) });
+        for mut p in self.processes.drain(..) {
+            p.signal(libc::SIGKILL);
+            let exit = match &mut p.child {
+                Some(child) => Exit::from_status(child.wait().map_err(|source| LaunchError::Wait { pid: p.pid, source })?),
+                None => Exit::Gone,
+            };
+            tracing::warn!(role = %p.spec.role, slot = p.spec.slot, pid = p.pid, "did not stop within {grace:?}; killed");
+            ended.push(Ended { spec: p.spec, pid: p.pid, exit });
         }
         Ok(ended)
     }
@@ -168,7 +258,7 @@ mod tests {
         let start = Instant::now();
         let mut ended = Vec::new();
         while ended.len() < 2 && start.elapsed() < Duration::from_secs(10) {
-            ended.extend(l.reap().unwrap());
+            ended.extend(l.reap(Duration::from_secs(60)).unwrap());
             std::thread::sleep(Duration::from_millis(10));
         }
         ended.sort_by_key(|e| e.spec.slot);
@@ -194,6 +284,62 @@ mod tests {
         assert_eq!(ended.iter().map(|e| e.exit).collect::<Vec<_>>(), vec![Exit::Signal(libc::SIGTERM), Exit::Signal(libc::SIGKILL)]);
         assert!(start.elapsed() >= Duration::from_millis(500) && start.elapsed() < Duration::from_secs(5));
         assert!(l.running().is_empty());
+    }
+
+    #[test]
+    fn a_silent_process_is_killed_and_one_that_beats_is_left_alone() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut l = ProcessLauncher::default();
+        let silent = l.launch(spec(dir.path(), 0, "sleep 30")).unwrap();
+        let beating = l.launch(spec(dir.path(), 1, "sleep 30")).unwrap();
+        let start = Instant::now();
+        let mut ended = Vec::new();
+        while ended.is_empty() {
+            assert!(l.heartbeat("actor", 1, beating));
+            ended = l.reap(Duration::from_millis(300)).unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert!(start.elapsed() >= Duration::from_millis(300));
+        assert_eq!((ended[0].pid, ended[0].exit), (silent, Exit::Silent(Duration::from_millis(300))));
+        assert_eq!(l.running(), vec![("actor".to_string(), 1, beating)]);
+        assert!(!l.heartbeat("actor", 1, beating + 1), "a pid that is not the slot's is not a member");
+    }
+
+    #[test]
+    fn an_adopted_process_is_signalled_only_if_it_runs_the_same_command() {
+        let dir = tempfile::tempdir().unwrap();
+        // As a previous coordinator would have started it; this test is its parent.
+        let ready = dir.path().join("ready");
+        let script = format!("trap 'exit 0' TERM; touch {}; while true; do sleep 0.05; done", ready.display());
+        let s = ProcessSpec { args: vec!["-c".into(), script.clone(), "--run".into(), "7".into()], ..spec(dir.path(), 0, "") };
+        // Killed when the test ends, passed or not.
+        struct Guard(Child);
+        impl Drop for Guard {
+            fn drop(&mut self) {
+                let _ = self.0.kill();
+                let _ = self.0.wait();
+            }
+        }
+        let mut guard = Guard(Command::new("sh").args(&s.args).spawn().unwrap());
+        let other = &mut guard.0;
+        while !ready.exists() {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let mut l = ProcessLauncher::default();
+        l.adopt(s.clone(), other.id());
+        // The same pid, but for another run: not ours, so taken as gone and never signalled.
+        let mut wrong = ProcessLauncher::default();
+        let elsewhere = ProcessSpec { args: vec!["-c".into(), script, "--run".into(), "8".into()], ..s };
+        wrong.adopt(elsewhere, other.id());
+        assert_eq!(wrong.reap(Duration::from_secs(60)).unwrap()[0].exit, Exit::Gone);
+        drop(wrong);
+        assert!(other.try_wait().unwrap().is_none(), "left alone");
+
+        assert!(l.reap(Duration::from_secs(60)).unwrap().is_empty(), "still running");
+        assert!(l.terminate("actor", 0));
+        let status = other.wait().unwrap();
+        assert!(status.success(), "it got our SIGTERM: {status}");
+        assert_eq!(l.reap(Duration::from_secs(60)).unwrap()[0].exit, Exit::Gone);
     }
 
     #[test]

@@ -326,6 +326,11 @@ impl Registry {
         Ok(rows.collect::<Result<Vec<_>, _>>()?)
     }
 
+    /// How many of the run's events are of `kind`.
+    pub fn count_events(&self, id: i64, kind: &str) -> Result<u64, RegistryError> {
+        Ok(self.conn.query_row("SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = ?2", params![id, kind], |r| r.get(0))?)
+    }
+
     /// Forget a finished run (its run directory stays on disk); refused while it is live.
     pub fn delete(&self, id: i64) -> Result<(), RegistryError> {
         let run = self.get(id)?;

@@ -1,20 +1,29 @@
-//! The `Runs` gRPC service. It validates a run's config, launches the run's learner and
-//! actors on this host, follows them ([`Coordinator::tick`]) and keeps the registry.
+//! The coordinator: the `Runs` gRPC service users call and the `Members` service the run
+//! processes call. It validates a run's config, launches the run's learner and actors on
+//! this host, follows them ([`Coordinator::tick`]): replaces dead actors, restarts a crashed
+//! learner from its checkpoint, finishes the run when the learner is done. A coordinator
+//! that restarts adopts the processes its predecessor left running.
 
-use crate::launcher::{LaunchError, ProcessLauncher, ProcessSpec};
+use crate::launcher::{Exit, LaunchError, ProcessLauncher, ProcessSpec};
 use crate::registry::{Registry, RegistryError, RunRecord, RunState};
 use std::collections::HashMap;
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use strata_actor::Config;
 use strata_proto::v1;
 use strata_proto::wire::fnv1a;
+use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
 /// Actor processes a run may ask for; the shared-memory streams are sized for them.
 pub const MAX_ACTORS: u32 = 16;
-const DEFAULT_ACTORS: u32 = 2;
+/// A process silent for this long (no heartbeat) is taken for hung and killed.
+pub const HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(10);
+/// Restarts of a crashed learner before the run is failed.
+pub const MAX_LEARNER_RESTARTS: u64 = 3;
+const LOG_TAIL: u64 = 64 << 10;
 
 /// Where the process binaries are.
 #[derive(Clone, Debug)]
@@ -31,6 +40,18 @@ impl Binaries {
         let dir = exe.parent().map(Path::to_path_buf).unwrap_or_default();
         Ok(Self { learner: dir.join("strata-learner"), actor: dir.join("strata-actor") })
     }
+}
+
+/// What a coordinator needs to know about its host.
+#[derive(Clone, Debug)]
+pub struct Settings {
+    /// Registry, run configs, logs and run directories.
+    pub data_dir: PathBuf,
+    pub bins: Binaries,
+    /// The URL the run processes reach this coordinator at.
+    pub url: String,
+    /// Actors of a run that does not ask for a number.
+    pub default_actors: u32,
 }
 
 impl From<RegistryError> for Status {
@@ -51,10 +72,9 @@ impl From<LaunchError> for Status {
 
 struct Inner {
     registry: Registry,
-    data_dir: PathBuf,
-    bins: Binaries,
+    settings: Settings,
     /// The processes of every live run.
-    processes: HashMap<i64, ProcessLauncher>,
+    live: HashMap<i64, ProcessLauncher>,
 }
 
 #[derive(Clone)]
@@ -74,11 +94,24 @@ fn proto_state(s: RunState) -> v1::RunState {
 }
 
 impl Coordinator {
-    pub fn new(data_dir: &Path, bins: Binaries) -> Result<Self, RegistryError> {
-        let runs = data_dir.join("runs");
+    /// Open the registry under the data dir and adopt the processes of every run that a
+    /// previous coordinator left live.
+    pub fn new(settings: Settings) -> Result<Self, RegistryError> {
+        let runs = settings.data_dir.join("runs");
         std::fs::create_dir_all(&runs).map_err(|source| RegistryError::Io { path: runs, source })?;
-        let registry = Registry::open(&data_dir.join("registry.db"))?;
-        Ok(Self { inner: Arc::new(Mutex::new(Inner { registry, data_dir: data_dir.to_path_buf(), bins, processes: HashMap::new() })) })
+        let registry = Registry::open(&settings.data_dir.join("registry.db"))?;
+        let mut inner = Inner { registry, settings, live: HashMap::new() };
+        for run in inner.registry.list(&[RunState::Running, RunState::Stopping])? {
+            let mut launcher = ProcessLauncher::default();
+            let members = inner.registry.members(run.id)?;
+            for m in &members {
+                let spec = if m.role == "learner" { inner.learner_spec(run.id, false) } else { inner.actor_spec(run.id, m.slot) };
+                launcher.adopt(spec, m.pid);
+            }
+            inner.registry.event(run.id, "coordinator", &format!("coordinator restarted; adopting {} processes", members.len()))?;
+            inner.live.insert(run.id, launcher);
+        }
+        Ok(Self { inner: Arc::new(Mutex::new(inner)) })
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -87,11 +120,11 @@ impl Coordinator {
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Follow every live run: record progress, replace dead actors, finish runs whose
-    /// learner has ended. Called a few times a second.
+    /// Follow every live run: record progress, replace dead actors, restart or finish runs
+    /// whose learner has ended. Called a few times a second.
     pub fn tick(&self) {
         let mut inner = self.lock();
-        let ids: Vec<i64> = inner.processes.keys().copied().collect();
+        let ids: Vec<i64> = inner.live.keys().copied().collect();
         for id in ids {
             if let Err(e) = inner.follow(id) {
                 tracing::warn!(run = id, error = %e, "following run");
@@ -99,12 +132,14 @@ impl Coordinator {
         }
     }
 
-    /// Stop every process of every run (the coordinator is shutting down).
+    /// Stop every run (the coordinator is shutting down): each learner checkpoints, and the
+    /// run ends STOPPED.
     pub fn shutdown(&self) {
         let mut inner = self.lock();
-        for (id, mut p) in inner.processes.drain().collect::<Vec<_>>() {
-            let _ = p.stop_all(Duration::from_secs(10));
-            let _ = inner.registry.event(id, "coordinator", "shut down; processes stopped");
+        for id in inner.live.keys().copied().collect::<Vec<_>>() {
+            if let Err(e) = inner.finish(id, RunState::Stopped, Some("the coordinator shut down (checkpoint kept)")) {
+                tracing::warn!(run = id, error = %e, "stopping run");
+            }
         }
     }
 }
@@ -113,6 +148,11 @@ impl Inner {
     fn run_message(&self, run: RunRecord) -> Result<v1::Run, RegistryError> {
         let members = self.registry.members(run.id)?.into_iter().map(|m| v1::Member { role: m.role, slot: m.slot, pid: m.pid }).collect();
         let last_checkpoint = self.registry.last_checkpoint(run.id)?.map(|c| c.path).unwrap_or_default();
+        let metrics: serde_json::Value = run.metrics.as_deref().and_then(|m| serde_json::from_str(m).ok()).unwrap_or_default();
+        let number = |k: &str| metrics.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
+        // Per epoch: the counters are cumulative and every epoch is the same size.
+        let per_second = |k: &str| if number("epoch") > 0.0 && number("time_epoch_s") > 0.0 { number(k) / number("epoch") / number("time_epoch_s") } else { 0.0 };
+        let epochs = Config::from_toml(&run.config, &[]).map(|c| c.train.epochs as u64).unwrap_or(0);
         Ok(v1::Run {
             id: run.id,
             name: run.name,
@@ -128,30 +168,60 @@ impl Inner {
             last_checkpoint,
             created_at: run.created_at,
             updated_at: run.updated_at,
+            epochs,
+            env_steps_per_s: per_second("env_steps"),
+            updates_per_s: per_second("sac_steps"),
+            policy_lag: number("policy_lag") as u64,
+            learner_restarts: self.registry.count_events(run.id, "restart")? as u32,
         })
     }
 
+    fn runs_dir(&self) -> PathBuf {
+        self.settings.data_dir.join("runs")
+    }
+
     fn config_path(&self, id: i64) -> PathBuf {
-        self.data_dir.join("runs").join(format!("{id}.toml"))
+        self.runs_dir().join(format!("{id}.toml"))
+    }
+
+    fn out_dir(&self, id: i64) -> PathBuf {
+        self.runs_dir().join(id.to_string())
     }
 
     fn log_path(&self, id: i64, role: &str, slot: u32) -> PathBuf {
-        self.data_dir.join("runs").join(format!("{id}-{role}-{slot}.log"))
+        self.runs_dir().join(format!("{id}-{role}-{slot}.log"))
     }
 
     /// The shared-memory namespace of a run: distinct for every data dir and run.
     fn stream_id(&self, id: i64) -> u64 {
-        fnv1a(format!("{}/{id}", self.data_dir.display()).as_bytes()) >> 1
+        fnv1a(format!("{}/{id}", self.settings.data_dir.display()).as_bytes()) >> 1
+    }
+
+    /// The arguments every run process gets: its streams and where its coordinator is.
+    fn common_args(&self, id: i64) -> Vec<String> {
+        ["--run", &self.stream_id(id).to_string(), "--max-actors", &MAX_ACTORS.to_string(), "--coordinator", &self.settings.url, "--run-id", &id.to_string()].map(String::from).to_vec()
     }
 
     fn actor_spec(&self, id: i64, slot: u32) -> ProcessSpec {
-        let args = vec!["--config".into(), self.config_path(id).display().to_string(), "--run".into(), self.stream_id(id).to_string(), "--actor".into(), slot.to_string(), "--max-actors".into(), MAX_ACTORS.to_string(), "--learner-timeout".into(), "60".into()];
-        ProcessSpec { role: "actor".into(), slot, program: self.bins.actor.clone(), args, log: self.log_path(id, "actor", slot) }
+        let mut args = vec!["--config".into(), self.config_path(id).display().to_string(), "--actor".into(), slot.to_string(), "--learner-timeout".into(), "60".into()];
+        args.extend(self.common_args(id));
+        ProcessSpec { role: "actor".into(), slot, program: self.settings.bins.actor.clone(), args, log: self.log_path(id, "actor", slot) }
+    }
+
+    /// The learner, fresh or resuming from the run directory's latest checkpoint.
+    fn learner_spec(&self, id: i64, resume: bool) -> ProcessSpec {
+        let mut args = match resume {
+            true => vec!["--resume".into()],
+            false => vec!["--config".into(), self.config_path(id).display().to_string()],
+        };
+        args.extend(["--out".into(), self.out_dir(id).display().to_string(), "--receive-timeout".into(), "60".into()]);
+        args.extend(self.common_args(id));
+        ProcessSpec { role: "learner".into(), slot: 0, program: self.settings.bins.learner.clone(), args, log: self.log_path(id, "learner", 0) }
     }
 
     fn launch(&mut self, id: i64, spec: ProcessSpec) -> Result<(), Status> {
         let (role, slot) = (spec.role.clone(), spec.slot);
-        let pid = self.processes.entry(id).or_default().launch(spec)?;
+        let pid = self.live.entry(id).or_default().launch(spec)?;
         self.registry.join(id, &role, slot, pid)?;
         Ok(())
     }
@@ -159,41 +229,42 @@ impl Inner {
     fn start(&mut self, name: &str, config: &Config, actors: u32) -> Result<RunRecord, Status> {
         let run = self.registry.create_run(name, &config.to_toml(), "")?;
         let id = run.id;
-        let out = self.data_dir.join("runs").join(id.to_string());
-        self.registry.set_out_dir(id, &out.display().to_string())?;
+        self.registry.set_out_dir(id, &self.out_dir(id).display().to_string())?;
         let config_path = self.config_path(id);
         std::fs::write(&config_path, config.to_toml()).map_err(|e| Status::internal(format!("{}: {e}", config_path.display())))?;
-        let learner_args = vec!["--config".into(), config_path.display().to_string(), "--out".into(), out.display().to_string(), "--run".into(), self.stream_id(id).to_string(), "--max-actors".into(), MAX_ACTORS.to_string(), "--receive-timeout".into(), "60".into()];
-        let learner = ProcessSpec { role: "learner".into(), slot: 0, program: self.bins.learner.clone(), args: learner_args, log: self.log_path(id, "learner", 0) };
-        let launched = self.launch(id, learner).and_then(|()| (0..actors).try_for_each(|slot| self.launch(id, self.actor_spec(id, slot))));
+        let launched = self.launch(id, self.learner_spec(id, false)).and_then(|()| (0..actors).try_for_each(|slot| self.launch(id, self.actor_spec(id, slot))));
         if let Err(status) = launched {
-            if let Some(mut p) = self.processes.remove(&id) {
-                let _ = p.stop_all(Duration::from_secs(2));
-            }
-            self.registry.set_state(id, RunState::Failed, Some(status.message()))?;
+            self.finish(id, RunState::Failed, Some(status.message()))?;
             return Err(status);
         }
         Ok(self.registry.set_state(id, RunState::Running, None)?)
     }
 
-    /// Record what the learner has written to its run directory.
+    /// Record what the learner has written to its run directory: the last metrics row
+    /// (an "epoch" event when it is new) and the latest checkpoint (a "checkpoint" event).
     fn record_progress(&self, run: &RunRecord) -> Result<(), RegistryError> {
         let out = Path::new(&run.out_dir);
         if let Ok(text) = std::fs::read_to_string(out.join("metrics.csv")) {
             let mut lines = text.lines();
             if let (Some(header), Some(last)) = (lines.next(), lines.last()) {
                 let row: serde_json::Map<String, serde_json::Value> = header.split(',').zip(last.split(',')).map(|(k, v)| (k.to_string(), v.parse::<f64>().map(serde_json::Value::from).unwrap_or(serde_json::Value::Null))).collect();
-                let epoch = row.get("epoch").and_then(|v| v.as_f64()).unwrap_or(0.0) as u64;
-                let env_steps = row.get("env_steps").and_then(|v| v.as_f64()).unwrap_or(0.0) as u64;
+                let get = |k: &str| row.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
+                let (epoch, env_steps) = (get("epoch") as u64, get("env_steps") as u64);
                 if epoch != run.epoch {
-                    self.registry.record_progress(run.id, run.layer, epoch, env_steps, &serde_json::Value::Object(row).to_string())?;
+                    let coverage = row.get("coverage").and_then(|v| v.as_f64()).map(|c| format!(", coverage {c}")).unwrap_or_default();
+                    self.registry.record_progress(run.id, run.layer, epoch, env_steps, &serde_json::Value::Object(row.clone()).to_string())?;
+                    self.registry.event(run.id, "epoch", &format!("epoch {epoch}: log q {:.3}, reward {:.3}{coverage}", get("log_q"), get("intrinsic_reward")))?;
                 }
             }
         }
         if let Ok(latest) = std::fs::read_to_string(out.join("checkpoints").join("latest")) {
             let name = latest.trim();
             if let Some(epoch) = name.strip_prefix("epoch-").and_then(|e| e.parse::<u64>().ok()) {
-                self.registry.record_checkpoint(run.id, run.layer, epoch, &out.join("checkpoints").join(name).display().to_string())?;
+                let path = out.join("checkpoints").join(name).display().to_string();
+                if self.registry.last_checkpoint(run.id)?.is_none_or(|c| c.path != path) {
+                    self.registry.record_checkpoint(run.id, run.layer, epoch, &path)?;
+                    self.registry.event(run.id, "checkpoint", &path)?;
+                }
             }
         }
         Ok(())
@@ -202,36 +273,98 @@ impl Inner {
     fn follow(&mut self, id: i64) -> Result<(), Status> {
         let run = self.registry.get(id)?;
         self.record_progress(&run)?;
-        let ended = self.processes.get_mut(&id).map(|p| p.reap()).transpose()?.unwrap_or_default();
+        let ended = match self.live.get_mut(&id) {
+            Some(processes) => processes.reap(HEARTBEAT_TIMEOUT)?,
+            None => return Ok(()),
+        };
         let mut learner_exit = None;
         for e in ended {
             self.registry.leave(id, &e.spec.role, e.spec.slot, &e.exit.to_string())?;
             if e.spec.role == "learner" {
-                learner_exit = Some(e);
+                learner_exit = Some(e.exit);
             } else if run.state == RunState::Running {
                 tracing::info!(run = id, slot = e.spec.slot, exit = %e.exit, "replacing actor");
                 self.launch(id, self.actor_spec(id, e.spec.slot))?;
             }
         }
-        let Some(e) = learner_exit else { return Ok(()) };
+        // A live run whose learner is nowhere (say the coordinator died while restarting
+        // it) is treated as one whose learner just vanished.
+        let has_learner = self.live.get(&id).is_some_and(|p| p.running().iter().any(|(role, _, _)| role == "learner"));
+        match learner_exit {
+            Some(exit) => self.learner_ended(&run, exit),
+            None if !has_learner => self.learner_ended(&run, Exit::Gone),
+            None => Ok(()),
+        }
+    }
+
+    /// The learner has ended: the run has succeeded or stopped, or the learner crashed and
+    /// is restarted from its latest checkpoint, or the run has failed.
+    fn learner_ended(&mut self, run: &RunRecord, exit: Exit) -> Result<(), Status> {
+        let id = run.id;
         let summary = std::fs::read_to_string(Path::new(&run.out_dir).join("summary.json")).ok();
-        let (next, reason) = match (run.state, e.exit.success(), summary) {
-            (RunState::Running, true, Some(s)) => {
+        let log = self.log_path(id, "learner", 0);
+        let (next, reason) = match (run.state, summary) {
+            (RunState::Running, Some(s)) => {
                 self.registry.set_summary(id, s.trim())?;
                 (RunState::Succeeded, None)
             }
-            (RunState::Stopping, true, _) => (RunState::Stopped, Some("stopped on request".to_string())),
-            (RunState::Stopping, false, _) => (RunState::Stopped, Some(format!("stopped on request; learner {}", e.exit))),
-            _ => (RunState::Failed, Some(format!("learner {} (log: {})", e.exit, e.spec.log.display()))),
+            (RunState::Stopping, _) if exit.success() => (RunState::Stopped, Some("stopped on request".to_string())),
+            (RunState::Stopping, _) => (RunState::Stopped, Some(format!("stopped on request; learner {exit}"))),
+            // Killed from outside (the learner's own errors are exit codes): carry on from the
+            // checkpoint, which holds everything down to the replay buffer and the RNGs.
+            (RunState::Running, None) if !matches!(exit, Exit::Code(_)) => {
+                let restarts = self.registry.count_events(id, "restart")?;
+                let checkpoint = self.registry.last_checkpoint(id)?;
+                match checkpoint {
+                    Some(c) if restarts < MAX_LEARNER_RESTARTS => {
+                        self.registry.event(id, "restart", &format!("learner {exit}; restarting from {}", c.path))?;
+                        return self.launch(id, self.learner_spec(id, true));
+                    }
+                    Some(_) => (RunState::Failed, Some(format!("learner {exit} after {restarts} restarts (log: {})", log.display()))),
+                    None => (RunState::Failed, Some(format!("learner {exit} before its first checkpoint (log: {})", log.display()))),
+                }
+            }
+            _ => (RunState::Failed, Some(format!("learner {exit} (log: {})", log.display()))),
         };
-        if let Some(mut p) = self.processes.remove(&id) {
-            for a in p.stop_all(Duration::from_secs(5))? {
-                self.registry.leave(id, &a.spec.role, a.spec.slot, &a.exit.to_string())?;
+        self.finish(id, next, reason.as_deref())
+    }
+
+    /// Stop what is left of the run's processes, record the last progress, move it to `next`.
+    fn finish(&mut self, id: i64, next: RunState, reason: Option<&str>) -> Result<(), Status> {
+        let run = self.registry.get(id)?;
+        if next == RunState::Stopped && run.state == RunState::Running {
+            self.registry.set_state(id, RunState::Stopping, None)?;
+        }
+        if let Some(mut processes) = self.live.remove(&id) {
+            for e in processes.stop_all(Duration::from_secs(10))? {
+                self.registry.leave(id, &e.spec.role, e.spec.slot, &e.exit.to_string())?;
             }
         }
         self.record_progress(&self.registry.get(id)?)?;
-        self.registry.set_state(id, next, reason.as_deref())?;
+        self.registry.set_state(id, next, reason)?;
         Ok(())
+    }
+
+    /// The tails of the run's process logs, learner first.
+    fn logs(&self, id: i64, role: &str, tail: u64) -> Result<Vec<v1::LogFile>, Status> {
+        self.registry.get(id)?;
+        let prefix = format!("{id}-");
+        let entries = std::fs::read_dir(self.runs_dir()).map_err(|e| Status::internal(format!("{}: {e}", self.runs_dir().display())))?;
+        let mut logs = Vec::new();
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let Some(rest) = name.strip_prefix(&prefix).and_then(|r| r.strip_suffix(".log")) else { continue };
+            let Some((r, slot)) = rest.split_once('-') else { continue };
+            let Ok(slot) = slot.parse::<u32>() else { continue };
+            if !role.is_empty() && r != role {
+                continue;
+            }
+            let bytes = std::fs::read(entry.path()).map_err(|e| Status::internal(format!("{}: {e}", entry.path().display())))?;
+            let from = bytes.len().saturating_sub(tail as usize);
+            logs.push(v1::LogFile { role: r.to_string(), slot, path: entry.path().display().to_string(), text: String::from_utf8_lossy(&bytes[from..]).into_owned() });
+        }
+        logs.sort_by(|a, b| (a.role != "learner", &a.role, a.slot).cmp(&(b.role != "learner", &b.role, b.slot)));
+        Ok(logs)
     }
 }
 
@@ -257,7 +390,8 @@ impl v1::runs_server::Runs for Coordinator {
         if req.name.trim().is_empty() {
             return Err(Status::invalid_argument("name: must not be empty"));
         }
-        let actors = if req.actors == 0 { DEFAULT_ACTORS } else { req.actors };
+        let mut inner = self.lock();
+        let actors = if req.actors == 0 { inner.settings.default_actors } else { req.actors };
         if actors > MAX_ACTORS {
             return Err(Status::invalid_argument(format!("actors: {actors} is more than {MAX_ACTORS}")));
         }
@@ -266,7 +400,6 @@ impl v1::runs_server::Runs for Coordinator {
         if !config.collect.actor_batch.is_multiple_of(8) {
             return Err(Status::invalid_argument(format!("collect.actor_batch: {} is not a multiple of the actors' 8 environments", config.collect.actor_batch)));
         }
-        let mut inner = self.lock();
         let run = inner.start(&req.name, &config, actors)?;
         Ok(Response::new(inner.run_message(run)?))
     }
@@ -277,7 +410,7 @@ impl v1::runs_server::Runs for Coordinator {
         let run = inner.registry.get(id)?;
         let run = match run.state {
             RunState::Running => {
-                inner.processes.get(&id).map(|p| p.terminate("learner", 0));
+                inner.live.get(&id).map(|p| p.terminate("learner", 0));
                 inner.registry.set_state(id, RunState::Stopping, None)?
             }
             RunState::Pending => inner.registry.set_state(id, RunState::Stopped, Some("stopped before it started"))?,
@@ -303,4 +436,126 @@ impl v1::runs_server::Runs for Coordinator {
         self.lock().registry.delete(request.into_inner().id)?;
         Ok(Response::new(v1::DeleteRunResponse {}))
     }
+
+    type WatchRunStream = ReceiverStream<Result<v1::RunEvent, Status>>;
+
+    async fn watch_run(&self, request: Request<v1::WatchRunRequest>) -> Result<Response<Self::WatchRunStream>, Status> {
+        let req = request.into_inner();
+        let (id, mut after) = (req.id, req.after_event);
+        self.lock().registry.get(id)?;
+        let (tx, rx) = tokio::sync::mpsc::channel(64);
+        let me = self.clone();
+        tokio::spawn(async move {
+            loop {
+                let batch = {
+                    let inner = me.lock();
+                    inner.registry.events(id, after).and_then(|events| Ok((events, inner.run_message(inner.registry.get(id)?)?)))
+                };
+                let (events, run) = match batch {
+                    Ok(b) => b,
+                    Err(e) => {
+                        let _ = tx.send(Err(Status::from(e))).await;
+                        return;
+                    }
+                };
+                let over = v1::RunState::try_from(run.state).is_ok_and(|s| matches!(s, v1::RunState::Stopped | v1::RunState::Succeeded | v1::RunState::Failed));
+                let quiet = events.is_empty();
+                for (number, e) in events {
+                    after = number;
+                    let event = v1::RunEvent { number, at: e.at, kind: e.kind, detail: e.detail, run: Some(run.clone()) };
+                    if tx.send(Ok(event)).await.is_err() {
+                        return; // the client went away
+                    }
+                }
+                if over && quiet {
+                    return;
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+
+    async fn get_logs(&self, request: Request<v1::GetLogsRequest>) -> Result<Response<v1::GetLogsResponse>, Status> {
+        let req = request.into_inner();
+        if !matches!(req.role.as_str(), "" | "learner" | "actor") {
+            return Err(Status::invalid_argument(format!("role: `{}` is neither learner nor actor", req.role)));
+        }
+        let tail = if req.tail_bytes == 0 { LOG_TAIL } else { req.tail_bytes };
+        Ok(Response::new(v1::GetLogsResponse { logs: self.lock().logs(req.id, &req.role, tail)? }))
+    }
+}
+
+#[tonic::async_trait]
+impl v1::members_server::Members for Coordinator {
+    async fn heartbeat(&self, request: Request<v1::HeartbeatRequest>) -> Result<Response<v1::HeartbeatResponse>, Status> {
+        let hb = request.into_inner();
+        let mut inner = self.lock();
+        let known = inner.live.get_mut(&hb.run_id).is_some_and(|p| p.heartbeat(&hb.role, hb.slot, hb.pid));
+        if known {
+            inner.registry.heartbeat(hb.run_id, &hb.role, hb.slot)?;
+        } else {
+            tracing::warn!(run = hb.run_id, role = %hb.role, slot = hb.slot, pid = hb.pid, "heartbeat from a process no live run has; telling it to stop");
+        }
+        Ok(Response::new(v1::HeartbeatResponse { stop: !known }))
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error("listening on {addr}: {source}")]
+    Bind { addr: SocketAddr, source: std::io::Error },
+    #[error(transparent)]
+    Registry(#[from] RegistryError),
+    #[error("gRPC reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    #[error("serving gRPC: {0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+/// What `serve` needs beyond [`Settings`] (whose `url` it fills in from the bound address).
+pub struct ServeOptions {
+    pub data_dir: PathBuf,
+    pub listen: SocketAddr,
+    pub bins: Binaries,
+    pub default_actors: u32,
+}
+
+/// Serve `Runs`, `Members`, `grpc.health.v1` and server reflection on `listen` until
+/// `shutdown` completes, following the runs meanwhile; then stop every run.
+/// `on_listening` gets the bound address (port 0 picks a free one).
+pub async fn serve(opts: ServeOptions, on_listening: impl FnOnce(SocketAddr), shutdown: impl Future<Output = ()>) -> Result<(), ServeError> {
+    let listener = tokio::net::TcpListener::bind(opts.listen).await.map_err(|source| ServeError::Bind { addr: opts.listen, source })?;
+    let addr = listener.local_addr().map_err(|source| ServeError::Bind { addr: opts.listen, source })?;
+    // The run processes dial this: a wildcard address is reached on loopback.
+    let dial = if addr.ip().is_unspecified() { SocketAddr::from(([127, 0, 0, 1], addr.port())) } else { addr };
+    let settings = Settings { data_dir: opts.data_dir, bins: opts.bins, url: format!("http://{dial}"), default_actors: opts.default_actors };
+    let coordinator = Coordinator::new(settings)?;
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<v1::runs_server::RunsServer<Coordinator>>().await;
+    health.set_serving::<v1::members_server::MembersServer<Coordinator>>().await;
+    let reflection = tonic_reflection::server::Builder::configure().register_encoded_file_descriptor_set(v1::FILE_DESCRIPTOR_SET).register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET).build_v1()?;
+
+    let follower = coordinator.clone();
+    let following = tokio::spawn(async move {
+        let mut every = tokio::time::interval(Duration::from_millis(200));
+        loop {
+            every.tick().await;
+            let c = follower.clone();
+            let _ = tokio::task::spawn_blocking(move || c.tick()).await;
+        }
+    });
+    on_listening(addr);
+    let served = tonic::transport::Server::builder()
+        .add_service(v1::runs_server::RunsServer::new(coordinator.clone()))
+        .add_service(v1::members_server::MembersServer::new(coordinator.clone()))
+        .add_service(health_service)
+        .add_service(reflection)
+        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), shutdown)
+        .await;
+    following.abort();
+    let c = coordinator.clone();
+    let _ = tokio::task::spawn_blocking(move || c.shutdown()).await;
+    Ok(served?)
 }

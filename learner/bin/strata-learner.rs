@@ -2,11 +2,12 @@
 //! actor processes send over shared memory and publishes its policy back to them, with the
 //! same algorithm code as `strata train`; the run directory is the same too.
 
+#[path = "../../cli/src/preamble.rs"]
+mod preamble;
+
 use anyhow::{Context, Result};
 use clap::Parser;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use strata_actor::transport::shm::ShmConfig;
 use strata_learner::remote::ShmActors;
@@ -40,23 +41,24 @@ struct Args {
     /// Seconds without a transition before the learner gives up.
     #[arg(long, default_value_t = 30)]
     receive_timeout: u64,
+    /// The coordinator that launched this learner: heartbeats go there.
+    #[arg(long, requires = "run_id")]
+    coordinator: Option<String>,
+    /// The coordinator's id of the run.
+    #[arg(long, requires = "coordinator")]
+    run_id: Option<i64>,
 }
 
 fn main() -> Result<()> {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // SAFETY: set before any thread is started.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-    }
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG").unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
+    preamble::init();
     let args = Args::parse();
+    // SIGTERM and Ctrl-C: finish the epoch, checkpoint, stop.
+    let stop = preamble::stop_on_signal()?;
+    let _heartbeats = preamble::heartbeats(args.coordinator.as_deref(), args.run_id, "learner", 0, &stop)?;
     let config = match &args.config {
         Some(path) if !args.resume => Some(Config::load(path, &args.set).with_context(|| format!("loading {}", path.display()))?),
         _ => None,
     };
-    // SIGTERM and Ctrl-C: finish the epoch, checkpoint, stop.
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGTERM handler")?;
     let opts = RunOptions { out: args.out.clone(), resume: args.resume, stop_after: None, stop };
 
     let (run, layer, max_actors, timeout) = (args.run, args.layer, args.max_actors, Duration::from_secs(args.receive_timeout));

@@ -1,10 +1,15 @@
 //! What strata's processes say to each other: the gRPC API ([`v1`], from
-//! `proto/strata/v1/strata.proto`) and the shared-memory wire types ([`wire`]; iceoryx2
-//! needs the types it places in shared memory to come from one crate every side links).
+//! `proto/strata/v1/strata.proto`), the heartbeat client of the run processes
+//! ([`heartbeat`]) and the shared-memory wire types ([`wire`]; iceoryx2 needs the types it
+//! places in shared memory to come from one crate every side links).
 
+pub mod heartbeat;
 pub mod wire;
 
 /// The gRPC API, generated from `proto/strata/v1/strata.proto`.
 pub mod v1 {
     tonic::include_proto!("strata.v1");
+
+    /// The encoded descriptors of every strata service, for gRPC server reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("strata_descriptor");
 }

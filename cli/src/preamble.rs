@@ -1,0 +1,32 @@
+//! What every strata binary does first, shared by `strata` and the process binaries
+//! (which include this file).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// One gemm thread (on 2 cores a second one made these small MLPs slower) and tracing to
+/// stderr, filtered by `STRATA_LOG` (default `warn`).
+pub fn init() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: called first thing in main, before any thread is started.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG").unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
+}
+
+/// A flag that SIGTERM and Ctrl-C set: the process finishes what it is doing and stops.
+#[allow(dead_code)] // not every binary that includes this file stops this way
+pub fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).map_err(|e| anyhow::anyhow!("installing the SIGTERM handler: {e}"))?;
+    Ok(stop)
+}
+
+/// Heartbeats to the coordinator that launched this process, when it was given one.
+#[allow(dead_code)]
+pub fn heartbeats(coordinator: Option<&str>, run_id: Option<i64>, role: &str, slot: u32, stop: &Arc<AtomicBool>) -> anyhow::Result<Option<strata_proto::heartbeat::Heartbeats>> {
+    let (Some(url), Some(run_id)) = (coordinator, run_id) else { return Ok(None) };
+    let who = strata_proto::v1::HeartbeatRequest { run_id, role: role.into(), slot, pid: std::process::id() };
+    Ok(Some(strata_proto::heartbeat::Heartbeats::start(url.to_string(), who, stop.clone())?))
+}

@@ -1,0 +1,150 @@
+//! The `strata` CLI against a local cluster: `strata up` on loopback, runs started, followed,
+//! stopped and broken with `strata run ...`, real learner and actor processes under it.
+
+mod common;
+
+use common::{Coordinator, strata_run};
+use serde_json::Value;
+use std::time::{Duration, Instant};
+
+/// `strata run ... --json`, which must succeed and print one JSON value.
+fn json(url: &str, args: &[&str]) -> Value {
+    let mut all = args.to_vec();
+    all.push("--json");
+    let out = strata_run(url, &all);
+    assert!(out.status.success(), "strata run {args:?}: {}", out.status);
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("strata run {args:?} printed no JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+fn start(url: &str, epochs: usize, name: &str) -> i64 {
+    let epochs = format!("train.epochs={epochs}");
+    let run = json(url, &["start", "configs/nav2d.toml", "--set", &epochs, "--set", "checkpoint.every=1", "--name", name]);
+    assert_eq!(run["state"], "RUNNING", "{run}");
+    run["id"].as_i64().unwrap()
+}
+
+fn status(url: &str, id: i64) -> Value {
+    json(url, &["status", &id.to_string()])
+}
+
+/// Poll `strata run status` until `done` holds.
+fn wait_for(url: &str, id: i64, limit: Duration, done: impl Fn(&Value) -> bool) -> Value {
+    let start = Instant::now();
+    loop {
+        let run = status(url, id);
+        if done(&run) {
+            return run;
+        }
+        assert!(start.elapsed() < limit, "run {id} after {limit:?}: {run}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn pid_of(run: &Value, role: &str, slot: u64) -> u64 {
+    run["members"].as_array().unwrap().iter().find(|m| m["role"] == role && m["slot"] == slot).and_then(|m| m["pid"].as_u64()).unwrap_or_else(|| panic!("no {role} {slot} in {run}"))
+}
+
+fn kill9(pid: u64) {
+    assert!(std::process::Command::new("kill").arg("-KILL").arg(pid.to_string()).status().unwrap().success());
+}
+
+fn succeeded(url: &str, id: i64) -> Value {
+    let done = wait_for(url, id, Duration::from_secs(300), |r| r["state"] != "RUNNING");
+    assert_eq!(done["state"], "SUCCEEDED", "{done}");
+    assert_eq!((done["epoch"].as_u64(), done["env_steps"].as_u64()), (Some(15), Some(15_000)), "{done}");
+    assert!(done["members"].as_array().unwrap().is_empty(), "every process has left: {done}");
+    done
+}
+
+fn events(url: &str, id: i64) -> Vec<String> {
+    let out = strata_run(url, &["watch", &id.to_string()]);
+    assert!(out.status.success());
+    String::from_utf8(out.stdout).unwrap().lines().map(String::from).collect()
+}
+
+#[test]
+fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_request() {
+    let tmp = tempfile::tempdir().unwrap();
+    let up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
+    let id = start(&up.url, 15, "short");
+
+    // `watch` follows the run to its end and prints its events, then the final state.
+    let watched = strata_run(&up.url, &["watch", &id.to_string()]);
+    assert!(watched.status.success());
+    let text = String::from_utf8(watched.stdout).unwrap();
+    for line in ["state RUNNING", "joined learner 0", "joined actor 1", "epoch 15:", "checkpoint ", "state SUCCEEDED", &format!("run {id} SUCCEEDED")] {
+        assert!(text.contains(line), "no `{line}` in the watch output:\n{text}");
+    }
+
+    let done = succeeded(&up.url, id);
+    // The same bar as `strata train`'s 15-epoch test: the algorithm code is the same.
+    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
+    assert!(ratio >= 1.8, "coverage ratio {ratio}: {done}");
+    let out_dir = std::path::Path::new(done["out_dir"].as_str().unwrap());
+    assert!(out_dir.join("summary.json").exists() && out_dir.join("figures/skills.png").exists(), "{done}");
+    assert!(done["last_checkpoint"].as_str().unwrap().ends_with("epoch-000015"));
+    assert!(done["env_steps_per_s"].as_f64().unwrap() > 0.0 && done["updates_per_s"].as_f64().unwrap() > 0.0, "{done}");
+    let logs = json(&up.url, &["logs", &id.to_string(), "--role", "learner"]);
+    assert!(logs[0]["text"].as_str().unwrap().contains("epoch 15/15"), "{logs}");
+
+    let long = start(&up.url, 500, "long");
+    wait_for(&up.url, long, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(2));
+    let asked = Instant::now();
+    let stopped = json(&up.url, &["stop", &long.to_string()]);
+    assert!(asked.elapsed() < Duration::from_secs(5), "stopped after {:?}", asked.elapsed());
+    assert_eq!(stopped["state"], "STOPPED", "{stopped}");
+    let checkpoint = stopped["last_checkpoint"].as_str().unwrap();
+    let epoch = stopped["epoch"].as_u64().unwrap();
+    assert!(checkpoint.ends_with(&format!("epoch-{epoch:06}")) && std::path::Path::new(checkpoint).exists(), "the final checkpoint is the last epoch's: {stopped}");
+
+    let listed = json(&up.url, &["list", "--state", "succeeded"]);
+    assert_eq!(listed.as_array().unwrap().iter().map(|r| r["id"].as_i64().unwrap()).collect::<Vec<_>>(), vec![id]);
+    let missing = strata_run(&up.url, &["status", "99"]);
+    assert!(!missing.status.success());
+}
+
+#[test]
+fn a_killed_actor_is_replaced_and_a_killed_learner_restarts_from_its_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
+    let id = start(&up.url, 15, "faults");
+
+    let run = wait_for(&up.url, id, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(3));
+    let actor = pid_of(&run, "actor", 0);
+    kill9(actor);
+    wait_for(&up.url, id, Duration::from_secs(30), |r| r["members"].as_array().unwrap().iter().any(|m| m["role"] == "actor" && m["slot"] == 0 && m["pid"].as_u64() != Some(actor)));
+
+    let run = wait_for(&up.url, id, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(6));
+    let learner = pid_of(&run, "learner", 0);
+    kill9(learner);
+    let restarted = wait_for(&up.url, id, Duration::from_secs(30), |r| r["learner_restarts"] == 1 && r["members"].as_array().unwrap().iter().any(|m| m["role"] == "learner" && m["pid"].as_u64() != Some(learner)));
+    assert_eq!(restarted["state"], "RUNNING");
+
+    let done = succeeded(&up.url, id);
+    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
+    assert!(ratio > 1.0, "still beats random actions: {done}");
+    let events = events(&up.url, id);
+    for wanted in ["left actor 0: killed by signal 9", "left learner 0: killed by signal 9", "restart learner killed by signal 9; restarting from "] {
+        assert!(events.iter().any(|e| e.starts_with(wanted)), "no `{wanted}` in {events:#?}");
+    }
+}
+
+#[test]
+fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
+    let id = start(&up.url, 15, "adopted");
+    let before = wait_for(&up.url, id, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(4));
+    up.kill();
+
+    let up = Coordinator::start_at(env!("CARGO_BIN_EXE_strata"), &up.data.clone(), up.url.trim_start_matches("http://"));
+    let listed = json(&up.url, &["list"]);
+    let run = &listed[0];
+    assert_eq!((run["id"].as_i64(), run["state"].as_str()), (Some(id), Some("RUNNING")), "the registry survived: {listed}");
+    assert_eq!(run["members"], before["members"], "the same processes, now adopted");
+    let done = succeeded(&up.url, id);
+    assert!(done["summary"]["coverage_ratio"].as_f64().unwrap() > 1.0, "{done}");
+    let events = events(&up.url, id);
+    assert!(events.iter().any(|e| e == "coordinator coordinator restarted; adopting 3 processes"), "{events:#?}");
+    assert_eq!(events.iter().filter(|e| e.starts_with("joined")).count(), 3, "nothing was relaunched: {events:#?}");
+}

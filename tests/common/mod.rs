@@ -1,0 +1,73 @@
+//! A real coordinator for the end-to-end tests: `strata up` (or `strata-coordinator`) on a
+//! free loopback port with its own data dir, stopped when dropped.
+
+// Each test binary includes this module and uses only part of it.
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+pub struct Coordinator {
+    child: Child,
+    /// `http://127.0.0.1:PORT`
+    pub url: String,
+    pub data: PathBuf,
+}
+
+impl Coordinator {
+    /// Start `program` (`strata` runs as `strata up`) serving `data` and wait until it listens.
+    pub fn start(program: &str, data: &Path) -> Self {
+        Self::start_at(program, data, "127.0.0.1:0")
+    }
+
+    /// The same on `listen`: a restarted coordinator must be where its runs' processes dial.
+    pub fn start_at(program: &str, data: &Path, listen: &str) -> Self {
+        let mut cmd = Command::new(program);
+        if program.ends_with("/strata") {
+            cmd.arg("up");
+        }
+        let mut child = cmd.args(["--data-dir", data.to_str().unwrap(), "--listen", listen]).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let addr = line.split("listening on ").nth(1).and_then(|r| r.split_whitespace().next()).unwrap_or_else(|| panic!("no address in `{line}`"));
+        assert!(addr.starts_with("127.0.0.1:"), "{line}");
+        Self { child, url: format!("http://{addr}"), data: data.to_path_buf() }
+    }
+
+    /// SIGKILL: a crash, leaving its runs' processes running.
+    pub fn kill(&mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+}
+
+impl Drop for Coordinator {
+    fn drop(&mut self) {
+        if let Ok(Some(_)) = self.child.try_wait() {
+            return; // killed by the test
+        }
+        // SIGTERM: the coordinator stops its runs' processes before it exits.
+        let _ = Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status();
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(30) {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The repository root (configs live there).
+pub fn repo() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+/// `strata run ARGS --coordinator URL`, run from the repository root.
+pub fn strata_run(url: &str, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_strata")).arg("run").args(args).args(["--coordinator", url]).current_dir(repo()).stderr(Stdio::inherit()).output().unwrap()
+}
