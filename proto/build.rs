@@ -3,13 +3,14 @@
 use prost::Message;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let files = ["proto/strata/v1/strata.proto"];
+    let served = "proto/strata/v1/strata.proto";
+    let files = [served, "proto/strata/v1/transitions.proto"];
     for f in files {
         println!("cargo:rerun-if-changed={f}");
     }
-    let fds = protox::compile(files, ["proto"])?;
+    // Reflection describes what the coordinator serves, and only that.
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
-    std::fs::write(out.join("strata_descriptor.bin"), fds.encode_to_vec())?;
-    tonic_prost_build::configure().compile_fds(fds)?;
+    std::fs::write(out.join("strata_descriptor.bin"), protox::compile([served], ["proto"])?.encode_to_vec())?;
+    tonic_prost_build::configure().compile_fds(protox::compile(files, ["proto"])?)?;
     Ok(())
 }

@@ -87,6 +87,20 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     let logs = json(&up.url, &["logs", &id.to_string(), "--role", "learner"]);
     assert!(logs[0]["text"].as_str().unwrap().contains("epoch 15/15"), "{logs}");
 
+    // The exported policy is the final checkpoint's, under the names the actors' policy uses.
+    let file = tmp.path().join("policy.safetensors");
+    let exported = json(&up.url, &["export", &id.to_string(), "--out", file.to_str().unwrap()]);
+    assert_eq!((exported["epoch"].as_u64(), exported["policy_version"].as_u64()), (Some(15), Some(15)), "{exported}");
+    let policy = candle_core::safetensors::load(&file, &candle_core::Device::Cpu).unwrap();
+    let checkpoint = candle_core::safetensors::load(out_dir.join("checkpoints/epoch-000015/tensors.safetensors"), &candle_core::Device::Cpu).unwrap();
+    let mut names: Vec<&String> = policy.keys().collect();
+    names.sort();
+    assert_eq!(names, ["actor.fc1.bias", "actor.fc1.weight", "actor.fc2.bias", "actor.fc2.weight", "actor.fc3.bias", "actor.fc3.weight"]);
+    for (name, t) in &policy {
+        let saved = &checkpoint[&format!("weights/{name}")];
+        assert_eq!(t.flatten_all().unwrap().to_vec1::<f32>().unwrap(), saved.flatten_all().unwrap().to_vec1::<f32>().unwrap(), "{name}");
+    }
+
     let long = start(&up.url, 500, "long");
     wait_for(&up.url, long, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(2));
     let asked = Instant::now();

@@ -6,7 +6,7 @@ mod common;
 use common::Coordinator;
 use strata_proto::v1::members_client::MembersClient;
 use strata_proto::v1::runs_client::RunsClient;
-use strata_proto::v1::{GetLogsRequest, HeartbeatRequest, ListRunsRequest, Run, RunId, StartRunRequest, WatchRunRequest};
+use strata_proto::v1::{FetchWeightsRequest, GetLogsRequest, HeartbeatRequest, ListRunsRequest, Run, RunId, StartRunRequest, WatchRunRequest};
 use tonic::Code;
 
 fn start_server(data: &tempfile::TempDir) -> Coordinator {
@@ -54,6 +54,8 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
     let mut members = MembersClient::connect(server.url.clone()).await.unwrap();
     let reply = members.heartbeat(HeartbeatRequest { run_id: 42, role: "actor".into(), slot: 0, pid: std::process::id() }).await.unwrap().into_inner();
     assert!(reply.stop);
+    let e = members.fetch_weights(FetchWeightsRequest { run_id: 42, layer: 0 }).await.unwrap_err();
+    assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
     let e = c.list_runs(ListRunsRequest { states: vec![77] }).await.unwrap_err();
     assert_eq!(e.code(), Code::InvalidArgument);
     assert!(c.list_runs(ListRunsRequest::default()).await.unwrap().into_inner().runs.is_empty(), "nothing was registered");

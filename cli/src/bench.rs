@@ -1,13 +1,17 @@
 //! `strata bench`: the median wall time of a default nav2d epoch and its phases, and
-//! `strata bench transport`: transitions per second through shared memory. Both print JSON.
+//! `strata bench transport`: transitions per second through shared memory and, for
+//! comparison, over gRPC. Both print JSON.
 
 use anyhow::{Context, Result, bail};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Barrier};
 use std::time::Instant;
 use strata_actor::TransitionBatch;
 use strata_actor::transport::TransitionSource;
-use strata_actor::transport::shm::{ShmConfig, TransitionPublisher, TransitionSubscriber};
+use strata_actor::transport::shm::{ShmConfig, TransitionPublisher, TransitionSubscriber, decode, validate};
+use strata_proto::v1;
+use strata_proto::wire::BatchHeader;
 use strata_learner::run::{RunOptions, RunOutcome};
 use strata_learner::{Config, train};
 
@@ -22,8 +26,23 @@ pub struct BenchArgs {
 
 #[derive(clap::Subcommand)]
 enum Target {
-    /// Transitions per second over iceoryx2 from several publishers to one learner.
+    /// Transitions per second from several publishers to one learner, over iceoryx2 and gRPC.
     Transport(TransportArgs),
+    /// End to end: env steps/s and SAC updates/s of a nav2d run with learner and actor processes.
+    Cluster(ClusterArgs),
+}
+
+#[derive(clap::Args)]
+pub struct ClusterArgs {
+    /// Actor counts to measure, one run each.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+    actors: Vec<usize>,
+    /// Epochs per run.
+    #[arg(long, default_value_t = 10)]
+    epochs: usize,
+    /// Config to run (default: configs/nav2d.toml's built-in equivalent, the defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -43,6 +62,9 @@ pub struct TransportArgs {
     /// Batches per measurement (split over the publishers).
     #[arg(long, default_value_t = 2000)]
     batches: usize,
+    /// Batches per gRPC measurement (it is slower; split over the publishers).
+    #[arg(long, default_value_t = 400)]
+    grpc_batches: usize,
 }
 
 #[derive(clap::Args)]
@@ -65,6 +87,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 pub fn run(args: BenchArgs) -> Result<()> {
     match args.target {
         Some(Target::Transport(t)) => transport(t),
+        Some(Target::Cluster(c)) => cluster(c),
         None => epoch(args.epoch),
     }
 }
@@ -112,12 +135,41 @@ fn synthetic_batch(args: &TransportArgs) -> TransitionBatch {
 }
 
 fn transport(args: TransportArgs) -> Result<()> {
+    if args.publishers.contains(&0) {
+        bail!("--publishers: counts must be at least 1");
+    }
+    let report = serde_json::json!({
+        "benchmark": "transport",
+        "batch": args.batch,
+        "dims": {"obs": args.obs_dim, "skill": args.skill_dim, "action": args.action_dim},
+        "iceoryx2": {
+            "note": "publishers are threads with their own iceoryx2 nodes; the learner validates and decodes every batch into a TransitionBatch",
+            "results": shm_rates(&args)?,
+        },
+        "grpc": {
+            "note": "publishers are tasks with their own HTTP/2 connection over loopback, one client stream each; the server validates and decodes every batch into a TransitionBatch",
+            "results": grpc_rates(&args)?,
+        },
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+fn rate(publishers: usize, batches: u64, transitions: u64, seconds: f64, args: &TransportArgs) -> serde_json::Value {
+    let row_bytes = 4 * (2 * args.obs_dim + args.skill_dim + args.action_dim + 2);
+    serde_json::json!({
+        "publishers": publishers,
+        "batches": batches,
+        "seconds": seconds,
+        "transitions_per_s": transitions as f64 / seconds,
+        "gb_per_s": (transitions * row_bytes as u64) as f64 / seconds / 1e9,
+    })
+}
+
+fn shm_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
     let dims = (args.obs_dim, args.skill_dim, args.action_dim);
     let mut results = Vec::new();
     for &publishers in &args.publishers {
-        if publishers == 0 {
-            bail!("--publishers: counts must be at least 1");
-        }
         let run = (std::process::id() as u64) << 8 | publishers as u64;
         let config = ShmConfig { max_actors: publishers, max_batch: args.batch, ..ShmConfig::new(run, 0) };
         let mut learner = TransitionSubscriber::new(&config, dims)?;
@@ -125,7 +177,7 @@ fn transport(args: TransportArgs) -> Result<()> {
         let ready = Arc::new(Barrier::new(publishers + 1));
         let threads: Vec<_> = (0..publishers)
             .map(|actor| {
-                let (config, ready, batch) = (config.clone(), ready.clone(), synthetic_batch(&args));
+                let (config, ready, batch) = (config.clone(), ready.clone(), synthetic_batch(args));
                 std::thread::spawn(move || -> Result<()> {
                     let mut publisher = TransitionPublisher::new(&config, actor as u32, std::process::id() as u64, dims, Default::default())?;
                     ready.wait();
@@ -138,32 +190,168 @@ fn transport(args: TransportArgs) -> Result<()> {
             .collect();
         ready.wait();
         let start = Instant::now();
-        for _ in 0..per_publisher * publishers {
-            learner.next_transitions(args.batch)?;
-        }
+        let received = (0..per_publisher * publishers).try_for_each(|_| learner.next_transitions(args.batch).map(drop));
         let seconds = start.elapsed().as_secs_f64();
+        // A publisher's error explains a learner that waited in vain: report it first.
         for t in threads {
-            t.join().map_err(|_| anyhow::anyhow!("publisher thread panicked"))??;
+            t.join().map_err(|_| anyhow::anyhow!("publisher thread panicked"))?.context("a publisher")?;
         }
+        received.context("the learner")?;
         let stats = learner.stats();
         if stats.gaps + stats.rejected + stats.duplicates > 0 {
             bail!("transport lost or refused batches: {stats:?}");
         }
-        let transitions = stats.transitions as f64;
-        let row_bytes = 4 * (2 * args.obs_dim + args.skill_dim + args.action_dim + 2);
+        results.push(rate(publishers, stats.batches, stats.transitions, seconds, args));
+    }
+    Ok(results)
+}
+
+/// The gRPC learner end: validates and decodes every block, counts, and says when
+/// `expected` transitions have arrived.
+struct GrpcLearner {
+    expected_header: BatchHeader,
+    max_batch: usize,
+    transitions: Arc<AtomicU64>,
+    expected: u64,
+    done: Arc<tokio::sync::Notify>,
+}
+
+#[tonic::async_trait]
+impl v1::transitions_server::Transitions for GrpcLearner {
+    async fn push(&self, request: tonic::Request<tonic::Streaming<v1::TransitionBlock>>) -> Result<tonic::Response<v1::PushSummary>, tonic::Status> {
+        let mut blocks = request.into_inner();
+        let mut summary = v1::PushSummary::default();
+        while let Some(b) = blocks.message().await? {
+            let header = BatchHeader { run: b.run, layer: b.layer, actor: b.actor, incarnation: b.incarnation, sequence: b.sequence, policy_version: b.policy_version, count: b.count, obs_dim: b.obs_dim, skill_dim: b.skill_dim, action_dim: b.action_dim };
+            // A length that is not whole floats fails validate's length check.
+            let payload: Vec<f32> = b.payload.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            if validate(&header, &payload, &self.expected_header, self.max_batch).is_err() {
+                summary.rejected += 1;
+                continue;
+            }
+            let batch = decode(&header, &payload);
+            summary.batches += 1;
+            summary.transitions += batch.len() as u64;
+            if self.transitions.fetch_add(batch.len() as u64, Ordering::SeqCst) + batch.len() as u64 >= self.expected {
+                self.done.notify_one();
+            }
+        }
+        Ok(tonic::Response::new(summary))
+    }
+}
+
+fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let dims = (args.obs_dim as u32, args.skill_dim as u32, args.action_dim as u32);
+    let expected_header = BatchHeader { run: 1, layer: 1, obs_dim: dims.0, skill_dim: dims.1, action_dim: dims.2, ..Default::default() };
+    let mut results = Vec::new();
+    for &publishers in &args.publishers {
+        let per_publisher = (args.grpc_batches / publishers).max(1);
+        let expected = (per_publisher * publishers * args.batch) as u64;
+        let transitions = Arc::new(AtomicU64::new(0));
+        let done = Arc::new(tokio::sync::Notify::new());
+        let learner = GrpcLearner { expected_header, max_batch: args.batch, transitions: transitions.clone(), expected, done: done.clone() };
+        let batch = synthetic_batch(args);
+        let seconds = runtime.block_on(async {
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+            let url = format!("http://{}", listener.local_addr()?);
+            let server = tokio::spawn(tonic::transport::Server::builder().add_service(v1::transitions_server::TransitionsServer::new(learner)).serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)));
+            let mut clients = Vec::new();
+            for _ in 0..publishers {
+                clients.push(v1::transitions_client::TransitionsClient::connect(url.clone()).await?);
+            }
+            let start = Instant::now();
+            let sends: Vec<_> = clients
+                .into_iter()
+                .enumerate()
+                .map(|(actor, mut client)| {
+                    let batch = batch.clone();
+                    tokio::spawn(async move {
+                        // As an actor would: encode every batch as it goes.
+                        let blocks = tokio_stream::iter((0..per_publisher as u64).map(move |sequence| {
+                            let payload: Vec<u8> = [&batch.obs, &batch.skill, &batch.action, &batch.next_obs, &batch.done, &batch.steps_left].into_iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+                            v1::TransitionBlock { run: 1, layer: 1, actor: actor as u32, incarnation: 1, sequence, policy_version: 0, count: batch.len() as u32, obs_dim: dims.0, skill_dim: dims.1, action_dim: dims.2, payload }
+                        }));
+                        client.push(blocks).await
+                    })
+                })
+                .collect();
+            done.notified().await;
+            let seconds = start.elapsed().as_secs_f64();
+            for s in sends {
+                let summary = s.await??.into_inner();
+                if summary.rejected > 0 {
+                    bail!("the gRPC learner refused {} batches", summary.rejected);
+                }
+            }
+            server.abort();
+            Ok::<_, anyhow::Error>(seconds)
+        })?;
+        results.push(rate(publishers, (per_publisher * publishers) as u64, transitions.load(Ordering::SeqCst), seconds, args));
+    }
+    Ok(results)
+}
+
+/// Kills the process when dropped, so a failed measurement leaves nothing running.
+struct Process(std::process::Child);
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn cluster(args: ClusterArgs) -> Result<()> {
+    let set = vec![format!("train.epochs={}", args.epochs), format!("eval.every={}", args.epochs)];
+    let config = match &args.config {
+        Some(p) => Config::load(p, &set)?,
+        None => Config::from_toml("", &set)?,
+    };
+    let bins = strata_coordinator::server::Binaries::beside_current_exe()?;
+    let tmp = std::env::temp_dir().join(format!("strata-bench-cluster-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp)?;
+    let config_path = tmp.join("config.toml");
+    std::fs::write(&config_path, config.to_toml())?;
+    let mut results = Vec::new();
+    for &actors in &args.actors {
+        let out = tmp.join(format!("run-{actors}"));
+        let run = ((std::process::id() as u64) << 8 | actors as u64).to_string();
+        let common = |extra: &[String]| -> Vec<String> { [vec!["--config".into(), config_path.display().to_string(), "--run".into(), run.clone()], extra.to_vec()].concat() };
+        let quiet = || std::process::Stdio::null();
+        let mut learner = Process(std::process::Command::new(&bins.learner).args(common(&["--out".into(), out.display().to_string()])).stdout(quiet()).stderr(quiet()).spawn().with_context(|| format!("starting {}", bins.learner.display()))?);
+        let _actors: Vec<Process> = (0..actors)
+            .map(|a| std::process::Command::new(&bins.actor).args(common(&["--actor".into(), a.to_string()])).stdout(quiet()).stderr(quiet()).spawn().map(Process))
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("starting {}", bins.actor.display()))?;
+        let status = learner.0.wait()?;
+        if !status.success() {
+            bail!("the learner with {actors} actors {status}");
+        }
+        let text = std::fs::read_to_string(out.join("metrics.csv"))?;
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+        let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
+        let column = |name: &str| -> Result<Vec<f64>> {
+            let i = header.iter().position(|h| *h == name).with_context(|| format!("metrics.csv has no {name}"))?;
+            Ok(rows.iter().map(|r| r[i]).collect())
+        };
+        let epoch_s = median(column("time_epoch_s")?);
+        let sac_per_epoch = column("sac_steps")?.last().copied().unwrap_or(0.0) / rows.len().max(1) as f64;
         results.push(serde_json::json!({
-            "publishers": publishers,
-            "batches": stats.batches,
-            "seconds": seconds,
-            "transitions_per_s": transitions / seconds,
-            "gb_per_s": transitions * row_bytes as f64 / seconds / 1e9,
+            "actors": actors,
+            "epochs": rows.len(),
+            "median_epoch_s": epoch_s,
+            "env_steps_per_s": config.collect.steps_per_epoch as f64 / epoch_s,
+            "updates_per_s": sac_per_epoch / epoch_s,
+            "median_policy_lag": median(column("policy_lag")?),
         }));
     }
+    let _ = std::fs::remove_dir_all(&tmp);
     let report = serde_json::json!({
-        "benchmark": "transport_iceoryx2",
-        "batch": args.batch,
-        "dims": {"obs": args.obs_dim, "skill": args.skill_dim, "action": args.action_dim},
-        "note": "publishers are threads with their own iceoryx2 nodes; the learner decodes every batch into a TransitionBatch",
+        "benchmark": "cluster_nav2d",
+        "config": args.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "built-in defaults".into()),
+        "note": "one strata-learner and N strata-actor processes (8 environments each) over iceoryx2; per-epoch rates from the learner's metrics.csv",
         "results": results,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);

@@ -8,8 +8,10 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use strata_coordinator::server::{Binaries, ServeOptions, serve};
+use strata_proto::v1::members_client::MembersClient;
 use strata_proto::v1::runs_client::RunsClient;
-use strata_proto::v1::{self, GetLogsRequest, ListRunsRequest, RunId, RunState, StartRunRequest, WatchRunRequest};
+use strata_proto::weights;
+use strata_proto::v1::{self, FetchWeightsRequest, GetLogsRequest, ListRunsRequest, RunId, RunState, StartRunRequest, WatchRunRequest};
 use tonic::transport::Channel;
 
 #[derive(Args)]
@@ -47,11 +49,7 @@ pub fn up(args: UpArgs) -> Result<()> {
 }
 
 async fn shutdown_signal() {
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
-    }
+    crate::preamble::shutdown_signal().await;
     eprintln!("stopping every run (each learner checkpoints first)");
 }
 
@@ -106,6 +104,13 @@ enum RunCommand {
     },
     /// Forget a finished run (its run directory stays).
     Delete { id: i64 },
+    /// Download the policy of the run's latest checkpoint (safetensors, names as the actors'
+    /// policy has them), verified against its checksum.
+    Export {
+        id: i64,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 const DEFAULT_COORDINATOR: &str = "http://127.0.0.1:50051";
@@ -125,8 +130,7 @@ pub fn run(args: RunArgs) -> Result<()> {
             .connect()
             .await
             .with_context(|| format!("no coordinator at {url} (start one with `strata up`, or pass --coordinator URL)"))?;
-        let mut client = RunsClient::new(channel);
-        command(&mut client, args.command, args.json).await
+        command(channel, args.command, args.json).await
     })
 }
 
@@ -135,7 +139,8 @@ fn status(e: tonic::Status) -> anyhow::Error {
     anyhow::anyhow!("{} ({:?})", e.message(), e.code())
 }
 
-async fn command(client: &mut RunsClient<Channel>, command: RunCommand, json: bool) -> Result<()> {
+async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()> {
+    let client = &mut RunsClient::new(channel.clone());
     match command {
         RunCommand::Start { config, set, name, actors } => {
             let text = std::fs::read_to_string(&config).with_context(|| format!("reading {}", config.display()))?;
@@ -200,6 +205,18 @@ async fn command(client: &mut RunsClient<Channel>, command: RunCommand, json: bo
             match json {
                 true => println!("{}", json!({"id": id, "deleted": true})),
                 false => println!("deleted run {id} (its run directory stays)"),
+            }
+        }
+        RunCommand::Export { id, out } => {
+            let mut members = MembersClient::new(channel);
+            let blob = weights::fetch(&mut members, FetchWeightsRequest { run_id: id, layer: 0 }, 3).await.with_context(|| format!("downloading the weights of run {id}"))?;
+            // Whole or not at all: a reader never sees half a file.
+            let partial = out.with_extension("partial");
+            std::fs::write(&partial, &blob.bytes).and_then(|()| std::fs::rename(&partial, &out)).with_context(|| format!("writing {}", out.display()))?;
+            let report = json!({"id": id, "path": out.display().to_string(), "bytes": blob.bytes.len(), "checksum": format!("{:016x}", blob.checksum), "policy_version": blob.policy_version, "epoch": blob.epoch});
+            match json {
+                true => println!("{report}"),
+                false => println!("wrote the policy of run {id} (epoch {}, version {}, {} bytes) to {}", blob.epoch, blob.policy_version, blob.bytes.len(), out.display()),
             }
         }
     }

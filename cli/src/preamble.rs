@@ -30,3 +30,13 @@ pub fn heartbeats(coordinator: Option<&str>, run_id: Option<i64>, role: &str, sl
     let who = strata_proto::v1::HeartbeatRequest { run_id, role: role.into(), slot, pid: std::process::id() };
     Ok(Some(strata_proto::heartbeat::Heartbeats::start(url.to_string(), who, stop.clone())?))
 }
+
+/// Completes on Ctrl-C or SIGTERM (for the servers, which stop in order themselves).
+#[allow(dead_code)]
+pub async fn shutdown_signal() {
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
+    }
+}

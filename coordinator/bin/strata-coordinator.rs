@@ -31,14 +31,5 @@ async fn main() -> Result<()> {
     let args = Args::parse();
     let bins = Binaries::beside_current_exe().context("locating strata-learner and strata-actor")?;
     let opts = ServeOptions { data_dir: args.data_dir.clone(), listen: args.listen, bins, default_actors: args.actors };
-    serve(opts, |addr| println!("strata-coordinator listening on {addr}"), shutdown_signal()).await.with_context(|| format!("coordinator on {} with data dir {}", args.listen, args.data_dir.display()))
-}
-
-/// Ctrl-C or SIGTERM.
-async fn shutdown_signal() {
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
-    }
+    serve(opts, |addr| println!("strata-coordinator listening on {addr}"), preamble::shutdown_signal()).await.with_context(|| format!("coordinator on {} with data dir {}", args.listen, args.data_dir.display()))
 }

@@ -486,6 +486,22 @@ impl v1::runs_server::Runs for Coordinator {
     }
 }
 
+/// The policy tensors (`weights/actor.*`, without the `weights/` prefix: the names the
+/// actors' policy has) of a checkpoint as safetensors bytes, and its policy version.
+fn checkpoint_policy(dir: &Path) -> Result<(Vec<u8>, u64), String> {
+    let tensors_path = dir.join("tensors.safetensors");
+    let bytes = std::fs::read(&tensors_path).map_err(|e| format!("{}: {e}", tensors_path.display()))?;
+    let all = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| format!("{}: {e}", tensors_path.display()))?;
+    let policy: Vec<(String, safetensors::tensor::TensorView)> = all.tensors().into_iter().filter_map(|(name, view)| name.strip_prefix("weights/").filter(|n| n.starts_with("actor.")).map(|n| (n.to_string(), view))).collect();
+    if policy.is_empty() {
+        return Err(format!("{} holds no policy weights", tensors_path.display()));
+    }
+    let blob = safetensors::serialize(policy, None).map_err(|e| e.to_string())?;
+    let state_path = dir.join("state.json");
+    let state: serde_json::Value = std::fs::read(&state_path).ok().and_then(|b| serde_json::from_slice(&b).ok()).ok_or_else(|| format!("{}: missing or not JSON", state_path.display()))?;
+    Ok((blob, state["learner/version"].as_u64().unwrap_or(0)))
+}
+
 #[tonic::async_trait]
 impl v1::members_server::Members for Coordinator {
     async fn heartbeat(&self, request: Request<v1::HeartbeatRequest>) -> Result<Response<v1::HeartbeatResponse>, Status> {
@@ -498,6 +514,33 @@ impl v1::members_server::Members for Coordinator {
             tracing::warn!(run = hb.run_id, role = %hb.role, slot = hb.slot, pid = hb.pid, "heartbeat from a process no live run has; telling it to stop");
         }
         Ok(Response::new(v1::HeartbeatResponse { stop: !known }))
+    }
+
+    type FetchWeightsStream = ReceiverStream<Result<v1::WeightsChunk, Status>>;
+
+    async fn fetch_weights(&self, request: Request<v1::FetchWeightsRequest>) -> Result<Response<Self::FetchWeightsStream>, Status> {
+        let req = request.into_inner();
+        let checkpoint = {
+            let inner = self.lock();
+            let run = inner.registry.get(req.run_id)?;
+            let layer = if req.layer == 0 { run.layer } else { req.layer };
+            if layer != run.layer {
+                return Err(Status::not_found(format!("run {} has no layer {layer}", req.run_id)));
+            }
+            inner.registry.last_checkpoint(req.run_id)?.ok_or_else(|| Status::failed_precondition(format!("run {} has no checkpoint yet", req.run_id)))?
+        };
+        let (blob, policy_version) = tokio::task::spawn_blocking(move || checkpoint_policy(Path::new(&checkpoint.path))).await.map_err(|e| Status::internal(e.to_string()))?.map_err(Status::data_loss)?;
+        let checksum = fnv1a(&blob);
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        tokio::spawn(async move {
+            for (i, data) in blob.chunks(strata_proto::weights::CHUNK_BYTES).enumerate() {
+                let chunk = v1::WeightsChunk { total_bytes: blob.len() as u64, offset: (i * strata_proto::weights::CHUNK_BYTES) as u64, data: data.to_vec(), checksum, policy_version, epoch: checkpoint.epoch };
+                if tx.send(Ok(chunk)).await.is_err() {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
     }
 }
 

@@ -1,9 +1,11 @@
 //! What strata's processes say to each other: the gRPC API ([`v1`], from
 //! `proto/strata/v1/strata.proto`), the heartbeat client of the run processes
-//! ([`heartbeat`]) and the shared-memory wire types ([`wire`]; iceoryx2 needs the types it
-//! places in shared memory to come from one crate every side links).
+//! ([`heartbeat`]), the verified weights download ([`weights`]) and the shared-memory wire
+//! types ([`wire`]; iceoryx2 needs the types it places in shared memory to come from one
+//! crate every side links).
 
 pub mod heartbeat;
+pub mod weights;
 pub mod wire;
 
 /// The gRPC API, generated from `proto/strata/v1/strata.proto`.

@@ -245,7 +245,8 @@ pub fn validate(header: &BatchHeader, payload: &[f32], expected: &BatchHeader, m
     Ok(())
 }
 
-fn decode(header: &BatchHeader, payload: &[f32]) -> TransitionBatch {
+/// A payload that passed [`validate`], as a batch (whatever carried it).
+pub fn decode(header: &BatchHeader, payload: &[f32]) -> TransitionBatch {
     let (n, o, z, a) = (header.count as usize, header.obs_dim as usize, header.skill_dim as usize, header.action_dim as usize);
     let mut fields = Vec::with_capacity(6);
     let mut rest = payload;

@@ -1,0 +1,148 @@
+//! Downloading a run's policy weights from the coordinator (`Members/FetchWeights`): the
+//! chunks are put together, checked against the announced length and checksum, and a blob
+//! that does not add up is refused and fetched again.
+
+use crate::v1::FetchWeightsRequest;
+use crate::v1::members_client::MembersClient;
+use crate::wire::fnv1a;
+use tonic::transport::Channel;
+
+/// Chunks the coordinator sends are at most this long.
+pub const CHUNK_BYTES: usize = 256 << 10;
+
+/// Verified safetensors bytes of a policy.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyBlob {
+    pub bytes: Vec<u8>,
+    pub checksum: u64,
+    pub policy_version: u64,
+    pub epoch: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum FetchError {
+    #[error("{}", .0.message())]
+    Rpc(#[from] tonic::Status),
+    #[error("weights stream: {0}")]
+    Malformed(String),
+    #[error("weights checksum {found:#018x}, announced {announced:#018x}: refused")]
+    Checksum { announced: u64, found: u64 },
+}
+
+/// One download, verified.
+pub async fn fetch_once(client: &mut MembersClient<Channel>, request: FetchWeightsRequest) -> Result<PolicyBlob, FetchError> {
+    let mut stream = client.fetch_weights(request).await?.into_inner();
+    let mut blob: Option<PolicyBlob> = None;
+    let mut total = 0u64;
+    while let Some(chunk) = stream.message().await? {
+        let b = blob.get_or_insert_with(|| {
+            total = chunk.total_bytes;
+            PolicyBlob { bytes: Vec::with_capacity(chunk.total_bytes.min(1 << 30) as usize), checksum: chunk.checksum, policy_version: chunk.policy_version, epoch: chunk.epoch }
+        });
+        if (chunk.total_bytes, chunk.checksum, chunk.policy_version) != (total, b.checksum, b.policy_version) {
+            return Err(FetchError::Malformed("a chunk announces another blob than the first".into()));
+        }
+        if chunk.offset != b.bytes.len() as u64 || b.bytes.len() as u64 + chunk.data.len() as u64 > total {
+            return Err(FetchError::Malformed(format!("chunk at offset {} of {} bytes after {} of {total} bytes", chunk.offset, chunk.data.len(), b.bytes.len())));
+        }
+        b.bytes.extend_from_slice(&chunk.data);
+    }
+    let blob = blob.ok_or_else(|| FetchError::Malformed("no chunks".into()))?;
+    if blob.bytes.len() as u64 != total {
+        return Err(FetchError::Malformed(format!("{} of {total} bytes arrived", blob.bytes.len())));
+    }
+    let found = fnv1a(&blob.bytes);
+    if found != blob.checksum {
+        return Err(FetchError::Checksum { announced: blob.checksum, found });
+    }
+    Ok(blob)
+}
+
+/// Download, fetching again (up to `attempts` times in all) while what arrives is torn or
+/// fails its checksum; other errors (an unknown run, say) are returned at once.
+pub async fn fetch(client: &mut MembersClient<Channel>, request: FetchWeightsRequest, attempts: usize) -> Result<PolicyBlob, FetchError> {
+    let mut tries = 0;
+    loop {
+        tries += 1;
+        match fetch_once(client, request).await {
+            Err(e @ (FetchError::Checksum { .. } | FetchError::Malformed(_))) if tries < attempts => tracing::warn!(error = %e, tries, "weights refused; fetching again"),
+            other => return other,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::v1::members_server::{Members, MembersServer};
+    use crate::v1::{HeartbeatRequest, HeartbeatResponse, WeightsChunk};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use tokio_stream::wrappers::ReceiverStream;
+    use tonic::{Request, Response, Status};
+
+    /// A coordinator whose first `corrupt` transfers flip one byte (a torn transfer).
+    struct Flaky {
+        blob: Vec<u8>,
+        corrupt: usize,
+        served: Arc<AtomicUsize>,
+    }
+
+    #[tonic::async_trait]
+    impl Members for Flaky {
+        async fn heartbeat(&self, _: Request<HeartbeatRequest>) -> Result<Response<HeartbeatResponse>, Status> {
+            Ok(Response::new(HeartbeatResponse { stop: false }))
+        }
+
+        type FetchWeightsStream = ReceiverStream<Result<WeightsChunk, Status>>;
+
+        async fn fetch_weights(&self, request: Request<FetchWeightsRequest>) -> Result<Response<Self::FetchWeightsStream>, Status> {
+            if request.into_inner().run_id != 1 {
+                return Err(Status::not_found("run 2 not found"));
+            }
+            let n = self.served.fetch_add(1, Ordering::SeqCst);
+            let mut bytes = self.blob.clone();
+            if n < self.corrupt {
+                bytes[1000] ^= 0x40;
+            }
+            let (tx, rx) = tokio::sync::mpsc::channel(64);
+            let checksum = fnv1a(&self.blob);
+            for (i, data) in bytes.chunks(CHUNK_BYTES).enumerate() {
+                let chunk = WeightsChunk { total_bytes: bytes.len() as u64, offset: (i * CHUNK_BYTES) as u64, data: data.to_vec(), checksum, policy_version: 7, epoch: 3 };
+                tx.try_send(Ok(chunk)).map_err(|e| Status::internal(e.to_string()))?;
+            }
+            Ok(Response::new(ReceiverStream::new(rx)))
+        }
+    }
+
+    async fn serve(corrupt: usize) -> (MembersClient<Channel>, Arc<AtomicUsize>, Vec<u8>) {
+        let blob: Vec<u8> = (0..600_000u32).map(|i| (i * 7 % 251) as u8).collect();
+        let served = Arc::new(AtomicUsize::new(0));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let service = MembersServer::new(Flaky { blob: blob.clone(), corrupt, served: served.clone() });
+        tokio::spawn(tonic::transport::Server::builder().add_service(service).serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)));
+        let client = MembersClient::connect(format!("http://{addr}")).await.unwrap();
+        (client, served, blob)
+    }
+
+    #[tokio::test]
+    async fn a_blob_that_fails_its_checksum_is_refused_and_fetched_again() {
+        let (mut client, served, blob) = serve(1).await;
+        let got = fetch(&mut client, FetchWeightsRequest { run_id: 1, layer: 0 }, 3).await.unwrap();
+        assert_eq!((got.bytes, got.policy_version, got.epoch), (blob, 7, 3));
+        assert_eq!(served.load(Ordering::SeqCst), 2, "one refused transfer, one good");
+    }
+
+    #[tokio::test]
+    async fn a_blob_that_never_adds_up_is_an_error_naming_the_checksums() {
+        let (mut client, served, _) = serve(usize::MAX).await;
+        let err = fetch(&mut client, FetchWeightsRequest { run_id: 1, layer: 0 }, 3).await.unwrap_err();
+        assert!(matches!(err, FetchError::Checksum { .. }), "{err}");
+        assert!(err.to_string().contains("refused"), "{err}");
+        assert_eq!(served.load(Ordering::SeqCst), 3);
+        let err = fetch(&mut client, FetchWeightsRequest { run_id: 2, layer: 0 }, 3).await.unwrap_err();
+        assert_eq!(err.to_string(), "run 2 not found", "not fetched again");
+        assert_eq!(served.load(Ordering::SeqCst), 3);
+    }
+}
