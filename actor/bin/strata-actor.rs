@@ -17,14 +17,14 @@ use strata_actor::{Collector, Config, Policy, Rng, RolloutConfig};
 #[command(name = "strata-actor", version, about = "A rollout process of a distributed strata run")]
 struct Args {
     /// The run's TOML config (the same file the learner reads).
-    #[arg(long)]
-    config: PathBuf,
+    #[arg(long, required_unless_present = "coordinator")]
+    config: Option<PathBuf>,
     /// Override a config key (repeatable; use the learner's overrides).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
     /// Run id: names the shared-memory streams of the run.
-    #[arg(long)]
-    run: u64,
+    #[arg(long, required_unless_present = "coordinator")]
+    run: Option<u64>,
     #[arg(long, default_value_t = 1)]
     layer: u32,
     /// This actor's id in the run: its random streams and its counters at the learner.
@@ -39,23 +39,34 @@ struct Args {
     /// Seconds to wait for a learner (absent or behind) before exiting.
     #[arg(long, default_value_t = 30)]
     learner_timeout: u64,
-    /// The coordinator that launched this actor: heartbeats go there.
-    #[arg(long, requires = "run_id")]
+    /// The coordinator that launched this actor: it assigns config and streams; heartbeats
+    /// go there.
+    #[arg(long, requires = "run_id", conflicts_with_all = ["config", "set", "run", "layer", "max_actors"])]
     coordinator: Option<String>,
     /// The coordinator's id of the run.
     #[arg(long, requires = "coordinator")]
     run_id: Option<i64>,
 }
 
-/// Seed streams of actor processes start here, away from the learner's and `strata train`'s.
-const ACTOR_STREAMS: u64 = 1000;
-
 fn main() -> Result<()> {
     preamble::init();
     let args = Args::parse();
     let stop = preamble::stop_on_signal()?;
-    let _heartbeats = preamble::heartbeats(args.coordinator.as_deref(), args.run_id, "actor", args.actor, &stop)?;
-    let config = Config::load(&args.config, &args.set).with_context(|| format!("loading {}", args.config.display()))?;
+    let member = match (&args.coordinator, args.run_id) {
+        (Some(url), Some(id)) => Some(preamble::join(url, id, "actor", args.actor, &stop)?),
+        _ => None,
+    };
+    let (config, run, layer, max_actors, seed_stream) = match &member {
+        Some(m) => {
+            let a = &m.assignment;
+            (Config::from_toml(&a.config_toml, &[]).context("the coordinator's config")?, a.stream_id, a.layer, a.max_actors as usize, a.seed_stream)
+        }
+        None => {
+            let path = args.config.as_ref().context("--config is required")?;
+            let config = Config::load(path, &args.set).with_context(|| format!("loading {}", path.display()))?;
+            (config, args.run.context("--run is required")?, args.layer, args.max_actors, Rng::actor_stream(args.actor, 0, args.max_actors as u64))
+        }
+    };
     config.validate()?;
     if args.envs == 0 || !config.collect.actor_batch.is_multiple_of(args.envs) {
         bail!("--envs {} must divide collect.actor_batch ({})", args.envs, config.collect.actor_batch);
@@ -64,10 +75,10 @@ fn main() -> Result<()> {
     // A send waits up to 5 s for a learner that is behind (backpressure), then drops the
     // batch: that bounds what a SIGKILLed learner costs. The actor exits only once no
     // learner has been there for --learner-timeout.
-    let shm = ShmConfig { send_timeout: timeout.min(Duration::from_secs(5)), ..ShmConfig::for_run(&config, args.run, args.layer, args.max_actors) };
+    let shm = ShmConfig { send_timeout: timeout.min(Duration::from_secs(5)), ..ShmConfig::for_run(&config, run, layer, max_actors) };
     let prior = config.skills.prior();
     let rollout = RolloutConfig { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm };
-    let mut collector = Collector::new(&config.env, args.envs, prior, rollout, Rng::stream(config.seed, ACTOR_STREAMS + args.actor as u64))?;
+    let mut collector = Collector::new(&config.env, args.envs, prior, rollout, Rng::stream(config.seed, seed_stream))?;
     let dims = (collector.obs_dim(), prior.input_dim(), collector.action_dim());
     let policy = Policy::new(dims.0 + dims.1, dims.2, &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
     let mut weights = WeightsSubscriber::new(&shm)?;
@@ -86,7 +97,7 @@ fn main() -> Result<()> {
             return Ok(());
         }
         if start.elapsed() > timeout {
-            bail!("no policy weights from a learner of run {} layer {} within {timeout:?}", args.run, args.layer);
+            bail!("no policy weights from a learner of run {run} layer {layer} within {timeout:?}");
         }
         std::thread::sleep(Duration::from_millis(5));
     };

@@ -26,6 +26,13 @@ impl Rng {
         Self { s: [splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x)] }
     }
 
+    /// The stream of actor process `slot`'s `launch`-th process (0: the first). Actor
+    /// streams start at 1000, away from the learner's and `strata train`'s; a replacement
+    /// draws fresh numbers rather than replaying its predecessor's.
+    pub fn actor_stream(slot: u32, launch: u64, max_actors: u64) -> u64 {
+        1000 + slot as u64 + launch * max_actors
+    }
+
     /// An independent stream for a named purpose, derived from a seed.
     pub fn stream(seed: u64, purpose: u64) -> Self {
         let mut x = seed ^ purpose.wrapping_mul(0xD1B5_4A32_D192_ED03);

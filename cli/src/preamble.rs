@@ -23,12 +23,22 @@ pub fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
-/// Heartbeats to the coordinator that launched this process, when it was given one.
+/// A run process the coordinator launched: what it was assigned, and its heartbeats,
+/// which last as long as this value.
 #[allow(dead_code)]
-pub fn heartbeats(coordinator: Option<&str>, run_id: Option<i64>, role: &str, slot: u32, stop: &Arc<AtomicBool>) -> anyhow::Result<Option<strata_proto::heartbeat::Heartbeats>> {
-    let (Some(url), Some(run_id)) = (coordinator, run_id) else { return Ok(None) };
+pub struct Member {
+    pub assignment: strata_proto::v1::Assignment,
+    _heartbeats: strata_proto::member::Heartbeats,
+}
+
+/// Register with the coordinator that launched this process and start the heartbeats;
+/// `stop` is set if the coordinator no longer knows the process.
+#[allow(dead_code)]
+pub fn join(url: &str, run_id: i64, role: &str, slot: u32, stop: &Arc<AtomicBool>) -> anyhow::Result<Member> {
     let who = strata_proto::v1::HeartbeatRequest { run_id, role: role.into(), slot, pid: std::process::id() };
-    Ok(Some(strata_proto::heartbeat::Heartbeats::start(url.to_string(), who, stop.clone())?))
+    let assignment = strata_proto::member::register(url, &who, std::time::Duration::from_secs(30))?;
+    let heartbeats = strata_proto::member::Heartbeats::start(url.to_string(), who, stop.clone())?;
+    Ok(Member { assignment, _heartbeats: heartbeats })
 }
 
 /// Completes on Ctrl-C or SIGTERM (for the servers, which stop in order themselves).

@@ -95,15 +95,13 @@ impl Process {
     }
 }
 
-/// Whether `pid` runs the program of `spec` for the same run (the same `--run` value).
+/// Whether `pid` runs the program of `spec` with exactly its arguments.
 fn runs_spec(pid: u32, spec: &ProcessSpec) -> bool {
     let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else { return false };
-    let argv: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+    let mut argv = cmdline.strip_suffix(&[0]).unwrap_or(&cmdline).split(|&b| b == 0);
     let program = spec.program.file_name().map(|n| n.as_encoded_bytes());
-    let same_program = argv.first().is_some_and(|a| program.is_some_and(|p| a.ends_with(p)));
-    let run_of = |args: &[&[u8]]| args.windows(2).find(|w| w[0] == b"--run").map(|w| w[1].to_vec());
-    let wanted: Vec<&[u8]> = spec.args.iter().map(|a| a.as_bytes()).collect();
-    same_program && run_of(&argv).is_some_and(|r| Some(r) == run_of(&wanted))
+    let same_program = argv.next().is_some_and(|a| program.is_some_and(|p| a.ends_with(p)));
+    same_program && argv.eq(spec.args.iter().map(|a| a.as_bytes()))
 }
 
 fn pid_exists(pid: u32) -> bool {
@@ -327,7 +325,8 @@ mod tests {
         }
         let mut l = ProcessLauncher::default();
         l.adopt(s.clone(), other.id());
-        // The same pid, but for another run: not ours, so taken as gone and never signalled.
+        // The same pid, but another command (another run's): not ours, so taken as gone and
+        // never signalled.
         let mut wrong = ProcessLauncher::default();
         let elsewhere = ProcessSpec { args: vec!["-c".into(), script, "--run".into(), "8".into()], ..s };
         wrong.adopt(elsewhere, other.id());

@@ -326,6 +326,12 @@ impl Registry {
         Ok(rows.collect::<Result<Vec<_>, _>>()?)
     }
 
+    /// How many processes have joined the run in (`role`, `slot`), the current one included.
+    pub fn times_joined(&self, id: i64, role: &str, slot: u32) -> Result<u64, RegistryError> {
+        let prefix = format!("{role} {slot} (%");
+        Ok(self.conn.query_row("SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = 'joined' AND detail LIKE ?2", params![id, prefix], |r| r.get(0))?)
+    }
+
     /// How many of the run's events are of `kind`.
     pub fn count_events(&self, id: i64, kind: &str) -> Result<u64, RegistryError> {
         Ok(self.conn.query_row("SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = ?2", params![id, kind], |r| r.get(0))?)

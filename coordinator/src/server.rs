@@ -105,7 +105,7 @@ impl Coordinator {
             let mut launcher = ProcessLauncher::default();
             let members = inner.registry.members(run.id)?;
             for m in &members {
-                let spec = if m.role == "learner" { inner.learner_spec(run.id, false) } else { inner.actor_spec(run.id, m.slot) };
+                let spec = if m.role == "learner" { inner.learner_spec(run.id) } else { inner.actor_spec(run.id, m.slot) };
                 launcher.adopt(spec, m.pid);
             }
             inner.registry.event(run.id, "coordinator", &format!("coordinator restarted; adopting {} processes", members.len()))?;
@@ -180,10 +180,6 @@ impl Inner {
         self.settings.data_dir.join("runs")
     }
 
-    fn config_path(&self, id: i64) -> PathBuf {
-        self.runs_dir().join(format!("{id}.toml"))
-    }
-
     fn out_dir(&self, id: i64) -> PathBuf {
         self.runs_dir().join(id.to_string())
     }
@@ -197,26 +193,41 @@ impl Inner {
         fnv1a(format!("{}/{id}", self.settings.data_dir.display()).as_bytes()) >> 1
     }
 
-    /// The arguments every run process gets: its streams and where its coordinator is.
-    fn common_args(&self, id: i64) -> Vec<String> {
-        ["--run", &self.stream_id(id).to_string(), "--max-actors", &MAX_ACTORS.to_string(), "--coordinator", &self.settings.url, "--run-id", &id.to_string()].map(String::from).to_vec()
+    /// Where the run process's coordinator is; it registers there for the rest.
+    fn member_args(&self, id: i64) -> Vec<String> {
+        vec!["--coordinator".into(), self.settings.url.clone(), "--run-id".into(), id.to_string()]
     }
 
     fn actor_spec(&self, id: i64, slot: u32) -> ProcessSpec {
-        let mut args = vec!["--config".into(), self.config_path(id).display().to_string(), "--actor".into(), slot.to_string(), "--learner-timeout".into(), "60".into()];
-        args.extend(self.common_args(id));
+        let mut args = self.member_args(id);
+        args.extend(["--actor".into(), slot.to_string(), "--learner-timeout".into(), "60".into()]);
         ProcessSpec { role: "actor".into(), slot, program: self.settings.bins.actor.clone(), args, log: self.log_path(id, "actor", slot) }
     }
 
-    /// The learner, fresh or resuming from the run directory's latest checkpoint.
-    fn learner_spec(&self, id: i64, resume: bool) -> ProcessSpec {
-        let mut args = match resume {
-            true => vec!["--resume".into()],
-            false => vec!["--config".into(), self.config_path(id).display().to_string()],
-        };
-        args.extend(["--out".into(), self.out_dir(id).display().to_string(), "--receive-timeout".into(), "60".into()]);
-        args.extend(self.common_args(id));
+    fn learner_spec(&self, id: i64) -> ProcessSpec {
+        let mut args = self.member_args(id);
+        args.extend(["--receive-timeout".into(), "60".into()]);
         ProcessSpec { role: "learner".into(), slot: 0, program: self.settings.bins.learner.clone(), args, log: self.log_path(id, "learner", 0) }
+    }
+
+    /// What a registering member is to do. The learner continues the run directory when it
+    /// holds a checkpoint (a restart), and starts it otherwise.
+    fn assignment(&self, who: &v1::HeartbeatRequest) -> Result<v1::Assignment, Status> {
+        let run = self.registry.get(who.run_id)?;
+        let member = (who.role.clone(), who.slot, who.pid);
+        if !self.live.get(&who.run_id).is_some_and(|p| p.running().contains(&member)) {
+            return Err(Status::failed_precondition(format!("{} {} (pid {}) is not a process of live run {}", who.role, who.slot, who.pid, who.run_id)));
+        }
+        let launch = self.registry.times_joined(run.id, &who.role, who.slot)?.saturating_sub(1);
+        Ok(v1::Assignment {
+            config_toml: run.config,
+            stream_id: self.stream_id(run.id),
+            layer: run.layer,
+            max_actors: MAX_ACTORS,
+            seed_stream: strata_actor::Rng::actor_stream(who.slot, launch, MAX_ACTORS as u64),
+            out_dir: run.out_dir,
+            resume: who.role == "learner" && self.registry.last_checkpoint(run.id)?.is_some(),
+        })
     }
 
     fn launch(&mut self, id: i64, spec: ProcessSpec) -> Result<(), Status> {
@@ -230,9 +241,7 @@ impl Inner {
         let run = self.registry.create_run(name, &config.to_toml(), "")?;
         let id = run.id;
         self.registry.set_out_dir(id, &self.out_dir(id).display().to_string())?;
-        let config_path = self.config_path(id);
-        std::fs::write(&config_path, config.to_toml()).map_err(|e| Status::internal(format!("{}: {e}", config_path.display())))?;
-        let launched = self.launch(id, self.learner_spec(id, false)).and_then(|()| (0..actors).try_for_each(|slot| self.launch(id, self.actor_spec(id, slot))));
+        let launched = self.launch(id, self.learner_spec(id)).and_then(|()| (0..actors).try_for_each(|slot| self.launch(id, self.actor_spec(id, slot))));
         if let Err(status) = launched {
             self.finish(id, RunState::Failed, Some(status.message()))?;
             return Err(status);
@@ -318,7 +327,7 @@ impl Inner {
                 match checkpoint {
                     Some(c) if restarts < MAX_LEARNER_RESTARTS => {
                         self.registry.event(id, "restart", &format!("learner {exit}; restarting from {}", c.path))?;
-                        return self.launch(id, self.learner_spec(id, true));
+                        return self.launch(id, self.learner_spec(id));
                     }
                     Some(_) => (RunState::Failed, Some(format!("learner {exit} after {restarts} restarts (log: {})", log.display()))),
                     None => (RunState::Failed, Some(format!("learner {exit} before its first checkpoint (log: {})", log.display()))),
@@ -504,6 +513,14 @@ fn checkpoint_policy(dir: &Path) -> Result<(Vec<u8>, u64), String> {
 
 #[tonic::async_trait]
 impl v1::members_server::Members for Coordinator {
+    async fn register(&self, request: Request<v1::HeartbeatRequest>) -> Result<Response<v1::Assignment>, Status> {
+        let who = request.into_inner();
+        let inner = self.lock();
+        let assignment = inner.assignment(&who)?;
+        inner.registry.event(who.run_id, "registered", &format!("{} {} (pid {})", who.role, who.slot, who.pid))?;
+        Ok(Response::new(assignment))
+    }
+
     async fn heartbeat(&self, request: Request<v1::HeartbeatRequest>) -> Result<Response<v1::HeartbeatResponse>, Status> {
         let hb = request.into_inner();
         let mut inner = self.lock();

@@ -1,6 +1,8 @@
 //! `strata-learner`: the learner process of a distributed run. It trains on the transitions
 //! actor processes send over shared memory and publishes its policy back to them, with the
-//! same algorithm code as `strata train`; the run directory is the same too.
+//! same algorithm code as `strata train`; the run directory is the same too. Launched by a
+//! coordinator (`--coordinator URL --run-id ID`) it gets config, streams and run directory
+//! from it; started by hand it takes them as arguments.
 
 #[path = "../../cli/src/preamble.rs"]
 mod preamble;
@@ -18,20 +20,20 @@ use strata_learner::{Config, RunOptions, RunOutcome};
 #[command(name = "strata-learner", version, about = "The learner process of a distributed strata run")]
 struct Args {
     /// The run's TOML config (omit with --resume).
-    #[arg(long, required_unless_present = "resume")]
+    #[arg(long, required_unless_present_any = ["resume", "coordinator"])]
     config: Option<PathBuf>,
     /// Override a config key (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
     /// Run directory, as `strata train --out`.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required_unless_present = "coordinator")]
+    out: Option<PathBuf>,
     /// Continue the run in --out from its latest checkpoint.
     #[arg(long, conflicts_with_all = ["config", "set"])]
     resume: bool,
     /// Run id: names the shared-memory streams this run's actors use.
-    #[arg(long)]
-    run: u64,
+    #[arg(long, required_unless_present = "coordinator")]
+    run: Option<u64>,
     /// Hierarchy layer this learner trains.
     #[arg(long, default_value_t = 1)]
     layer: u32,
@@ -41,8 +43,8 @@ struct Args {
     /// Seconds without a transition before the learner gives up.
     #[arg(long, default_value_t = 30)]
     receive_timeout: u64,
-    /// The coordinator that launched this learner: heartbeats go there.
-    #[arg(long, requires = "run_id")]
+    /// The coordinator that launched this learner: it assigns the rest; heartbeats go there.
+    #[arg(long, requires = "run_id", conflicts_with_all = ["config", "set", "out", "resume", "run", "layer", "max_actors"])]
     coordinator: Option<String>,
     /// The coordinator's id of the run.
     #[arg(long, requires = "coordinator")]
@@ -54,14 +56,28 @@ fn main() -> Result<()> {
     let args = Args::parse();
     // SIGTERM and Ctrl-C: finish the epoch, checkpoint, stop.
     let stop = preamble::stop_on_signal()?;
-    let _heartbeats = preamble::heartbeats(args.coordinator.as_deref(), args.run_id, "learner", 0, &stop)?;
-    let config = match &args.config {
-        Some(path) if !args.resume => Some(Config::load(path, &args.set).with_context(|| format!("loading {}", path.display()))?),
+    let member = match (&args.coordinator, args.run_id) {
+        (Some(url), Some(id)) => Some(preamble::join(url, id, "learner", 0, &stop)?),
         _ => None,
     };
-    let opts = RunOptions { out: args.out.clone(), resume: args.resume, stop_after: None, stop };
+    let (config, out, resume, run, layer, max_actors) = match &member {
+        Some(m) => {
+            let a = &m.assignment;
+            let config = if a.resume { None } else { Some(Config::from_toml(&a.config_toml, &[]).context("the coordinator's config")?) };
+            (config, PathBuf::from(&a.out_dir), a.resume, a.stream_id, a.layer, a.max_actors as usize)
+        }
+        None => {
+            let config = match &args.config {
+                Some(path) if !args.resume => Some(Config::load(path, &args.set).with_context(|| format!("loading {}", path.display()))?),
+                _ => None,
+            };
+            let out = args.out.clone().context("--out is required")?;
+            (config, out, args.resume, args.run.context("--run is required")?, args.layer, args.max_actors)
+        }
+    };
+    let opts = RunOptions { out: out.clone(), resume, stop_after: None, stop };
 
-    let (run, layer, max_actors, timeout) = (args.run, args.layer, args.max_actors, Duration::from_secs(args.receive_timeout));
+    let timeout = Duration::from_secs(args.receive_timeout);
     let actors = move |config: &Config| -> Result<Box<dyn Actors>, RunError> {
         let env = config.env.build()?;
         let dims = (env.obs_dim(), config.skills.prior().input_dim(), env.action_dim());
@@ -72,7 +88,7 @@ fn main() -> Result<()> {
         let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
         eprintln!("epoch {}/{total} log q {:.2} reward {:.2}{cov} ({:.2} s)", m.epoch, m.log_q, m.intrinsic_reward, m.time_epoch);
     };
-    match train_with(config, &opts, &actors, &mut on_epoch).with_context(|| format!("run {}", args.out.display()))? {
+    match train_with(config, &opts, &actors, &mut on_epoch).with_context(|| format!("run {}", out.display()))? {
         RunOutcome::Finished(summary) => println!("{}", serde_json::to_string_pretty(&summary)?),
         RunOutcome::Stopped { epoch } => eprintln!("stopped after epoch {epoch}; continue with --resume"),
     }

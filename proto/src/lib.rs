@@ -1,10 +1,10 @@
 //! What strata's processes say to each other: the gRPC API ([`v1`], from
-//! `proto/strata/v1/strata.proto`), the heartbeat client of the run processes
-//! ([`heartbeat`]), the verified weights download ([`weights`]) and the shared-memory wire
+//! `proto/strata/v1/strata.proto`), the registration and heartbeats of the run processes
+//! ([`member`]), the verified weights download ([`weights`]) and the shared-memory wire
 //! types ([`wire`]; iceoryx2 needs the types it places in shared memory to come from one
 //! crate every side links).
 
-pub mod heartbeat;
+pub mod member;
 pub mod weights;
 pub mod wire;
 

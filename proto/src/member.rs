@@ -1,14 +1,47 @@
-//! The heartbeat every learner and actor process sends its coordinator: it tells the
-//! coordinator the process is alive (and, after a coordinator restart, who it is), and it
-//! carries back the coordinator's "stop" for a process no live run knows any more.
+//! What a learner or actor process says to the coordinator that launched it: it registers
+//! and gets its assignment, then sends a heartbeat every second, which tells the coordinator
+//! it is alive (and, after a coordinator restart, who it is) and carries back the
+//! coordinator's "stop" for a process no live run knows any more.
 
-use crate::v1::HeartbeatRequest;
 use crate::v1::members_client::MembersClient;
+use crate::v1::{Assignment, HeartbeatRequest};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 const EVERY: Duration = Duration::from_secs(1);
+
+#[derive(Debug, thiserror::Error)]
+pub enum RegisterError {
+    #[error("no coordinator at {url} within {waited:?}: {last}")]
+    Unreachable { url: String, waited: Duration, last: String },
+    #[error("the coordinator at {url} refused the registration: {message}")]
+    Refused { url: String, message: String },
+    #[error("async runtime: {0}")]
+    Runtime(#[from] std::io::Error),
+}
+
+/// Register `who` with the coordinator at `url` and return the assignment; retried for up
+/// to `patience` while the coordinator cannot be reached (it may be restarting).
+pub fn register(url: &str, who: &HeartbeatRequest, patience: Duration) -> Result<Assignment, RegisterError> {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let start = Instant::now();
+        loop {
+            let attempt = async {
+                let endpoint = tonic::transport::Endpoint::from_shared(url.to_string()).map_err(|e| tonic::Status::invalid_argument(e.to_string()))?;
+                let channel = endpoint.connect_timeout(EVERY).connect().await.map_err(|e| tonic::Status::unavailable(e.to_string()))?;
+                MembersClient::new(channel).register(who.clone()).await.map(|r| r.into_inner())
+            };
+            match attempt.await {
+                Ok(assignment) => return Ok(assignment),
+                Err(s) if s.code() == tonic::Code::Unavailable && start.elapsed() < patience => tokio::time::sleep(EVERY / 4).await,
+                Err(s) if s.code() == tonic::Code::Unavailable => return Err(RegisterError::Unreachable { url: url.into(), waited: start.elapsed(), last: s.message().into() }),
+                Err(s) => return Err(RegisterError::Refused { url: url.into(), message: s.message().into() }),
+            }
+        }
+    })
+}
 
 /// Sends heartbeats from a background thread until dropped. A coordinator that is down or
 /// restarting costs nothing but a warning: the process carries on and keeps trying.
