@@ -151,7 +151,7 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
     let before = wait_for(&up.url, id, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(4));
     up.kill();
 
-    let up = Coordinator::start_at(env!("CARGO_BIN_EXE_strata"), &up.data.clone(), up.url.trim_start_matches("http://"));
+    let mut up = Coordinator::start_at(env!("CARGO_BIN_EXE_strata"), &up.data.clone(), up.url.trim_start_matches("http://"));
     let listed = json(&up.url, &["list"]);
     let run = &listed[0];
     assert_eq!((run["id"].as_i64(), run["state"].as_str()), (Some(id), Some("RUNNING")), "the registry survived: {listed}");
@@ -161,4 +161,20 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
     let events = events(&up.url, id);
     assert!(events.iter().any(|e| e == "coordinator coordinator restarted; adopting 3 processes"), "{events:#?}");
     assert_eq!(events.iter().filter(|e| e.starts_with("joined")).count(), 3, "nothing was relaunched: {events:#?}");
+
+    // Ctrl-C (SIGTERM) of `strata up` stops its runs cleanly: each learner checkpoints and
+    // reports, every process ends, and the registry says why.
+    let long = start(&up.url, 500, "interrupted");
+    let running = wait_for(&up.url, long, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(2));
+    assert!(up.terminate().success());
+    for m in running["members"].as_array().unwrap() {
+        let pid = m["pid"].as_u64().unwrap();
+        assert!(!std::path::Path::new(&format!("/proc/{pid}")).exists(), "{m} is still there");
+    }
+    let up = Coordinator::start_at(env!("CARGO_BIN_EXE_strata"), &up.data.clone(), up.url.trim_start_matches("http://"));
+    let stopped = status(&up.url, long);
+    assert_eq!(stopped["state"], "STOPPED", "{stopped}");
+    assert_eq!(stopped["reason"], "the coordinator shut down (checkpoint kept)");
+    let epoch = stopped["epoch"].as_u64().unwrap();
+    assert!(stopped["last_checkpoint"].as_str().unwrap().ends_with(&format!("epoch-{epoch:06}")), "the final checkpoint is registered: {stopped}");
 }

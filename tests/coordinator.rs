@@ -52,9 +52,9 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
     assert!(e.code() == Code::InvalidArgument && e.message().starts_with("role:"), "{e:?}");
     // A process no live run knows (left over from a deleted run, say) is told to stop.
     let mut members = MembersClient::connect(server.url.clone()).await.unwrap();
-    let reply = members.heartbeat(HeartbeatRequest { run_id: 42, role: "actor".into(), slot: 0, pid: std::process::id() }).await.unwrap().into_inner();
+    let reply = members.heartbeat(HeartbeatRequest { run_id: 42, role: "actor".into(), slot: 0, pid: std::process::id(), progress: None }).await.unwrap().into_inner();
     assert!(reply.stop);
-    let who = HeartbeatRequest { run_id: 42, role: "actor".into(), slot: 0, pid: std::process::id() };
+    let who = HeartbeatRequest { run_id: 42, role: "actor".into(), slot: 0, pid: std::process::id(), progress: None };
     let e = members.register(who).await.unwrap_err();
     assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
     let e = members.fetch_weights(FetchWeightsRequest { run_id: 42, layer: 0 }).await.unwrap_err();

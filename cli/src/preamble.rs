@@ -28,17 +28,17 @@ pub fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
 #[allow(dead_code)]
 pub struct Member {
     pub assignment: strata_proto::v1::Assignment,
-    _heartbeats: strata_proto::member::Heartbeats,
+    pub heartbeats: strata_proto::member::Heartbeats,
 }
 
 /// Register with the coordinator that launched this process and start the heartbeats;
 /// `stop` is set if the coordinator no longer knows the process.
 #[allow(dead_code)]
 pub fn join(url: &str, run_id: i64, role: &str, slot: u32, stop: &Arc<AtomicBool>) -> anyhow::Result<Member> {
-    let who = strata_proto::v1::HeartbeatRequest { run_id, role: role.into(), slot, pid: std::process::id() };
+    let who = strata_proto::v1::HeartbeatRequest { run_id, role: role.into(), slot, pid: std::process::id(), progress: None };
     let assignment = strata_proto::member::register(url, &who, std::time::Duration::from_secs(30))?;
     let heartbeats = strata_proto::member::Heartbeats::start(url.to_string(), who, stop.clone())?;
-    Ok(Member { assignment, _heartbeats: heartbeats })
+    Ok(Member { assignment, heartbeats })
 }
 
 /// Completes on Ctrl-C or SIGTERM (for the servers, which stop in order themselves).

@@ -132,12 +132,28 @@ impl Coordinator {
         }
     }
 
-    /// Stop every run (the coordinator is shutting down): each learner checkpoints, and the
-    /// run ends STOPPED.
+    /// Stop every run (the coordinator is shutting down): each learner checkpoints and
+    /// reports, and the run ends STOPPED. Called while the server still serves, so that the
+    /// learners' final reports arrive.
     pub fn shutdown(&self) {
+        const WHY: &str = "the coordinator shut down (checkpoint kept)";
+        {
+            let inner = self.lock();
+            for (id, processes) in &inner.live {
+                if inner.registry.get(*id).is_ok_and(|r| r.state == RunState::Running) {
+                    let _ = inner.registry.set_state(*id, RunState::Stopping, Some(WHY));
+                }
+                processes.terminate("learner", 0);
+            }
+        }
+        let start = std::time::Instant::now();
+        while !self.lock().live.is_empty() && start.elapsed() < Duration::from_secs(20) {
+            self.tick();
+            std::thread::sleep(Duration::from_millis(50));
+        }
         let mut inner = self.lock();
         for id in inner.live.keys().copied().collect::<Vec<_>>() {
-            if let Err(e) = inner.finish(id, RunState::Stopped, Some("the coordinator shut down (checkpoint kept)")) {
+            if let Err(e) = inner.finish(id, RunState::Stopped, Some(WHY)) {
                 tracing::warn!(run = id, error = %e, "stopping run");
             }
         }
@@ -249,39 +265,29 @@ impl Inner {
         Ok(self.registry.set_state(id, RunState::Running, None)?)
     }
 
-    /// Record what the learner has written to its run directory: the last metrics row
-    /// (an "epoch" event when it is new) and the latest checkpoint (a "checkpoint" event).
-    fn record_progress(&self, run: &RunRecord) -> Result<(), RegistryError> {
-        let out = Path::new(&run.out_dir);
-        if let Ok(text) = std::fs::read_to_string(out.join("metrics.csv")) {
-            let mut lines = text.lines();
-            if let (Some(header), Some(last)) = (lines.next(), lines.last()) {
-                let row: serde_json::Map<String, serde_json::Value> = header.split(',').zip(last.split(',')).map(|(k, v)| (k.to_string(), v.parse::<f64>().map(serde_json::Value::from).unwrap_or(serde_json::Value::Null))).collect();
-                let get = |k: &str| row.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
-                let (epoch, env_steps) = (get("epoch") as u64, get("env_steps") as u64);
-                if epoch != run.epoch {
-                    let coverage = row.get("coverage").and_then(|v| v.as_f64()).map(|c| format!(", coverage {c}")).unwrap_or_default();
-                    self.registry.record_progress(run.id, run.layer, epoch, env_steps, &serde_json::Value::Object(row.clone()).to_string())?;
-                    self.registry.event(run.id, "epoch", &format!("epoch {epoch}: log q {:.3}, reward {:.3}{coverage}", get("log_q"), get("intrinsic_reward")))?;
-                }
-            }
+    /// Record what a learner reports: a new epoch (with an "epoch" event), a new checkpoint
+    /// (a "checkpoint" event), the summary once finished.
+    fn record_report(&self, id: i64, p: &v1::LearnerProgress) -> Result<(), RegistryError> {
+        let run = self.registry.get(id)?;
+        if p.epoch != run.epoch && !p.metrics_json.is_empty() {
+            self.registry.record_progress(id, run.layer, p.epoch, p.env_steps, &p.metrics_json)?;
+            let row: serde_json::Value = serde_json::from_str(&p.metrics_json).unwrap_or_default();
+            let get = |k: &str| row.get(k).and_then(|v| v.as_f64());
+            let coverage = get("coverage").map(|c| format!(", coverage {c}")).unwrap_or_default();
+            self.registry.event(id, "epoch", &format!("epoch {}: log q {:.3}, reward {:.3}{coverage}", p.epoch, get("log_q").unwrap_or(f64::NAN), get("intrinsic_reward").unwrap_or(f64::NAN)))?;
         }
-        if let Ok(latest) = std::fs::read_to_string(out.join("checkpoints").join("latest")) {
-            let name = latest.trim();
-            if let Some(epoch) = name.strip_prefix("epoch-").and_then(|e| e.parse::<u64>().ok()) {
-                let path = out.join("checkpoints").join(name).display().to_string();
-                if self.registry.last_checkpoint(run.id)?.is_none_or(|c| c.path != path) {
-                    self.registry.record_checkpoint(run.id, run.layer, epoch, &path)?;
-                    self.registry.event(run.id, "checkpoint", &path)?;
-                }
-            }
+        if !p.checkpoint.is_empty() && self.registry.last_checkpoint(id)?.is_none_or(|c| c.path != p.checkpoint) {
+            self.registry.record_checkpoint(id, run.layer, p.checkpoint_epoch, &p.checkpoint)?;
+            self.registry.event(id, "checkpoint", &p.checkpoint)?;
+        }
+        if !p.summary_json.is_empty() && run.summary.is_none() {
+            self.registry.set_summary(id, p.summary_json.trim())?;
         }
         Ok(())
     }
 
     fn follow(&mut self, id: i64) -> Result<(), Status> {
         let run = self.registry.get(id)?;
-        self.record_progress(&run)?;
         let ended = match self.live.get_mut(&id) {
             Some(processes) => processes.reap(HEARTBEAT_TIMEOUT)?,
             None => return Ok(()),
@@ -310,15 +316,19 @@ impl Inner {
     /// is restarted from its latest checkpoint, or the run has failed.
     fn learner_ended(&mut self, run: &RunRecord, exit: Exit) -> Result<(), Status> {
         let id = run.id;
-        let summary = std::fs::read_to_string(Path::new(&run.out_dir).join("summary.json")).ok();
+        // The learner's final report carries the summary; from a learner that could not
+        // deliver it, summary.json in its run directory (on this host) tells the same.
+        let summary = self.registry.get(id)?.summary.or_else(|| std::fs::read_to_string(Path::new(&run.out_dir).join("summary.json")).ok());
         let log = self.log_path(id, "learner", 0);
         let (next, reason) = match (run.state, summary) {
             (RunState::Running, Some(s)) => {
                 self.registry.set_summary(id, s.trim())?;
                 (RunState::Succeeded, None)
             }
-            (RunState::Stopping, _) if exit.success() => (RunState::Stopped, Some("stopped on request".to_string())),
-            (RunState::Stopping, _) => (RunState::Stopped, Some(format!("stopped on request; learner {exit}"))),
+            (RunState::Stopping, _) => {
+                let why = run.reason.clone().unwrap_or_else(|| "stopped on request".into());
+                (RunState::Stopped, Some(if exit.success() { why } else { format!("{why}; learner {exit}") }))
+            }
             // Killed from outside (the learner's own errors are exit codes): carry on from the
             // checkpoint, which holds everything down to the replay buffer and the RNGs.
             (RunState::Running, None) if !matches!(exit, Exit::Code(_)) => {
@@ -349,7 +359,6 @@ impl Inner {
                 self.registry.leave(id, &e.spec.role, e.spec.slot, &e.exit.to_string())?;
             }
         }
-        self.record_progress(&self.registry.get(id)?)?;
         self.registry.set_state(id, next, reason)?;
         Ok(())
     }
@@ -527,6 +536,9 @@ impl v1::members_server::Members for Coordinator {
         let known = inner.live.get_mut(&hb.run_id).is_some_and(|p| p.heartbeat(&hb.role, hb.slot, hb.pid));
         if known {
             inner.registry.heartbeat(hb.run_id, &hb.role, hb.slot)?;
+            if let (Some(progress), "learner") = (&hb.progress, hb.role.as_str()) {
+                inner.record_report(hb.run_id, progress)?;
+            }
         } else {
             tracing::warn!(run = hb.run_id, role = %hb.role, slot = hb.slot, pid = hb.pid, "heartbeat from a process no live run has; telling it to stop");
         }
@@ -607,15 +619,19 @@ pub async fn serve(opts: ServeOptions, on_listening: impl FnOnce(SocketAddr), sh
         }
     });
     on_listening(addr);
+    // Stop the runs while still serving: their learners report on their way out.
+    let stopper = coordinator.clone();
+    let shutdown = async move {
+        shutdown.await;
+        let _ = tokio::task::spawn_blocking(move || stopper.shutdown()).await;
+    };
     let served = tonic::transport::Server::builder()
         .add_service(v1::runs_server::RunsServer::new(coordinator.clone()))
-        .add_service(v1::members_server::MembersServer::new(coordinator.clone()))
+        .add_service(v1::members_server::MembersServer::new(coordinator))
         .add_service(health_service)
         .add_service(reflection)
         .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), shutdown)
         .await;
     following.abort();
-    let c = coordinator.clone();
-    let _ = tokio::task::spawn_blocking(move || c.shutdown()).await;
     Ok(served?)
 }

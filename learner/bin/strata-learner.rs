@@ -9,12 +9,13 @@ mod preamble;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 use strata_actor::transport::shm::ShmConfig;
 use strata_learner::remote::ShmActors;
 use strata_learner::run::{Actors, RunError, train_with};
-use strata_learner::{Config, RunOptions, RunOutcome};
+use strata_learner::{Config, EpochMetrics, RunOptions, RunOutcome};
+use strata_proto::v1::LearnerProgress;
 
 #[derive(Parser)]
 #[command(name = "strata-learner", version, about = "The learner process of a distributed strata run")]
@@ -84,13 +85,49 @@ fn main() -> Result<()> {
         let shm = ShmConfig { receive_timeout: timeout, ..ShmConfig::for_run(config, run, layer, max_actors) };
         Ok(Box::new(ShmActors::new(&shm, dims, 1 << 16)?))
     };
-    let mut on_epoch = |m: &strata_learner::EpochMetrics, total: usize| {
+    let mut last: Option<EpochMetrics> = None;
+    let mut on_epoch = |m: &EpochMetrics, total: usize| {
         let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
         eprintln!("epoch {}/{total} log q {:.2} reward {:.2}{cov} ({:.2} s)", m.epoch, m.log_q, m.intrinsic_reward, m.time_epoch);
+        if let Some(member) = &member {
+            member.heartbeats.report(progress(&out, Some(m), ""));
+        }
+        last = Some(m.clone());
     };
-    match train_with(config, &opts, &actors, &mut on_epoch).with_context(|| format!("run {}", out.display()))? {
-        RunOutcome::Finished(summary) => println!("{}", serde_json::to_string_pretty(&summary)?),
-        RunOutcome::Stopped { epoch } => eprintln!("stopped after epoch {epoch}; continue with --resume"),
+    let outcome = train_with(config, &opts, &actors, &mut on_epoch).with_context(|| format!("run {}", out.display()))?;
+    let summary = match &outcome {
+        RunOutcome::Finished(summary) => serde_json::to_string_pretty(summary)?,
+        RunOutcome::Stopped { epoch } => {
+            eprintln!("stopped after epoch {epoch}; continue with --resume");
+            String::new()
+        }
+    };
+    if let Some(member) = &member {
+        // The final checkpoint and the summary reach the coordinator before this process ends.
+        member.heartbeats.report(progress(&out, last.as_ref(), &summary));
+        if !member.heartbeats.flush(Duration::from_secs(30)) {
+            eprintln!("the coordinator did not acknowledge the final report within 30 s");
+        }
+    }
+    if !summary.is_empty() {
+        println!("{summary}");
     }
     Ok(())
+}
+
+/// What the coordinator hears of this learner: the epoch's metrics, the latest checkpoint,
+/// the summary once finished.
+fn progress(out: &Path, m: Option<&EpochMetrics>, summary: &str) -> LearnerProgress {
+    let checkpoints = out.join("checkpoints");
+    let latest = std::fs::read_to_string(checkpoints.join("latest")).unwrap_or_default();
+    let name = latest.trim();
+    let checkpoint_epoch = name.strip_prefix("epoch-").and_then(|e| e.parse().ok()).unwrap_or(0);
+    LearnerProgress {
+        epoch: m.map_or(0, |m| m.epoch as u64),
+        env_steps: m.map_or(0, |m| m.env_steps),
+        metrics_json: m.map(|m| strata_learner::metrics::to_json(m).to_string()).unwrap_or_default(),
+        checkpoint: if name.is_empty() { String::new() } else { checkpoints.join(name).display().to_string() },
+        checkpoint_epoch,
+        summary_json: summary.to_string(),
+    }
 }

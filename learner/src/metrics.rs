@@ -40,6 +40,13 @@ fn to_row(m: &EpochMetrics) -> String {
     fields.join(",")
 }
 
+/// An epoch's `metrics.csv` row as a JSON object (an empty field is null).
+pub fn to_json(m: &EpochMetrics) -> serde_json::Value {
+    let row = to_row(m);
+    let fields = COLUMNS.iter().zip(row.split(',')).map(|(k, v)| (k.to_string(), v.parse::<f64>().map(serde_json::Value::from).unwrap_or(serde_json::Value::Null)));
+    serde_json::Value::Object(fields.collect())
+}
+
 fn from_row(line: &str) -> Option<EpochMetrics> {
     let f: Vec<&str> = line.split(',').collect();
     if f.len() != COLUMNS.len() {

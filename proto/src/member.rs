@@ -4,9 +4,9 @@
 //! coordinator's "stop" for a process no live run knows any more.
 
 use crate::v1::members_client::MembersClient;
-use crate::v1::{Assignment, HeartbeatRequest};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use crate::v1::{Assignment, HeartbeatRequest, LearnerProgress};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const EVERY: Duration = Duration::from_secs(1);
@@ -43,33 +43,65 @@ pub fn register(url: &str, who: &HeartbeatRequest, patience: Duration) -> Result
     })
 }
 
+/// What the heartbeat thread shares with the process.
+#[derive(Default)]
+struct Shared {
+    /// The latest progress and its generation (how many reports so far).
+    progress: Mutex<(Option<LearnerProgress>, u64)>,
+    /// The generation the coordinator has acknowledged.
+    acked: AtomicU64,
+    wake: tokio::sync::Notify,
+    quit: AtomicBool,
+}
+
 /// Sends heartbeats from a background thread until dropped. A coordinator that is down or
 /// restarting costs nothing but a warning: the process carries on and keeps trying.
 pub struct Heartbeats {
-    quit: Arc<AtomicBool>,
+    shared: Arc<Shared>,
 }
 
 impl Heartbeats {
     /// Start beating to `url` as `who`; `stop` is set when the coordinator says to stop.
     pub fn start(url: String, who: HeartbeatRequest, stop: Arc<AtomicBool>) -> std::io::Result<Self> {
-        let quit = Arc::new(AtomicBool::new(false));
+        let shared = Arc::new(Shared::default());
         let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-        let q = quit.clone();
-        std::thread::Builder::new().name("heartbeat".into()).spawn(move || runtime.block_on(beat(url, who, stop, q)))?;
-        Ok(Self { quit })
+        let s = shared.clone();
+        std::thread::Builder::new().name("heartbeat".into()).spawn(move || runtime.block_on(beat(url, who, stop, s)))?;
+        Ok(Self { shared })
+    }
+
+    /// Carry `progress` from now on, and send it at once.
+    pub fn report(&self, progress: LearnerProgress) {
+        let mut p = self.shared.progress.lock().unwrap_or_else(|e| e.into_inner());
+        *p = (Some(progress), p.1 + 1);
+        self.shared.wake.notify_one();
+    }
+
+    /// Wait until the coordinator has acknowledged the last report; false after `limit`.
+    pub fn flush(&self, limit: Duration) -> bool {
+        let wanted = self.shared.progress.lock().unwrap_or_else(|e| e.into_inner()).1;
+        let start = Instant::now();
+        while self.shared.acked.load(Ordering::SeqCst) < wanted {
+            if start.elapsed() > limit {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        true
     }
 }
 
 impl Drop for Heartbeats {
     fn drop(&mut self) {
-        self.quit.store(true, Ordering::SeqCst);
+        self.shared.quit.store(true, Ordering::SeqCst);
+        self.shared.wake.notify_one();
     }
 }
 
-async fn beat(url: String, who: HeartbeatRequest, stop: Arc<AtomicBool>, quit: Arc<AtomicBool>) {
+async fn beat(url: String, mut who: HeartbeatRequest, stop: Arc<AtomicBool>, shared: Arc<Shared>) {
     let mut client: Option<MembersClient<tonic::transport::Channel>> = None;
     let mut warned = false;
-    while !quit.load(Ordering::SeqCst) {
+    while !shared.quit.load(Ordering::SeqCst) {
         if client.is_none() {
             client = match tonic::transport::Endpoint::from_shared(url.clone()) {
                 Ok(e) => e.connect_timeout(EVERY).timeout(EVERY * 2).connect().await.ok().map(MembersClient::new),
@@ -79,6 +111,11 @@ async fn beat(url: String, who: HeartbeatRequest, stop: Arc<AtomicBool>, quit: A
                 }
             };
         }
+        let generation = {
+            let p = shared.progress.lock().unwrap_or_else(|e| e.into_inner());
+            who.progress = p.0.clone();
+            p.1
+        };
         let sent = match client.as_mut() {
             Some(c) => c.heartbeat(who.clone()).await,
             None => Err(tonic::Status::unavailable(format!("cannot reach {url}"))),
@@ -86,6 +123,7 @@ async fn beat(url: String, who: HeartbeatRequest, stop: Arc<AtomicBool>, quit: A
         match sent {
             Ok(reply) => {
                 warned = false;
+                shared.acked.fetch_max(generation, Ordering::SeqCst);
                 if reply.into_inner().stop {
                     tracing::warn!("the coordinator does not know this process any more; stopping");
                     stop.store(true, Ordering::SeqCst);
@@ -99,6 +137,7 @@ async fn beat(url: String, who: HeartbeatRequest, stop: Arc<AtomicBool>, quit: A
                 client = None;
             }
         }
-        tokio::time::sleep(EVERY).await;
+        // A new report is sent at once; otherwise once a second.
+        let _ = tokio::time::timeout(EVERY, shared.wake.notified()).await;
     }
 }

@@ -36,6 +36,12 @@ impl Coordinator {
         Self { child, url: format!("http://{addr}"), data: data.to_path_buf() }
     }
 
+    /// SIGTERM (as Ctrl-C): it stops its runs, then itself. Waits for it.
+    pub fn terminate(&mut self) -> std::process::ExitStatus {
+        let _ = Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status();
+        self.child.wait().unwrap()
+    }
+
     /// SIGKILL: a crash, leaving its runs' processes running.
     pub fn kill(&mut self) {
         self.child.kill().unwrap();
