@@ -138,7 +138,7 @@ fn a_killed_actor_is_replaced_and_a_killed_learner_restarts_from_its_checkpoint(
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
     assert!(ratio > 1.0, "still beats random actions: {done}");
     let events = events(&up.url, id);
-    for wanted in ["left actor 0: killed by signal 9", "left learner 0: killed by signal 9", "restart learner killed by signal 9; restarting from "] {
+    for wanted in ["left actor 0: killed by signal 9", "left learner 0: killed by signal 9", "restart learner killed by signal 9; restarting from its latest checkpoint"] {
         assert!(events.iter().any(|e| e.starts_with(wanted)), "no `{wanted}` in {events:#?}");
     }
 }

@@ -205,11 +205,16 @@ pub struct SacConfig {
     /// The critics also see the fraction of the skill left. With `gamma = 1` the target is
     /// the reward left in the skill, which `[x, z]` alone cannot tell (the thesis: false).
     pub critic_time: bool,
+    /// Also publish the policy to the actors after every this many SAC updates, not only at
+    /// the end of each epoch (0: only there). Actor processes then act with fresher weights
+    /// (the policy version counts publications); `strata train` collects between epochs, so
+    /// its results do not change.
+    pub publish_every: usize,
 }
 
 impl Default for SacConfig {
     fn default() -> Self {
-        Self { hidden: vec![128, 128], lr: 3e-4, gamma: 1.0, tau: 0.005, steps: 128, batch_size: 128, buffer_size: 1000, log_std_min: -5.0, log_std_max: 2.0, actor_init_scale: 1.0, critic_time: true }
+        Self { hidden: vec![128, 128], lr: 3e-4, gamma: 1.0, tau: 0.005, steps: 128, batch_size: 128, buffer_size: 1000, log_std_min: -5.0, log_std_max: 2.0, actor_init_scale: 1.0, critic_time: true, publish_every: 0 }
     }
 }
 

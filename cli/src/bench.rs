@@ -40,9 +40,11 @@ pub struct ClusterArgs {
     /// Epochs per run.
     #[arg(long, default_value_t = 10)]
     epochs: usize,
-    /// Config to run (default: configs/nav2d.toml's built-in equivalent, the defaults).
+    /// Config to run (default: the built-in defaults, as configs/nav2d.toml).
     #[arg(long)]
     config: Option<PathBuf>,
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
 }
 
 #[derive(clap::Args)]
@@ -303,7 +305,8 @@ impl Drop for Process {
 }
 
 fn cluster(args: ClusterArgs) -> Result<()> {
-    let set = vec![format!("train.epochs={}", args.epochs), format!("eval.every={}", args.epochs)];
+    let mut set = args.set.clone();
+    set.extend([format!("train.epochs={}", args.epochs), format!("eval.every={}", args.epochs)]);
     let config = match &args.config {
         Some(p) => Config::load(p, &set)?,
         None => Config::from_toml("", &set)?,
@@ -351,6 +354,7 @@ fn cluster(args: ClusterArgs) -> Result<()> {
     let report = serde_json::json!({
         "benchmark": "cluster_nav2d",
         "config": args.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "built-in defaults".into()),
+        "set": args.set,
         "note": "one strata-learner and N strata-actor processes (8 environments each) over iceoryx2; per-epoch rates from the learner's metrics.csv",
         "results": results,
     });

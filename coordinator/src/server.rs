@@ -336,7 +336,7 @@ impl Inner {
                 let checkpoint = self.registry.last_checkpoint(id)?;
                 match checkpoint {
                     Some(c) if restarts < MAX_LEARNER_RESTARTS => {
-                        self.registry.event(id, "restart", &format!("learner {exit}; restarting from {}", c.path))?;
+                        self.registry.event(id, "restart", &format!("learner {exit}; restarting from its latest checkpoint (last reported: {})", c.path))?;
                         return self.launch(id, self.learner_spec(id));
                     }
                     Some(_) => (RunState::Failed, Some(format!("learner {exit} after {restarts} restarts (log: {})", log.display()))),
@@ -348,7 +348,7 @@ impl Inner {
         self.finish(id, next, reason.as_deref())
     }
 
-    /// Stop what is left of the run's processes, record the last progress, move it to `next`.
+    /// Stop what is left of the run's processes and move the run to `next`.
     fn finish(&mut self, id: i64, next: RunState, reason: Option<&str>) -> Result<(), Status> {
         let run = self.registry.get(id)?;
         if next == RunState::Stopped && run.state == RunState::Running {

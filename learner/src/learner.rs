@@ -107,19 +107,21 @@ impl Learner {
     }
 
     /// Publish the current policy (also used once at start so actors act with version 0).
-    pub fn publish(&self, sink: &mut dyn WeightsSink) -> Result<(), LearnerError> {
+    pub fn publish<S: WeightsSink + ?Sized>(&self, sink: &mut S) -> Result<(), LearnerError> {
         sink.publish(self.version, &self.sac.actor().weights()?)?;
         Ok(())
     }
 
     #[tracing::instrument(skip_all, fields(epoch = self.epoch + 1))]
-    pub fn train_epoch(&mut self, source: &mut dyn TransitionSource) -> Result<EpochMetrics, LearnerError> {
+    /// One epoch from `actors`' transitions; with `sac.publish_every = K` the policy goes to
+    /// them after every K updates too (the caller publishes the epoch's final one).
+    pub fn train_epoch<A: TransitionSource + WeightsSink + ?Sized>(&mut self, actors: &mut A) -> Result<EpochMetrics, LearnerError> {
         let start = Instant::now();
         self.epoch += 1;
         let epoch = self.epoch;
         let mut m = EpochMetrics { epoch, ..Default::default() };
 
-        let batch = tracing::info_span!("collect").in_scope(|| source.next_transitions(self.config.collect.steps_per_epoch))?;
+        let batch = tracing::info_span!("collect").in_scope(|| actors.next_transitions(self.config.collect.steps_per_epoch))?;
         self.env_steps += batch.len() as u64;
         m.policy_lag = self.version.saturating_sub(batch.policy_version);
         self.replay.push(&batch);
@@ -155,6 +157,11 @@ impl Learner {
             finite("critic loss", sm.critic_loss, epoch, step)?;
             finite("actor loss", sm.actor_loss, epoch, step)?;
             reward_sum += mean_reward;
+            let every = self.config.sac.publish_every;
+            if every > 0 && (step + 1) % every == 0 && step + 1 < sac_steps {
+                self.version += 1;
+                self.publish(actors)?;
+            }
             for (acc, v) in [
                 (&mut s_sum.critic_loss, sm.critic_loss),
                 (&mut s_sum.actor_loss, sm.actor_loss),
@@ -250,5 +257,50 @@ impl Checkpointable for Learner {
         self.env_steps = snap.get("learner/env_steps")?;
         self.version = snap.get("learner/version")?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::local_actors;
+
+    /// The in-process actor, recording the version of every publication it receives.
+    struct Recording {
+        actors: Box<dyn crate::run::Actors>,
+        versions: Vec<u64>,
+    }
+
+    impl TransitionSource for Recording {
+        fn next_transitions(&mut self, count: usize) -> Result<strata_actor::TransitionBatch, strata_actor::transport::TransportError> {
+            self.actors.next_transitions(count)
+        }
+    }
+
+    impl WeightsSink for Recording {
+        fn publish(&mut self, version: u64, weights: &[(String, candle_core::Tensor)]) -> Result<(), strata_actor::transport::TransportError> {
+            self.versions.push(version);
+            self.actors.publish(version, weights)
+        }
+    }
+
+    fn epoch_with(publish_every: usize) -> (Vec<u64>, EpochMetrics) {
+        let config = Config::from_toml("", &[format!("sac.publish_every={publish_every}"), "sac.steps=10".into()]).unwrap();
+        let mut learner = Learner::new(&config, 2, 2).unwrap();
+        let mut actors = Recording { actors: local_actors(&config).unwrap(), versions: Vec::new() };
+        let m = learner.train_epoch(&mut actors).unwrap();
+        (actors.versions, m)
+    }
+
+    #[test]
+    fn the_policy_is_published_every_k_updates_when_asked_and_training_is_the_same() {
+        let (none, plain) = epoch_with(0);
+        assert!(none.is_empty(), "by default the caller publishes once, at the end");
+        assert_eq!(plain.policy_version, 1);
+        let (versions, m) = epoch_with(3);
+        assert_eq!(versions, [1, 2, 3], "after updates 3, 6 and 9 of 10; the 10th is the caller's");
+        assert_eq!(m.policy_version, 4);
+        // The in-process actor collects before training, so the numbers do not change.
+        assert_eq!((m.critic_loss, m.actor_loss, m.log_q), (plain.critic_loss, plain.actor_loss, plain.log_q));
     }
 }
