@@ -75,7 +75,7 @@ pub async fn fetch(client: &mut MembersClient<Channel>, request: FetchWeightsReq
 mod tests {
     use super::*;
     use crate::v1::members_server::{Members, MembersServer};
-    use crate::v1::{HeartbeatRequest, HeartbeatResponse, WeightsChunk};
+    use crate::v1::{Assignment, HeartbeatRequest, HeartbeatResponse, WeightsChunk};
     use std::sync::Arc;
     use std::sync::atomic::{AtomicUsize, Ordering};
     use tokio_stream::wrappers::ReceiverStream;
@@ -90,6 +90,10 @@ mod tests {
 
     #[tonic::async_trait]
     impl Members for Flaky {
+        async fn register(&self, _: Request<HeartbeatRequest>) -> Result<Response<Assignment>, Status> {
+            Err(Status::unimplemented("this coordinator only serves weights"))
+        }
+
         async fn heartbeat(&self, _: Request<HeartbeatRequest>) -> Result<Response<HeartbeatResponse>, Status> {
             Ok(Response::new(HeartbeatResponse { stop: false }))
         }
