@@ -159,7 +159,7 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
     let done = succeeded(&up.url, id);
     assert!(done["summary"]["coverage_ratio"].as_f64().unwrap() > 1.0, "{done}");
     let events = events(&up.url, id);
-    assert!(events.iter().any(|e| e == "coordinator coordinator restarted; adopting 3 processes"), "{events:#?}");
+    assert!(events.iter().any(|e| e == "coordinator restarted; adopting 3 processes"), "{events:#?}");
     assert_eq!(events.iter().filter(|e| e.starts_with("joined")).count(), 3, "nothing was relaunched: {events:#?}");
 
     // Ctrl-C (SIGTERM) of `strata up` stops its runs cleanly: each learner checkpoints and

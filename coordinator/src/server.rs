@@ -108,7 +108,7 @@ impl Coordinator {
                 let spec = if m.role == "learner" { inner.learner_spec(run.id) } else { inner.actor_spec(run.id, m.slot) };
                 launcher.adopt(spec, m.pid);
             }
-            inner.registry.event(run.id, "coordinator", &format!("coordinator restarted; adopting {} processes", members.len()))?;
+            inner.registry.event(run.id, "coordinator", &format!("restarted; adopting {} processes", members.len()))?;
             inner.live.insert(run.id, launcher);
         }
         Ok(Self { inner: Arc::new(Mutex::new(inner)) })
