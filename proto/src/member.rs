@@ -21,6 +21,14 @@ pub enum RegisterError {
     Runtime(#[from] std::io::Error),
 }
 
+/// A client of the coordinator at `url`: INVALID_ARGUMENT for a malformed URL, UNAVAILABLE
+/// when it cannot be reached within a second.
+async fn connect(url: &str) -> Result<MembersClient<tonic::transport::Channel>, tonic::Status> {
+    let endpoint = tonic::transport::Endpoint::from_shared(url.to_string()).map_err(|e| tonic::Status::invalid_argument(format!("{url}: {e}")))?;
+    let channel = endpoint.connect_timeout(EVERY).connect().await.map_err(|e| tonic::Status::unavailable(format!("{url}: {e}")))?;
+    Ok(MembersClient::new(channel))
+}
+
 /// Register `who` with the coordinator at `url` and return the assignment; retried for up
 /// to `patience` while the coordinator cannot be reached (it may be restarting).
 pub fn register(url: &str, who: &HeartbeatRequest, patience: Duration) -> Result<Assignment, RegisterError> {
@@ -28,11 +36,7 @@ pub fn register(url: &str, who: &HeartbeatRequest, patience: Duration) -> Result
     runtime.block_on(async {
         let start = Instant::now();
         loop {
-            let attempt = async {
-                let endpoint = tonic::transport::Endpoint::from_shared(url.to_string()).map_err(|e| tonic::Status::invalid_argument(e.to_string()))?;
-                let channel = endpoint.connect_timeout(EVERY).connect().await.map_err(|e| tonic::Status::unavailable(e.to_string()))?;
-                MembersClient::new(channel).register(who.clone()).await.map(|r| r.into_inner())
-            };
+            let attempt = async { connect(url).await?.register(who.clone()).await.map(|r| r.into_inner()) };
             match attempt.await {
                 Ok(assignment) => return Ok(assignment),
                 Err(s) if s.code() == tonic::Code::Unavailable && start.elapsed() < patience => tokio::time::sleep(EVERY / 4).await,
@@ -103,12 +107,13 @@ async fn beat(url: String, mut who: HeartbeatRequest, stop: Arc<AtomicBool>, sha
     let mut warned = false;
     while !shared.quit.load(Ordering::SeqCst) {
         if client.is_none() {
-            client = match tonic::transport::Endpoint::from_shared(url.clone()) {
-                Ok(e) => e.connect_timeout(EVERY).timeout(EVERY * 2).connect().await.ok().map(MembersClient::new),
-                Err(e) => {
+            client = match connect(&url).await {
+                Ok(c) => Some(c),
+                Err(e) if e.code() == tonic::Code::InvalidArgument => {
                     tracing::error!(%url, error = %e, "not a coordinator URL; no heartbeats");
                     return;
                 }
+                Err(_) => None,
             };
         }
         let generation = {
@@ -117,7 +122,8 @@ async fn beat(url: String, mut who: HeartbeatRequest, stop: Arc<AtomicBool>, sha
             p.1
         };
         let sent = match client.as_mut() {
-            Some(c) => c.heartbeat(who.clone()).await,
+            // A coordinator that does not answer within two beats counts as away.
+            Some(c) => tokio::time::timeout(EVERY * 2, c.heartbeat(who.clone())).await.unwrap_or_else(|_| Err(tonic::Status::unavailable(format!("{url}: no answer within 2 s")))),
             None => Err(tonic::Status::unavailable(format!("cannot reach {url}"))),
         };
         match sent {
