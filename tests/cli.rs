@@ -5,7 +5,16 @@ mod common;
 
 use common::{Coordinator, strata_run};
 use serde_json::Value;
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
+
+/// One cluster at a time: on 2 cores, parallel runs would slow each other's epochs enough to
+/// blur the timing the tests hold them to (a stop within 5 s).
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn exclusive() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 /// `strata run ... --json`, which must succeed and print one JSON value.
 fn json(url: &str, args: &[&str]) -> Value {
@@ -64,6 +73,7 @@ fn events(url: &str, id: i64) -> Vec<String> {
 
 #[test]
 fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_request() {
+    let _one = exclusive();
     let tmp = tempfile::tempdir().unwrap();
     let up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
     let id = start(&up.url, 15, "short");
@@ -105,6 +115,7 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     wait_for(&up.url, long, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(2));
     let asked = Instant::now();
     let stopped = json(&up.url, &["stop", &long.to_string()]);
+    eprintln!("strata run stop returned after {:?}", asked.elapsed());
     assert!(asked.elapsed() < Duration::from_secs(5), "stopped after {:?}", asked.elapsed());
     assert_eq!(stopped["state"], "STOPPED", "{stopped}");
     let checkpoint = stopped["last_checkpoint"].as_str().unwrap();
@@ -119,6 +130,7 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
 
 #[test]
 fn a_killed_actor_is_replaced_and_a_killed_learner_restarts_from_its_checkpoint() {
+    let _one = exclusive();
     let tmp = tempfile::tempdir().unwrap();
     let up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
     let id = start(&up.url, 15, "faults");
@@ -145,6 +157,7 @@ fn a_killed_actor_is_replaced_and_a_killed_learner_restarts_from_its_checkpoint(
 
 #[test]
 fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
+    let _one = exclusive();
     let tmp = tempfile::tempdir().unwrap();
     let mut up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
     let id = start(&up.url, 15, "adopted");
