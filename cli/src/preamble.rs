@@ -32,11 +32,12 @@ pub struct Member {
 }
 
 /// Register with the coordinator that launched this process and start the heartbeats;
-/// `stop` is set if the coordinator no longer knows the process.
+/// `stop` (set by a signal) ends a registration that waits, and is set if the coordinator
+/// no longer knows the process.
 #[allow(dead_code)]
 pub fn join(url: &str, run_id: i64, role: &str, slot: u32, stop: &Arc<AtomicBool>) -> anyhow::Result<Member> {
     let who = strata_proto::v1::HeartbeatRequest { run_id, role: role.into(), slot, pid: std::process::id(), progress: None };
-    let assignment = strata_proto::member::register(url, &who, std::time::Duration::from_secs(30))?;
+    let assignment = strata_proto::member::register(url, &who, std::time::Duration::from_secs(30), stop)?;
     let heartbeats = strata_proto::member::Heartbeats::start(url.to_string(), who, stop.clone())?;
     Ok(Member { assignment, heartbeats })
 }

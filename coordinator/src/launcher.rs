@@ -95,13 +95,20 @@ impl Process {
     }
 }
 
-/// Whether `pid` runs the program of `spec` with exactly its arguments.
+/// Whether `pid` runs the program of `spec` with its arguments, whatever `--coordinator`
+/// address it was given (a coordinator may come back on another one).
 fn runs_spec(pid: u32, spec: &ProcessSpec) -> bool {
     let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else { return false };
     let mut argv = cmdline.strip_suffix(&[0]).unwrap_or(&cmdline).split(|&b| b == 0);
     let program = spec.program.file_name().map(|n| n.as_encoded_bytes());
     let same_program = argv.next().is_some_and(|a| program.is_some_and(|p| a.ends_with(p)));
-    same_program && argv.eq(spec.args.iter().map(|a| a.as_bytes()))
+    same_program && without_coordinator(argv).eq(without_coordinator(spec.args.iter().map(|a| a.as_bytes())))
+}
+
+/// The arguments with the value of `--coordinator` left out.
+fn without_coordinator<'a>(args: impl Iterator<Item = &'a [u8]>) -> impl Iterator<Item = &'a [u8]> {
+    let mut after_flag = false;
+    args.filter(move |a| !std::mem::replace(&mut after_flag, *a == b"--coordinator") || *a == b"--coordinator")
 }
 
 fn pid_exists(pid: u32) -> bool {
@@ -309,7 +316,7 @@ mod tests {
         // As a previous coordinator would have started it; this test is its parent.
         let ready = dir.path().join("ready");
         let script = format!("trap 'exit 0' TERM; touch {}; while true; do sleep 0.05; done", ready.display());
-        let s = ProcessSpec { args: vec!["-c".into(), script.clone(), "--run".into(), "7".into()], ..spec(dir.path(), 0, "") };
+        let s = ProcessSpec { args: vec!["-c".into(), script.clone(), "--coordinator".into(), "http://old:1".into(), "--run".into(), "7".into()], ..spec(dir.path(), 0, "") };
         // Killed when the test ends, passed or not.
         struct Guard(Child);
         impl Drop for Guard {
@@ -323,12 +330,15 @@ mod tests {
         while !ready.exists() {
             std::thread::sleep(Duration::from_millis(5));
         }
+        // Its coordinator came back on another address: still the same command.
         let mut l = ProcessLauncher::default();
-        l.adopt(s.clone(), other.id());
+        let mut moved = s.clone();
+        moved.args[3] = "http://new:2".into();
+        l.adopt(moved, other.id());
         // The same pid, but another command (another run's): not ours, so taken as gone and
         // never signalled.
         let mut wrong = ProcessLauncher::default();
-        let elsewhere = ProcessSpec { args: vec!["-c".into(), script, "--run".into(), "8".into()], ..s };
+        let elsewhere = ProcessSpec { args: vec!["-c".into(), script, "--coordinator".into(), "http://old:1".into(), "--run".into(), "8".into()], ..s };
         wrong.adopt(elsewhere, other.id());
         assert_eq!(wrong.reap(Duration::from_secs(60)).unwrap()[0].exit, Exit::Gone);
         drop(wrong);

@@ -17,6 +17,8 @@ pub enum RegisterError {
     Unreachable { url: String, waited: Duration, last: String },
     #[error("the coordinator at {url} refused the registration: {message}")]
     Refused { url: String, message: String },
+    #[error("stopped before the registration was done")]
+    Stopped,
     #[error("async runtime: {0}")]
     Runtime(#[from] std::io::Error),
 }
@@ -30,14 +32,19 @@ async fn connect(url: &str) -> Result<MembersClient<tonic::transport::Channel>, 
 }
 
 /// Register `who` with the coordinator at `url` and return the assignment; retried for up
-/// to `patience` while the coordinator cannot be reached (it may be restarting).
-pub fn register(url: &str, who: &HeartbeatRequest, patience: Duration) -> Result<Assignment, RegisterError> {
+/// to `patience` while the coordinator cannot be reached or does not answer within 2 s (it
+/// may be restarting or busy). Gives up as soon as `stop` is set.
+pub fn register(url: &str, who: &HeartbeatRequest, patience: Duration, stop: &AtomicBool) -> Result<Assignment, RegisterError> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     runtime.block_on(async {
         let start = Instant::now();
         loop {
+            if stop.load(Ordering::SeqCst) {
+                return Err(RegisterError::Stopped);
+            }
             let attempt = async { connect(url).await?.register(who.clone()).await.map(|r| r.into_inner()) };
-            match attempt.await {
+            let answer = tokio::time::timeout(EVERY * 2, attempt).await.unwrap_or_else(|_| Err(tonic::Status::unavailable("no answer within 2 s")));
+            match answer {
                 Ok(assignment) => return Ok(assignment),
                 Err(s) if s.code() == tonic::Code::Unavailable && start.elapsed() < patience => tokio::time::sleep(EVERY / 4).await,
                 Err(s) if s.code() == tonic::Code::Unavailable => return Err(RegisterError::Unreachable { url: url.into(), waited: start.elapsed(), last: s.message().into() }),
