@@ -467,16 +467,18 @@ impl v1::runs_server::Runs for Coordinator {
             loop {
                 let batch = {
                     let inner = me.lock();
-                    inner.registry.events(id, after).and_then(|events| Ok((events, inner.run_message(inner.registry.get(id)?)?)))
+                    inner.registry.events(id, after).and_then(|events| {
+                        let record = inner.registry.get(id)?;
+                        Ok((events, record.state.is_final(), inner.run_message(record)?))
+                    })
                 };
-                let (events, run) = match batch {
+                let (events, over, run) = match batch {
                     Ok(b) => b,
                     Err(e) => {
                         let _ = tx.send(Err(Status::from(e))).await;
                         return;
                     }
                 };
-                let over = v1::RunState::try_from(run.state).is_ok_and(|s| matches!(s, v1::RunState::Stopped | v1::RunState::Succeeded | v1::RunState::Failed));
                 let quiet = events.is_empty();
                 for (number, e) in events {
                     after = number;
