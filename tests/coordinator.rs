@@ -57,7 +57,7 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
     let who = HeartbeatRequest { run_id: 42, role: "actor".into(), slot: 0, pid: std::process::id(), progress: None };
     let e = members.register(who).await.unwrap_err();
     assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
-    let e = members.fetch_weights(FetchWeightsRequest { run_id: 42, layer: 0 }).await.unwrap_err();
+    let e = members.fetch_weights(FetchWeightsRequest { run_id: 42, layer: 0, frozen: false }).await.unwrap_err();
     assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
     let e = c.list_runs(ListRunsRequest { states: vec![77] }).await.unwrap_err();
     assert_eq!(e.code(), Code::InvalidArgument);

@@ -11,7 +11,11 @@ use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use strata_actor::transport::shm::{ShmConfig, ShmError, TransitionPublisher, WeightsSubscriber};
-use strata_actor::{Collector, Config, Policy, Rng, RolloutConfig};
+use std::sync::Arc;
+use strata_actor::hierarchy::{FrozenDir, FrozenLayer};
+use strata_actor::{Collector, Config, FrozenStack, Policy, Rng, RolloutConfig};
+use strata_proto::v1::{FetchWeightsRequest, FrozenLayer as FrozenLayerInfo};
+use strata_proto::weights::fetch_blocking;
 
 #[derive(Parser)]
 #[command(name = "strata-actor", version, about = "A rollout process of a distributed strata run")]
@@ -30,7 +34,7 @@ struct Args {
     /// This actor's id in the run: its random streams and its counters at the learner.
     #[arg(long)]
     actor: u32,
-    /// Environments stepped together (must divide collect.actor_batch).
+    /// Environments stepped together (at most; as many as divide the layer's actor batch).
     #[arg(long, default_value_t = 8)]
     envs: usize,
     /// Actor processes the streams admit (as the learner's --max-actors).
@@ -46,6 +50,9 @@ struct Args {
     /// The coordinator's id of the run.
     #[arg(long, requires = "coordinator")]
     run_id: Option<i64>,
+    /// Standalone: the run directory whose `frozen/` holds the layers below --layer.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "coordinator")]
+    frozen: Option<PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -68,9 +75,22 @@ fn main() -> Result<()> {
         }
     };
     config.validate()?;
-    if args.envs == 0 || !config.collect.actor_batch.is_multiple_of(args.envs) {
-        bail!("--envs {} must divide collect.actor_batch ({})", args.envs, config.collect.actor_batch);
+    let below = layer as usize - 1;
+    // The frozen layers this layer acts through, each checked against its registered checksum.
+    let frozen = match (&member, &args.frozen) {
+        (Some(m), _) => m.assignment.frozen.iter().map(|f| download_frozen(args.coordinator.as_deref().unwrap_or_default(), args.run_id.unwrap_or_default(), f)).collect::<Result<Vec<_>>>()?,
+        (None, Some(dir)) => FrozenDir::new(dir).load(below)?,
+        (None, None) => Vec::new(),
+    };
+    if frozen.len() != below {
+        bail!("layer {layer} acts through {below} frozen layers; {} were given", frozen.len());
     }
+    let env = config.env.build()?;
+    let stack = Arc::new(FrozenStack::new(frozen, config.hierarchy.lower_actions, env.obs_dim(), env.action_dim())?);
+    let config = config.layer(layer as usize);
+    // As many environments as divide the layer's batch, up to --envs.
+    let batch = config.collect.actor_batch;
+    let envs = (1..=args.envs.min(batch)).rev().find(|n| batch.is_multiple_of(*n)).context("--envs must be at least 1")?;
     let timeout = Duration::from_secs(args.learner_timeout);
     // A send waits up to 5 s for a learner that is behind (backpressure), then drops the
     // batch: that bounds what a SIGKILLed learner costs. The actor exits only once no
@@ -78,7 +98,7 @@ fn main() -> Result<()> {
     let shm = ShmConfig { send_timeout: timeout.min(Duration::from_secs(5)), ..ShmConfig::for_run(&config, run, layer, max_actors) };
     let prior = config.skills.prior();
     let rollout = RolloutConfig { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm };
-    let mut collector = Collector::new(&config.env, args.envs, prior, rollout, Rng::stream(config.seed, seed_stream))?;
+    let mut collector = Collector::new(&config.env, envs, stack, prior, rollout, Rng::stream(config.seed, seed_stream))?;
     let dims = (collector.obs_dim(), prior.input_dim(), collector.action_dim());
     let policy = Policy::new(dims.0 + dims.1, dims.2, &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
     let mut weights = WeightsSubscriber::new(&shm)?;
@@ -122,4 +142,11 @@ fn main() -> Result<()> {
     }
     eprintln!("actor {}: stopped after {sent} batches ({lost} lost)", args.actor);
     Ok(())
+}
+
+/// A frozen layer from the coordinator, refused unless its bytes carry the registered checksum.
+fn download_frozen(url: &str, run_id: i64, f: &FrozenLayerInfo) -> Result<FrozenLayer> {
+    let _span = tracing::info_span!("download_frozen", layer = f.layer).entered();
+    let blob = fetch_blocking(url, FetchWeightsRequest { run_id, layer: f.layer, frozen: true }, 3).with_context(|| format!("downloading frozen layer {}", f.layer))?;
+    Ok(FrozenLayer::from_blob(f.layer as usize, &blob.bytes, f.checksum)?)
 }

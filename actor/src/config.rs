@@ -6,7 +6,7 @@
 //! before any work starts; its errors name the key.
 
 use serde::{Deserialize, Serialize};
-use crate::{EnvConfig, SkillPrior};
+use crate::{EnvConfig, LowerActions, SkillPrior};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -18,6 +18,8 @@ pub enum ConfigError {
     Invalid { key: String, message: String },
     #[error("--set {0}: expected key=value")]
     Override(String),
+    #[error("config: layer {layer} (entry {layer} of [[layers]]), `{key}`: {message}")]
+    Layer { layer: usize, key: String, message: String },
 }
 
 fn invalid(key: &str, message: impl Into<String>) -> ConfigError {
@@ -40,6 +42,11 @@ pub struct Config {
     pub alpha: AlphaConfig,
     pub eval: EvalConfig,
     pub checkpoint: CheckpointConfig,
+    pub hierarchy: HierarchyConfig,
+    /// The hierarchy, bottom layer first (`[[layers]]`, thesis Algorithm 2): layer k+1 acts in
+    /// layer k's skill space. Absent: one layer made of the keys above. A key a layer leaves
+    /// out takes the top-level value (`skill_dim` = `skills.dim`, ...).
+    pub layers: Option<Vec<LayerConfig>>,
 }
 
 impl Default for Config {
@@ -56,6 +63,8 @@ impl Default for Config {
             alpha: AlphaConfig::default(),
             eval: EvalConfig::default(),
             checkpoint: CheckpointConfig::default(),
+            hierarchy: HierarchyConfig::default(),
+            layers: None,
         }
     }
 }
@@ -120,14 +129,65 @@ impl Default for CollectConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Number of epochs (collect, discriminator, SAC).
+    /// Number of epochs (collect, discriminator, SAC); with `stop = "patience"` the most.
     pub epochs: usize,
+    /// When a layer stops: after `epochs` (`"fixed"`), or once the discriminator's mean
+    /// `log q` has not improved by more than `min_delta` for `patience` epochs (`"patience"`).
+    pub stop: StopRule,
+    pub patience: usize,
+    pub min_delta: f64,
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        Self { epochs: 50 }
+        Self { epochs: 50, stop: StopRule::Fixed, patience: 10, min_delta: 0.0 }
     }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopRule {
+    Fixed,
+    Patience,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HierarchyConfig {
+    /// How frozen lower layers act: `"sample"` from their policy, as trained (the thesis), or its `"mean"`.
+    pub lower_actions: LowerActions,
+}
+
+/// One layer of the hierarchy. Every key is optional and defaults to the top-level value
+/// named beside it; a layer's `alpha` table replaces the top-level one whole.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LayerConfig {
+    /// Skill dimension d_k (`skills.dim`); the layer above acts in `[-1, 1]^d_k`.
+    pub skill_dim: Option<usize>,
+    /// Declared action dimension, checked when given: the skill_dim of the layer below
+    /// (for layer 1, the environment's action dimension).
+    pub action_dim: Option<usize>,
+    /// Skill length T_k in this layer's decisions (`skills.length`).
+    pub skill_length: Option<usize>,
+    /// Episode length in this layer's decisions (`skills.episode_length`).
+    pub episode_length: Option<usize>,
+    /// `skills.state_norm`.
+    pub state_norm: Option<bool>,
+    /// Base-environment steps per epoch (`collect.steps_per_epoch`); the layer collects this
+    /// divided by `prod_{j<k} T_j` transitions, so every layer sees the same environment
+    /// steps per epoch, as in the thesis.
+    pub env_steps_per_epoch: Option<usize>,
+    /// `train.epochs`, `train.stop`, `train.patience`, `train.min_delta`.
+    pub epochs: Option<usize>,
+    pub stop: Option<StopRule>,
+    pub patience: Option<usize>,
+    pub min_delta: Option<f64>,
+    /// `[alpha]`.
+    pub alpha: Option<AlphaConfig>,
+    /// `sac.hidden` and `discriminator.hidden`.
+    pub sac_hidden: Option<Vec<usize>>,
+    pub discriminator_hidden: Option<Vec<usize>>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -327,6 +387,87 @@ impl Config {
         toml::to_string(self).unwrap_or_else(|e| format!("# could not serialise config: {e}\n"))
     }
 
+    /// Number of layers K (1 without `[[layers]]`).
+    pub fn num_layers(&self) -> usize {
+        self.layers.as_ref().map_or(1, |l| l.len().max(1))
+    }
+
+    fn layer_entry(&self, k: usize) -> Option<&LayerConfig> {
+        self.layers.as_ref().and_then(|l| l.get(k.wrapping_sub(1)))
+    }
+
+    /// Base-environment steps one decision of layer `k` (1-based) costs: `prod_{j<k} T_j`.
+    pub fn base_steps_per_decision(&self, k: usize) -> usize {
+        (1..k).map(|j| self.layer_entry(j).and_then(|l| l.skill_length).unwrap_or(self.skills.length)).product()
+    }
+
+    /// Layer `k` (1-based) as a one-layer config: what its learner and actors run. Without
+    /// `[[layers]]`, layer 1 is this config itself.
+    pub fn layer(&self, k: usize) -> Config {
+        let mut c = self.clone();
+        c.layers = None;
+        let Some(l) = self.layer_entry(k) else { return c };
+        let below = self.base_steps_per_decision(k);
+        let t = &self.train;
+        c.skills.dim = l.skill_dim.unwrap_or(self.skills.dim);
+        c.skills.length = l.skill_length.unwrap_or(self.skills.length);
+        c.skills.episode_length = l.episode_length.unwrap_or(self.skills.episode_length);
+        c.skills.state_norm = l.state_norm.unwrap_or(self.skills.state_norm);
+        c.collect.steps_per_epoch = l.env_steps_per_epoch.unwrap_or(self.collect.steps_per_epoch) / below;
+        // Actor batches stay about as long in environment steps as layer 1's.
+        c.collect.actor_batch = (self.collect.actor_batch / below).max(1);
+        c.train = TrainConfig { epochs: l.epochs.unwrap_or(t.epochs), stop: l.stop.unwrap_or(t.stop), patience: l.patience.unwrap_or(t.patience), min_delta: l.min_delta.unwrap_or(t.min_delta) };
+        if let Some(a) = &l.alpha {
+            c.alpha = a.clone();
+        }
+        if let Some(h) = &l.sac_hidden {
+            c.sac.hidden = h.clone();
+        }
+        if let Some(h) = &l.discriminator_hidden {
+            c.discriminator.hidden = h.clone();
+        }
+        c
+    }
+
+    fn validate_layers(&self) -> Result<(), ConfigError> {
+        let Some(layers) = &self.layers else { return Ok(()) };
+        if layers.is_empty() {
+            return Err(invalid("layers", "the list is empty; leave `layers` out to train one layer"));
+        }
+        let base_action_dim = self.env.build().map_err(|e| invalid("env", e.to_string()))?.action_dim();
+        let mut below_dim = base_action_dim;
+        for (i, l) in layers.iter().enumerate() {
+            let k = i + 1;
+            let err = |key: &str, message: String| ConfigError::Layer { layer: k, key: key.into(), message };
+            for (key, v) in [("skill_dim", l.skill_dim), ("skill_length", l.skill_length), ("episode_length", l.episode_length), ("env_steps_per_epoch", l.env_steps_per_epoch), ("epochs", l.epochs)] {
+                if v == Some(0) {
+                    return Err(err(key, "must be at least 1, got 0".into()));
+                }
+            }
+            if let Some(a) = l.action_dim
+                && a != below_dim
+            {
+                let what = if k == 1 { "the environment's action dimension".to_string() } else { format!("layer {}'s skill_dim", k - 1) };
+                return Err(err("action_dim", format!("{a} does not match {what}, {below_dim}")));
+            }
+            let flat = self.layer(k);
+            if k < layers.len() && flat.skills.kind != SkillKind::Continuous {
+                return Err(err("skills.kind", format!("layer {} acts in this layer's skill space, which must be continuous", k + 1)));
+            }
+            let env_steps = l.env_steps_per_epoch.unwrap_or(self.collect.steps_per_epoch);
+            let unit = self.base_steps_per_decision(k) * self.collect.num_envs;
+            if !env_steps.is_multiple_of(unit) {
+                return Err(err("env_steps_per_epoch", format!("{env_steps} is not a multiple of {unit} (base steps per decision {} x collect.num_envs {})", self.base_steps_per_decision(k), self.collect.num_envs)));
+            }
+            flat.validate().map_err(|e| match e {
+                ConfigError::Invalid { key, message } => err(&key, message),
+                other => other,
+            })?;
+            below_dim = flat.skills.prior().input_dim();
+        }
+        Ok(())
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.env.validate().map_err(|e| match e {
             crate::EnvError::Config(m) => {
@@ -350,6 +491,12 @@ impl Config {
             return Err(invalid("collect.steps_per_epoch", format!("must be a multiple of collect.num_envs ({})", self.collect.num_envs)));
         }
         positive("train.epochs", self.train.epochs)?;
+        if self.train.stop == StopRule::Patience {
+            positive("train.patience", self.train.patience)?;
+        }
+        if !(self.train.min_delta >= 0.0 && self.train.min_delta.is_finite()) {
+            return Err(invalid("train.min_delta", format!("must be >= 0, got {}", self.train.min_delta)));
+        }
         let d = &self.discriminator;
         hidden("discriminator.hidden", &d.hidden)?;
         rate("discriminator.lr", d.lr)?;
@@ -406,7 +553,7 @@ impl Config {
         positive("eval.every", self.eval.every)?;
         positive("checkpoint.every", self.checkpoint.every)?;
         positive("checkpoint.keep", self.checkpoint.keep)?;
-        Ok(())
+        self.validate_layers()
     }
 }
 
@@ -464,6 +611,43 @@ mod tests {
         assert!(err("", &["skills.dim=0"]).contains("skills.dim"));
         assert!(err("", &["sac.gamma=1.5"]).contains("sac.gamma"));
         assert!(err("", &["collect.steps_per_epoch=1001", "collect.num_envs=4"]).contains("collect.steps_per_epoch"));
+    }
+
+    const TWO_LAYERS: &str = "[[layers]]\nskill_dim = 2\nskill_length = 10\nepisode_length = 10\n\n[[layers]]\nskill_dim = 3\nskill_length = 10\nepisode_length = 10\nepochs = 7\nsac_hidden = [32]\n";
+
+    #[test]
+    fn one_layer_is_the_config_itself_and_layers_flatten_with_top_level_defaults() {
+        let c = Config::default();
+        assert_eq!(c.num_layers(), 1);
+        assert_eq!(c.layer(1), c);
+        let c = Config::from_toml(TWO_LAYERS, &[]).unwrap();
+        assert_eq!(c.num_layers(), 2);
+        assert_eq!(Config::from_toml(&c.to_toml(), &[]).unwrap(), c);
+        let (l1, l2) = (c.layer(1), c.layer(2));
+        assert_eq!((l1.skills.length, l1.collect.steps_per_epoch, l1.train.epochs, l1.layers.clone()), (10, 1000, 50, None));
+        assert_eq!((l2.skills.dim, l2.collect.steps_per_epoch, l2.collect.actor_batch, l2.train.epochs, l2.sac.hidden.clone()), (3, 100, 20, 7, vec![32]));
+        assert_eq!(l2.discriminator.hidden, c.discriminator.hidden);
+        assert_eq!(c.base_steps_per_decision(2), 10);
+    }
+
+    #[test]
+    fn impossible_layers_are_named() {
+        let e = err("layers = []\n", &[]);
+        assert!(e.contains("`layers`") && e.contains("empty"), "{e}");
+        let e = err(&format!("{TWO_LAYERS}action_dim = 4\n"), &[]);
+        assert!(e.contains("layer 2") && e.contains("action_dim") && e.contains("layer 1's skill_dim, 2"), "{e}");
+        let e = err("[[layers]]\naction_dim = 3\n", &[]);
+        assert!(e.contains("environment's action dimension, 2"), "{e}");
+        let e = err("[[layers]]\nskill_length = 7\n[[layers]]\n", &[]);
+        assert!(e.contains("layer 2") && e.contains("env_steps_per_epoch") && e.contains("multiple of 7"), "{e}");
+        let e = err("[[layers]]\nskill_length = 0\n", &[]);
+        assert!(e.contains("layer 1") && e.contains("skill_length"), "{e}");
+        let e = err("[skills]\nkind = \"discrete\"\n[[layers]]\n[[layers]]\n", &[]);
+        assert!(e.contains("layer 1") && e.contains("continuous"), "{e}");
+        let e = err("[[layers]]\nsac_hidden = [0]\n", &[]);
+        assert!(e.contains("layer 1") && e.contains("sac.hidden"), "{e}");
+        assert!(err("[[layers]]\nbogus = 1\n", &[]).contains("bogus"));
+        assert!(err("", &["train.stop=patience", "train.patience=0"]).contains("train.patience"));
     }
 
     #[test]

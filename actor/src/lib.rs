@@ -9,6 +9,7 @@
 
 pub mod config;
 pub mod env;
+pub mod hierarchy;
 pub mod nn;
 pub mod policy;
 pub mod rng;
@@ -18,6 +19,7 @@ pub mod transport;
 
 pub use config::Config;
 pub use env::{EnvConfig, EnvError, Environment};
+pub use hierarchy::{FrozenStack, LowerActions};
 pub use policy::Policy;
 pub use rng::Rng;
 pub use rollout::{Collector, CollectorState, RolloutConfig};

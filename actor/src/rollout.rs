@@ -7,7 +7,9 @@ use crate::policy::Policy;
 use crate::rng::Rng;
 use crate::skill::SkillPrior;
 use crate::transport::TransitionBatch;
+use crate::hierarchy::FrozenStack;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RolloutConfig {
@@ -40,9 +42,11 @@ pub struct CollectorState {
     env_states: Vec<Vec<f32>>,
 }
 
-/// Steps several environments with one batched policy forward per step.
+/// Steps several environments with one batched policy forward per step (per level, when
+/// frozen lower layers execute each action).
 pub struct Collector {
     envs: Vec<Box<dyn Environment>>,
+    stack: Arc<FrozenStack>,
     prior: SkillPrior,
     config: RolloutConfig,
     slots: Vec<Slot>,
@@ -50,8 +54,13 @@ pub struct Collector {
 }
 
 impl Collector {
-    pub fn new(env: &EnvConfig, num_envs: usize, prior: SkillPrior, config: RolloutConfig, mut rng: Rng) -> Result<Self, EnvError> {
-        let mut envs = (0..num_envs).map(|_| env.build()).collect::<Result<Vec<_>, _>>()?;
+    /// `stack`: the frozen layers the collected layer acts through (empty for layer 1).
+    pub fn new(env: &EnvConfig, num_envs: usize, stack: Arc<FrozenStack>, prior: SkillPrior, config: RolloutConfig, rng: Rng) -> Result<Self, EnvError> {
+        let envs = (0..num_envs).map(|_| env.build()).collect::<Result<Vec<_>, _>>()?;
+        Ok(Self::from_envs(envs, stack, prior, config, rng))
+    }
+
+    pub fn from_envs(mut envs: Vec<Box<dyn Environment>>, stack: Arc<FrozenStack>, prior: SkillPrior, config: RolloutConfig, mut rng: Rng) -> Self {
         let slots = envs
             .iter_mut()
             .map(|e| {
@@ -59,41 +68,42 @@ impl Collector {
                 Slot { s0: obs.clone(), obs, z: prior.sample(&mut rng), t_skill: 0, t_episode: 0 }
             })
             .collect();
-        Ok(Self { envs, prior, config, slots, rng })
+        Self { envs, stack, prior, config, slots, rng }
     }
 
     pub fn obs_dim(&self) -> usize {
         self.envs[0].obs_dim()
     }
 
+    /// The collected layer's action dimension: the base environment's, or the skill dimension of the frozen layer below.
     pub fn action_dim(&self) -> usize {
-        self.envs[0].action_dim()
+        self.stack.action_dim(self.envs[0].action_dim())
     }
 
-    /// Collect exactly `steps` transitions (a multiple of the number of environments).
+    /// Collect exactly `steps` transitions of the collected layer (each one decision, which
+    /// costs `stack.base_steps_per_decision()` base steps).
     pub fn collect(&mut self, policy: &Policy, steps: usize, policy_version: u64) -> candle_core::Result<TransitionBatch> {
         let n = self.envs.len();
-        let mut batch = TransitionBatch::new(self.obs_dim(), self.prior.input_dim(), self.action_dim());
+        let m = self.action_dim();
+        let mut batch = TransitionBatch::new(self.obs_dim(), self.prior.input_dim(), m);
         batch.policy_version = policy_version;
         let RolloutConfig { skill_length, episode_length, state_norm } = self.config;
         while batch.len() < steps {
-            let xs: Vec<Vec<f32>> = self.slots.iter().map(|s| normalise(&s.obs, &s.s0, state_norm)).collect();
+            let k = n.min(steps - batch.len());
+            let xs: Vec<Vec<f32>> = self.slots[..k].iter().map(|s| normalise(&s.obs, &s.s0, state_norm)).collect();
             let inputs: Vec<f32> = xs.iter().zip(&self.slots).flat_map(|(x, s)| x.iter().chain(&s.z).copied()).collect();
-            let actions = policy.act(inputs, n, Some(&mut self.rng))?;
-            let m = self.action_dim();
-            for (i, (env, slot)) in self.envs.iter_mut().zip(self.slots.iter_mut()).enumerate() {
-                if batch.len() == steps {
-                    break;
-                }
+            let actions = policy.act(inputs, k, Some(&mut self.rng))?;
+            let mut next: Vec<Vec<f32>> = self.slots[..k].iter().map(|s| s.obs.clone()).collect();
+            self.stack.step(&mut self.envs[..k], &mut next, &actions, &mut self.rng, &mut |_, _| {})?;
+            for (i, (next, slot)) in next.into_iter().zip(self.slots.iter_mut()).enumerate() {
                 let action = &actions[i * m..(i + 1) * m];
-                let next = env.step(action);
                 let steps_left = (skill_length - slot.t_skill).min(episode_length - slot.t_episode);
                 slot.t_skill += 1;
                 slot.t_episode += 1;
                 let episode_end = slot.t_episode >= episode_length;
                 let skill_end = slot.t_skill >= skill_length;
                 batch.push(&xs[i], &slot.z, action, &normalise(&next, &slot.s0, state_norm), steps_left);
-                slot.obs = if episode_end { env.reset(&mut self.rng) } else { next };
+                slot.obs = if episode_end { self.envs[i].reset(&mut self.rng) } else { next };
                 if episode_end {
                     slot.t_episode = 0;
                 }
@@ -124,36 +134,56 @@ impl Collector {
     }
 }
 
-/// Positions (coverage coordinates) of one rollout per skill, start included:
-/// each rollout resets the environment, holds its `z` for `steps` steps with state
-/// normalisation from the start, and acts with the mean action unless `rng` is given.
-pub fn skill_trajectories(
-    env: &EnvConfig,
-    policy: &Policy,
-    skills: &[Vec<f32>],
-    steps: usize,
-    state_norm: bool,
-    start_rng: &mut Rng,
-    mut action_rng: Option<&mut Rng>,
-) -> candle_core::Result<Vec<Vec<Vec<f32>>>> {
-    let build = |_| env.build().map_err(|e| candle_core::Error::Msg(e.to_string()));
-    let mut envs = (0..skills.len()).map(build).collect::<candle_core::Result<Vec<_>>>()?;
-    let mut obs: Vec<Vec<f32>> = envs.iter_mut().map(|e| e.reset(start_rng)).collect();
-    let s0 = obs.clone();
-    let mut paths: Vec<Vec<Vec<f32>>> = envs.iter().map(|e| vec![e.position()]).collect();
-    for _ in 0..steps {
-        let inputs: Vec<f32> = obs.iter().zip(&s0).zip(skills).flat_map(|((o, s0), z)| normalise(o, s0, state_norm).into_iter().chain(z.iter().copied())).collect();
-        let actions = policy.act(inputs, skills.len(), action_rng.as_deref_mut())?;
-        let m = policy.action_dim();
-        for (i, env) in envs.iter_mut().enumerate() {
-            obs[i] = env.step(&actions[i * m..(i + 1) * m]);
-            paths[i].push(env.position());
-        }
-    }
-    Ok(paths)
+/// Where evaluation rollouts start.
+pub enum Starts<'a> {
+    /// Reset each environment, drawing its start from this stream.
+    Reset(&'a mut Rng),
+    /// Put rollout `i` in state `states[i]`.
+    States(&'a [Vec<f32>]),
 }
 
-/// Positions of `count` rollouts of uniformly random actions, start included.
+/// Rollouts of one layer's skills through the frozen layers below it.
+pub struct SkillRollouts<'a> {
+    pub env: &'a EnvConfig,
+    pub stack: &'a FrozenStack,
+    pub policy: &'a Policy,
+    /// Decisions of the layer per rollout (its skill length T).
+    pub decisions: usize,
+    pub state_norm: bool,
+}
+
+impl SkillRollouts<'_> {
+    /// Base-environment positions (coverage coordinates) of one rollout per skill, start
+    /// included, one per base step: each rollout holds its `z` for `decisions` decisions with
+    /// state normalisation from its start, and acts with the mean action unless `action_rng`
+    /// is given; frozen lower layers draw from `lower_rng`.
+    pub fn paths(&self, skills: &[Vec<f32>], starts: Starts, mut action_rng: Option<&mut Rng>, lower_rng: &mut Rng) -> candle_core::Result<Vec<Vec<Vec<f32>>>> {
+        let fail = |e: EnvError| candle_core::Error::Msg(e.to_string());
+        let mut envs = (0..skills.len()).map(|_| self.env.build()).collect::<Result<Vec<_>, _>>().map_err(fail)?;
+        let mut obs: Vec<Vec<f32>> = match starts {
+            Starts::Reset(rng) => envs.iter_mut().map(|e| e.reset(rng)).collect(),
+            Starts::States(states) => envs
+                .iter_mut()
+                .zip(states)
+                .map(|(e, s)| {
+                    e.reset(&mut Rng::new(0));
+                    e.set_state(s).map(|_| e.observe())
+                })
+                .collect::<Result<_, _>>()
+                .map_err(fail)?,
+        };
+        let s0 = obs.clone();
+        let mut paths: Vec<Vec<Vec<f32>>> = envs.iter().map(|e| vec![e.position()]).collect();
+        for _ in 0..self.decisions {
+            let inputs: Vec<f32> = obs.iter().zip(&s0).zip(skills).flat_map(|((o, s0), z)| normalise(o, s0, self.state_norm).into_iter().chain(z.iter().copied())).collect();
+            let actions = self.policy.act(inputs, skills.len(), action_rng.as_deref_mut())?;
+            self.stack.step(&mut envs, &mut obs, &actions, lower_rng, &mut |i, env| paths[i].push(env.position()))?;
+        }
+        Ok(paths)
+    }
+}
+
+/// Positions of `count` rollouts of uniformly random base actions, start included.
 pub fn random_trajectories(env: &EnvConfig, count: usize, steps: usize, rng: &mut Rng) -> Result<Vec<Vec<Vec<f32>>>, EnvError> {
     let mut paths = Vec::with_capacity(count);
     for _ in 0..count {
@@ -179,7 +209,7 @@ mod tests {
         let mut rng = Rng::new(9);
         let policy = Policy::new(4, 2, &[16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
         let cfg = RolloutConfig { skill_length: t, episode_length: h, state_norm };
-        let c = Collector::new(&EnvConfig::Nav(NavConfig::default()), n, SkillPrior::Continuous { dim: 2 }, cfg, rng).unwrap();
+        let c = Collector::new(&EnvConfig::Nav(NavConfig::default()), n, Arc::default(), SkillPrior::Continuous { dim: 2 }, cfg, rng).unwrap();
         (c, policy)
     }
 

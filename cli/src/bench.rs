@@ -104,7 +104,7 @@ fn epoch(args: EpochArgs) -> Result<()> {
         None => Config::from_toml("", &set)?,
     };
     let dir = std::env::temp_dir().join(format!("strata-bench-{}", std::process::id()));
-    let opts = RunOptions { out: dir.clone(), resume: false, stop_after: None, stop: Default::default() };
+    let opts = RunOptions::new(dir.clone());
     let mut rows = Vec::new();
     let outcome = train(Some(config), &opts, &mut |m, _| rows.push(m.clone())).context("benchmark run");
     let _ = std::fs::remove_dir_all(&dir);

@@ -209,7 +209,7 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()
         }
         RunCommand::Export { id, out } => {
             let mut members = MembersClient::new(channel);
-            let blob = weights::fetch(&mut members, FetchWeightsRequest { run_id: id, layer: 0 }, 3).await.with_context(|| format!("downloading the weights of run {id}"))?;
+            let blob = weights::fetch(&mut members, FetchWeightsRequest { run_id: id, layer: 0, frozen: false }, 3).await.with_context(|| format!("downloading the weights of run {id}"))?;
             // Whole or not at all: a reader never sees half a file.
             let partial = out.with_extension("partial");
             std::fs::write(&partial, &blob.bytes).and_then(|()| std::fs::rename(&partial, &out)).with_context(|| format!("writing {}", out.display()))?;

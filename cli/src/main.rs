@@ -56,6 +56,29 @@ enum Command {
     Run(cluster::RunArgs),
     /// Time one default epoch's phases, or the transport (`strata bench transport`); print JSON.
     Bench(bench::BenchArgs),
+    /// Evaluate a finished run's frozen skills.
+    #[command(subcommand)]
+    Eval(EvalCommand),
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Run a grid of skills from many start states and report how much their displacements
+    /// s_T - s0 differ across starts (0: a skill moves the same way from anywhere).
+    Composability {
+        /// The run directory (`strata train --out`, or a cluster run's directory).
+        run_dir: PathBuf,
+        /// The frozen layer to evaluate (default: the top one).
+        #[arg(long)]
+        layer: Option<usize>,
+        /// Start states, one per line, whitespace-separated coordinates of the environment's
+        /// state (default: a built-in 3 x 3 grid over half the box and the training start).
+        #[arg(long, value_name = "FILE")]
+        starts: Option<PathBuf>,
+        /// Print JSON: {"spread": ..., "skills": [...], ...}.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> Result<()> {
@@ -65,7 +88,34 @@ fn main() -> Result<()> {
         Command::Up(args) => cluster::up(args),
         Command::Run(args) => cluster::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Eval(EvalCommand::Composability { run_dir, layer, starts, json }) => composability(&run_dir, layer, starts, json),
     }
+}
+
+fn composability(run_dir: &std::path::Path, layer: Option<usize>, starts: Option<PathBuf>, json: bool) -> Result<()> {
+    let starts = match starts {
+        Some(path) => {
+            let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+            let config = Config::load(&run_dir.join("config.toml"), &[]).with_context(|| format!("{} is not a run directory", run_dir.display()))?;
+            let dim = config.env.build()?.state().len();
+            Some(strata_learner::composability::read_starts(&text, dim).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?)
+        }
+        None => None,
+    };
+    let report = strata_learner::composability::evaluate(run_dir, layer, starts).with_context(|| format!("composability of {}", run_dir.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!("layer {}: {} skills x {} start states, {} base steps each", report.layer, report.skills.len(), report.starts.len(), report.base_steps);
+    println!("mean displacement length {:.3}", report.mean_displacement_length);
+    println!("spread {:.4}  (mean over skills of the displacements' spread across starts / mean displacement length)", report.spread);
+    for s in &report.skills {
+        let z: Vec<String> = s.z.iter().map(|v| format!("{v:+.2}")).collect();
+        let d: Vec<String> = s.mean_displacement.iter().map(|v| format!("{v:+.3}")).collect();
+        println!("  z [{}]  mean displacement [{}]  spread {:.4}", z.join(" "), d.join(" "), s.std);
+    }
+    Ok(())
 }
 
 fn train(config: Option<PathBuf>, mut set: Vec<String>, seed: Option<u64>, out: Option<PathBuf>, resume: Option<PathBuf>, stop_after: Option<usize>, quiet: bool) -> Result<()> {
@@ -92,20 +142,21 @@ fn train(config: Option<PathBuf>, mut set: Vec<String>, seed: Option<u64>, out: 
         let _ = writeln!(std::io::stderr(), "\nstopping after this epoch (checkpoint kept; Ctrl-C again to abort now)");
     })
     .context("installing the Ctrl-C handler")?;
-    let opts = RunOptions { out: out.clone(), resume: resuming, stop_after, stop };
+    let opts = RunOptions { out: out.clone(), resume: resuming, stop_after, stop, layer: None };
 
     let bar = ProgressBar::hidden();
     if !quiet {
         bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
         bar.set_style(ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed} < {eta}]").map_err(|e| anyhow::anyhow!("{e}"))?);
     }
-    let mut on_epoch = |m: &strata_learner::EpochMetrics, total: usize| {
-        bar.set_length(total as u64);
+    let mut on_epoch = |m: &strata_learner::EpochMetrics, at: strata_learner::run::Progress| {
+        bar.set_length(at.epochs as u64);
         bar.set_position(m.epoch as u64);
         let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
-        let msg = format!("log q {:.2} reward {:.2}{cov}", m.log_q, m.intrinsic_reward);
+        let layer = if at.layers > 1 { format!("layer {}/{} ", at.layer, at.layers) } else { String::new() };
+        let msg = format!("{layer}log q {:.2} reward {:.2}{cov}", m.log_q, m.intrinsic_reward);
         if quiet || bar.is_hidden() {
-            let _ = writeln!(std::io::stderr(), "epoch {}/{total} {msg} ({:.2} s)", m.epoch, m.time_epoch);
+            let _ = writeln!(std::io::stderr(), "epoch {}/{} {msg} ({:.2} s)", m.epoch, at.epochs, m.time_epoch);
         }
         bar.set_message(msg);
     };

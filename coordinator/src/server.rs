@@ -243,6 +243,7 @@ impl Inner {
             seed_stream: strata_actor::Rng::actor_stream(who.slot, launch, MAX_ACTORS as u64),
             out_dir: run.out_dir,
             resume: who.role == "learner" && self.registry.last_checkpoint(run.id)?.is_some(),
+            frozen: Vec::new(),
         })
     }
 

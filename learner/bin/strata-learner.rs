@@ -13,7 +13,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 use strata_actor::transport::shm::ShmConfig;
 use strata_learner::remote::ShmActors;
-use strata_learner::run::{Actors, RunError, train_with};
+use std::sync::Arc;
+use strata_actor::FrozenStack;
+use strata_learner::run::{Actors, Progress, RunError, layer_dir, train_with};
 use strata_learner::{Config, EpochMetrics, RunOptions, RunOutcome};
 use strata_proto::v1::LearnerProgress;
 
@@ -76,21 +78,27 @@ fn main() -> Result<()> {
             (config, out, args.resume, args.run.context("--run is required")?, args.layer, args.max_actors)
         }
     };
-    let opts = RunOptions { out: out.clone(), resume, stop_after: None, stop };
+    let layers = match &config {
+        Some(c) => c.num_layers(),
+        None => Config::load(&out.join("config.toml"), &[]).with_context(|| format!("resuming {}", out.display()))?.num_layers(),
+    };
+    // Where this layer's checkpoints go (the progress reports name them).
+    let layer_out = layer_dir(&out, layer as usize, layers);
+    let opts = RunOptions { out: out.clone(), resume, stop_after: None, stop, layer: Some(layer as usize) };
 
     let timeout = Duration::from_secs(args.receive_timeout);
-    let actors = move |config: &Config| -> Result<Box<dyn Actors>, RunError> {
+    let actors = move |config: &Config, stack: &Arc<FrozenStack>| -> Result<Box<dyn Actors>, RunError> {
         let env = config.env.build()?;
-        let dims = (env.obs_dim(), config.skills.prior().input_dim(), env.action_dim());
+        let dims = (env.obs_dim(), config.skills.prior().input_dim(), stack.action_dim(env.action_dim()));
         let shm = ShmConfig { receive_timeout: timeout, ..ShmConfig::for_run(config, run, layer, max_actors) };
         Ok(Box::new(ShmActors::new(&shm, dims, 1 << 16)?))
     };
     let mut last: Option<EpochMetrics> = None;
-    let mut on_epoch = |m: &EpochMetrics, total: usize| {
+    let mut on_epoch = |m: &EpochMetrics, at: Progress| {
         let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
-        eprintln!("epoch {}/{total} log q {:.2} reward {:.2}{cov} ({:.2} s)", m.epoch, m.log_q, m.intrinsic_reward, m.time_epoch);
+        eprintln!("layer {}/{} epoch {}/{} log q {:.2} reward {:.2}{cov} ({:.2} s)", at.layer, at.layers, m.epoch, at.epochs, m.log_q, m.intrinsic_reward, m.time_epoch);
         if let Some(member) = &member {
-            member.heartbeats.report(progress(&out, Some(m), ""));
+            member.heartbeats.report(progress(&layer_out, Some(m), ""));
         }
         last = Some(m.clone());
     };
@@ -104,7 +112,7 @@ fn main() -> Result<()> {
     };
     if let Some(member) = &member {
         // The final checkpoint and the summary reach the coordinator before this process ends.
-        member.heartbeats.report(progress(&out, last.as_ref(), &summary));
+        member.heartbeats.report(progress(&layer_out, last.as_ref(), &summary));
         if !member.heartbeats.flush(Duration::from_secs(30)) {
             eprintln!("the coordinator did not acknowledge the final report within 30 s");
         }

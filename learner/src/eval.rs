@@ -1,18 +1,22 @@
 //! Evaluation: the coverage metric and the rollouts figures are drawn from.
 //!
 //! Coverage is the number of distinct cells of a grid of width `cell` visited by the
-//! positions of `rollouts` evaluation rollouts (the skill grid plus random skills,
-//! deterministic mean actions, `T` steps each from the start state). The baseline is
-//! the same number of uniformly random-action rollouts of the same length.
+//! base-environment positions of `rollouts` evaluation rollouts (the skill grid plus random
+//! skills, deterministic mean actions, `T` decisions each from the start state, every base
+//! step of the frozen layers below counted). The baseline is the same number of rollouts
+//! of uniformly random base actions, as many base steps long.
 
+use crate::config::Config;
 use std::collections::HashSet;
-use strata_actor::rollout::{random_trajectories, skill_trajectories};
-use strata_actor::{EnvConfig, Policy, Rng, SkillPrior};
+use std::sync::Arc;
+use strata_actor::rollout::{SkillRollouts, Starts, random_trajectories};
+use strata_actor::{EnvConfig, FrozenStack, Policy, Rng};
 
 /// Seed-stream ids, so evaluation never disturbs training randomness.
 const EVAL_SKILLS: u64 = 101;
 const EVAL_STARTS: u64 = 102;
 const RANDOM_POLICY: u64 = 103;
+const EVAL_LOWER: u64 = 104;
 
 pub type Paths = Vec<Vec<Vec<f32>>>;
 
@@ -21,32 +25,52 @@ pub fn coverage(paths: &Paths, cell: f64) -> usize {
     cells.len()
 }
 
+/// Evaluates one layer: its skills run through the frozen layers below it, and coverage
+/// counts the base-environment positions of every base step.
 pub struct Evaluator {
     env: EnvConfig,
+    stack: Arc<FrozenStack>,
     skills: Vec<Vec<f32>>,
-    steps: usize,
+    decisions: usize,
     state_norm: bool,
     seed: u64,
     cell: f64,
 }
 
 impl Evaluator {
-    pub fn new(env: EnvConfig, prior: SkillPrior, rollouts: usize, steps: usize, state_norm: bool, seed: u64, cell: f64) -> Self {
-        let skills = prior.evaluation_set(rollouts, &mut Rng::stream(seed, EVAL_SKILLS));
-        Self { env, skills, steps, state_norm, seed, cell }
+    /// `config` is the layer's own (see [`Config::layer`]); `stack` the frozen layers below it.
+    pub fn new(config: &Config, stack: Arc<FrozenStack>) -> Self {
+        let skills = config.skills.prior().evaluation_set(config.eval.rollouts, &mut Rng::stream(config.seed, EVAL_SKILLS));
+        Self { env: config.env.clone(), stack, skills, decisions: config.skills.length, state_norm: config.skills.state_norm, seed: config.seed, cell: config.eval.cell }
     }
 
     pub fn skills(&self) -> &[Vec<f32>] {
         &self.skills
     }
 
-    /// Deterministic rollouts of the evaluation skills, from the same start states every time.
-    pub fn skill_paths(&self, policy: &Policy) -> candle_core::Result<Paths> {
-        skill_trajectories(&self.env, policy, &self.skills, self.steps, self.state_norm, &mut Rng::stream(self.seed, EVAL_STARTS), None)
+    /// Base steps of one rollout: the layer's skill length times what each decision costs.
+    pub fn base_steps(&self) -> usize {
+        self.decisions * self.stack.base_steps_per_decision()
     }
 
+    /// Rollouts of `policy`'s skills (the layer's skill length each) through the frozen stack.
+    pub fn rollouts<'a>(&'a self, policy: &'a Policy) -> SkillRollouts<'a> {
+        SkillRollouts { env: &self.env, stack: &self.stack, policy, decisions: self.decisions, state_norm: self.state_norm }
+    }
+
+    /// The lower layers' stream for evaluation rollouts (a fresh copy each time).
+    pub fn lower_rng(&self) -> Rng {
+        Rng::stream(self.seed, EVAL_LOWER)
+    }
+
+    /// Deterministic rollouts of the evaluation skills, from the same start states every time.
+    pub fn skill_paths(&self, policy: &Policy) -> candle_core::Result<Paths> {
+        self.rollouts(policy).paths(&self.skills, Starts::Reset(&mut Rng::stream(self.seed, EVAL_STARTS)), None, &mut self.lower_rng())
+    }
+
+    /// Uniformly random base actions for as many base steps as a skill takes.
     pub fn random_paths(&self) -> Result<Paths, strata_actor::EnvError> {
-        random_trajectories(&self.env, self.skills.len(), self.steps, &mut Rng::stream(self.seed, RANDOM_POLICY))
+        random_trajectories(&self.env, self.skills.len(), self.base_steps(), &mut Rng::stream(self.seed, RANDOM_POLICY))
     }
 
     pub fn coverage(&self, paths: &Paths) -> usize {

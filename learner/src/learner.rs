@@ -66,12 +66,16 @@ pub struct Learner {
     fifo: Replay,
     rng: Rng,
     epoch: usize,
+    /// Base-environment steps collected: transitions times what each one cost.
     env_steps: u64,
+    base_steps_per_transition: u64,
     version: u64,
 }
 
 impl Learner {
-    pub fn new(config: &Config, obs_dim: usize, action_dim: usize) -> candle_core::Result<Self> {
+    /// `base_steps_per_transition`: base-environment steps one transition of this layer costs
+    /// (1 for layer 1, `prod_{j<k} T_j` above).
+    pub fn new(config: &Config, obs_dim: usize, action_dim: usize, base_steps_per_transition: u64) -> candle_core::Result<Self> {
         let prior = config.skills.prior();
         let skill_dim = prior.input_dim();
         let mut rng = Rng::stream(config.seed, LEARNER_STREAM);
@@ -90,6 +94,7 @@ impl Learner {
             rng,
             epoch: 0,
             env_steps: 0,
+            base_steps_per_transition,
             version: 0,
         })
     }
@@ -122,7 +127,7 @@ impl Learner {
         let mut m = EpochMetrics { epoch, ..Default::default() };
 
         let batch = tracing::info_span!("collect").in_scope(|| actors.next_transitions(self.config.collect.steps_per_epoch))?;
-        self.env_steps += batch.len() as u64;
+        self.env_steps += batch.len() as u64 * self.base_steps_per_transition;
         m.policy_lag = self.version.saturating_sub(batch.policy_version);
         self.replay.push(&batch);
         self.fifo.push(&batch);
@@ -286,8 +291,8 @@ mod tests {
 
     fn epoch_with(publish_every: usize) -> (Vec<u64>, EpochMetrics) {
         let config = Config::from_toml("", &[format!("sac.publish_every={publish_every}"), "sac.steps=10".into()]).unwrap();
-        let mut learner = Learner::new(&config, 2, 2).unwrap();
-        let mut actors = Recording { actors: local_actors(&config).unwrap(), versions: Vec::new() };
+        let mut learner = Learner::new(&config, 2, 2, 1).unwrap();
+        let mut actors = Recording { actors: local_actors(&config, &Default::default()).unwrap(), versions: Vec::new() };
         let m = learner.train_epoch(&mut actors).unwrap();
         (actors.versions, m)
     }

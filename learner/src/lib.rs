@@ -8,6 +8,7 @@
 pub mod adam;
 pub mod alpha;
 pub mod checkpoint;
+pub mod composability;
 /// The run configuration lives beside the actors, which read it too.
 pub use strata_actor::config;
 pub mod discriminator;

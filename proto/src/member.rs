@@ -25,7 +25,7 @@ pub enum RegisterError {
 
 /// A client of the coordinator at `url`: INVALID_ARGUMENT for a malformed URL, UNAVAILABLE
 /// when it cannot be reached within a second.
-async fn connect(url: &str) -> Result<MembersClient<tonic::transport::Channel>, tonic::Status> {
+pub(crate) async fn connect(url: &str) -> Result<MembersClient<tonic::transport::Channel>, tonic::Status> {
     let endpoint = tonic::transport::Endpoint::from_shared(url.to_string()).map_err(|e| tonic::Status::invalid_argument(format!("{url}: {e}")))?;
     let channel = endpoint.connect_timeout(EVERY).connect().await.map_err(|e| tonic::Status::unavailable(format!("{url}: {e}")))?;
     Ok(MembersClient::new(channel))

@@ -71,6 +71,12 @@ pub async fn fetch(client: &mut MembersClient<Channel>, request: FetchWeightsReq
     }
 }
 
+/// [`fetch`] from a synchronous caller (an actor process before it starts collecting).
+pub fn fetch_blocking(url: &str, request: FetchWeightsRequest, attempts: usize) -> Result<PolicyBlob, FetchError> {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| FetchError::Malformed(format!("starting a runtime: {e}")))?;
+    runtime.block_on(async { fetch(&mut crate::member::connect(url).await?, request, attempts).await })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,7 +139,7 @@ mod tests {
     #[tokio::test]
     async fn a_blob_that_fails_its_checksum_is_refused_and_fetched_again() {
         let (mut client, served, blob) = serve(1).await;
-        let got = fetch(&mut client, FetchWeightsRequest { run_id: 1, layer: 0 }, 3).await.unwrap();
+        let got = fetch(&mut client, FetchWeightsRequest { run_id: 1, layer: 0, frozen: false }, 3).await.unwrap();
         assert_eq!((got.bytes, got.policy_version, got.epoch), (blob, 7, 3));
         assert_eq!(served.load(Ordering::SeqCst), 2, "one refused transfer, one good");
     }
@@ -141,11 +147,11 @@ mod tests {
     #[tokio::test]
     async fn a_blob_that_never_adds_up_is_an_error_naming_the_checksums() {
         let (mut client, served, _) = serve(usize::MAX).await;
-        let err = fetch(&mut client, FetchWeightsRequest { run_id: 1, layer: 0 }, 3).await.unwrap_err();
+        let err = fetch(&mut client, FetchWeightsRequest { run_id: 1, layer: 0, frozen: false }, 3).await.unwrap_err();
         assert!(matches!(err, FetchError::Checksum { .. }), "{err}");
         assert!(err.to_string().contains("refused"), "{err}");
         assert_eq!(served.load(Ordering::SeqCst), 3);
-        let err = fetch(&mut client, FetchWeightsRequest { run_id: 2, layer: 0 }, 3).await.unwrap_err();
+        let err = fetch(&mut client, FetchWeightsRequest { run_id: 2, layer: 0, frozen: false }, 3).await.unwrap_err();
         assert_eq!(err.to_string(), "run 2 not found", "not fetched again");
         assert_eq!(served.load(Ordering::SeqCst), 3);
     }

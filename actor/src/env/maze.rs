@@ -240,6 +240,10 @@ impl Environment for Maze {
         self.pos.to_vec()
     }
 
+    fn observe(&self) -> Vec<f32> {
+        self.pos.to_vec()
+    }
+
     fn position(&self) -> Vec<f32> {
         self.pos.to_vec()
     }

@@ -38,6 +38,8 @@ pub trait Environment: Send {
     fn reset(&mut self, rng: &mut Rng) -> Vec<f32>;
     /// Apply a normalised action (`[-1, 1]^action_dim`, clipped if outside) and return the next observation.
     fn step(&mut self, action: &[f32]) -> Vec<f32>;
+    /// The current observation (what `reset` and `step` return).
+    fn observe(&self) -> Vec<f32>;
     /// The coordinates coverage is measured in (the x-y of a maze, all of a nav position).
     fn position(&self) -> Vec<f32>;
     /// Everything needed to continue the episode exactly (for checkpoints).

@@ -101,6 +101,10 @@ impl Environment for Nav {
         self.pos.clone()
     }
 
+    fn observe(&self) -> Vec<f32> {
+        self.pos.clone()
+    }
+
     fn position(&self) -> Vec<f32> {
         self.pos.clone()
     }

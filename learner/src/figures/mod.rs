@@ -8,7 +8,7 @@ use crate::learner::{EpochMetrics, Learner};
 use canvas::{BLACK, Canvas, GREY, LIGHT, Panel, diverging, fmt, hue};
 use std::path::Path;
 use strata_actor::env::Wall;
-use strata_actor::rollout::skill_trajectories;
+use strata_actor::rollout::Starts;
 use strata_actor::{Rng, SkillPrior};
 
 const FIGURE_STREAM: u64 = 201;
@@ -29,7 +29,7 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
     let repeated: Vec<Vec<f32>> = skills.iter().flat_map(|z| std::iter::repeat_n(z.clone(), 3)).collect();
     let mut rng = Rng::stream(config.seed, FIGURE_STREAM);
     let mut action_rng = Rng::stream(config.seed, FIGURE_STREAM + 1);
-    let paths = skill_trajectories(&config.env, learner.policy(), &repeated, config.skills.length, config.skills.state_norm, &mut rng, Some(&mut action_rng)).map_err(err)?;
+    let paths = evaluator.rollouts(learner.policy()).paths(&repeated, Starts::Reset(&mut rng), Some(&mut action_rng), &mut evaluator.lower_rng()).map_err(err)?;
     let colours: Vec<canvas::Rgb> = skills.iter().enumerate().map(|(i, z)| skill_colour(prior, z, i, skills.len())).collect();
     let extent = extent(env.bounds(), &[&paths, learned, random]);
 
@@ -43,7 +43,9 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
         let (x, y) = panel.px(start[0] as f64, start.get(1).copied().unwrap_or(0.0) as f64);
         c.dot(x, y, 6.0, BLACK, 1.0);
     }
-    panel.axes(&mut c, &format!("skills: {} z x 3 rollouts, T = {}", skills.len(), config.skills.length));
+    let base = evaluator.base_steps();
+    let steps = if base == config.skills.length { String::new() } else { format!(" ({base} base steps)") };
+    panel.axes(&mut c, &format!("skills: {} z x 3, T = {}{steps}", skills.len(), config.skills.length));
     c.save(&dir.join("skills.png"))?;
 
     // Coverage: evaluation rollouts of the skills beside a uniformly random policy.
