@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{Coordinator, strata_run};
+use common::{Coordinator, strata_run, strata_run_json as json};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -14,15 +14,6 @@ static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn exclusive() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// `strata run ... --json`, which must succeed and print one JSON value.
-fn json(url: &str, args: &[&str]) -> Value {
-    let mut all = args.to_vec();
-    all.push("--json");
-    let out = strata_run(url, &all);
-    assert!(out.status.success(), "strata run {args:?}: {}", out.status);
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("strata run {args:?} printed no JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 fn start(url: &str, epochs: usize, name: &str) -> i64 {

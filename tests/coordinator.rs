@@ -19,7 +19,7 @@ fn nav2d() -> String {
 }
 
 fn start(name: &str, epochs: usize) -> StartRunRequest {
-    StartRunRequest { name: name.into(), config_toml: nav2d(), overrides: vec![format!("train.epochs={epochs}"), "checkpoint.every=1".into()], actors: 2 }
+    StartRunRequest { name: name.into(), config_toml: nav2d(), overrides: vec![format!("train.epochs={epochs}"), "checkpoint.every=1".into()], actors: 2, ..Default::default() }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -39,6 +39,12 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
     assert_eq!(e.code(), Code::InvalidArgument);
     let e = err(c.start_run(StartRunRequest { actors: 99, ..start("x", 5) }).await);
     assert!(e.code() == Code::InvalidArgument && e.message().starts_with("actors:"), "{e:?}");
+    let e = err(c.start_run(StartRunRequest { from_layers: 1, ..start("x", 5) }).await);
+    assert!(e.code() == Code::InvalidArgument && e.message().starts_with("from_run and from_layers"), "{e:?}");
+    let e = err(c.start_run(StartRunRequest { from_run: 42, from_layers: 1, ..start("x", 5) }).await);
+    assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
+    let e = err(c.start_run(StartRunRequest { config_toml: "layers = []".into(), ..start("x", 5) }).await);
+    assert!(e.code() == Code::InvalidArgument && e.message().contains("empty"), "{e:?}");
     // Over the server's 4 MB limit: refused by tonic, the server carries on.
     let e = err(c.start_run(StartRunRequest { config_toml: "#".repeat(5 << 20), ..start("x", 5) }).await);
     assert!(e.code() == Code::OutOfRange && e.message().contains("message length too large"), "{e:?}");
@@ -59,6 +65,8 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
     assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
     let e = members.fetch_weights(FetchWeightsRequest { run_id: 42, layer: 0, frozen: false }).await.unwrap_err();
     assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 not found"));
+    let e = members.fetch_weights(FetchWeightsRequest { run_id: 42, layer: 1, frozen: true }).await.unwrap_err();
+    assert_eq!((e.code(), e.message()), (Code::NotFound, "run 42 has no frozen layer 1"));
     let e = c.list_runs(ListRunsRequest { states: vec![77] }).await.unwrap_err();
     assert_eq!(e.code(), Code::InvalidArgument);
     assert!(c.list_runs(ListRunsRequest::default()).await.unwrap().into_inner().runs.is_empty(), "nothing was registered");

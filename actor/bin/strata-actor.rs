@@ -85,6 +85,10 @@ fn main() -> Result<()> {
     if frozen.len() != below {
         bail!("layer {layer} acts through {below} frozen layers; {} were given", frozen.len());
     }
+    if !frozen.is_empty() {
+        let listed: Vec<String> = frozen.iter().map(|f| format!("{} (version {}, T = {})", f.meta.layer, f.meta.policy_version, f.meta.skill_length)).collect();
+        eprintln!("actor {}: layer {layer} acts through frozen layers {}, checksums verified", args.actor, listed.join(", "));
+    }
     let env = config.env.build()?;
     let stack = Arc::new(FrozenStack::new(frozen, config.hierarchy.lower_actions, env.obs_dim(), env.action_dim())?);
     let config = config.layer(layer as usize);

@@ -244,15 +244,21 @@ impl FrozenDir {
 
     /// Write layer `layer`'s blob and list it (replacing an earlier freeze of the same layer).
     pub fn freeze(&self, layer: &FrozenLayer) -> Result<FrozenEntry, FrozenError> {
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| FrozenError::Io { path, source }
-        };
+        self.write(layer.meta.layer, &layer.to_blob()?, layer.meta.policy_version)
+    }
+
+    /// List a blob frozen elsewhere (another run's layer), byte for byte, after checking it
+    /// against `checksum`.
+    pub fn add(&self, layer: usize, bytes: &[u8], checksum: u64) -> Result<(FrozenEntry, FrozenMeta), FrozenError> {
+        let meta = FrozenLayer::from_blob(layer, bytes, checksum)?.meta;
+        Ok((self.write(layer, bytes, meta.policy_version)?, meta))
+    }
+
+    fn write(&self, layer: usize, blob: &[u8], version: u64) -> Result<FrozenEntry, FrozenError> {
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-        let blob = layer.to_blob()?;
-        let file = format!("layer-{}.safetensors", layer.meta.layer);
-        let entry = FrozenEntry { layer: layer.meta.layer, file: file.clone(), checksum: fnv1a(&blob), bytes: blob.len() as u64, version: layer.meta.policy_version };
-        write_atomically(&self.dir.join(&file), &blob).map_err(io(&self.dir.join(&file)))?;
+        let file = format!("layer-{layer}.safetensors");
+        let entry = FrozenEntry { layer, file: file.clone(), checksum: fnv1a(blob), bytes: blob.len() as u64, version };
+        write_atomically(&self.dir.join(&file), blob).map_err(io(&self.dir.join(&file)))?;
         let mut entries: Vec<FrozenEntry> = self.entries()?.into_iter().filter(|e| e.layer != entry.layer).collect();
         entries.push(entry.clone());
         entries.sort_by_key(|e| e.layer);
@@ -277,6 +283,49 @@ impl FrozenDir {
             })
             .collect()
     }
+}
+
+/// The directory of layer `k`'s metrics, checkpoints, figures and summary: the run directory
+/// itself for a one-layer run, `layer-K/` inside it otherwise.
+pub fn layer_dir(run_dir: &Path, k: usize, layers: usize) -> PathBuf {
+    if layers == 1 { run_dir.to_path_buf() } else { run_dir.join(format!("layer-{k}")) }
+}
+
+/// Start the run in `target` (`target_layers` layers) from the first `checksums.len()` frozen
+/// layers of the run in `source` (`source_layers` layers): each blob is checked against its
+/// checksum and listed in `target`'s `frozen/`, and each layer's summary, metrics and figures
+/// are copied into its layer directory, so the new run's summary lists them too.
+pub fn copy_frozen(source: &Path, source_layers: usize, target: &Path, target_layers: usize, checksums: &[u64]) -> Result<Vec<(FrozenEntry, FrozenMeta)>, FrozenError> {
+    let from = FrozenDir::new(source);
+    let entries = from.entries()?;
+    let to = FrozenDir::new(target);
+    let mut copied = Vec::new();
+    for (i, &checksum) in checksums.iter().enumerate() {
+        let k = i + 1;
+        let entry = entries.iter().find(|e| e.layer == k).ok_or_else(|| FrozenError::Stack(format!("{} lists no frozen layer {k}", from.dir.display())))?;
+        let (added, meta) = to.add(k, &from.blob(entry)?, checksum)?;
+        let (from_dir, to_dir) = (layer_dir(source, k, source_layers), layer_dir(target, k, target_layers));
+        for file in ["summary.json", "metrics.csv", "config.toml", "figures/skills.png", "figures/discriminator.png", "figures/coverage.png", "figures/curves.png"] {
+            let (from_file, to_file) = (from_dir.join(file), to_dir.join(file));
+            // A one-layer source keeps its layer in the run directory, whose config is the run's.
+            if !from_file.exists() || (file == "config.toml" && source_layers == 1) {
+                continue;
+            }
+            if let Some(parent) = to_file.parent() {
+                std::fs::create_dir_all(parent).map_err(io(parent))?;
+            }
+            std::fs::copy(&from_file, &to_file).map_err(io(&from_file))?;
+        }
+        if !to_dir.join("summary.json").exists() {
+            return Err(FrozenError::Stack(format!("{} has no summary.json for layer {k}", from_dir.display())));
+        }
+        copied.push((added, meta));
+    }
+    Ok(copied)
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> FrozenError + '_ {
+    move |source| FrozenError::Io { path: path.to_path_buf(), source }
 }
 
 fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {

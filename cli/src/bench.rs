@@ -307,10 +307,14 @@ impl Drop for Process {
 fn cluster(args: ClusterArgs) -> Result<()> {
     let mut set = args.set.clone();
     set.extend([format!("train.epochs={}", args.epochs), format!("eval.every={}", args.epochs)]);
-    let config = match &args.config {
+    let mut config = match &args.config {
         Some(p) => Config::load(p, &set)?,
         None => Config::from_toml("", &set)?,
     };
+    for layer in config.layers.iter_mut().flatten() {
+        layer.epochs = Some(args.epochs);
+    }
+    let layers = config.num_layers();
     let bins = strata_coordinator::server::Binaries::beside_current_exe()?;
     let tmp = std::env::temp_dir().join(format!("strata-bench-cluster-{}", std::process::id()));
     std::fs::create_dir_all(&tmp)?;
@@ -319,45 +323,72 @@ fn cluster(args: ClusterArgs) -> Result<()> {
     let mut results = Vec::new();
     for &actors in &args.actors {
         let out = tmp.join(format!("run-{actors}"));
-        let run = ((std::process::id() as u64) << 8 | actors as u64).to_string();
-        let common = |extra: &[String]| -> Vec<String> { [vec!["--config".into(), config_path.display().to_string(), "--run".into(), run.clone()], extra.to_vec()].concat() };
-        let quiet = || std::process::Stdio::null();
-        let mut learner = Process(std::process::Command::new(&bins.learner).args(common(&["--out".into(), out.display().to_string()])).stdout(quiet()).stderr(quiet()).spawn().with_context(|| format!("starting {}", bins.learner.display()))?);
-        let _actors: Vec<Process> = (0..actors)
-            .map(|a| std::process::Command::new(&bins.actor).args(common(&["--actor".into(), a.to_string()])).stdout(quiet()).stderr(quiet()).spawn().map(Process))
-            .collect::<Result<_, _>>()
-            .with_context(|| format!("starting {}", bins.actor.display()))?;
-        let status = learner.0.wait()?;
-        if !status.success() {
-            bail!("the learner with {actors} actors {status}");
+        // Layer after layer, as the coordinator schedules them: each on the layers frozen below.
+        for k in 1..=layers {
+            let run = ((std::process::id() as u64) << 8 | actors as u64).to_string();
+            let layer = k.to_string();
+            let common = |extra: &[&str]| -> Vec<String> { ["--config", &config_path.display().to_string(), "--run", &run, "--layer", &layer].iter().chain(extra).map(|s| s.to_string()).collect() };
+            let quiet = || std::process::Stdio::null();
+            let out_arg = out.display().to_string();
+            let mut learner = Process(std::process::Command::new(&bins.learner).args(common(&["--out", &out_arg])).stdout(quiet()).stderr(quiet()).spawn().with_context(|| format!("starting {}", bins.learner.display()))?);
+            // Actors of an upper layer read the frozen layers the learners below wrote.
+            let frozen: &[&str] = if k > 1 { &["--frozen", &out_arg] } else { &[] };
+            let _actors: Vec<Process> = (0..actors)
+                .map(|a| std::process::Command::new(&bins.actor).args(common(&[&["--actor", &a.to_string()], frozen].concat())).stdout(quiet()).stderr(quiet()).spawn().map(Process))
+                .collect::<Result<_, _>>()
+                .with_context(|| format!("starting {}", bins.actor.display()))?;
+            let status = learner.0.wait()?;
+            if !status.success() {
+                bail!("the learner of layer {k} with {actors} actors {status}");
+            }
+            let text = std::fs::read_to_string(strata_learner::run::layer_dir(&out, k, layers).join("metrics.csv"))?;
+            let mut lines = text.lines();
+            let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+            let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
+            let column = |name: &str| -> Result<Vec<f64>> {
+                let i = header.iter().position(|h| *h == name).with_context(|| format!("metrics.csv has no {name}"))?;
+                Ok(rows.iter().map(|r| r[i]).collect())
+            };
+            let epoch_s = median(column("time_epoch_s")?);
+            let sac_per_epoch = column("sac_steps")?.last().copied().unwrap_or(0.0) / rows.len().max(1) as f64;
+            let env_steps_per_epoch = column("env_steps")?.last().copied().unwrap_or(0.0) / rows.len().max(1) as f64;
+            results.push(serde_json::json!({
+                "actors": actors,
+                "layer": k,
+                "epochs": rows.len(),
+                "median_epoch_s": epoch_s,
+                "env_steps_per_epoch": env_steps_per_epoch,
+                "env_steps_per_s": env_steps_per_epoch / epoch_s,
+                "updates_per_s": sac_per_epoch / epoch_s,
+                "median_policy_lag": median(column("policy_lag")?),
+                "collect_only_env_steps_per_s": collect_rate(&config, k, &out)?,
+            }));
         }
-        let text = std::fs::read_to_string(out.join("metrics.csv"))?;
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-        let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
-        let column = |name: &str| -> Result<Vec<f64>> {
-            let i = header.iter().position(|h| *h == name).with_context(|| format!("metrics.csv has no {name}"))?;
-            Ok(rows.iter().map(|r| r[i]).collect())
-        };
-        let epoch_s = median(column("time_epoch_s")?);
-        let sac_per_epoch = column("sac_steps")?.last().copied().unwrap_or(0.0) / rows.len().max(1) as f64;
-        results.push(serde_json::json!({
-            "actors": actors,
-            "epochs": rows.len(),
-            "median_epoch_s": epoch_s,
-            "env_steps_per_s": config.collect.steps_per_epoch as f64 / epoch_s,
-            "updates_per_s": sac_per_epoch / epoch_s,
-            "median_policy_lag": median(column("policy_lag")?),
-        }));
     }
     let _ = std::fs::remove_dir_all(&tmp);
     let report = serde_json::json!({
-        "benchmark": "cluster_nav2d",
+        "benchmark": "cluster",
         "config": args.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "built-in defaults".into()),
         "set": args.set,
-        "note": "one strata-learner and N strata-actor processes (8 environments each) over iceoryx2; per-epoch rates from the learner's metrics.csv",
+        "note": "one strata-learner and N strata-actor processes (8 environments each) over iceoryx2, layer after layer; env_steps_per_s: base-environment steps per second of wall time from the learner's metrics.csv (the whole pipeline, learner included); collect_only_env_steps_per_s: one actor's 8 environments collecting through the frozen layers below, in this process, without a learner",
         "results": results,
     });
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
+}
+
+/// Base-environment steps per second that one actor with 8 environments collects for layer
+/// `k` of the run in `run_dir`, all lower-layer inference included (policy: the layer's own,
+/// frozen at the end of its training).
+fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<f64> {
+    let layer = config.layer(k);
+    let stack = strata_learner::run::frozen_stack(config, run_dir, k)?;
+    let policy = strata_actor::hierarchy::FrozenDir::new(run_dir).load(k)?.pop().context("no frozen layer")?;
+    let rollout = strata_actor::RolloutConfig { skill_length: layer.skills.length, episode_length: layer.skills.episode_length, state_norm: layer.skills.state_norm };
+    let per_decision = stack.base_steps_per_decision();
+    let mut collector = strata_actor::Collector::new(&layer.env, 8, stack, layer.skills.prior(), rollout, strata_actor::Rng::new(7))?;
+    let decisions = (20_000 / per_decision).max(8).next_multiple_of(8);
+    let start = Instant::now();
+    collector.collect(policy.policy(), decisions, 0)?;
+    Ok((decisions * per_decision) as f64 / start.elapsed().as_secs_f64())
 }

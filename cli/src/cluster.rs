@@ -79,6 +79,12 @@ enum RunCommand {
         /// Actor processes; default the coordinator's (`strata up --actors`).
         #[arg(long)]
         actors: Option<u32>,
+        /// Start from this run's frozen layers (with --layers) and train the layers above.
+        #[arg(long, value_name = "ID", requires = "layers")]
+        from_run: Option<i64>,
+        /// How many of --from-run's frozen layers to build on.
+        #[arg(long, requires = "from_run")]
+        layers: Option<u32>,
     },
     /// Stop a run: its learner checkpoints, then everything stops. Waits until it has.
     Stop { id: i64 },
@@ -142,10 +148,11 @@ fn status(e: tonic::Status) -> anyhow::Error {
 async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()> {
     let client = &mut RunsClient::new(channel.clone());
     match command {
-        RunCommand::Start { config, set, name, actors } => {
+        RunCommand::Start { config, set, name, actors, from_run, layers } => {
             let text = std::fs::read_to_string(&config).with_context(|| format!("reading {}", config.display()))?;
             let name = name.unwrap_or_else(|| config.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string());
-            let run = client.start_run(StartRunRequest { name, config_toml: text, overrides: set, actors: actors.unwrap_or(0) }).await.map_err(status)?.into_inner();
+            let request = StartRunRequest { name, config_toml: text, overrides: set, actors: actors.unwrap_or(0), from_run: from_run.unwrap_or(0), from_layers: layers.unwrap_or(0) };
+            let run = client.start_run(request).await.map_err(status)?.into_inner();
             match json {
                 true => println!("{}", run_json(&run)),
                 false => println!("started run {} ({}) in {}; follow it with: strata run watch {}", run.id, run.name, run.out_dir, run.id),
@@ -293,6 +300,8 @@ fn run_json(run: &v1::Run) -> Value {
         "reason": run.reason,
         "out_dir": run.out_dir,
         "layer": run.layer,
+        "layers": run.layers,
+        "frozen": run.frozen.iter().map(|f| json!({"layer": f.layer, "checksum": format!("{:016x}", f.checksum), "bytes": f.bytes, "version": f.version, "summary": parse_json(&f.summary_json)})).collect::<Vec<_>>(),
         "epoch": run.epoch,
         "epochs": run.epochs,
         "env_steps": run.env_steps,
@@ -313,7 +322,22 @@ fn print_status(run: &v1::Run) {
     let processes: Vec<String> = run.members.iter().map(|m| format!("{} {} (pid {})", m.role, m.slot, m.pid)).collect();
     println!("run {} ({})", run.id, run.name);
     println!("  state        {}{}", state_name(run.state), if run.reason.is_empty() { String::new() } else { format!(": {}", run.reason) });
-    println!("  layer        {}", run.layer);
+    println!("  layer        {}/{}", run.layer, run.layers.max(1));
+    for f in &run.frozen {
+        let s = parse_json(&f.summary_json);
+        let get = |k: &str| s.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
+        println!(
+            "    layer {} frozen: coverage {} (random {}), log q {:.3}, reward {:.3}, {} env steps; version {}, checksum {:016x}",
+            f.layer,
+            get("coverage"),
+            get("random_coverage"),
+            get("final_log_q"),
+            get("final_intrinsic_reward"),
+            get("env_steps"),
+            f.version,
+            f.checksum
+        );
+    }
     println!("  epoch        {}/{}", run.epoch, run.epochs);
     println!("  env steps    {} ({:.0}/s)", run.env_steps, run.env_steps_per_s);
     println!("  updates/s    {:.0}", run.updates_per_s);

@@ -49,6 +49,18 @@ const MIGRATIONS: &[&str] = &[
         last_heartbeat INTEGER NOT NULL,
         PRIMARY KEY (run, role, slot)
     );",
+    // Frozen layers; the checksum is a u64 in hex (SQLite integers are signed).
+    "CREATE TABLE frozen (
+        run INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+        layer INTEGER NOT NULL,
+        path TEXT NOT NULL,
+        checksum TEXT NOT NULL,
+        bytes INTEGER NOT NULL,
+        version INTEGER NOT NULL,
+        summary TEXT NOT NULL,
+        at INTEGER NOT NULL,
+        PRIMARY KEY (run, layer)
+    );",
 ];
 
 #[derive(Debug, thiserror::Error)]
@@ -69,6 +81,8 @@ pub enum RegistryError {
     Sql(#[from] rusqlite::Error),
     #[error("run registry holds an unknown state `{0}`")]
     UnknownState(String),
+    #[error("run registry: {0}")]
+    Corrupt(String),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -151,6 +165,21 @@ pub struct Member {
     pub pid: u32,
     pub started_at: i64,
     pub last_heartbeat: i64,
+}
+
+/// A finished layer's frozen weights as registered.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frozen {
+    pub layer: u32,
+    /// The blob in the run directory's `frozen/`.
+    pub path: String,
+    /// FNV-1a of the blob's bytes.
+    pub checksum: u64,
+    pub bytes: u64,
+    /// The policy version it was frozen at.
+    pub version: u64,
+    /// The layer's summary.json.
+    pub summary: String,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -285,6 +314,43 @@ impl Registry {
             .conn
             .query_row("SELECT layer, epoch, path FROM checkpoints WHERE run = ?1 ORDER BY layer DESC, epoch DESC LIMIT 1", [id], |r| Ok(Checkpoint { layer: r.get(0)?, epoch: r.get(1)?, path: r.get(2)? }))
             .optional()?)
+    }
+
+    /// The checkpoint the learner of `layer` last reported.
+    pub fn last_checkpoint_of(&self, id: i64, layer: u32) -> Result<Option<Checkpoint>, RegistryError> {
+        self.get(id)?;
+        Ok(self
+            .conn
+            .query_row("SELECT layer, epoch, path FROM checkpoints WHERE run = ?1 AND layer = ?2 ORDER BY epoch DESC LIMIT 1", params![id, layer], |r| Ok(Checkpoint { layer: r.get(0)?, epoch: r.get(1)?, path: r.get(2)? }))
+            .optional()?)
+    }
+
+    /// Register a finished layer's frozen weights (replacing an earlier registration of it).
+    pub fn register_frozen(&self, id: i64, f: &Frozen) -> Result<(), RegistryError> {
+        self.get(id)?;
+        self.conn.execute(
+            "INSERT OR REPLACE INTO frozen (run, layer, path, checksum, bytes, version, summary, at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+            params![id, f.layer, f.path, format!("{:016x}", f.checksum), f.bytes as i64, f.version as i64, f.summary, now()],
+        )?;
+        Ok(())
+    }
+
+    /// The run's frozen layers, bottom first.
+    pub fn frozen(&self, id: i64) -> Result<Vec<Frozen>, RegistryError> {
+        let mut stmt = self.conn.prepare("SELECT layer, path, checksum, bytes, version, summary FROM frozen WHERE run = ?1 ORDER BY layer")?;
+        let rows = stmt.query_map([id], |r| Ok((r.get::<_, u32>(0)?, r.get::<_, String>(1)?, r.get::<_, String>(2)?, r.get::<_, i64>(3)?, r.get::<_, i64>(4)?, r.get::<_, String>(5)?)))?;
+        rows.map(|row| {
+            let (layer, path, checksum, bytes, version, summary) = row?;
+            let checksum = u64::from_str_radix(&checksum, 16).map_err(|_| RegistryError::Corrupt(format!("frozen layer {layer} of run {id}: checksum `{checksum}`")))?;
+            Ok(Frozen { layer, path, checksum, bytes: bytes as u64, version: version as u64, summary })
+        })
+        .collect()
+    }
+
+    /// The run moves on to `layer`: its progress counters start again.
+    pub fn set_layer(&self, id: i64, layer: u32) -> Result<(), RegistryError> {
+        let n = self.conn.execute("UPDATE runs SET layer = ?2, epoch = 0, env_steps = 0, metrics = NULL, updated_at = ?3 WHERE id = ?1", params![id, layer, now()])?;
+        if n == 0 { Err(RegistryError::NotFound(id)) } else { Ok(()) }
     }
 
     /// A process joined the run (`role` "learner" or "actor", `slot` its index), or replaced

@@ -5,13 +5,14 @@
 //! that restarts adopts the processes its predecessor left running.
 
 use crate::launcher::{Exit, LaunchError, ProcessLauncher, ProcessSpec};
-use crate::registry::{Registry, RegistryError, RunRecord, RunState};
+use crate::registry::{Frozen, Registry, RegistryError, RunRecord, RunState};
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use strata_actor::Config;
+use strata_actor::hierarchy::{FrozenDir, FrozenLayer, copy_frozen, layer_dir};
 use strata_proto::v1;
 use strata_proto::wire::fnv1a;
 use tokio_stream::wrappers::ReceiverStream;
@@ -168,7 +169,10 @@ impl Inner {
         let number = |k: &str| metrics.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
         // Per epoch: the counters are cumulative and every epoch is the same size.
         let per_second = |k: &str| if number("epoch") > 0.0 && number("time_epoch_s") > 0.0 { number(k) / number("epoch") / number("time_epoch_s") } else { 0.0 };
-        let epochs = Config::from_toml(&run.config, &[]).map(|c| c.train.epochs as u64).unwrap_or(0);
+        let config = Config::from_toml(&run.config, &[]).ok();
+        let epochs = config.as_ref().map_or(0, |c| c.layer(run.layer as usize).train.epochs as u64);
+        let layers = config.as_ref().map_or(1, |c| c.num_layers() as u32);
+        let frozen = self.registry.frozen(run.id)?.into_iter().map(frozen_message).collect();
         Ok(v1::Run {
             id: run.id,
             name: run.name,
@@ -189,6 +193,8 @@ impl Inner {
             updates_per_s: per_second("sac_steps"),
             policy_lag: number("policy_lag") as u64,
             learner_restarts: self.registry.count_events(run.id, "restart")? as u32,
+            layers,
+            frozen,
         })
     }
 
@@ -242,8 +248,8 @@ impl Inner {
             max_actors: MAX_ACTORS,
             seed_stream: strata_actor::Rng::actor_stream(who.slot, launch, MAX_ACTORS as u64),
             out_dir: run.out_dir,
-            resume: who.role == "learner" && self.registry.last_checkpoint(run.id)?.is_some(),
-            frozen: Vec::new(),
+            resume: who.role == "learner" && self.registry.last_checkpoint_of(run.id, run.layer)?.is_some(),
+            frozen: self.registry.frozen(run.id)?.into_iter().filter(|f| f.layer < run.layer).map(frozen_message).collect(),
         })
     }
 
@@ -254,16 +260,122 @@ impl Inner {
         Ok(())
     }
 
-    fn start(&mut self, name: &str, config: &Config, actors: u32) -> Result<RunRecord, Status> {
+    fn start(&mut self, name: &str, config: &Config, actors: u32, from: Option<FromRun>) -> Result<RunRecord, Status> {
         let run = self.registry.create_run(name, &config.to_toml(), "")?;
         let id = run.id;
         self.registry.set_out_dir(id, &self.out_dir(id).display().to_string())?;
-        let launched = self.launch(id, self.learner_spec(id)).and_then(|()| (0..actors).try_for_each(|slot| self.launch(id, self.actor_spec(id, slot))));
+        let launched = match from {
+            Some(from) => self.copy_frozen(id, config, &from),
+            None => Ok(()),
+        };
+        let launched = launched.and_then(|()| self.launch_layer(id, actors));
         if let Err(status) = launched {
             self.finish(id, RunState::Failed, Some(status.message()))?;
             return Err(status);
         }
         Ok(self.registry.set_state(id, RunState::Running, None)?)
+    }
+
+    fn launch_layer(&mut self, id: i64, actors: u32) -> Result<(), Status> {
+        self.launch(id, self.learner_spec(id))?;
+        (0..actors).try_for_each(|slot| self.launch(id, self.actor_spec(id, slot)))
+    }
+
+    /// Check that run `from_run`'s first `layers` frozen layers can carry `config`'s upper
+    /// layers, before anything starts.
+    fn check_from_run(&self, config: &Config, from_run: i64, layers: u32) -> Result<FromRun, Status> {
+        if from_run == 0 || layers == 0 {
+            return Err(Status::invalid_argument("from_run and from_layers: give both (a run id and at least 1 layer) or neither"));
+        }
+        let source = self.registry.get(from_run)?;
+        let frozen = self.registry.frozen(from_run)?;
+        if frozen.len() < layers as usize {
+            return Err(Status::failed_precondition(format!("from_layers: run {from_run} has {} frozen layers; {layers} were asked for", frozen.len())));
+        }
+        if config.num_layers() <= layers as usize {
+            return Err(Status::invalid_argument(format!("layers: the config has {} layers, so with {layers} frozen none is left to train", config.num_layers())));
+        }
+        let source_config = Config::from_toml(&source.config, &[]).map_err(|e| Status::internal(format!("run {from_run}'s config: {e}")))?;
+        if source_config.env != config.env {
+            return Err(Status::invalid_argument(format!("env: differs from run {from_run}'s, whose frozen layers act in that environment")));
+        }
+        let mut checksums = Vec::new();
+        for f in &frozen[..layers as usize] {
+            let bytes = std::fs::read(&f.path).map_err(|e| Status::data_loss(format!("frozen layer {} of run {from_run}: {}: {e}", f.layer, f.path)))?;
+            let meta = FrozenLayer::from_blob(f.layer as usize, &bytes, f.checksum).map_err(|e| Status::data_loss(format!("run {from_run}: {e}")))?.meta;
+            let c = config.layer(f.layer as usize);
+            let wanted = (c.skills.prior().input_dim(), c.skills.length, c.skills.state_norm);
+            if (meta.skill_dim, meta.skill_length, meta.state_norm) != wanted {
+                return Err(Status::invalid_argument(format!(
+                    "layers: layer {} of run {from_run} has skill_dim {}, skill_length {}, state_norm {}; this config's layer {} has {}, {}, {}",
+                    f.layer, meta.skill_dim, meta.skill_length, meta.state_norm, f.layer, wanted.0, wanted.1, wanted.2
+                )));
+            }
+            checksums.push(f.checksum);
+        }
+        Ok(FromRun { run: from_run, out_dir: PathBuf::from(&source.out_dir), layers: source_config.num_layers(), checksums })
+    }
+
+    /// Give run `id` the frozen layers of `from` (copied and checked) and move it to the layer above them.
+    fn copy_frozen(&mut self, id: i64, config: &Config, from: &FromRun) -> Result<(), Status> {
+        let out = self.out_dir(id);
+        std::fs::create_dir_all(&out).map_err(|e| Status::internal(format!("{}: {e}", out.display())))?;
+        let path = out.join("config.toml");
+        std::fs::write(&path, config.to_toml()).map_err(|e| Status::internal(format!("{}: {e}", path.display())))?;
+        let copied = copy_frozen(&from.out_dir, from.layers, &out, config.num_layers(), &from.checksums).map_err(|e| Status::data_loss(format!("run {}: {e}", from.run)))?;
+        for (entry, _) in &copied {
+            let summary = std::fs::read_to_string(layer_dir(&out, entry.layer, config.num_layers()).join("summary.json")).unwrap_or_default();
+            let f = Frozen { layer: entry.layer as u32, path: out.join("frozen").join(&entry.file).display().to_string(), checksum: entry.checksum, bytes: entry.bytes, version: entry.version, summary: summary.trim().to_string() };
+            self.registry.register_frozen(id, &f)?;
+        }
+        let n = copied.len() as u32;
+        self.registry.set_layer(id, n + 1)?;
+        self.registry.event(id, "layer", &format!("layers 1-{n} frozen from run {} (checksums checked); layer {} of {} starts", from.run, n + 1, config.num_layers()))?;
+        Ok(())
+    }
+
+    /// Register the frozen weights the learner of layer `k` left in the run directory, after
+    /// checking the blob against the checksum its manifest lists.
+    fn register_frozen_layer(&self, run: &RunRecord, k: u32, layers: usize) -> Result<Frozen, String> {
+        let out = Path::new(&run.out_dir);
+        let dir = FrozenDir::new(out);
+        let entry = dir.entries().map_err(|e| e.to_string())?.into_iter().find(|e| e.layer == k as usize).ok_or_else(|| format!("the learner of layer {k} ended without freezing it"))?;
+        let bytes = dir.blob(&entry).map_err(|e| e.to_string())?;
+        let found = fnv1a(&bytes);
+        if found != entry.checksum {
+            return Err(format!("frozen layer {k}: the blob's checksum {found:016x} is not the {:016x} it was written with; refused", entry.checksum));
+        }
+        let summary = std::fs::read_to_string(layer_dir(out, k as usize, layers).join("summary.json")).map_err(|e| format!("layer {k}'s summary: {e}"))?;
+        let f = Frozen { layer: k, path: out.join("frozen").join(&entry.file).display().to_string(), checksum: entry.checksum, bytes: entry.bytes, version: entry.version, summary: summary.trim().to_string() };
+        self.registry.register_frozen(run.id, &f).map_err(|e| e.to_string())?;
+        self.registry.event(run.id, "frozen", &format!("layer {k}: {} bytes, checksum {:016x}, policy version {}", f.bytes, f.checksum, f.version)).map_err(|e| e.to_string())?;
+        Ok(f)
+    }
+
+    /// Layer `run.layer` finished below the top: freeze it, stop its actors, and start the
+    /// next layer's learner and actors (which download the frozen stack).
+    fn advance_layer(&mut self, run: &RunRecord, layers: usize) -> Result<(), Status> {
+        let (id, k) = (run.id, run.layer);
+        let frozen = match self.register_frozen_layer(run, k, layers) {
+            Ok(f) => f,
+            Err(why) => return self.finish(id, RunState::Failed, Some(&why)),
+        };
+        let mut actors = self.settings.default_actors;
+        if let Some(processes) = self.live.get_mut(&id) {
+            let running = processes.running().iter().filter(|(role, _, _)| role == "actor").count() as u32;
+            actors = if running > 0 { running } else { actors };
+            for e in processes.stop_all(Duration::from_secs(10))? {
+                self.registry.leave(id, &e.spec.role, e.spec.slot, &e.exit.to_string())?;
+            }
+        }
+        self.registry.set_layer(id, k + 1)?;
+        let s: serde_json::Value = serde_json::from_str(&frozen.summary).unwrap_or_default();
+        let get = |key: &str| s.get(key).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+        self.registry.event(id, "layer", &format!("layer {k} of {layers} finished (coverage {}, log q {:.3}, reward {:.3}) and frozen; layer {} starts", get("coverage"), get("final_log_q"), get("final_intrinsic_reward"), k + 1))?;
+        if let Err(status) = self.launch_layer(id, actors) {
+            return self.finish(id, RunState::Failed, Some(status.message()));
+        }
+        Ok(())
     }
 
     /// Record what a learner reports: a new epoch (with an "epoch" event), a new checkpoint
@@ -281,7 +393,8 @@ impl Inner {
             self.registry.record_checkpoint(id, run.layer, p.checkpoint_epoch, &p.checkpoint)?;
             self.registry.event(id, "checkpoint", &p.checkpoint)?;
         }
-        if !p.summary_json.is_empty() && run.summary.is_none() {
+        // A lower layer's summary is registered with its frozen weights; the top layer's is the run's.
+        if !p.summary_json.is_empty() && run.summary.is_none() && run.layer as usize == layer_count(&run) {
             self.registry.set_summary(id, p.summary_json.trim())?;
         }
         Ok(())
@@ -317,6 +430,10 @@ impl Inner {
     /// is restarted from its latest checkpoint, or the run has failed.
     fn learner_ended(&mut self, run: &RunRecord, exit: Exit) -> Result<(), Status> {
         let id = run.id;
+        let layers = layer_count(run);
+        if run.state == RunState::Running && exit.success() && (run.layer as usize) < layers {
+            return self.advance_layer(run, layers);
+        }
         // The learner's final report carries the summary; from a learner that could not
         // deliver it, summary.json in its run directory (on this host) tells the same.
         let summary = self.registry.get(id)?.summary.or_else(|| std::fs::read_to_string(Path::new(&run.out_dir).join("summary.json")).ok());
@@ -324,7 +441,10 @@ impl Inner {
         let (next, reason) = match (run.state, summary) {
             (RunState::Running, Some(s)) => {
                 self.registry.set_summary(id, s.trim())?;
-                (RunState::Succeeded, None)
+                match self.register_frozen_layer(run, run.layer, layers) {
+                    Ok(_) => (RunState::Succeeded, None),
+                    Err(why) => (RunState::Failed, Some(why)),
+                }
             }
             (RunState::Stopping, _) => {
                 let why = run.reason.clone().unwrap_or_else(|| "stopped on request".into());
@@ -419,7 +539,8 @@ impl v1::runs_server::Runs for Coordinator {
         if !config.collect.actor_batch.is_multiple_of(8) {
             return Err(Status::invalid_argument(format!("collect.actor_batch: {} is not a multiple of the actors' 8 environments", config.collect.actor_batch)));
         }
-        let run = inner.start(&req.name, &config, actors)?;
+        let from = if req.from_run != 0 || req.from_layers != 0 { Some(inner.check_from_run(&config, req.from_run, req.from_layers)?) } else { None };
+        let run = inner.start(&req.name, &config, actors, from)?;
         Ok(Response::new(inner.run_message(run)?))
     }
 
@@ -552,6 +673,21 @@ impl v1::members_server::Members for Coordinator {
 
     async fn fetch_weights(&self, request: Request<v1::FetchWeightsRequest>) -> Result<Response<Self::FetchWeightsStream>, Status> {
         let req = request.into_inner();
+        if req.frozen {
+            let frozen = self.lock().registry.frozen(req.run_id)?.into_iter().find(|f| f.layer == req.layer).ok_or_else(|| Status::not_found(format!("run {} has no frozen layer {}", req.run_id, req.layer)))?;
+            let bytes = tokio::task::spawn_blocking({
+                let path = frozen.path.clone();
+                move || std::fs::read(&path)
+            })
+            .await
+            .map_err(|e| Status::internal(e.to_string()))?
+            .map_err(|e| Status::data_loss(format!("frozen layer {} of run {}: {}: {e}", frozen.layer, req.run_id, frozen.path)))?;
+            let found = fnv1a(&bytes);
+            if found != frozen.checksum {
+                return Err(Status::data_loss(format!("frozen layer {} of run {}: {} has checksum {found:016x}, registered {:016x}; not served", frozen.layer, req.run_id, frozen.path, frozen.checksum)));
+            }
+            return Ok(Response::new(stream_blob(bytes, frozen.version, 0)));
+        }
         let checkpoint = {
             let inner = self.lock();
             let run = inner.registry.get(req.run_id)?;
@@ -562,18 +698,42 @@ impl v1::members_server::Members for Coordinator {
             inner.registry.last_checkpoint(req.run_id)?.ok_or_else(|| Status::failed_precondition(format!("run {} has no checkpoint yet", req.run_id)))?
         };
         let (blob, policy_version) = tokio::task::spawn_blocking(move || checkpoint_policy(Path::new(&checkpoint.path))).await.map_err(|e| Status::internal(e.to_string()))?.map_err(Status::data_loss)?;
-        let checksum = fnv1a(&blob);
-        let (tx, rx) = tokio::sync::mpsc::channel(4);
-        tokio::spawn(async move {
-            for (i, data) in blob.chunks(strata_proto::weights::CHUNK_BYTES).enumerate() {
-                let chunk = v1::WeightsChunk { total_bytes: blob.len() as u64, offset: (i * strata_proto::weights::CHUNK_BYTES) as u64, data: data.to_vec(), checksum, policy_version, epoch: checkpoint.epoch };
-                if tx.send(Ok(chunk)).await.is_err() {
-                    return;
-                }
-            }
-        });
-        Ok(Response::new(ReceiverStream::new(rx)))
+        Ok(Response::new(stream_blob(blob, policy_version, checkpoint.epoch)))
     }
+}
+
+/// A blob as `WeightsChunk`s, each naming the whole blob's length and checksum.
+fn stream_blob(blob: Vec<u8>, policy_version: u64, epoch: u64) -> ReceiverStream<Result<v1::WeightsChunk, Status>> {
+    let checksum = fnv1a(&blob);
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tokio::spawn(async move {
+        for (i, data) in blob.chunks(strata_proto::weights::CHUNK_BYTES).enumerate() {
+            let chunk = v1::WeightsChunk { total_bytes: blob.len() as u64, offset: (i * strata_proto::weights::CHUNK_BYTES) as u64, data: data.to_vec(), checksum, policy_version, epoch };
+            if tx.send(Ok(chunk)).await.is_err() {
+                return;
+            }
+        }
+    });
+    ReceiverStream::new(rx)
+}
+
+/// The number of layers of a run's config (1 if it cannot be read).
+fn layer_count(run: &RunRecord) -> usize {
+    Config::from_toml(&run.config, &[]).map_or(1, |c| c.num_layers())
+}
+
+fn frozen_message(f: Frozen) -> v1::FrozenLayer {
+    v1::FrozenLayer { layer: f.layer, checksum: f.checksum, bytes: f.bytes, version: f.version, summary_json: f.summary }
+}
+
+/// Where a run started with `from_run` takes its frozen layers.
+struct FromRun {
+    run: i64,
+    out_dir: PathBuf,
+    /// The source run's layer count (where its layer directories are).
+    layers: usize,
+    /// The registered checksums of the layers to copy, bottom first.
+    checksums: Vec<u64>,
 }
 
 #[derive(Debug, thiserror::Error)]

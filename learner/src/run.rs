@@ -27,6 +27,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use strata_actor::transport::{TransitionSource, WeightsSink};
+pub use strata_actor::hierarchy::layer_dir;
 use strata_actor::hierarchy::{FrozenDir, FrozenError, FrozenLayer, FrozenMeta};
 use strata_actor::{Collector, FrozenStack, Policy, Rng, RolloutConfig, SkillPrior};
 
@@ -196,12 +197,6 @@ pub fn local_actors(config: &Config, stack: &Arc<FrozenStack>) -> Result<Box<dyn
     // The actor's copy starts with whatever weights; the learner publishes before the first collect.
     let policy = Policy::new(collector.obs_dim() + prior.input_dim(), collector.action_dim(), &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
     Ok(Box::new(LocalActor::new(collector, policy)))
-}
-
-/// The directory of layer `k`'s metrics, checkpoints and figures: the run directory itself
-/// for a one-layer run, `layer-K/` inside it otherwise.
-pub fn layer_dir(run_dir: &Path, k: usize, layers: usize) -> PathBuf {
-    if layers == 1 { run_dir.to_path_buf() } else { run_dir.join(format!("layer-{k}")) }
 }
 
 /// The frozen layers `1..k` of a run, checked against the config that describes them.

@@ -77,3 +77,12 @@ pub fn repo() -> &'static Path {
 pub fn strata_run(url: &str, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_strata")).arg("run").args(args).args(["--coordinator", url]).current_dir(repo()).stderr(Stdio::inherit()).output().unwrap()
 }
+
+/// `strata run ARGS --json`, which must succeed and print one JSON value.
+pub fn strata_run_json(url: &str, args: &[&str]) -> serde_json::Value {
+    let mut all = args.to_vec();
+    all.push("--json");
+    let out = strata_run(url, &all);
+    assert!(out.status.success(), "strata run {args:?}: {}", out.status);
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("strata run {args:?} printed no JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))
+}
