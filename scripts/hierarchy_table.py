@@ -4,7 +4,7 @@ cells), random coverage, log q and intrinsic reward as mean +- std over seeds.
 
 usage: scripts/hierarchy_table.py RUNS_DIR   (reads RUNS_DIR/<config>-seedN/summary.json)
 """
-import glob, json, re, statistics, sys
+import glob, json, statistics, sys
 
 def stat(xs):
     return f"{statistics.mean(xs):.1f} ± {statistics.stdev(xs):.1f}" if len(xs) > 1 else f"{xs[0]:.1f}"
@@ -12,8 +12,7 @@ def stat(xs):
 root = sys.argv[1]
 print("| config | layer | T (base steps) | env steps | coverage | random | ratio | log q | reward | coverage per seed |")
 print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-configs = sorted({re.sub(r"-seed\d+$", "", p.rsplit("/", 1)[-1]) for p in glob.glob(f"{root}/*-seed*") if not p.endswith((".json", ".log"))})
-for config in ["nav2d-flat-100", "nav2d-hier-10-10", "nav2d-flat-125", "nav2d-hier-5-5-5"] + [c for c in configs if not c.startswith("nav2d-")]:
+for config in ["nav2d-flat-100", "flat-100-epochs-100", "nav2d-hier-10-10", "nav2d-flat-125", "flat-125-epochs-150", "nav2d-hier-5-5-5"]:
     runs = [json.load(open(f)) for f in sorted(glob.glob(f"{root}/{config}-seed*/summary.json"))]
     if not runs:
         continue

@@ -75,6 +75,9 @@ fn main() -> Result<()> {
         }
     };
     config.validate()?;
+    if layer == 0 || layer as usize > config.num_layers() {
+        bail!("layer {layer} does not exist; the config has {} layers", config.num_layers());
+    }
     let below = layer as usize - 1;
     // The frozen layers this layer acts through, each checked against its registered checksum.
     let frozen = match (&member, &args.frozen) {
