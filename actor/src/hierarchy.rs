@@ -16,7 +16,7 @@
 //! bytes; [`FrozenLayer::from_blob`] refuses a blob whose checksum differs, so corrupted
 //! weights are never executed.
 
-use crate::env::{EnvConfig, EnvError, Environment};
+use crate::env::Environment;
 use crate::policy::Policy;
 use crate::rng::Rng;
 use crate::rollout::normalise;
@@ -149,18 +149,6 @@ impl FrozenStack {
             action_dim = m.skill_dim;
         }
         Ok(Self { layers, lower_actions })
-    }
-
-    pub fn len(&self) -> usize {
-        self.layers.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.layers.is_empty()
-    }
-
-    pub fn layers(&self) -> &[FrozenLayer] {
-        &self.layers
     }
 
     /// The action dimension of the layer above the stack.
@@ -334,15 +322,10 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     std::fs::rename(&tmp, path)
 }
 
-/// Build `count` base environments.
-pub fn build_envs(env: &EnvConfig, count: usize) -> Result<Vec<Box<dyn Environment>>, EnvError> {
-    (0..count).map(|_| env.build()).collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{Nav, NavConfig};
+    use crate::env::{EnvError, Nav, NavConfig};
     use std::sync::Arc;
 
     fn layer(k: usize, skill_dim: usize, action_dim: usize, skill_length: usize, seed: u64) -> FrozenLayer {
@@ -406,6 +389,20 @@ mod tests {
         // Two transitions from four environments: only the first two take their decision.
         collector.collect(&policy, 2, 0).unwrap();
         assert_eq!(count.load(std::sync::atomic::Ordering::SeqCst), 380);
+    }
+
+    #[test]
+    fn lower_layers_sample_unless_told_to_take_their_mean_action() {
+        let run = |lower: LowerActions, seed: u64| {
+            let stack = FrozenStack::new(vec![layer(1, 2, 2, 5, 1)], lower, 2, 2).unwrap();
+            let mut envs: Vec<Box<dyn Environment>> = vec![Box::new(Nav::new(NavConfig { unbounded: true, ..Default::default() }).unwrap())];
+            let mut obs = vec![vec![0.0, 0.0]];
+            stack.step(&mut envs, &mut obs, &[0.3, -0.6], &mut Rng::new(seed), &mut |_, _| {}).unwrap();
+            obs[0].clone()
+        };
+        assert_eq!(run(LowerActions::Mean, 1), run(LowerActions::Mean, 2));
+        assert_ne!(run(LowerActions::Sample, 1), run(LowerActions::Sample, 2));
+        assert_eq!(run(LowerActions::Sample, 1), run(LowerActions::Sample, 1));
     }
 
     #[test]

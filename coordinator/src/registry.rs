@@ -446,6 +446,24 @@ mod tests {
     }
 
     #[test]
+    fn frozen_layers_and_layer_changes_are_kept() {
+        let (_d, path, r) = registry();
+        let run = r.create_run("h", "", "/h").unwrap();
+        r.record_checkpoint(run.id, 1, 4, "/h/layer-1/checkpoints/epoch-000004").unwrap();
+        // Checksums use all 64 bits; SQLite integers are signed.
+        let f = Frozen { layer: 1, path: "/h/frozen/layer-1.safetensors".into(), checksum: u64::MAX - 5, bytes: 71360, version: 4, summary: "{\"layer\": 1}".into() };
+        r.register_frozen(run.id, &f).unwrap();
+        r.set_layer(run.id, 2).unwrap();
+        assert_eq!(r.last_checkpoint_of(run.id, 2).unwrap(), None, "layer 2 has no checkpoint of its own yet");
+        assert_eq!(r.last_checkpoint_of(run.id, 1).unwrap().map(|c| c.epoch), Some(4));
+        drop(r);
+        let r = Registry::open(&path).unwrap();
+        assert_eq!(r.frozen(run.id).unwrap(), vec![f]);
+        assert_eq!((r.get(run.id).unwrap().layer, r.get(run.id).unwrap().epoch), (2, 0));
+        assert!(r.frozen(run.id + 1).unwrap().is_empty());
+    }
+
+    #[test]
     fn progress_checkpoints_and_members_are_kept_and_survive_a_reopen() {
         let (_d, path, r) = registry();
         let a = r.create_run("a", "", "/a").unwrap();

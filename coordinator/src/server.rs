@@ -536,9 +536,6 @@ impl v1::runs_server::Runs for Coordinator {
         }
         let config = Config::from_toml(&req.config_toml, &req.overrides).map_err(|e| Status::invalid_argument(e.to_string()))?;
         config.validate().map_err(|e| Status::invalid_argument(e.to_string()))?;
-        if !config.collect.actor_batch.is_multiple_of(8) {
-            return Err(Status::invalid_argument(format!("collect.actor_batch: {} is not a multiple of the actors' 8 environments", config.collect.actor_batch)));
-        }
         let from = if req.from_run != 0 || req.from_layers != 0 { Some(inner.check_from_run(&config, req.from_run, req.from_layers)?) } else { None };
         let run = inner.start(&req.name, &config, actors, from)?;
         Ok(Response::new(inner.run_message(run)?))

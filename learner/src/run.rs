@@ -452,3 +452,19 @@ fn summarise(config: &Config, layer: usize, parts: &Parts, rows: &[EpochMetrics]
         layers: Vec::new(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn patience_stops_once_log_q_has_not_improved_for_that_many_epochs() {
+        let rows = |qs: &[f64]| qs.iter().enumerate().map(|(i, &q)| EpochMetrics { epoch: i + 1, log_q: q, ..Default::default() }).collect::<Vec<_>>();
+        let rule = TrainConfig { stop: StopRule::Patience, patience: 2, min_delta: 0.5, ..Default::default() };
+        assert!(!patience_exhausted(&rows(&[-9.0, -8.0, -7.9]), &rule), "one epoch without a 0.5 gain");
+        assert!(patience_exhausted(&rows(&[-9.0, -8.0, -7.9, -7.8]), &rule), "two epochs without a 0.5 gain");
+        assert!(!patience_exhausted(&rows(&[-9.0, -8.0, -7.9, -7.4]), &rule), "improved by 0.6 on the best");
+        let fixed = TrainConfig { stop: StopRule::Fixed, ..rule };
+        assert!(!patience_exhausted(&rows(&[-1.0, -1.0, -1.0, -1.0]), &fixed));
+    }
+}
