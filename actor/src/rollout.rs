@@ -166,6 +166,7 @@ impl SkillRollouts<'_> {
                 .iter_mut()
                 .zip(states)
                 .map(|(e, s)| {
+                    // A fresh episode, then the given state (an environment may keep more than its state vector).
                     e.reset(&mut Rng::new(0));
                     e.set_state(s).map(|_| e.observe())
                 })

@@ -328,13 +328,12 @@ fn train_layer(config: &Config, k: usize, opts: &RunOptions, actors: ActorsFacto
 
     let total = layer.train.epochs;
     let progress = Progress { layer: k, layers: count, epochs: total };
-    let mut done = parts.learner.epoch() >= total || patience_exhausted(metrics.rows(), &layer.train);
+    let log_q = |rows: &[EpochMetrics]| rows.iter().map(|r| r.log_q).collect::<Vec<_>>();
+    let mut done = parts.learner.epoch() >= total || patience_exhausted(&log_q(metrics.rows()), &layer.train);
     while !done {
         let mut m = parts.learner.train_epoch(parts.actor.as_mut())?;
         parts.learner.publish(parts.actor.as_mut())?;
-        let mut rows = metrics.rows().to_vec();
-        rows.push(m.clone());
-        done = m.epoch >= total || patience_exhausted(&rows, &layer.train);
+        done = m.epoch >= total || patience_exhausted(&[log_q(metrics.rows()), vec![m.log_q]].concat(), &layer.train);
         if m.epoch % layer.eval.every == 0 || done {
             let t = std::time::Instant::now();
             let _span = tracing::info_span!("eval", epoch = m.epoch).entered();
@@ -362,15 +361,16 @@ fn train_layer(config: &Config, k: usize, opts: &RunOptions, actors: ActorsFacto
     Ok(RunOutcome::Finished(summary))
 }
 
-/// Whether the discriminator's `log q` has not improved by more than `min_delta` for `patience` epochs.
-fn patience_exhausted(rows: &[EpochMetrics], train: &TrainConfig) -> bool {
+/// Whether the discriminator's mean `log q` (one value per epoch so far) has not improved by
+/// more than `min_delta` for `patience` epochs.
+fn patience_exhausted(log_q: &[f64], train: &TrainConfig) -> bool {
     if train.stop != StopRule::Patience {
         return false;
     }
     let (mut best, mut since) = (f64::NEG_INFINITY, 0);
-    for r in rows {
-        if r.log_q > best + train.min_delta {
-            (best, since) = (r.log_q, 0);
+    for &q in log_q {
+        if q > best + train.min_delta {
+            (best, since) = (q, 0);
         } else {
             since += 1;
         }
@@ -459,12 +459,11 @@ mod tests {
 
     #[test]
     fn patience_stops_once_log_q_has_not_improved_for_that_many_epochs() {
-        let rows = |qs: &[f64]| qs.iter().enumerate().map(|(i, &q)| EpochMetrics { epoch: i + 1, log_q: q, ..Default::default() }).collect::<Vec<_>>();
         let rule = TrainConfig { stop: StopRule::Patience, patience: 2, min_delta: 0.5, ..Default::default() };
-        assert!(!patience_exhausted(&rows(&[-9.0, -8.0, -7.9]), &rule), "one epoch without a 0.5 gain");
-        assert!(patience_exhausted(&rows(&[-9.0, -8.0, -7.9, -7.8]), &rule), "two epochs without a 0.5 gain");
-        assert!(!patience_exhausted(&rows(&[-9.0, -8.0, -7.9, -7.4]), &rule), "improved by 0.6 on the best");
+        assert!(!patience_exhausted(&[-9.0, -8.0, -7.9], &rule), "one epoch without a 0.5 gain");
+        assert!(patience_exhausted(&[-9.0, -8.0, -7.9, -7.8], &rule), "two epochs without a 0.5 gain");
+        assert!(!patience_exhausted(&[-9.0, -8.0, -7.9, -7.4], &rule), "improved by 0.6 on the best");
         let fixed = TrainConfig { stop: StopRule::Fixed, ..rule };
-        assert!(!patience_exhausted(&rows(&[-1.0, -1.0, -1.0, -1.0]), &fixed));
+        assert!(!patience_exhausted(&[-1.0, -1.0, -1.0, -1.0], &fixed));
     }
 }
