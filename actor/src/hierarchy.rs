@@ -61,6 +61,22 @@ pub struct FrozenMeta {
     pub policy_version: u64,
 }
 
+impl FrozenMeta {
+    /// Whether this frozen layer is the one `config` describes at its position: the same skill
+    /// dimension, skill length and state normalisation.
+    pub fn check_against(&self, config: &crate::Config) -> Result<(), FrozenError> {
+        let c = config.layer(self.layer);
+        let wanted = (c.skills.prior().input_dim(), c.skills.length, c.skills.state_norm);
+        if (self.skill_dim, self.skill_length, self.state_norm) != wanted {
+            return Err(FrozenError::Stack(format!(
+                "frozen layer {} has skill_dim {}, skill_length {}, state_norm {}; the config's layer {} has {}, {}, {}",
+                self.layer, self.skill_dim, self.skill_length, self.state_norm, self.layer, wanted.0, wanted.1, wanted.2
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// One frozen layer's policy and how to run it.
 pub struct FrozenLayer {
     pub meta: FrozenMeta,

@@ -303,14 +303,7 @@ impl Inner {
         for f in &frozen[..layers as usize] {
             let bytes = std::fs::read(&f.path).map_err(|e| Status::data_loss(format!("frozen layer {} of run {from_run}: {}: {e}", f.layer, f.path)))?;
             let meta = FrozenLayer::from_blob(f.layer as usize, &bytes, f.checksum).map_err(|e| Status::data_loss(format!("run {from_run}: {e}")))?.meta;
-            let c = config.layer(f.layer as usize);
-            let wanted = (c.skills.prior().input_dim(), c.skills.length, c.skills.state_norm);
-            if (meta.skill_dim, meta.skill_length, meta.state_norm) != wanted {
-                return Err(Status::invalid_argument(format!(
-                    "layers: layer {} of run {from_run} has skill_dim {}, skill_length {}, state_norm {}; this config's layer {} has {}, {}, {}",
-                    f.layer, meta.skill_dim, meta.skill_length, meta.state_norm, f.layer, wanted.0, wanted.1, wanted.2
-                )));
-            }
+            meta.check_against(config).map_err(|e| Status::invalid_argument(format!("layers: run {from_run}'s {e}")))?;
             checksums.push(f.checksum);
         }
         Ok(FromRun { run: from_run, out_dir: PathBuf::from(&source.out_dir), layers: source_config.num_layers(), checksums })

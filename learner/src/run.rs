@@ -204,15 +204,7 @@ pub fn frozen_stack(config: &Config, run_dir: &Path, k: usize) -> Result<Arc<Fro
     let env = config.env.build()?;
     let layers = FrozenDir::new(run_dir).load(k - 1)?;
     for l in &layers {
-        let c = config.layer(l.meta.layer);
-        let m = &l.meta;
-        let expected = (c.skills.prior().input_dim(), c.skills.length, c.skills.state_norm);
-        if (m.skill_dim, m.skill_length, m.state_norm) != expected {
-            return Err(RunError::Frozen(FrozenError::Stack(format!(
-                "frozen layer {} has skill_dim {}, skill_length {}, state_norm {}; the config's layer {} says {}, {}, {}",
-                m.layer, m.skill_dim, m.skill_length, m.state_norm, m.layer, expected.0, expected.1, expected.2
-            ))));
-        }
+        l.meta.check_against(config)?;
     }
     Ok(Arc::new(FrozenStack::new(layers, config.hierarchy.lower_actions, env.obs_dim(), env.action_dim())?))
 }
