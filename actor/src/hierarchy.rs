@@ -199,9 +199,9 @@ impl FrozenStack {
         let z = actions;
         let d = layer.meta.skill_dim;
         let s0 = obs.to_vec();
+        let sample = matches!(self.lower_actions, LowerActions::Sample);
         for _ in 0..layer.meta.skill_length {
             let inputs: Vec<f32> = (0..n).flat_map(|i| normalise(&obs[i], &s0[i], layer.meta.state_norm).into_iter().chain(z[i * d..(i + 1) * d].iter().copied())).collect();
-            let sample = matches!(self.lower_actions, LowerActions::Sample);
             let lower = layer.policy.act(inputs, n, sample.then_some(&mut *rng))?;
             self.act(level - 1, envs, obs, &lower, rng, on_base_step)?;
         }
@@ -253,9 +253,9 @@ impl FrozenDir {
 
     /// List a blob frozen elsewhere (another run's layer), byte for byte, after checking it
     /// against `checksum`.
-    pub fn add(&self, layer: usize, bytes: &[u8], checksum: u64) -> Result<(FrozenEntry, FrozenMeta), FrozenError> {
+    pub fn add(&self, layer: usize, bytes: &[u8], checksum: u64) -> Result<FrozenEntry, FrozenError> {
         let meta = FrozenLayer::from_blob(layer, bytes, checksum)?.meta;
-        Ok((self.write(layer, bytes, meta.policy_version)?, meta))
+        self.write(layer, bytes, meta.policy_version)
     }
 
     fn write(&self, layer: usize, blob: &[u8], version: u64) -> Result<FrozenEntry, FrozenError> {
@@ -271,6 +271,11 @@ impl FrozenDir {
         Ok(entry)
     }
 
+    /// Layer `k`'s entry among `entries` (this directory's manifest).
+    fn entry<'a>(&self, entries: &'a [FrozenEntry], k: usize) -> Result<&'a FrozenEntry, FrozenError> {
+        entries.iter().find(|e| e.layer == k).ok_or_else(|| FrozenError::Stack(format!("{} lists no frozen layer {k}", self.dir.display())))
+    }
+
     /// The bytes of a listed layer's blob (unchecked: [`FrozenLayer::from_blob`] checks them).
     pub fn blob(&self, entry: &FrozenEntry) -> Result<Vec<u8>, FrozenError> {
         let path = self.dir.join(&entry.file);
@@ -282,7 +287,7 @@ impl FrozenDir {
         let entries = self.entries()?;
         (1..=count)
             .map(|k| {
-                let entry = entries.iter().find(|e| e.layer == k).ok_or_else(|| FrozenError::Stack(format!("{} lists no frozen layer {k}", self.dir.display())))?;
+                let entry = self.entry(&entries, k)?;
                 FrozenLayer::from_blob(k, &self.blob(entry)?, entry.checksum)
             })
             .collect()
@@ -299,15 +304,14 @@ pub fn layer_dir(run_dir: &Path, k: usize, layers: usize) -> PathBuf {
 /// layers of the run in `source` (`source_layers` layers): each blob is checked against its
 /// checksum and listed in `target`'s `frozen/`, and each layer's summary, metrics and figures
 /// are copied into its layer directory, so the new run's summary lists them too.
-pub fn copy_frozen(source: &Path, source_layers: usize, target: &Path, target_layers: usize, checksums: &[u64]) -> Result<Vec<(FrozenEntry, FrozenMeta)>, FrozenError> {
+pub fn copy_frozen(source: &Path, source_layers: usize, target: &Path, target_layers: usize, checksums: &[u64]) -> Result<Vec<FrozenEntry>, FrozenError> {
     let from = FrozenDir::new(source);
     let entries = from.entries()?;
     let to = FrozenDir::new(target);
     let mut copied = Vec::new();
     for (i, &checksum) in checksums.iter().enumerate() {
         let k = i + 1;
-        let entry = entries.iter().find(|e| e.layer == k).ok_or_else(|| FrozenError::Stack(format!("{} lists no frozen layer {k}", from.dir.display())))?;
-        let (added, meta) = to.add(k, &from.blob(entry)?, checksum)?;
+        let added = to.add(k, &from.blob(from.entry(&entries, k)?)?, checksum)?;
         let (from_dir, to_dir) = (layer_dir(source, k, source_layers), layer_dir(target, k, target_layers));
         for file in ["summary.json", "metrics.csv", "config.toml", "figures/skills.png", "figures/discriminator.png", "figures/coverage.png", "figures/curves.png"] {
             let (from_file, to_file) = (from_dir.join(file), to_dir.join(file));
@@ -323,7 +327,7 @@ pub fn copy_frozen(source: &Path, source_layers: usize, target: &Path, target_la
         if !to_dir.join("summary.json").exists() {
             return Err(FrozenError::Stack(format!("{} has no summary.json for layer {k}", from_dir.display())));
         }
-        copied.push((added, meta));
+        copied.push(added);
     }
     Ok(copied)
 }

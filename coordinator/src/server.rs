@@ -316,7 +316,7 @@ impl Inner {
         let path = out.join("config.toml");
         std::fs::write(&path, config.to_toml()).map_err(|e| Status::internal(format!("{}: {e}", path.display())))?;
         let copied = copy_frozen(&from.out_dir, from.layers, &out, config.num_layers(), &from.checksums).map_err(|e| Status::data_loss(format!("run {}: {e}", from.run)))?;
-        for (entry, _) in &copied {
+        for entry in &copied {
             let summary = std::fs::read_to_string(layer_dir(&out, entry.layer, config.num_layers()).join("summary.json")).unwrap_or_default();
             let f = Frozen { layer: entry.layer as u32, path: out.join("frozen").join(&entry.file).display().to_string(), checksum: entry.checksum, bytes: entry.bytes, version: entry.version, summary: summary.trim().to_string() };
             self.registry.register_frozen(id, &f)?;
