@@ -104,9 +104,8 @@ fn main() -> Result<()> {
     // learner has been there for --learner-timeout.
     let shm = ShmConfig { send_timeout: timeout.min(Duration::from_secs(5)), ..ShmConfig::for_run(&config, run, layer, max_actors) };
     let prior = config.skills.prior();
-    let rollout = RolloutConfig { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm };
-    let mut collector = Collector::new(&config.env, envs, stack, prior, rollout, Rng::stream(config.seed, seed_stream))?;
-    let dims = (collector.obs_dim(), prior.input_dim(), collector.action_dim());
+    let mut collector = Collector::new(&config.env, envs, stack, prior, RolloutConfig::new(&config)?, Rng::stream(config.seed, seed_stream))?;
+    let dims = (collector.obs_dim(), prior.input_dim(), collector.action_dim(), config.disc_selector()?.dim());
     let policy = Policy::new(dims.0 + dims.1, dims.2, &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
     let mut weights = WeightsSubscriber::new(&shm)?;
     // A restarted actor is a new stream for the learner, whatever its id.

@@ -6,6 +6,7 @@
 //! before any work starts; its errors name the key.
 
 use serde::{Deserialize, Serialize};
+use crate::env::{PartSpec, Selector};
 use crate::{EnvConfig, LowerActions, SkillPrior};
 
 #[derive(Debug, thiserror::Error)]
@@ -24,6 +25,17 @@ pub enum ConfigError {
 
 fn invalid(key: &str, message: impl Into<String>) -> ConfigError {
     ConfigError::Invalid { key: key.into(), message: message.into() }
+}
+
+fn env_error(e: crate::EnvError) -> ConfigError {
+    match e {
+        crate::EnvError::Config(m) => {
+            let key = m.split_whitespace().next().unwrap_or("env").to_string();
+            invalid(&key, m)
+        }
+        crate::EnvError::Select { key, message } => invalid(&key, message),
+        other => invalid("env", other.to_string()),
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -204,12 +216,16 @@ pub struct DiscriminatorConfig {
     pub buffer_size: usize,
     /// Fixed standard deviation of the (pre-tanh) Gaussian q(z|x).
     pub sigma: f64,
+    /// What of the state the discriminator sees (the policy always sees the whole
+    /// observation): `"obs"`, `"obs[a:b]"`, a part of the environment (`"gripper_pos"`,
+    /// `"xy"`, ...) or a list of these.
+    pub obs: PartSpec,
 }
 
 impl Default for DiscriminatorConfig {
     fn default() -> Self {
         // 128 x 256 rather than the thesis's 32 x 128: see README, Stability.
-        Self { hidden: vec![128, 128], lr: 1e-3, steps: 128, batch_size: 256, buffer_size: 1000, sigma: 0.1 }
+        Self { hidden: vec![128, 128], lr: 1e-3, steps: 128, batch_size: 256, buffer_size: 1000, sigma: 0.1, obs: "obs".into() }
     }
 }
 
@@ -318,11 +334,14 @@ pub struct EvalConfig {
     pub cell: f64,
     /// Evaluate coverage every this many epochs (and always at the last).
     pub every: usize,
+    /// What coverage counts cells of (written like `discriminator.obs`); absent: the
+    /// environment's first part (a nav or maze position, Fetch's achieved goal, Ant's x-y).
+    pub part: Option<PartSpec>,
 }
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { rollouts: 64, cell: 0.1, every: 1 }
+        Self { rollouts: 64, cell: 0.1, every: 1, part: None }
     }
 }
 
@@ -468,14 +487,23 @@ impl Config {
         Ok(())
     }
 
+    /// What the discriminator sees (`discriminator.obs` resolved against the environment).
+    pub fn disc_selector(&self) -> Result<Selector, ConfigError> {
+        Selector::new("discriminator.obs", &self.discriminator.obs, &self.env).map_err(env_error)
+    }
+
+    /// What coverage counts cells of (`eval.part`).
+    pub fn coverage_selector(&self) -> Result<Selector, ConfigError> {
+        match &self.eval.part {
+            Some(spec) => Selector::new("eval.part", spec, &self.env).map_err(env_error),
+            None => Ok(Selector::first_part(&self.env)),
+        }
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
-        self.env.validate().map_err(|e| match e {
-            crate::EnvError::Config(m) => {
-                let key = m.split_whitespace().next().unwrap_or("env").to_string();
-                invalid(&key, m)
-            }
-            other => invalid("env", other.to_string()),
-        })?;
+        self.env.validate().map_err(env_error)?;
+        self.disc_selector()?;
+        self.coverage_selector()?;
         let s = &self.skills;
         match s.kind {
             SkillKind::Continuous if s.dim == 0 => return Err(invalid("skills.dim", "must be at least 1")),

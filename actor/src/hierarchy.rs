@@ -364,10 +364,10 @@ mod tests {
             self.1.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
             self.0.step(a)
         }
-        fn position(&self) -> Vec<f32> { self.0.position() }
+        fn features(&self) -> Vec<f32> { self.0.features() }
         fn observe(&self) -> Vec<f32> { self.0.observe() }
-        fn state(&self) -> Vec<f32> { self.0.state() }
-        fn set_state(&mut self, s: &[f32]) -> Result<(), EnvError> { self.0.set_state(s) }
+        fn state(&self) -> Vec<f64> { self.0.state() }
+        fn set_state(&mut self, s: &[f64]) -> Result<(), EnvError> { self.0.set_state(s) }
         fn bounds(&self) -> Option<Vec<(f32, f32)>> { self.0.bounds() }
     }
 
@@ -387,7 +387,7 @@ mod tests {
         // Stepping a prefix leaves the other environments alone.
         stack.step(&mut envs[..1], &mut obs[..1], &[0.5, -0.5], &mut rng, &mut |i, _| seen[i] += 1).unwrap();
         assert_eq!(seen, vec![40, 20, 20]);
-        assert_eq!(obs[0], envs[0].position());
+        assert_eq!(obs[0], envs[0].features());
     }
 
     /// The collector of layer 2 with T_1 = 10: each transition it records costs exactly 10
@@ -399,7 +399,8 @@ mod tests {
         let stack = Arc::new(FrozenStack::new(vec![layer(1, 2, 2, 10, 1)], LowerActions::Sample, 2, 2).unwrap());
         let count = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let envs: Vec<Box<dyn Environment>> = (0..4).map(|_| Box::new(Counting(Nav::new(NavConfig::default()).unwrap(), count.clone())) as Box<dyn Environment>).collect();
-        let rollout = RolloutConfig { skill_length: 5, episode_length: 10, state_norm: true };
+        let disc = crate::env::Selector::new("discriminator.obs", &"obs".into(), &crate::EnvConfig::Nav(NavConfig::default())).unwrap();
+        let rollout = RolloutConfig { skill_length: 5, episode_length: 10, state_norm: true, disc };
         let mut collector = Collector::from_envs(envs, stack, SkillPrior::Continuous { dim: 2 }, rollout, Rng::new(5));
         let policy = Policy::new(4, 2, &[8], (-5.0, 2.0), 1.0, &mut Rng::new(6)).unwrap();
         assert_eq!(collector.action_dim(), 2);

@@ -2,7 +2,8 @@
 //! and discriminator `x = s - s0` (state normalisation, thesis section 5.2.4) where
 //! `s0` is the state the current skill started in.
 
-use crate::env::{EnvConfig, EnvError, Environment};
+use crate::config::{Config, ConfigError};
+use crate::env::{EnvConfig, EnvError, Environment, Selector};
 use crate::policy::Policy;
 use crate::rng::Rng;
 use crate::skill::SkillPrior;
@@ -11,7 +12,7 @@ use crate::hierarchy::FrozenStack;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct RolloutConfig {
     /// Skill length T: a new `z` every T steps.
     pub skill_length: usize,
@@ -19,6 +20,15 @@ pub struct RolloutConfig {
     pub episode_length: usize,
     /// Show `s - s0` instead of `s`.
     pub state_norm: bool,
+    /// What of each state the discriminator sees (`discriminator.obs`).
+    pub disc: Selector,
+}
+
+impl RolloutConfig {
+    /// The rollout settings of a (one-layer) config.
+    pub fn new(config: &Config) -> Result<Self, ConfigError> {
+        Ok(Self { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm, disc: config.disc_selector()? })
+    }
 }
 
 pub fn normalise(obs: &[f32], s0: &[f32], state_norm: bool) -> Vec<f32> {
@@ -29,6 +39,8 @@ pub fn normalise(obs: &[f32], s0: &[f32], state_norm: bool) -> Vec<f32> {
 struct Slot {
     obs: Vec<f32>,
     s0: Vec<f32>,
+    /// What the discriminator sees of `s0`.
+    s0_disc: Vec<f32>,
     z: Vec<f32>,
     t_skill: usize,
     t_episode: usize,
@@ -39,7 +51,8 @@ struct Slot {
 pub struct CollectorState {
     rng: Rng,
     slots: Vec<Slot>,
-    env_states: Vec<Vec<f32>>,
+    env_states: Vec<Vec<f64>>,
+    diverged: u64,
 }
 
 /// Steps several environments with one batched policy forward per step (per level, when
@@ -51,6 +64,8 @@ pub struct Collector {
     config: RolloutConfig,
     slots: Vec<Slot>,
     rng: Rng,
+    /// Episodes cut short because their physics diverged.
+    diverged: u64,
 }
 
 impl Collector {
@@ -65,10 +80,20 @@ impl Collector {
             .iter_mut()
             .map(|e| {
                 let obs = e.reset(&mut rng);
-                Slot { s0: obs.clone(), obs, z: prior.sample(&mut rng), t_skill: 0, t_episode: 0 }
+                Slot { s0: obs.clone(), s0_disc: config.disc.read(e.as_ref()), obs, z: prior.sample(&mut rng), t_skill: 0, t_episode: 0 }
             })
             .collect();
-        Self { envs, stack, prior, config, slots, rng }
+        Self { envs, stack, prior, config, slots, rng, diverged: 0 }
+    }
+
+    #[cfg(test)]
+    pub(crate) fn env_mut(&mut self, i: usize) -> &mut dyn Environment {
+        self.envs[i].as_mut()
+    }
+
+    /// Episodes ended early because their physics diverged (their last transition was dropped).
+    pub fn diverged_episodes(&self) -> u64 {
+        self.diverged
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -81,13 +106,14 @@ impl Collector {
     }
 
     /// Collect exactly `steps` transitions of the collected layer (each one decision, which
-    /// costs `stack.base_steps_per_decision()` base steps).
+    /// costs `stack.base_steps_per_decision()` base steps). A transition whose physics diverged
+    /// is dropped and ends its episode (counted in [`Collector::diverged_episodes`]).
     pub fn collect(&mut self, policy: &Policy, steps: usize, policy_version: u64) -> candle_core::Result<TransitionBatch> {
         let n = self.envs.len();
         let m = self.action_dim();
-        let mut batch = TransitionBatch::new(self.obs_dim(), self.prior.input_dim(), m);
+        let mut batch = TransitionBatch::new(self.obs_dim(), self.prior.input_dim(), m, self.config.disc.dim());
         batch.policy_version = policy_version;
-        let RolloutConfig { skill_length, episode_length, state_norm } = self.config;
+        let RolloutConfig { skill_length, episode_length, state_norm, .. } = self.config;
         while batch.len() < steps {
             let k = n.min(steps - batch.len());
             let xs: Vec<Vec<f32>> = self.slots[..k].iter().map(|s| normalise(&s.obs, &s.s0, state_norm)).collect();
@@ -96,20 +122,28 @@ impl Collector {
             let mut next: Vec<Vec<f32>> = self.slots[..k].iter().map(|s| s.obs.clone()).collect();
             self.stack.step(&mut self.envs[..k], &mut next, &actions, &mut self.rng, &mut |_, _| {})?;
             for (i, (next, slot)) in next.into_iter().zip(self.slots.iter_mut()).enumerate() {
-                let action = &actions[i * m..(i + 1) * m];
+                let env = &mut self.envs[i];
+                let diverged = env.diverged();
                 let steps_left = (skill_length - slot.t_skill).min(episode_length - slot.t_episode);
                 slot.t_skill += 1;
                 slot.t_episode += 1;
-                let episode_end = slot.t_episode >= episode_length;
+                let episode_end = slot.t_episode >= episode_length || diverged;
                 let skill_end = slot.t_skill >= skill_length;
-                batch.push(&xs[i], &slot.z, action, &normalise(&next, &slot.s0, state_norm), steps_left);
-                slot.obs = if episode_end { self.envs[i].reset(&mut self.rng) } else { next };
+                if diverged {
+                    self.diverged += 1;
+                    tracing::warn!(diverged_episodes = self.diverged, "the physics diverged; the episode ends and its last transition is dropped");
+                } else {
+                    let disc = normalise(&self.config.disc.read(env.as_ref()), &slot.s0_disc, state_norm);
+                    batch.push(&xs[i], &slot.z, &actions[i * m..(i + 1) * m], &normalise(&next, &slot.s0, state_norm), &disc, steps_left);
+                }
+                slot.obs = if episode_end { env.reset(&mut self.rng) } else { next };
                 if episode_end {
                     slot.t_episode = 0;
                 }
                 if skill_end || episode_end {
                     slot.z = self.prior.sample(&mut self.rng);
                     slot.s0 = slot.obs.clone();
+                    slot.s0_disc = self.config.disc.read(env.as_ref());
                     slot.t_skill = 0;
                 }
             }
@@ -118,18 +152,22 @@ impl Collector {
     }
 
     pub fn state(&self) -> CollectorState {
-        CollectorState { rng: self.rng.clone(), slots: self.slots.clone(), env_states: self.envs.iter().map(|e| e.state()).collect() }
+        CollectorState { rng: self.rng.clone(), slots: self.slots.clone(), env_states: self.envs.iter().map(|e| e.state()).collect(), diverged: self.diverged }
     }
 
     pub fn restore(&mut self, state: CollectorState) -> Result<(), EnvError> {
         if state.slots.len() != self.envs.len() || state.env_states.len() != self.envs.len() {
             return Err(EnvError::State { got: state.slots.len(), expected: self.envs.len() });
         }
+        if let Some(slot) = state.slots.iter().find(|s| s.s0_disc.len() != self.config.disc.dim()) {
+            return Err(EnvError::State { got: slot.s0_disc.len(), expected: self.config.disc.dim() });
+        }
         for (env, s) in self.envs.iter_mut().zip(&state.env_states) {
             env.set_state(s)?;
         }
         self.slots = state.slots;
         self.rng = state.rng;
+        self.diverged = state.diverged;
         Ok(())
     }
 }
@@ -139,7 +177,7 @@ pub enum Starts<'a> {
     /// Reset each environment, drawing its start from this stream.
     Reset(&'a mut Rng),
     /// Put rollout `i` in state `states[i]`.
-    States(&'a [Vec<f32>]),
+    States(&'a [Vec<f64>]),
 }
 
 /// Rollouts of one layer's skills through the frozen layers below it.
@@ -150,11 +188,12 @@ pub struct SkillRollouts<'a> {
     /// Decisions of the layer per rollout (its skill length T).
     pub decisions: usize,
     pub state_norm: bool,
+    /// What a path records of each base state (the coverage part).
+    pub part: &'a Selector,
 }
 
 impl SkillRollouts<'_> {
-    /// Base-environment positions (coverage coordinates) of one rollout per skill, start
-    /// included, one per base step: each rollout holds its `z` for `decisions` decisions with
+    /// The coverage part of every base state of one rollout per skill, start included: each rollout holds its `z` for `decisions` decisions with
     /// state normalisation from its start, and acts with the mean action unless `action_rng`
     /// is given; frozen lower layers draw from `lower_rng`.
     pub fn paths(&self, skills: &[Vec<f32>], starts: Starts, mut action_rng: Option<&mut Rng>, lower_rng: &mut Rng) -> candle_core::Result<Vec<Vec<Vec<f32>>>> {
@@ -174,27 +213,28 @@ impl SkillRollouts<'_> {
                 .map_err(fail)?,
         };
         let s0 = obs.clone();
-        let mut paths: Vec<Vec<Vec<f32>>> = envs.iter().map(|e| vec![e.position()]).collect();
+        let part = self.part;
+        let mut paths: Vec<Vec<Vec<f32>>> = envs.iter().map(|e| vec![part.read(e.as_ref())]).collect();
         for _ in 0..self.decisions {
             let inputs: Vec<f32> = obs.iter().zip(&s0).zip(skills).flat_map(|((o, s0), z)| normalise(o, s0, self.state_norm).into_iter().chain(z.iter().copied())).collect();
             let actions = self.policy.act(inputs, skills.len(), action_rng.as_deref_mut())?;
-            self.stack.step(&mut envs, &mut obs, &actions, lower_rng, &mut |i, env| paths[i].push(env.position()))?;
+            self.stack.step(&mut envs, &mut obs, &actions, lower_rng, &mut |i, env| paths[i].push(part.read(env)))?;
         }
         Ok(paths)
     }
 }
 
-/// Positions of `count` rollouts of uniformly random base actions, start included.
-pub fn random_trajectories(env: &EnvConfig, count: usize, steps: usize, rng: &mut Rng) -> Result<Vec<Vec<Vec<f32>>>, EnvError> {
+/// The coverage part of every state of `count` rollouts of uniformly random base actions, start included.
+pub fn random_trajectories(env: &EnvConfig, part: &Selector, count: usize, steps: usize, rng: &mut Rng) -> Result<Vec<Vec<Vec<f32>>>, EnvError> {
     let mut paths = Vec::with_capacity(count);
     for _ in 0..count {
         let mut e = env.build()?;
         e.reset(rng);
-        let mut path = vec![e.position()];
+        let mut path = vec![part.read(e.as_ref())];
         for _ in 0..steps {
             let a: Vec<f32> = (0..e.action_dim()).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
             e.step(&a);
-            path.push(e.position());
+            path.push(part.read(e.as_ref()));
         }
         paths.push(path);
     }
@@ -209,8 +249,9 @@ mod tests {
     fn collector(state_norm: bool, t: usize, h: usize, n: usize) -> (Collector, Policy) {
         let mut rng = Rng::new(9);
         let policy = Policy::new(4, 2, &[16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
-        let cfg = RolloutConfig { skill_length: t, episode_length: h, state_norm };
-        let c = Collector::new(&EnvConfig::Nav(NavConfig::default()), n, Arc::default(), SkillPrior::Continuous { dim: 2 }, cfg, rng).unwrap();
+        let env = EnvConfig::Nav(NavConfig::default());
+        let cfg = RolloutConfig { skill_length: t, episode_length: h, state_norm, disc: Selector::new("discriminator.obs", &"obs".into(), &env).unwrap() };
+        let c = Collector::new(&env, n, Arc::default(), SkillPrior::Continuous { dim: 2 }, cfg, rng).unwrap();
         (c, policy)
     }
 

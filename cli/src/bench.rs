@@ -1,6 +1,7 @@
-//! `strata bench`: the median wall time of a default nav2d epoch and its phases, and
+//! `strata bench`: the median wall time of a default nav2d epoch and its phases;
 //! `strata bench transport`: transitions per second through shared memory and, for
-//! comparison, over gRPC. Both print JSON.
+//! comparison, over gRPC; `strata bench cluster`: a run with learner and actor processes;
+//! `strata bench env`: MuJoCo environment steps per second of one actor. All print JSON.
 
 use anyhow::{Context, Result, bail};
 use std::path::PathBuf;
@@ -30,6 +31,22 @@ enum Target {
     Transport(TransportArgs),
     /// End to end: env steps/s and SAC updates/s of a nav2d run with learner and actor processes.
     Cluster(ClusterArgs),
+    /// Environment steps per second of one actor (batched policy inference included) beside
+    /// the raw MuJoCo physics rate of the same model.
+    Env(EnvArgs),
+}
+
+#[derive(clap::Args)]
+pub struct EnvArgs {
+    /// Environment kinds to measure.
+    #[arg(long, value_delimiter = ',', default_value = "fetch_push,hand_reach,ant")]
+    envs: Vec<String>,
+    /// Environments per actor, one measurement each.
+    #[arg(long, value_delimiter = ',', default_value = "1,8,32")]
+    num_envs: Vec<usize>,
+    /// Seconds per measurement (at least).
+    #[arg(long, default_value_t = 3.0)]
+    seconds: f64,
 }
 
 #[derive(clap::Args)]
@@ -90,6 +107,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     match args.target {
         Some(Target::Transport(t)) => transport(t),
         Some(Target::Cluster(c)) => cluster(c),
+        Some(Target::Env(e)) => env_rates(e),
         None => epoch(args.epoch),
     }
 }
@@ -126,12 +144,14 @@ fn epoch(args: EpochArgs) -> Result<()> {
     Ok(())
 }
 
-/// A batch with valid done flags and steps_left, as an actor would send.
+/// A batch with valid done flags and steps_left, as an actor would send (the discriminator
+/// seeing the whole observation, as without a filter).
 fn synthetic_batch(args: &TransportArgs) -> TransitionBatch {
-    let mut b = TransitionBatch::new(args.obs_dim, args.skill_dim, args.action_dim);
+    let mut b = TransitionBatch::new(args.obs_dim, args.skill_dim, args.action_dim, args.obs_dim);
     for i in 0..args.batch {
         let v = i as f32 * 1e-3;
-        b.push(&vec![v; args.obs_dim], &vec![0.5; args.skill_dim], &vec![-0.5; args.action_dim], &vec![v + 1e-3; args.obs_dim], 20 - i % 20);
+        let next = vec![v + 1e-3; args.obs_dim];
+        b.push(&vec![v; args.obs_dim], &vec![0.5; args.skill_dim], &vec![-0.5; args.action_dim], &next, &next, 20 - i % 20);
     }
     b
 }
@@ -158,7 +178,7 @@ fn transport(args: TransportArgs) -> Result<()> {
 }
 
 fn rate(publishers: usize, batches: u64, transitions: u64, seconds: f64, args: &TransportArgs) -> serde_json::Value {
-    let row_bytes = 4 * (2 * args.obs_dim + args.skill_dim + args.action_dim + 2);
+    let row_bytes = 4 * (3 * args.obs_dim + args.skill_dim + args.action_dim + 2);
     serde_json::json!({
         "publishers": publishers,
         "batches": batches,
@@ -169,7 +189,7 @@ fn rate(publishers: usize, batches: u64, transitions: u64, seconds: f64, args: &
 }
 
 fn shm_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
-    let dims = (args.obs_dim, args.skill_dim, args.action_dim);
+    let dims = (args.obs_dim, args.skill_dim, args.action_dim, args.obs_dim);
     let mut results = Vec::new();
     for &publishers in &args.publishers {
         let run = (std::process::id() as u64) << 8 | publishers as u64;
@@ -224,7 +244,7 @@ impl v1::transitions_server::Transitions for GrpcLearner {
         let mut blocks = request.into_inner();
         let mut summary = v1::PushSummary::default();
         while let Some(b) = blocks.message().await? {
-            let header = BatchHeader { run: b.run, layer: b.layer, actor: b.actor, incarnation: b.incarnation, sequence: b.sequence, policy_version: b.policy_version, count: b.count, obs_dim: b.obs_dim, skill_dim: b.skill_dim, action_dim: b.action_dim };
+            let header = BatchHeader { run: b.run, layer: b.layer, actor: b.actor, incarnation: b.incarnation, sequence: b.sequence, policy_version: b.policy_version, count: b.count, obs_dim: b.obs_dim, skill_dim: b.skill_dim, action_dim: b.action_dim, disc_dim: b.disc_dim };
             // A length that is not whole floats fails validate's length check.
             let payload: Vec<f32> = b.payload.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
             if validate(&header, &payload, &self.expected_header, self.max_batch).is_err() {
@@ -245,7 +265,7 @@ impl v1::transitions_server::Transitions for GrpcLearner {
 fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let dims = (args.obs_dim as u32, args.skill_dim as u32, args.action_dim as u32);
-    let expected_header = BatchHeader { run: 1, layer: 1, obs_dim: dims.0, skill_dim: dims.1, action_dim: dims.2, ..Default::default() };
+    let expected_header = BatchHeader { run: 1, layer: 1, obs_dim: dims.0, skill_dim: dims.1, action_dim: dims.2, disc_dim: dims.0, ..Default::default() };
     let mut results = Vec::new();
     for &publishers in &args.publishers {
         let per_publisher = (args.grpc_batches / publishers).max(1);
@@ -271,8 +291,8 @@ fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
                     tokio::spawn(async move {
                         // As an actor would: encode every batch as it goes.
                         let blocks = tokio_stream::iter((0..per_publisher as u64).map(move |sequence| {
-                            let payload: Vec<u8> = [&batch.obs, &batch.skill, &batch.action, &batch.next_obs, &batch.done, &batch.steps_left].into_iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-                            v1::TransitionBlock { run: 1, layer: 1, actor: actor as u32, incarnation: 1, sequence, policy_version: 0, count: batch.len() as u32, obs_dim: dims.0, skill_dim: dims.1, action_dim: dims.2, payload }
+                            let payload: Vec<u8> = [&batch.obs, &batch.skill, &batch.action, &batch.next_obs, &batch.disc_next, &batch.done, &batch.steps_left].into_iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+                            v1::TransitionBlock { run: 1, layer: 1, actor: actor as u32, incarnation: 1, sequence, policy_version: 0, count: batch.len() as u32, obs_dim: dims.0, skill_dim: dims.1, action_dim: dims.2, disc_dim: dims.0, payload }
                         }));
                         client.push(blocks).await
                     })
@@ -384,11 +404,47 @@ fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<
     let layer = config.layer(k);
     let stack = strata_learner::run::frozen_stack(config, run_dir, k)?;
     let policy = strata_actor::hierarchy::FrozenDir::new(run_dir).load(k)?.pop().context("no frozen layer")?;
-    let rollout = strata_actor::RolloutConfig { skill_length: layer.skills.length, episode_length: layer.skills.episode_length, state_norm: layer.skills.state_norm };
+    let rollout = strata_actor::RolloutConfig::new(&layer)?;
     let per_decision = stack.base_steps_per_decision();
     let mut collector = strata_actor::Collector::new(&layer.env, 8, stack, layer.skills.prior(), rollout, strata_actor::Rng::new(7))?;
     let decisions = (20_000 / per_decision).max(8).next_multiple_of(8);
     let start = Instant::now();
     collector.collect(policy.policy(), decisions, 0)?;
     Ok((decisions * per_decision) as f64 / start.elapsed().as_secs_f64())
+}
+
+/// Per environment and actor size: the env steps/s of one [`strata_actor::Collector`] (one
+/// batched forward of a (256, 256) policy per step, d = 2 skills held 50 steps, episodes of
+/// 50) and the physics steps/s that makes over the raw rate. The raw rate is `mj_step` calls
+/// per second of time spent inside `mj_step` during the one-environment run: the same model,
+/// policy and states, nothing else counted.
+fn env_rates(args: EnvArgs) -> Result<()> {
+    let mut results = Vec::new();
+    for kind in &args.envs {
+        let config = Config::from_toml(&format!("[env]\nkind = \"{kind}\"\n[skills]\nlength = 50\nepisode_length = 50\n[sac]\nhidden = [256, 256]"), &[])?;
+        let substeps = strata_actor::env::mujoco::substeps(&config.env).with_context(|| format!("{kind} is not a MuJoCo environment"))?;
+        let rate = |n: usize| -> Result<f64> {
+            let prior = config.skills.prior();
+            let mut collector = strata_actor::Collector::new(&config.env, n, Default::default(), prior, strata_actor::RolloutConfig::new(&config)?, strata_actor::Rng::new(7))?;
+            let policy = strata_actor::Policy::new(collector.obs_dim() + prior.input_dim(), collector.action_dim(), &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut strata_actor::Rng::new(0))?;
+            let start = Instant::now();
+            let mut steps = 0;
+            while start.elapsed().as_secs_f64() < args.seconds {
+                steps += collector.collect(&policy, (n * 50).max(200), 0)?.len();
+            }
+            Ok(steps as f64 / start.elapsed().as_secs_f64())
+        };
+        let timer = strata_actor::env::mujoco::PhysicsTimer::start();
+        let one = rate(1)?;
+        let raw = timer.steps_per_s();
+        drop(timer);
+        let mut sizes = serde_json::Map::new();
+        for &n in &args.num_envs {
+            let r = if n == 1 { one } else { rate(n)? };
+            sizes.insert(n.to_string(), serde_json::json!({ "env_steps_per_s": r, "physics_fraction": r * substeps as f64 / raw }));
+        }
+        results.push(serde_json::json!({ "env": kind, "substeps": substeps, "raw_physics_steps_per_s": raw, "num_envs": sizes }));
+    }
+    println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "benchmark": "env", "threads": 1, "results": results }))?);
+    Ok(())
 }

@@ -89,7 +89,7 @@ fn main() -> Result<()> {
     let timeout = Duration::from_secs(args.receive_timeout);
     let actors = move |config: &Config, stack: &Arc<FrozenStack>| -> Result<Box<dyn Actors>, RunError> {
         let env = config.env.build()?;
-        let dims = (env.obs_dim(), config.skills.prior().input_dim(), stack.action_dim(env.action_dim()));
+        let dims = (env.obs_dim(), config.skills.prior().input_dim(), stack.action_dim(env.action_dim()), config.disc_selector()?.dim());
         let shm = ShmConfig { receive_timeout: timeout, ..ShmConfig::for_run(config, run, layer, max_actors) };
         Ok(Box::new(ShmActors::new(&shm, dims, 1 << 16)?))
     };

@@ -12,7 +12,7 @@ use serde::Serialize;
 use std::path::Path;
 use strata_actor::hierarchy::FrozenDir;
 use strata_actor::rollout::{SkillRollouts, Starts};
-use strata_actor::{Environment, Rng};
+use strata_actor::{EnvConfig, Environment, Rng};
 
 const COMPOSABILITY_STREAM: u64 = 301;
 
@@ -30,7 +30,7 @@ pub struct Composability {
     /// Mean over skills of `std`, divided by `mean_displacement_length`.
     pub spread: f64,
     pub layer: usize,
-    pub starts: Vec<Vec<f32>>,
+    pub starts: Vec<Vec<f64>>,
     pub mean_displacement_length: f64,
     /// Base steps each rollout took.
     pub base_steps: usize,
@@ -40,7 +40,7 @@ pub struct Composability {
 /// The built-in start states: the environment's reset state with its first two coordinates
 /// moved over a 3 x 3 grid spanning half its bounds (or +-1 where it has none), so most
 /// starts lie far from the training start.
-pub fn default_starts(env: &mut dyn Environment, seed: u64) -> Vec<Vec<f32>> {
+pub fn default_starts(env: &mut dyn Environment, seed: u64) -> Vec<Vec<f64>> {
     env.reset(&mut Rng::stream(seed, COMPOSABILITY_STREAM));
     let base = env.state();
     let bounds = env.bounds();
@@ -52,7 +52,7 @@ pub fn default_starts(env: &mut dyn Environment, seed: u64) -> Vec<Vec<f32>> {
         let mut s = base.clone();
         for (i, o) in g.iter().enumerate() {
             let (lo, hi) = bounds.as_ref().and_then(|b| b.get(i).copied()).unwrap_or((-2.0, 2.0));
-            s[i] = 0.5 * (lo + hi) + o * 0.5 * (hi - lo);
+            s[i] = (0.5 * (lo + hi) + o * 0.5 * (hi - lo)) as f64;
         }
         if !starts.contains(&s) {
             starts.push(s);
@@ -62,14 +62,14 @@ pub fn default_starts(env: &mut dyn Environment, seed: u64) -> Vec<Vec<f32>> {
 }
 
 /// Read start states, one per line, whitespace-separated numbers; `#` starts a comment.
-pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f32>>, String> {
+pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, String> {
     let mut starts = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.split('#').next().unwrap_or("").trim();
         if line.is_empty() {
             continue;
         }
-        let s = line.split_whitespace().map(|t| t.parse::<f32>().map_err(|e| format!("line {}: `{t}`: {e}", i + 1))).collect::<Result<Vec<_>, _>>()?;
+        let s = line.split_whitespace().map(|t| t.parse::<f64>().map_err(|e| format!("line {}: `{t}`: {e}", i + 1))).collect::<Result<Vec<_>, _>>()?;
         if s.len() != dim {
             return Err(format!("line {}: {} numbers, the environment's state has {dim}", i + 1, s.len()));
         }
@@ -85,7 +85,7 @@ pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f32>>, String> {
 }
 
 /// Evaluate frozen layer `layer` (default: the run's top) of the run in `run_dir`.
-pub fn evaluate(run_dir: &Path, layer: Option<usize>, starts: Option<Vec<Vec<f32>>>) -> Result<Composability, RunError> {
+pub fn evaluate(run_dir: &Path, layer: Option<usize>, starts: Option<Vec<Vec<f64>>>) -> Result<Composability, RunError> {
     let config_path = run_dir.join("config.toml");
     if !config_path.exists() {
         return Err(RunError::NotARun(run_dir.to_path_buf()));
@@ -105,18 +105,20 @@ pub fn evaluate(run_dir: &Path, layer: Option<usize>, starts: Option<Vec<Vec<f32
     let mut env = config.env.build()?;
     let starts = match starts {
         Some(s) => s,
-        None => default_starts(env.as_mut(), config.seed),
+        None if matches!(config.env, EnvConfig::Nav(_) | EnvConfig::Maze(_)) => default_starts(env.as_mut(), config.seed),
+        None => return Err(RunError::Layer(format!("the built-in start states move a nav or maze position; give --starts FILE for {}", config.env.kind()))),
     };
+    let part = config.coverage_selector()?;
     let prior = layer_config.skills.prior();
     let mut skills = prior.grid();
     if skills.is_empty() {
         skills = prior.evaluation_set(16, &mut Rng::stream(config.seed, COMPOSABILITY_STREAM));
     }
-    let rollouts = SkillRollouts { env: &config.env, stack: &stack, policy: top.policy(), decisions: layer_config.skills.length, state_norm: layer_config.skills.state_norm };
+    let rollouts = SkillRollouts { env: &config.env, stack: &stack, policy: top.policy(), decisions: layer_config.skills.length, state_norm: layer_config.skills.state_norm, part: &part };
     // One rollout per (skill, start) pair, all stepped together.
     let pairs: Vec<(usize, usize)> = (0..skills.len()).flat_map(|z| (0..starts.len()).map(move |s| (z, s))).collect();
     let zs: Vec<Vec<f32>> = pairs.iter().map(|&(z, _)| skills[z].clone()).collect();
-    let states: Vec<Vec<f32>> = pairs.iter().map(|&(_, s)| starts[s].clone()).collect();
+    let states: Vec<Vec<f64>> = pairs.iter().map(|&(_, s)| starts[s].clone()).collect();
     let paths = rollouts.paths(&zs, Starts::States(&states), None, &mut Rng::stream(config.seed, COMPOSABILITY_STREAM + 1))?;
     let displacement = |p: &Vec<Vec<f32>>| -> Vec<f64> {
         let (first, last) = (&p[0], &p[p.len() - 1]);

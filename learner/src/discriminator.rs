@@ -91,9 +91,10 @@ impl Discriminator {
         }
     }
 
-    /// One Adam step maximising `log q(z|x')` on a minibatch; returns (loss, mean log q).
+    /// One Adam step maximising `log q(z|x')` on a minibatch (`x'` = what the discriminator
+    /// sees of the next state); returns (loss, mean log q).
     pub fn train_step(&mut self, batch: &TransitionBatch) -> Result<DiscriminatorMetrics> {
-        let x = matrix(batch.next_obs.clone(), batch.len(), batch.obs_dim)?;
+        let x = matrix(batch.disc_next.clone(), batch.len(), batch.disc_dim)?;
         let log_q = self.log_q(&x, &batch.skill)?;
         let loss = log_q.mean_all()?.neg()?;
         self.opt.step(&loss.backward()?)?;
@@ -163,16 +164,17 @@ mod tests {
     fn tensor_log_q_matches_the_host_formula_and_training_raises_it() {
         let mut rng = Rng::new(3);
         let mut d = Discriminator::new(SkillPrior::Continuous { dim: 2 }, 2, &[32, 32], 0.1, 1e-3, &mut rng).unwrap();
-        let mut batch = TransitionBatch::new(2, 2, 2);
+        // The discriminator sees x' only through disc_next: next_obs is left at zero.
+        let mut batch = TransitionBatch::new(2, 2, 2, 2);
         for _ in 0..128 {
             let z = SkillPrior::Continuous { dim: 2 }.sample(&mut rng);
             // States that encode the skill: x' = 0.5 z plus a little noise.
             let x: Vec<f32> = z.iter().map(|v| 0.5 * v + 0.01 * rng.normal()).collect();
-            batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &x, 2);
+            batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &[0.0, 0.0], &x, 2);
         }
-        let x = matrix(batch.next_obs.clone(), 128, 2).unwrap();
+        let x = matrix(batch.disc_next.clone(), 128, 2).unwrap();
         let lq = d.log_q(&x, &batch.skill).unwrap().to_vec1::<f32>().unwrap();
-        let mu = d.output_rows(batch.next_obs.clone(), 128, 2).unwrap();
+        let mu = d.output_rows(batch.disc_next.clone(), 128, 2).unwrap();
         for i in 0..4 {
             let host = tanh_gaussian_log_density(&batch.skill[2 * i..2 * i + 2], &mu[2 * i..2 * i + 2], 0.1);
             assert!((lq[i] as f64 - host).abs() < 1e-3 * host.abs().max(1.0), "{} vs {host}", lq[i]);

@@ -1,15 +1,17 @@
 //! Evaluation: the coverage metric and the rollouts figures are drawn from.
 //!
 //! Coverage is the number of distinct cells of a grid of width `cell` visited by the
-//! base-environment positions of `rollouts` evaluation rollouts (the skill grid plus random
+//! coverage part (`eval.part`: a nav position, Fetch's achieved goal, Ant's x-y, ...) of the
+//! base-environment states of `rollouts` evaluation rollouts (the skill grid plus random
 //! skills, deterministic mean actions, `T` decisions each from the start state, every base
 //! step of the frozen layers below counted). The baseline is the same number of rollouts
 //! of uniformly random base actions, as many base steps long.
 
-use crate::config::Config;
+use crate::config::{Config, ConfigError};
 use std::collections::HashSet;
 use std::sync::Arc;
 use strata_actor::rollout::{SkillRollouts, Starts, random_trajectories};
+use strata_actor::env::Selector;
 use strata_actor::{EnvConfig, FrozenStack, Policy, Rng};
 
 /// Seed-stream ids, so evaluation never disturbs training randomness.
@@ -35,13 +37,16 @@ pub struct Evaluator {
     state_norm: bool,
     seed: u64,
     cell: f64,
+    /// What coverage counts cells of (`eval.part`).
+    part: Selector,
 }
 
 impl Evaluator {
     /// `config` is the layer's own (see [`Config::layer`]); `stack` the frozen layers below it.
-    pub fn new(config: &Config, stack: Arc<FrozenStack>) -> Self {
+    pub fn new(config: &Config, stack: Arc<FrozenStack>) -> Result<Self, ConfigError> {
         let skills = config.skills.prior().evaluation_set(config.eval.rollouts, &mut Rng::stream(config.seed, EVAL_SKILLS));
-        Self { env: config.env.clone(), stack, skills, decisions: config.skills.length, state_norm: config.skills.state_norm, seed: config.seed, cell: config.eval.cell }
+        let part = config.coverage_selector()?;
+        Ok(Self { env: config.env.clone(), stack, skills, decisions: config.skills.length, state_norm: config.skills.state_norm, seed: config.seed, cell: config.eval.cell, part })
     }
 
     pub fn skills(&self) -> &[Vec<f32>] {
@@ -55,7 +60,7 @@ impl Evaluator {
 
     /// Rollouts of `policy`'s skills (the layer's skill length each) through the frozen stack.
     pub fn rollouts<'a>(&'a self, policy: &'a Policy) -> SkillRollouts<'a> {
-        SkillRollouts { env: &self.env, stack: &self.stack, policy, decisions: self.decisions, state_norm: self.state_norm }
+        SkillRollouts { env: &self.env, stack: &self.stack, policy, decisions: self.decisions, state_norm: self.state_norm, part: &self.part }
     }
 
     /// The lower layers' stream for evaluation rollouts (a fresh copy each time).
@@ -70,7 +75,7 @@ impl Evaluator {
 
     /// Uniformly random base actions for as many base steps as a skill takes.
     pub fn random_paths(&self) -> Result<Paths, strata_actor::EnvError> {
-        random_trajectories(&self.env, self.skills.len(), self.base_steps(), &mut Rng::stream(self.seed, RANDOM_POLICY))
+        random_trajectories(&self.env, &self.part, self.skills.len(), self.base_steps(), &mut Rng::stream(self.seed, RANDOM_POLICY))
     }
 
     pub fn coverage(&self, paths: &Paths) -> usize {

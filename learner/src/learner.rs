@@ -59,7 +59,8 @@ const LEARNER_STREAM: u64 = 1;
 
 pub struct Learner {
     config: Config,
-    obs_dim: usize,
+    /// Width of what the discriminator sees (`discriminator.obs`).
+    disc_dim: usize,
     sac: Sac,
     disc: Discriminator,
     replay: Replay,
@@ -83,14 +84,16 @@ impl Learner {
         let critic_input_dim = obs_dim + skill_dim + usize::from(config.sac.critic_time);
         let sac = Sac::new(obs_dim + skill_dim, critic_input_dim, action_dim, &config.sac, schedule, &mut rng)?;
         let d = &config.discriminator;
-        let disc = Discriminator::new(prior, obs_dim, &d.hidden, d.sigma, d.lr, &mut rng)?;
+        let disc_dim = config.disc_selector().map_err(|e| candle_core::Error::Msg(e.to_string()))?.dim();
+        let disc = Discriminator::new(prior, disc_dim, &d.hidden, d.sigma, d.lr, &mut rng)?;
+        let empty = TransitionBatch::new(obs_dim, skill_dim, action_dim, disc_dim);
         Ok(Self {
             config: config.clone(),
-            obs_dim,
+            disc_dim,
             sac,
             disc,
-            replay: Replay::new("replay", config.sac.buffer_size, obs_dim, skill_dim, action_dim),
-            fifo: Replay::new("disc_fifo", d.buffer_size, obs_dim, skill_dim, action_dim),
+            replay: Replay::new("replay", config.sac.buffer_size, empty.clone()),
+            fifo: Replay::new("disc_fifo", d.buffer_size, empty),
             rng,
             epoch: 0,
             env_steps: 0,
@@ -195,7 +198,7 @@ impl Learner {
 
     /// The reward of each transition under the current discriminator, from `x'`.
     fn intrinsic_reward(&mut self, mb: &TransitionBatch) -> candle_core::Result<Vec<f32>> {
-        let out = self.disc.output_rows(mb.next_obs.clone(), mb.len(), self.obs_dim)?;
+        let out = self.disc.output_rows(mb.disc_next.clone(), mb.len(), self.disc_dim)?;
         Ok(match self.disc.prior() {
             SkillPrior::Discrete { count } => discrete_reward(&out, &mb.skill, count),
             SkillPrior::Continuous { dim } => match self.config.reward.kind {

@@ -14,7 +14,7 @@ pub struct ShmActors {
 }
 
 impl ShmActors {
-    pub fn new(config: &ShmConfig, dims: (usize, usize, usize), policy_bytes: usize) -> Result<Self, ShmError> {
+    pub fn new(config: &ShmConfig, dims: (usize, usize, usize, usize), policy_bytes: usize) -> Result<Self, ShmError> {
         Ok(Self { transitions: TransitionSubscriber::new(config, dims)?, weights: WeightsPublisher::new(config, policy_bytes)?, last_logged: StreamStats::default() })
     }
 }

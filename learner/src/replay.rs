@@ -14,8 +14,9 @@ pub struct Replay {
 }
 
 impl Replay {
-    pub fn new(name: &str, capacity: usize, obs_dim: usize, skill_dim: usize, action_dim: usize) -> Self {
-        Self { name: name.into(), capacity, head: 0, data: TransitionBatch::new(obs_dim, skill_dim, action_dim) }
+    /// `empty`: a batch with the widths the ring holds.
+    pub fn new(name: &str, capacity: usize, empty: TransitionBatch) -> Self {
+        Self { name: name.into(), capacity, head: 0, data: empty }
     }
 
     pub fn len(&self) -> usize {
@@ -40,7 +41,7 @@ impl Replay {
     /// `n` transitions drawn uniformly with replacement.
     pub fn sample(&self, n: usize, rng: &mut Rng) -> TransitionBatch {
         let d = &self.data;
-        let mut out = TransitionBatch::new(d.obs_dim, d.skill_dim, d.action_dim);
+        let mut out = TransitionBatch::new(d.obs_dim, d.skill_dim, d.action_dim, d.disc_dim);
         for _ in 0..n {
             out.push_row(d, rng.below(d.len()));
         }
@@ -60,6 +61,7 @@ impl Checkpointable for Replay {
             snap.put_tensor(format!("{}/skill", self.name), &t(&d.skill, d.skill_dim)?)?;
             snap.put_tensor(format!("{}/action", self.name), &t(&d.action, d.action_dim)?)?;
             snap.put_tensor(format!("{}/next_obs", self.name), &t(&d.next_obs, d.obs_dim)?)?;
+            snap.put_tensor(format!("{}/disc_next", self.name), &t(&d.disc_next, d.disc_dim)?)?;
             snap.put_tensor(format!("{}/done", self.name), &Tensor::from_slice(&d.done, n, &Device::Cpu)?)?;
             snap.put_tensor(format!("{}/steps_left", self.name), &Tensor::from_slice(&d.steps_left, n, &Device::Cpu)?)?;
         }
@@ -86,6 +88,7 @@ impl Checkpointable for Replay {
             d.skill = read("skill", d.skill_dim)?;
             d.action = read("action", d.action_dim)?;
             d.next_obs = read("next_obs", d.obs_dim)?;
+            d.disc_next = read("disc_next", d.disc_dim)?;
             d.done = read("done", 1)?;
             d.steps_left = read("steps_left", 1)?;
         }
@@ -99,17 +102,17 @@ mod tests {
     use super::*;
 
     fn batch(range: std::ops::Range<usize>) -> TransitionBatch {
-        let mut b = TransitionBatch::new(1, 1, 1);
+        let mut b = TransitionBatch::new(1, 1, 1, 2);
         for i in range {
             let v = i as f32;
-            b.push(&[v], &[v], &[v], &[v], if i % 2 == 0 { 1 } else { 2 });
+            b.push(&[v], &[v], &[v], &[v], &[v, -v], if i % 2 == 0 { 1 } else { 2 });
         }
         b
     }
 
     #[test]
     fn keeps_the_most_recent_capacity_transitions() {
-        let mut r = Replay::new("r", 5, 1, 1, 1);
+        let mut r = Replay::new("r", 5, TransitionBatch::new(1, 1, 1, 2));
         r.push(&batch(0..3));
         r.push(&batch(3..9));
         assert_eq!(r.len(), 5);
@@ -125,15 +128,15 @@ mod tests {
 
     #[test]
     fn survives_a_snapshot() {
-        let mut r = Replay::new("r", 5, 1, 1, 1);
+        let mut r = Replay::new("r", 5, TransitionBatch::new(1, 1, 1, 2));
         r.push(&batch(0..7));
         let mut snap = Snapshot::default();
         r.save(&mut snap).unwrap();
-        let mut back = Replay::new("r", 5, 1, 1, 1);
+        let mut back = Replay::new("r", 5, TransitionBatch::new(1, 1, 1, 2));
         back.restore(&snap).unwrap();
         assert_eq!(back.data, r.data);
         assert_eq!(back.head, r.head);
-        let mut small = Replay::new("r", 3, 1, 1, 1);
+        let mut small = Replay::new("r", 3, TransitionBatch::new(1, 1, 1, 2));
         assert!(small.restore(&snap).is_err());
     }
 }

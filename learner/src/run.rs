@@ -192,8 +192,7 @@ const ACTOR_STREAM: u64 = 2;
 /// The in-process actor: the embedded default.
 pub fn local_actors(config: &Config, stack: &Arc<FrozenStack>) -> Result<Box<dyn Actors>, RunError> {
     let prior = config.skills.prior();
-    let rollout = RolloutConfig { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm };
-    let collector = Collector::new(&config.env, config.collect.num_envs, stack.clone(), prior, rollout, Rng::stream(config.seed, ACTOR_STREAM))?;
+    let collector = Collector::new(&config.env, config.collect.num_envs, stack.clone(), prior, RolloutConfig::new(config)?, Rng::stream(config.seed, ACTOR_STREAM))?;
     // The actor's copy starts with whatever weights; the learner publishes before the first collect.
     let policy = Policy::new(collector.obs_dim() + prior.input_dim(), collector.action_dim(), &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
     Ok(Box::new(LocalActor::new(collector, policy)))
@@ -222,7 +221,7 @@ fn build(config: &Config, stack: &Arc<FrozenStack>, actors: ActorsFactory) -> Re
     let learner = Learner::new(config, env.obs_dim(), stack.action_dim(env.action_dim()), stack.base_steps_per_decision() as u64)?;
     let mut actor = actors(config, stack)?;
     learner.publish(actor.as_mut())?;
-    let evaluator = Evaluator::new(config, stack.clone());
+    let evaluator = Evaluator::new(config, stack.clone())?;
     let random_paths = evaluator.random_paths()?;
     Ok(Parts { learner, actor, evaluator, random_paths })
 }

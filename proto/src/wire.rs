@@ -3,7 +3,7 @@
 //! A transition batch travels as one iceoryx2 sample: a [`BatchHeader`] (the user header)
 //! and a `[f32]` payload holding the batch's fields one after another, each row-major:
 //! `obs (count x obs_dim) | skill (count x skill_dim) | action (count x action_dim) |
-//! next_obs (count x obs_dim) | done (count) | steps_left (count)`.
+//! next_obs (count x obs_dim) | disc_next (count x disc_dim) | done (count) | steps_left (count)`.
 //! Policy weights travel as a [`WeightsHeader`] and the safetensors bytes.
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -24,12 +24,14 @@ pub struct BatchHeader {
     pub obs_dim: u32,
     pub skill_dim: u32,
     pub action_dim: u32,
+    /// What the discriminator sees of the next state.
+    pub disc_dim: u32,
 }
 
 impl BatchHeader {
     /// Floats per transition on the wire.
     pub fn row_len(&self) -> usize {
-        2 * self.obs_dim as usize + self.skill_dim as usize + self.action_dim as usize + 2
+        2 * self.obs_dim as usize + self.skill_dim as usize + self.action_dim as usize + self.disc_dim as usize + 2
     }
 
     /// The payload length this header announces.
@@ -59,9 +61,9 @@ mod tests {
 
     #[test]
     fn payload_length_counts_every_field() {
-        let h = BatchHeader { count: 10, obs_dim: 3, skill_dim: 2, action_dim: 4, ..Default::default() };
-        assert_eq!(h.row_len(), 3 + 2 + 4 + 3 + 1 + 1);
-        assert_eq!(h.payload_len(), 140);
+        let h = BatchHeader { count: 10, obs_dim: 3, skill_dim: 2, action_dim: 4, disc_dim: 2, ..Default::default() };
+        assert_eq!(h.row_len(), 3 + 2 + 4 + 3 + 2 + 1 + 1);
+        assert_eq!(h.payload_len(), 160);
     }
 
     #[test]

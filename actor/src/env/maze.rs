@@ -244,17 +244,17 @@ impl Environment for Maze {
         self.pos.to_vec()
     }
 
-    fn position(&self) -> Vec<f32> {
+    fn features(&self) -> Vec<f32> {
         self.pos.to_vec()
     }
 
-    fn state(&self) -> Vec<f32> {
-        self.pos.to_vec()
+    fn state(&self) -> Vec<f64> {
+        self.pos.map(|p| p as f64).to_vec()
     }
 
-    fn set_state(&mut self, state: &[f32]) -> Result<(), EnvError> {
+    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
         check_state(state, 2)?;
-        self.pos = [state[0], state[1]];
+        self.pos = [state[0] as f32, state[1] as f32];
         Ok(())
     }
 
@@ -325,7 +325,7 @@ mod tests {
             let mut m = Maze::new(MazeConfig { delta, ..Default::default() }).unwrap();
             let mut rng = Rng::new(5);
             m.reset(&mut rng);
-            let mut prev = m.position();
+            let mut prev = m.features();
             for _ in 0..20_000 {
                 let a = [rng.uniform_in(-1.0, 1.0), rng.uniform_in(-1.0, 1.0)];
                 let s = m.step(&a);

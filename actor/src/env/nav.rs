@@ -105,17 +105,17 @@ impl Environment for Nav {
         self.pos.clone()
     }
 
-    fn position(&self) -> Vec<f32> {
+    fn features(&self) -> Vec<f32> {
         self.pos.clone()
     }
 
-    fn state(&self) -> Vec<f32> {
-        self.pos.clone()
+    fn state(&self) -> Vec<f64> {
+        self.pos.iter().map(|&p| p as f64).collect()
     }
 
-    fn set_state(&mut self, state: &[f32]) -> Result<(), EnvError> {
+    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
         check_state(state, self.config.dim)?;
-        self.pos = state.to_vec();
+        self.pos = state.iter().map(|&p| p as f32).collect();
         Ok(())
     }
 
@@ -141,7 +141,7 @@ mod tests {
         for _ in 0..50 {
             env.step(&[1.0, 1.0]);
         }
-        assert_eq!(env.position(), vec![1.0, 1.0]);
+        assert_eq!(env.features(), vec![1.0, 1.0]);
     }
 
     #[test]
@@ -156,7 +156,7 @@ mod tests {
         for _ in 0..30 {
             env.step(&[1.0, 0.0, 0.0]);
         }
-        assert!(env.position()[0] > 3.0);
+        assert!(env.features()[0] > 3.0);
     }
 
     #[test]

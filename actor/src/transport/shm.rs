@@ -145,12 +145,13 @@ pub struct TransitionPublisher {
 impl TransitionPublisher {
     /// `incarnation` must differ between two processes that use the same `actor` id; once
     /// `abort` is set (the process is asked to stop) no send waits any longer.
-    pub fn new(config: &ShmConfig, actor: u32, incarnation: u64, dims: (usize, usize, usize), abort: Arc<AtomicBool>) -> Result<Self, ShmError> {
+    /// `dims`: (obs, skill, action, disc) widths.
+    pub fn new(config: &ShmConfig, actor: u32, incarnation: u64, dims: (usize, usize, usize, usize), abort: Arc<AtomicBool>) -> Result<Self, ShmError> {
         let node = config.node("actor")?;
         clean_up_dead_nodes(&node);
         let service = config.transitions(&node)?;
-        let (obs_dim, skill_dim, action_dim) = (dims.0 as u32, dims.1 as u32, dims.2 as u32);
-        let header = BatchHeader { run: config.run, layer: config.layer, actor, incarnation, obs_dim, skill_dim, action_dim, ..Default::default() };
+        let (obs_dim, skill_dim, action_dim, disc_dim) = (dims.0 as u32, dims.1 as u32, dims.2 as u32, dims.3 as u32);
+        let header = BatchHeader { run: config.run, layer: config.layer, actor, incarnation, obs_dim, skill_dim, action_dim, disc_dim, ..Default::default() };
         let (timeout, stop) = (config.send_timeout, abort.clone());
         let publisher = service
             .publisher_builder()
@@ -190,7 +191,7 @@ impl TransitionPublisher {
         self.header.sequence += 1;
         let mut sample = self.publisher.loan_slice_uninit(header.payload_len()).map_err(ice("loan"))?;
         *sample.user_header_mut() = header;
-        let mut values = [&batch.obs, &batch.skill, &batch.action, &batch.next_obs, &batch.done, &batch.steps_left].into_iter().flatten().copied();
+        let mut values = [&batch.obs, &batch.skill, &batch.action, &batch.next_obs, &batch.disc_next, &batch.done, &batch.steps_left].into_iter().flatten().copied();
         // write_from_fn visits the elements in order, and there are exactly payload_len values.
         let sample = sample.write_from_fn(|_| values.next().unwrap_or(f32::NAN));
         match sample.send() {
@@ -225,8 +226,9 @@ pub fn validate(header: &BatchHeader, payload: &[f32], expected: &BatchHeader, m
     if (header.run, header.layer) != (expected.run, expected.layer) {
         return Err(format!("run {} layer {} on the stream of run {} layer {}", header.run, header.layer, expected.run, expected.layer));
     }
-    if (header.obs_dim, header.skill_dim, header.action_dim) != (expected.obs_dim, expected.skill_dim, expected.action_dim) {
-        return Err(format!("dims (obs {}, skill {}, action {}), expected ({}, {}, {})", header.obs_dim, header.skill_dim, header.action_dim, expected.obs_dim, expected.skill_dim, expected.action_dim));
+    let dims = |h: &BatchHeader| (h.obs_dim, h.skill_dim, h.action_dim, h.disc_dim);
+    if dims(header) != dims(expected) {
+        return Err(format!("dims (obs, skill, action, disc) {:?}, expected {:?}", dims(header), dims(expected)));
     }
     if header.count == 0 || header.count as usize > max_batch {
         return Err(format!("count {} outside 1..={max_batch}", header.count));
@@ -247,17 +249,17 @@ pub fn validate(header: &BatchHeader, payload: &[f32], expected: &BatchHeader, m
 
 /// A payload that passed [`validate`], as a batch (whatever carried it).
 pub fn decode(header: &BatchHeader, payload: &[f32]) -> TransitionBatch {
-    let (n, o, z, a) = (header.count as usize, header.obs_dim as usize, header.skill_dim as usize, header.action_dim as usize);
-    let mut fields = Vec::with_capacity(6);
+    let (n, o, z, a, d) = (header.count as usize, header.obs_dim as usize, header.skill_dim as usize, header.action_dim as usize, header.disc_dim as usize);
+    let mut fields = Vec::with_capacity(7);
     let mut rest = payload;
-    for width in [o, z, a, o, 1, 1] {
+    for width in [o, z, a, o, d, 1, 1] {
         let (field, tail) = rest.split_at(n * width);
         fields.push(field.to_vec());
         rest = tail;
     }
     let mut it = fields.into_iter();
     let mut next = || it.next().unwrap_or_default();
-    TransitionBatch { obs_dim: o, skill_dim: z, action_dim: a, obs: next(), skill: next(), action: next(), next_obs: next(), done: next(), steps_left: next(), policy_version: header.policy_version }
+    TransitionBatch { obs_dim: o, skill_dim: z, action_dim: a, disc_dim: d, obs: next(), skill: next(), action: next(), next_obs: next(), disc_next: next(), done: next(), steps_left: next(), policy_version: header.policy_version }
 }
 
 /// The learner's end of the transition stream: a [`TransitionSource`] that hands out exactly
@@ -278,12 +280,13 @@ pub struct TransitionSubscriber {
 }
 
 impl TransitionSubscriber {
-    pub fn new(config: &ShmConfig, dims: (usize, usize, usize)) -> Result<Self, ShmError> {
+    /// `dims`: (obs, skill, action, disc) widths.
+    pub fn new(config: &ShmConfig, dims: (usize, usize, usize, usize)) -> Result<Self, ShmError> {
         let node = config.node("learner")?;
         clean_up_dead_nodes(&node);
         let service = config.transitions(&node)?;
         let subscriber = service.subscriber_builder().buffer_size(config.buffer_batches).create().map_err(ice("transition subscriber"))?;
-        let expected = BatchHeader { run: config.run, layer: config.layer, obs_dim: dims.0 as u32, skill_dim: dims.1 as u32, action_dim: dims.2 as u32, ..Default::default() };
+        let expected = BatchHeader { run: config.run, layer: config.layer, obs_dim: dims.0 as u32, skill_dim: dims.1 as u32, action_dim: dims.2 as u32, disc_dim: dims.3 as u32, ..Default::default() };
         Ok(Self {
             node,
             _service: service,
@@ -291,7 +294,7 @@ impl TransitionSubscriber {
             expected,
             max_batch: config.max_batch,
             receive_timeout: config.receive_timeout,
-            pending: TransitionBatch::new(dims.0, dims.1, dims.2),
+            pending: TransitionBatch::new(dims.0, dims.1, dims.2, dims.3),
             pending_versions: VecDeque::new(),
             streams: HashMap::new(),
             stats: StreamStats::default(),
@@ -478,10 +481,10 @@ mod tests {
     }
 
     fn batch(n: usize, first: usize, version: u64) -> TransitionBatch {
-        let mut b = TransitionBatch::new(2, 1, 1);
+        let mut b = TransitionBatch::new(2, 1, 1, 1);
         for i in first..first + n {
             let v = i as f32;
-            b.push(&[v, -v], &[0.5], &[0.1], &[v + 1.0, -v - 1.0], 1 + i % 3);
+            b.push(&[v, -v], &[0.5], &[0.1], &[v + 1.0, -v - 1.0], &[v + 1.0], 1 + i % 3);
         }
         b.policy_version = version;
         b
@@ -490,8 +493,8 @@ mod tests {
     #[test]
     fn batches_arrive_whole_in_order_and_the_rest_waits_for_the_next_call() {
         let c = config(1);
-        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1)).unwrap();
-        let mut actor = TransitionPublisher::new(&c, 7, 1, (2, 1, 1), Default::default()).unwrap();
+        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
+        let mut actor = TransitionPublisher::new(&c, 7, 1, (2, 1, 1, 1), Default::default()).unwrap();
         for k in 0..3 {
             actor.send(&batch(10, 10 * k, 5 + k as u64)).unwrap();
         }
@@ -513,13 +516,13 @@ mod tests {
     #[test]
     fn malformed_batches_gaps_and_duplicates_are_counted_not_merged() {
         let c = ShmConfig { buffer_batches: 8, ..config(2) };
-        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1)).unwrap();
+        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
         let node = c.node("raw").unwrap();
         let service = c.transitions(&node).unwrap();
         let raw = service.publisher_builder().initial_max_slice_len(1024).create().unwrap();
         let good = batch(4, 0, 0);
-        let good_payload: Vec<f32> = [&good.obs, &good.skill, &good.action, &good.next_obs, &good.done, &good.steps_left].into_iter().flatten().copied().collect();
-        let header = BatchHeader { run: c.run, layer: c.layer, actor: 3, incarnation: 9, count: 4, obs_dim: 2, skill_dim: 1, action_dim: 1, ..Default::default() };
+        let good_payload: Vec<f32> = [&good.obs, &good.skill, &good.action, &good.next_obs, &good.disc_next, &good.done, &good.steps_left].into_iter().flatten().copied().collect();
+        let header = BatchHeader { run: c.run, layer: c.layer, actor: 3, incarnation: 9, count: 4, obs_dim: 2, skill_dim: 1, action_dim: 1, disc_dim: 1, ..Default::default() };
         let send = |h: BatchHeader, payload: &[f32]| {
             let mut s = raw.loan_slice_uninit(payload.len()).unwrap();
             *s.user_header_mut() = h;
@@ -547,11 +550,11 @@ mod tests {
     #[test]
     fn a_full_or_absent_learner_makes_the_actor_wait_then_fail_instead_of_overwriting() {
         let c = config(3);
-        let mut alone = TransitionPublisher::new(&c, 1, 1, (2, 1, 1), Default::default()).unwrap();
+        let mut alone = TransitionPublisher::new(&c, 1, 1, (2, 1, 1, 1), Default::default()).unwrap();
         let start = Instant::now();
         assert!(matches!(alone.send(&batch(2, 0, 0)), Err(ShmError::NoLearner(_))));
         assert!(start.elapsed() >= c.send_timeout);
-        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1)).unwrap();
+        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
         for k in 0..c.buffer_batches {
             alone.send(&batch(2, 2 * k, 0)).unwrap();
         }

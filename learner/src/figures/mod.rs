@@ -27,25 +27,54 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
         skills = evaluator.skills().iter().take(16).cloned().collect();
     }
     let repeated: Vec<Vec<f32>> = skills.iter().flat_map(|z| std::iter::repeat_n(z.clone(), 3)).collect();
-    let mut rng = Rng::stream(config.seed, FIGURE_STREAM);
-    let mut action_rng = Rng::stream(config.seed, FIGURE_STREAM + 1);
-    let paths = evaluator.rollouts(learner.policy()).paths(&repeated, Starts::Reset(&mut rng), Some(&mut action_rng), &mut evaluator.lower_rng()).map_err(err)?;
+    let rollouts = evaluator.rollouts(learner.policy());
+    let run = |rollouts: &strata_actor::rollout::SkillRollouts| {
+        let (mut rng, mut action_rng) = (Rng::stream(config.seed, FIGURE_STREAM), Rng::stream(config.seed, FIGURE_STREAM + 1));
+        rollouts.paths(&repeated, Starts::Reset(&mut rng), Some(&mut action_rng), &mut evaluator.lower_rng()).map_err(err)
+    };
+    let paths = run(&rollouts)?;
+    // Fetch with an object: the object's path beside the gripper's (the same rollouts, replayed).
+    let object = config.env.parts().iter().any(|p| p.name == "object_pos") && config.eval.part.as_ref().is_some_and(|p| p.names() != ["object_pos"]);
+    let object_paths = match object {
+        true => {
+            let part = strata_actor::env::Selector::new("object_pos", &"object_pos".into(), &config.env).map_err(|e| e.to_string())?;
+            Some(run(&strata_actor::rollout::SkillRollouts { part: &part, ..rollouts })?)
+        }
+        false => None,
+    };
     let colours: Vec<canvas::Rgb> = skills.iter().enumerate().map(|(i, z)| skill_colour(prior, z, i, skills.len())).collect();
-    let extent = extent(env.bounds(), &[&paths, learned, random]);
+    let extent = extent(env.bounds(), &[&paths, learned, random, object_paths.as_ref().unwrap_or(&Vec::new())]);
 
     let mut c = Canvas::new(720, 760);
     let panel = Panel::equal(70.0, 60.0, 620.0, 640.0, extent.0, extent.1);
     draw_walls(&mut c, &panel, &walls);
+    // A part of several 3-d points (the hand's fingertips): each point's end position per rollout.
+    let points = paths.first().and_then(|p| p.first()).map_or(1, |s| if s.len() >= 6 && s.len() % 3 == 0 { s.len() / 3 } else { 1 });
     for (k, path) in paths.iter().enumerate() {
-        draw_path(&mut c, &panel, path, colours[k / 3]);
+        if points > 1 {
+            for (x, y) in xy_points(&path[path.len() - 1], points) {
+                let (x, y) = panel.px(x, y);
+                c.dot(x, y, 3.5, colours[k / 3], 0.9);
+            }
+        } else {
+            draw_path(&mut c, &panel, path, colours[k / 3], 2.0);
+        }
     }
-    if let Some(start) = paths.first().and_then(|p| p.first()) {
-        let (x, y) = panel.px(start[0] as f64, start.get(1).copied().unwrap_or(0.0) as f64);
+    for (k, path) in object_paths.iter().flatten().enumerate() {
+        draw_path(&mut c, &panel, path, colours[k / 3], 0.8);
+    }
+    for (x, y) in paths.first().and_then(|p| p.first()).map(|s| xy_points(s, points)).unwrap_or_default() {
+        let (x, y) = panel.px(x, y);
         c.dot(x, y, 6.0, BLACK, 1.0);
     }
     let base = evaluator.base_steps();
     let steps = if base == config.skills.length { String::new() } else { format!(" ({base} base steps)") };
-    panel.axes(&mut c, &format!("skills: {} z x 3, T = {}{steps}", skills.len(), config.skills.length));
+    let what = match (points > 1, object_paths.is_some()) {
+        (true, _) => format!(", ends of {points} points"),
+        (false, true) => ", thin: object".to_string(),
+        _ => String::new(),
+    };
+    panel.axes(&mut c, &format!("skills: {} z x 3, T = {}{steps}{what}", skills.len(), config.skills.length));
     c.save(&dir.join("skills.png"))?;
 
     // Coverage: evaluation rollouts of the skills beside a uniformly random policy.
@@ -63,7 +92,7 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
     }
     c.save(&dir.join("coverage.png"))?;
 
-    discriminator_map(dir, config, learner, env.as_ref(), extent, &walls)?;
+    discriminator_map(dir, config, learner, extent, &walls)?;
     curves(&dir.join("curves.png"), rows)
 }
 
@@ -96,6 +125,14 @@ fn extent(bounds: Option<Vec<(f32, f32)>>, sets: &[&Paths]) -> Extent {
     ((lo[0] - pad, hi[0] + pad), (lo[1] - pad, hi[1] + pad))
 }
 
+/// The x-y of each of `points` 3-d points in `s` (one point: its first two numbers).
+fn xy_points(s: &[f32], points: usize) -> Vec<(f64, f64)> {
+    match points {
+        1 => vec![(s[0] as f64, s.get(1).copied().unwrap_or(0.0) as f64)],
+        _ => (0..points).map(|j| (s[3 * j] as f64, s[3 * j + 1] as f64)).collect(),
+    }
+}
+
 fn draw_walls(c: &mut Canvas, p: &Panel, walls: &[Wall]) {
     for w in walls {
         let (x0, y0) = p.px(w.x0 as f64, w.y0 as f64);
@@ -104,25 +141,35 @@ fn draw_walls(c: &mut Canvas, p: &Panel, walls: &[Wall]) {
     }
 }
 
-fn draw_path(c: &mut Canvas, p: &Panel, path: &[Vec<f32>], colour: canvas::Rgb) {
+fn draw_path(c: &mut Canvas, p: &Panel, path: &[Vec<f32>], colour: canvas::Rgb, width: f64) {
     let pt = |s: &Vec<f32>| p.px(s[0] as f64, s.get(1).copied().unwrap_or(0.0) as f64);
     for w in path.windows(2) {
         let ((x0, y0), (x1, y1)) = (pt(&w[0]), pt(&w[1]));
-        c.line(x0, y0, x1, y1, 2.0, colour, 0.8);
+        c.line(x0, y0, x1, y1, width, colour, 0.8);
     }
     if let Some(end) = path.last() {
         let (x, y) = pt(end);
-        c.dot(x, y, 3.5, colour, 1.0);
+        c.dot(x, y, 1.75 * width, colour, 1.0);
     }
 }
 
 /// Mean of `q(z|x)` per latent dimension over a grid of states (thesis fig. 6.4b); for a
 /// discrete prior, the most likely skill per state.
-fn discriminator_map(dir: &Path, config: &Config, learner: &Learner, env: &dyn strata_actor::Environment, extent: Extent, walls: &[Wall]) -> Result<(), String> {
+///
+/// The map varies the first two numbers the discriminator sees over the figures' x-y extent,
+/// so it is drawn only where those are the coverage coordinates (a nav or maze position, or a
+/// filter equal to `eval.part`); the rest comes from a reset state.
+fn discriminator_map(dir: &Path, config: &Config, learner: &Learner, extent: Extent, walls: &[Wall]) -> Result<(), String> {
     let disc = learner.discriminator();
-    let obs_dim = env.obs_dim();
+    let (sees, counts) = (config.disc_selector().map_err(|e| e.to_string())?, config.coverage_selector().map_err(|e| e.to_string())?);
+    let point_env = matches!(config.env, strata_actor::EnvConfig::Nav(_) | strata_actor::EnvConfig::Maze(_));
+    if sees != counts && !(point_env && config.discriminator.obs.names() == ["obs"]) {
+        return Ok(());
+    }
+    let obs_dim = sees.dim();
     let mut start_env = config.env.build().map_err(|e| e.to_string())?;
-    let s0 = start_env.reset(&mut Rng::stream(config.seed, FIGURE_STREAM + 2));
+    start_env.reset(&mut Rng::stream(config.seed, FIGURE_STREAM + 2));
+    let s0 = sees.read(start_env.as_ref());
     let n = 80;
     let (xs, ys) = extent;
     let mut states = Vec::with_capacity(n * n * obs_dim);

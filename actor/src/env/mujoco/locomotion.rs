@@ -1,0 +1,211 @@
+//! The locomotion bodies of gymnasium 1.4.0, as its v5 environments build them, reward-free
+//! and never terminated (an Ant that flips over stays in its episode: termination is part of a
+//! task's reward design, not of the body). 5 physics substeps per step; the action is the
+//! control (`[-1, 1]` = the actuators' control range). Reset: `qpos0 + U(-0.1, 0.1)` and
+//! `0.1 * N(0, 1)` velocities.
+//!
+//! - `ant`: observation `qpos[2..]` (13), `qvel` (14) and, with `contact_forces` (v5's
+//!   default), the external contact forces `cfrc_ext` of bodies 1.. clipped to `[-1, 1]` (78) =
+//!   105. The torso x-y (`qpos[0..2]`) is left out of it, as in v5, and is the part `xy`.
+//! - `half_cheetah`: observation `qpos[1..]` (8) and `qvel` (9) = 17; the x position is `x`.
+
+use super::{Assets, Sim, finite, load_model};
+use crate::env::{EnvError, Environment};
+use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+pub(super) const SUBSTEPS: usize = 5;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AntConfig {
+    /// Include the clipped contact forces in the observation (v5 default).
+    pub contact_forces: bool,
+    /// Scale of the reset noise on positions (uniform) and velocities (normal).
+    pub reset_noise: f64,
+}
+
+impl Default for AntConfig {
+    fn default() -> Self {
+        Self { contact_forces: true, reset_noise: 0.1 }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HalfCheetahConfig {
+    pub reset_noise: f64,
+}
+
+impl Default for HalfCheetahConfig {
+    fn default() -> Self {
+        Self { reset_noise: 0.1 }
+    }
+}
+
+pub fn check_reset_noise(noise: f64) -> Result<(), EnvError> {
+    if noise >= 0.0 && noise.is_finite() { Ok(()) } else { Err(EnvError::Config(format!("env.reset_noise must be >= 0, got {noise}"))) }
+}
+
+/// A body with gymnasium's v5 reset and step.
+pub(super) struct Body {
+    pub(super) sim: Sim,
+    reset_noise: f64,
+}
+
+impl Body {
+    fn new(file: &str, reset_noise: f64) -> Result<Self, EnvError> {
+        Ok(Self { sim: Sim::new(Arc::new(load_model(Assets::Gymnasium, file)?), SUBSTEPS), reset_noise })
+    }
+
+    fn reset(&mut self, rng: &mut Rng) {
+        let d = &mut self.sim.data;
+        d.reset();
+        let noise = self.reset_noise as f32;
+        let qpos0: Vec<f64> = d.model().qpos0().to_vec();
+        for (q, q0) in d.qpos_mut().iter_mut().zip(qpos0) {
+            *q = q0 + rng.uniform_in(-noise, noise) as f64;
+        }
+        for v in d.qvel_mut() {
+            *v = self.reset_noise * rng.normal() as f64;
+        }
+        d.forward();
+        self.sim.mark_episode_start();
+    }
+
+    fn step(&mut self, action: &[f32]) {
+        self.sim.set_ctrl_from_normalised(action);
+        self.sim.step();
+        // cfrc_ext is only computed on demand (gymnasium does the same after every step).
+        self.sim.data.rne_post_constraint();
+    }
+}
+
+pub struct Ant {
+    pub(super) body: Body,
+    contact_forces: bool,
+}
+
+impl Ant {
+    pub fn new(config: &AntConfig) -> Result<Self, EnvError> {
+        check_reset_noise(config.reset_noise)?;
+        let mut env = Self { body: Body::new("ant.xml", config.reset_noise)?, contact_forces: config.contact_forces };
+        env.reset(&mut Rng::new(0));
+        Ok(env)
+    }
+
+    pub fn obs_dim(contact_forces: bool) -> usize {
+        13 + 14 + if contact_forces { 78 } else { 0 }
+    }
+
+    pub fn xy(&self) -> [f64; 2] {
+        let q = self.body.sim.data.qpos();
+        [q[0], q[1]]
+    }
+}
+
+impl Environment for Ant {
+    fn obs_dim(&self) -> usize {
+        Self::obs_dim(self.contact_forces)
+    }
+
+    fn action_dim(&self) -> usize {
+        8
+    }
+
+    fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
+        self.body.reset(rng);
+        self.observe()
+    }
+
+    fn step(&mut self, action: &[f32]) -> Vec<f32> {
+        self.body.step(action);
+        self.observe()
+    }
+
+    fn observe(&self) -> Vec<f32> {
+        let d = &self.body.sim.data;
+        let mut obs: Vec<f64> = d.qpos()[2..].to_vec();
+        obs.extend_from_slice(d.qvel());
+        if self.contact_forces {
+            obs.extend(d.cfrc_ext()[1..].iter().flatten().map(|f| f.clamp(-1.0, 1.0)));
+        }
+        obs.into_iter().map(|v| v as f32).collect()
+    }
+
+    fn features(&self) -> Vec<f32> {
+        self.xy().map(|v| v as f32).to_vec()
+    }
+
+    fn diverged(&self) -> bool {
+        self.body.sim.diverged() || !finite(&self.observe())
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.body.sim.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        if self.body.sim.set_state(state)? {
+            self.body.sim.data.rne_post_constraint();
+        }
+        Ok(())
+    }
+}
+
+pub struct HalfCheetah {
+    pub(super) body: Body,
+}
+
+impl HalfCheetah {
+    pub const OBS_DIM: usize = 17;
+
+    pub fn new(config: &HalfCheetahConfig) -> Result<Self, EnvError> {
+        check_reset_noise(config.reset_noise)?;
+        let mut env = Self { body: Body::new("half_cheetah.xml", config.reset_noise)? };
+        env.reset(&mut Rng::new(0));
+        Ok(env)
+    }
+}
+
+impl Environment for HalfCheetah {
+    fn obs_dim(&self) -> usize {
+        Self::OBS_DIM
+    }
+
+    fn action_dim(&self) -> usize {
+        6
+    }
+
+    fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
+        self.body.reset(rng);
+        self.observe()
+    }
+
+    fn step(&mut self, action: &[f32]) -> Vec<f32> {
+        self.body.step(action);
+        self.observe()
+    }
+
+    fn observe(&self) -> Vec<f32> {
+        let d = &self.body.sim.data;
+        d.qpos()[1..].iter().chain(d.qvel()).map(|&v| v as f32).collect()
+    }
+
+    fn features(&self) -> Vec<f32> {
+        vec![self.body.sim.data.qpos()[0] as f32]
+    }
+
+    fn diverged(&self) -> bool {
+        self.body.sim.diverged() || !finite(&self.observe())
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.body.sim.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        self.body.sim.set_state(state).map(|_| ())
+    }
+}
