@@ -70,3 +70,33 @@ fn bad_environments_filters_and_missing_models_are_named() {
     assert_eq!(o.status.code(), Some(1), "an error exit, not a crash: {}", stderr(&o));
     assert!(stderr(&o).contains("fetch/push.xml not found") && stderr(&o).contains("cargo build") && stderr(&o).contains("STRATA_DEPS_DIR"), "{}", stderr(&o));
 }
+
+/// metrics.csv without the wall-clock columns.
+fn deterministic_metrics(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let keep: Vec<usize> = (0..header.len()).filter(|&i| !header[i].starts_with("time_")).collect();
+    text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap_or("")).collect::<Vec<_>>().join(",")).collect()
+}
+
+#[test]
+fn a_stopped_fetch_run_resumes_exactly() {
+    // PickAndPlace: the fingers move, so a saved state ends inside MuJoCo's last substep.
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |dir: &Path, extra: &[&str]| {
+        #[rustfmt::skip]
+        let mut args = vec![
+            "train", "--config", "configs/fetch-push.toml", "--set", "env.kind=fetch_pick_and_place", "--out", dir.to_str().unwrap(), "--quiet",
+            "--set", "train.epochs=4", "--set", "checkpoint.every=1", "--set", "collect.steps_per_epoch=200",
+            "--set", "sac.steps=16", "--set", "discriminator.steps=8", "--set", "eval.rollouts=4",
+        ];
+        args.extend_from_slice(extra);
+        ok(&strata(&args));
+    };
+    let (whole, stopped) = (tmp.path().join("whole"), tmp.path().join("stopped"));
+    run(&whole, &[]);
+    run(&stopped, &["--stop-after", "2"]);
+    assert_eq!(deterministic_metrics(&stopped).len(), 3, "header and 2 epochs");
+    ok(&strata(&["train", "--resume", stopped.to_str().unwrap(), "--quiet"]));
+    assert_eq!(deterministic_metrics(&whole), deterministic_metrics(&stopped));
+}

@@ -130,11 +130,14 @@ pub struct CollectConfig {
     pub num_envs: usize,
     /// Transitions per batch an actor process sends to the learner (distributed runs).
     pub actor_batch: usize,
+    /// Threads that step an actor's environments (its policy forwards stay on one). Pays
+    /// where a step is expensive (MuJoCo) and cores are free; results do not depend on it.
+    pub env_threads: usize,
 }
 
 impl Default for CollectConfig {
     fn default() -> Self {
-        Self { steps_per_epoch: 1000, num_envs: 1, actor_batch: 200 }
+        Self { steps_per_epoch: 1000, num_envs: 1, actor_batch: 200, env_threads: 1 }
     }
 }
 
@@ -515,6 +518,7 @@ impl Config {
         positive("collect.steps_per_epoch", self.collect.steps_per_epoch)?;
         positive("collect.num_envs", self.collect.num_envs)?;
         positive("collect.actor_batch", self.collect.actor_batch)?;
+        positive("collect.env_threads", self.collect.env_threads)?;
         if !self.collect.steps_per_epoch.is_multiple_of(self.collect.num_envs) {
             return Err(invalid("collect.steps_per_epoch", format!("must be a multiple of collect.num_envs ({})", self.collect.num_envs)));
         }

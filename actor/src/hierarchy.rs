@@ -179,18 +179,20 @@ impl FrozenStack {
 
     /// One decision of the layer above for the environments `envs[..obs.len()]`, whose current
     /// observations are `obs` (updated in place); `actions` holds one row per environment.
-    /// `on_base_step(i, env)` sees environment `i` after each of its base steps.
-    pub fn step(&self, envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32], rng: &mut Rng, on_base_step: &mut dyn FnMut(usize, &dyn Environment)) -> candle_core::Result<()> {
-        self.act(self.layers.len(), envs, obs, actions, rng, on_base_step)
+    /// `threads` threads step the base environments (the policy forwards stay on this one;
+    /// the result does not depend on it). `on_base_step(i, env)` sees environment `i` after
+    /// each of its base steps.
+    pub fn step(&self, envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32], rng: &mut Rng, threads: usize, on_base_step: &mut dyn FnMut(usize, &dyn Environment)) -> candle_core::Result<()> {
+        self.act(self.layers.len(), envs, obs, actions, rng, threads, on_base_step)
     }
 
     /// `level` layers remain below the actions given.
-    fn act(&self, level: usize, envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32], rng: &mut Rng, on_base_step: &mut dyn FnMut(usize, &dyn Environment)) -> candle_core::Result<()> {
+    #[allow(clippy::too_many_arguments)]
+    fn act(&self, level: usize, envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32], rng: &mut Rng, threads: usize, on_base_step: &mut dyn FnMut(usize, &dyn Environment)) -> candle_core::Result<()> {
         let n = obs.len();
         if level == 0 {
-            let m = actions.len() / n.max(1);
-            for (i, (env, o)) in envs.iter_mut().zip(obs.iter_mut()).enumerate() {
-                *o = env.step(&actions[i * m..(i + 1) * m]);
+            step_base(&mut envs[..n], obs, actions, threads);
+            for (i, env) in envs[..n].iter().enumerate() {
                 on_base_step(i, env.as_ref());
             }
             return Ok(());
@@ -203,10 +205,36 @@ impl FrozenStack {
         for _ in 0..layer.meta.skill_length {
             let inputs: Vec<f32> = (0..n).flat_map(|i| normalise(&obs[i], &s0[i], layer.meta.state_norm).into_iter().chain(z[i * d..(i + 1) * d].iter().copied())).collect();
             let lower = layer.policy.act(inputs, n, sample.then_some(&mut *rng))?;
-            self.act(level - 1, envs, obs, &lower, rng, on_base_step)?;
+            self.act(level - 1, envs, obs, &lower, rng, threads, on_base_step)?;
         }
         Ok(())
     }
+}
+
+/// One base step of every environment; with `threads > 1` contiguous chunks of them step on
+/// scoped threads (worth it where a step costs far more than a thread start: MuJoCo bodies).
+fn step_base(envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32], threads: usize) {
+    let n = obs.len();
+    let m = actions.len() / n.max(1);
+    let step = |envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32]| {
+        for (i, (env, o)) in envs.iter_mut().zip(obs.iter_mut()).enumerate() {
+            *o = env.step(&actions[i * m..(i + 1) * m]);
+        }
+    };
+    if threads <= 1 || n < 2 {
+        return step(envs, obs, actions);
+    }
+    let chunk = n.div_ceil(threads.min(n));
+    std::thread::scope(|scope| {
+        let mut parts = envs.chunks_mut(chunk).zip(obs.chunks_mut(chunk)).zip(actions.chunks(chunk * m));
+        let first = parts.next();
+        for ((e, o), a) in parts {
+            scope.spawn(move || step(e, o, a));
+        }
+        if let Some(((e, o), a)) = first {
+            step(e, o, a);
+        }
+    });
 }
 
 /// One frozen layer as a run directory lists it in `frozen/manifest.json`.
@@ -381,11 +409,11 @@ mod tests {
         let mut obs = vec![vec![0.0, 0.0]; 3];
         let mut seen = vec![0usize; 3];
         let mut rng = Rng::new(3);
-        stack.step(&mut envs, &mut obs, &[0.5, -0.5, 0.9, 0.1, -1.0, 0.0], &mut rng, &mut |i, _| seen[i] += 1).unwrap();
+        stack.step(&mut envs, &mut obs, &[0.5, -0.5, 0.9, 0.1, -1.0, 0.0], &mut rng, 1, &mut |i, _| seen[i] += 1).unwrap();
         assert_eq!(count.load(std::sync::atomic::Ordering::SeqCst), 60);
         assert_eq!(seen, vec![20, 20, 20]);
         // Stepping a prefix leaves the other environments alone.
-        stack.step(&mut envs[..1], &mut obs[..1], &[0.5, -0.5], &mut rng, &mut |i, _| seen[i] += 1).unwrap();
+        stack.step(&mut envs[..1], &mut obs[..1], &[0.5, -0.5], &mut rng, 1, &mut |i, _| seen[i] += 1).unwrap();
         assert_eq!(seen, vec![40, 20, 20]);
         assert_eq!(obs[0], envs[0].features());
     }
@@ -400,7 +428,7 @@ mod tests {
         let count = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let envs: Vec<Box<dyn Environment>> = (0..4).map(|_| Box::new(Counting(Nav::new(NavConfig::default()).unwrap(), count.clone())) as Box<dyn Environment>).collect();
         let disc = crate::env::Selector::new("discriminator.obs", &"obs".into(), &crate::EnvConfig::Nav(NavConfig::default())).unwrap();
-        let rollout = RolloutConfig { skill_length: 5, episode_length: 10, state_norm: true, disc };
+        let rollout = RolloutConfig { skill_length: 5, episode_length: 10, state_norm: true, disc, env_threads: 1 };
         let mut collector = Collector::from_envs(envs, stack, SkillPrior::Continuous { dim: 2 }, rollout, Rng::new(5));
         let policy = Policy::new(4, 2, &[8], (-5.0, 2.0), 1.0, &mut Rng::new(6)).unwrap();
         assert_eq!(collector.action_dim(), 2);
@@ -418,7 +446,7 @@ mod tests {
             let stack = FrozenStack::new(vec![layer(1, 2, 2, 5, 1)], lower, 2, 2).unwrap();
             let mut envs: Vec<Box<dyn Environment>> = vec![Box::new(Nav::new(NavConfig { unbounded: true, ..Default::default() }).unwrap())];
             let mut obs = vec![vec![0.0, 0.0]];
-            stack.step(&mut envs, &mut obs, &[0.3, -0.6], &mut Rng::new(seed), &mut |_, _| {}).unwrap();
+            stack.step(&mut envs, &mut obs, &[0.3, -0.6], &mut Rng::new(seed), 1, &mut |_, _| {}).unwrap();
             obs[0].clone()
         };
         assert_eq!(run(LowerActions::Mean, 1), run(LowerActions::Mean, 2));

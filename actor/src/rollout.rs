@@ -22,12 +22,14 @@ pub struct RolloutConfig {
     pub state_norm: bool,
     /// What of each state the discriminator sees (`discriminator.obs`).
     pub disc: Selector,
+    /// Threads stepping the environments (`collect.env_threads`).
+    pub env_threads: usize,
 }
 
 impl RolloutConfig {
     /// The rollout settings of a (one-layer) config.
     pub fn new(config: &Config) -> Result<Self, ConfigError> {
-        Ok(Self { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm, disc: config.disc_selector()? })
+        Ok(Self { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm, disc: config.disc_selector()?, env_threads: config.collect.env_threads })
     }
 }
 
@@ -120,7 +122,7 @@ impl Collector {
             let inputs: Vec<f32> = xs.iter().zip(&self.slots).flat_map(|(x, s)| x.iter().chain(&s.z).copied()).collect();
             let actions = policy.act(inputs, k, Some(&mut self.rng))?;
             let mut next: Vec<Vec<f32>> = self.slots[..k].iter().map(|s| s.obs.clone()).collect();
-            self.stack.step(&mut self.envs[..k], &mut next, &actions, &mut self.rng, &mut |_, _| {})?;
+            self.stack.step(&mut self.envs[..k], &mut next, &actions, &mut self.rng, self.config.env_threads, &mut |_, _| {})?;
             for (i, (next, slot)) in next.into_iter().zip(self.slots.iter_mut()).enumerate() {
                 let env = &mut self.envs[i];
                 let diverged = env.diverged();
@@ -218,7 +220,7 @@ impl SkillRollouts<'_> {
         for _ in 0..self.decisions {
             let inputs: Vec<f32> = obs.iter().zip(&s0).zip(skills).flat_map(|((o, s0), z)| normalise(o, s0, self.state_norm).into_iter().chain(z.iter().copied())).collect();
             let actions = self.policy.act(inputs, skills.len(), action_rng.as_deref_mut())?;
-            self.stack.step(&mut envs, &mut obs, &actions, lower_rng, &mut |i, env| paths[i].push(part.read(env)))?;
+            self.stack.step(&mut envs, &mut obs, &actions, lower_rng, 1, &mut |i, env| paths[i].push(part.read(env)))?;
         }
         Ok(paths)
     }
@@ -250,7 +252,7 @@ mod tests {
         let mut rng = Rng::new(9);
         let policy = Policy::new(4, 2, &[16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
         let env = EnvConfig::Nav(NavConfig::default());
-        let cfg = RolloutConfig { skill_length: t, episode_length: h, state_norm, disc: Selector::new("discriminator.obs", &"obs".into(), &env).unwrap() };
+        let cfg = RolloutConfig { skill_length: t, episode_length: h, state_norm, disc: Selector::new("discriminator.obs", &"obs".into(), &env).unwrap(), env_threads: 1 };
         let c = Collector::new(&env, n, Arc::default(), SkillPrior::Continuous { dim: 2 }, cfg, rng).unwrap();
         (c, policy)
     }

@@ -47,6 +47,9 @@ pub struct EnvArgs {
     /// Seconds per measurement (at least).
     #[arg(long, default_value_t = 3.0)]
     seconds: f64,
+    /// Threads stepping the environments (`collect.env_threads`).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
 }
 
 #[derive(clap::Args)]
@@ -417,11 +420,13 @@ fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<
 /// batched forward of a (256, 256) policy per step, d = 2 skills held 50 steps, episodes of
 /// 50) and the physics steps/s that makes over the raw rate. The raw rate is `mj_step` calls
 /// per second of time spent inside `mj_step` during the one-environment run: the same model,
-/// policy and states, nothing else counted.
+/// policy and states, nothing else counted; it is one thread's, so with `--threads` > 1 the
+/// fraction can pass 1.
 fn env_rates(args: EnvArgs) -> Result<()> {
     let mut results = Vec::new();
     for kind in &args.envs {
-        let config = Config::from_toml(&format!("[env]\nkind = \"{kind}\"\n[skills]\nlength = 50\nepisode_length = 50\n[sac]\nhidden = [256, 256]"), &[])?;
+        let toml = format!("[env]\nkind = \"{kind}\"\n[skills]\nlength = 50\nepisode_length = 50\n[sac]\nhidden = [256, 256]\n[collect]\nenv_threads = {}", args.threads);
+        let config = Config::from_toml(&toml, &[])?;
         let substeps = strata_actor::env::mujoco::substeps(&config.env).with_context(|| format!("{kind} is not a MuJoCo environment"))?;
         let rate = |n: usize| -> Result<f64> {
             let prior = config.skills.prior();
@@ -445,6 +450,6 @@ fn env_rates(args: EnvArgs) -> Result<()> {
         }
         results.push(serde_json::json!({ "env": kind, "substeps": substeps, "raw_physics_steps_per_s": raw, "num_envs": sizes }));
     }
-    println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "benchmark": "env", "threads": 1, "results": results }))?);
+    println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "benchmark": "env", "env_threads": args.threads, "results": results }))?);
     Ok(())
 }

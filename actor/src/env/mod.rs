@@ -14,7 +14,7 @@ mod nav;
 mod select;
 
 pub use maze::{Maze, MazeConfig, MazeLayout, Wall};
-pub use mujoco::{Ant, AntConfig, Fetch, FetchConfig, FetchTask, HalfCheetah, HalfCheetahConfig, HandReach, HandReachConfig};
+pub use mujoco::{AntConfig, Fetch, FetchConfig, FetchTask, HalfCheetahConfig, HandReach, HandReachConfig, Locomotion};
 pub use nav::{Nav, NavConfig};
 pub use select::{Part, PartSpec, Selector};
 
@@ -105,8 +105,8 @@ impl EnvConfig {
             EnvConfig::Nav(c) => Box::new(Nav::new(c.clone())?),
             EnvConfig::Maze(c) => Box::new(Maze::new(c.clone())?),
             EnvConfig::HandReach(_) => Box::new(HandReach::new()?),
-            EnvConfig::Ant(c) => Box::new(Ant::new(c)?),
-            EnvConfig::HalfCheetah(c) => Box::new(HalfCheetah::new(c)?),
+            EnvConfig::Ant(c) => Box::new(Locomotion::ant(c)?),
+            EnvConfig::HalfCheetah(c) => Box::new(Locomotion::half_cheetah(c)?),
             _ => Box::new(Fetch::new(self.fetch_task().ok_or_else(|| EnvError::Config("not a Fetch task".into()))?)?),
         })
     }
@@ -142,8 +142,8 @@ impl EnvConfig {
             EnvConfig::Nav(c) => c.dim,
             EnvConfig::Maze(_) => 2,
             EnvConfig::HandReach(_) => HandReach::OBS_DIM,
-            EnvConfig::Ant(c) => Ant::obs_dim(c.contact_forces),
-            EnvConfig::HalfCheetah(_) => HalfCheetah::OBS_DIM,
+            EnvConfig::Ant(c) => Locomotion::ant_obs_dim(c.contact_forces),
+            EnvConfig::HalfCheetah(_) => Locomotion::HALF_CHEETAH_OBS_DIM,
             _ => self.fetch_task().map_or(0, FetchTask::obs_dim),
         }
     }

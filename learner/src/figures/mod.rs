@@ -43,13 +43,13 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
         false => None,
     };
     let colours: Vec<canvas::Rgb> = skills.iter().enumerate().map(|(i, z)| skill_colour(prior, z, i, skills.len())).collect();
-    let extent = extent(env.bounds(), &[&paths, learned, random, object_paths.as_ref().unwrap_or(&Vec::new())]);
+    // A part of several 3-d points (the hand's fingertips): each point's end position per rollout.
+    let points = paths.first().and_then(|p| p.first()).map_or(1, |s| if s.len() >= 6 && s.len() % 3 == 0 { s.len() / 3 } else { 1 });
+    let extent = extent(env.bounds(), &[&paths, learned, random, object_paths.as_ref().unwrap_or(&Vec::new())], points);
 
     let mut c = Canvas::new(720, 760);
     let panel = Panel::equal(70.0, 60.0, 620.0, 640.0, extent.0, extent.1);
     draw_walls(&mut c, &panel, &walls);
-    // A part of several 3-d points (the hand's fingertips): each point's end position per rollout.
-    let points = paths.first().and_then(|p| p.first()).map_or(1, |s| if s.len() >= 6 && s.len() % 3 == 0 { s.len() / 3 } else { 1 });
     for (k, path) in paths.iter().enumerate() {
         if points > 1 {
             for (x, y) in xy_points(&path[path.len() - 1], points) {
@@ -108,15 +108,16 @@ fn skill_colour(prior: SkillPrior, z: &[f32], i: usize, n: usize) -> canvas::Rgb
 
 type Extent = ((f64, f64), (f64, f64));
 
-fn extent(bounds: Option<Vec<(f32, f32)>>, sets: &[&Paths]) -> Extent {
+/// The x-y box of the figures: the environment's bounds, or what the paths reach (every
+/// point of a several-point part).
+fn extent(bounds: Option<Vec<(f32, f32)>>, sets: &[&Paths], points: usize) -> Extent {
     if let Some(b) = bounds {
         let y = b.get(1).copied().unwrap_or((-1.0, 1.0));
         return ((b[0].0 as f64, b[0].1 as f64), (y.0 as f64, y.1 as f64));
     }
     let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
-    for s in sets.iter().flat_map(|p| p.iter().flatten()) {
-        for k in 0..2 {
-            let v = s.get(k).copied().unwrap_or(0.0) as f64;
+    for (x, y) in sets.iter().flat_map(|p| p.iter().flatten()).flat_map(|s| xy_points(s, points)) {
+        for (k, v) in [x, y].into_iter().enumerate() {
             lo[k] = lo[k].min(v);
             hi[k] = hi[k].max(v);
         }

@@ -48,18 +48,55 @@ pub fn check_reset_noise(noise: f64) -> Result<(), EnvError> {
     if noise >= 0.0 && noise.is_finite() { Ok(()) } else { Err(EnvError::Config(format!("env.reset_noise must be >= 0, got {noise}"))) }
 }
 
-/// A body with gymnasium's v5 reset and step.
-pub(super) struct Body {
+/// Ant or HalfCheetah, with gymnasium's v5 reset and step.
+pub struct Locomotion {
     pub(super) sim: Sim,
+    body: Body,
     reset_noise: f64,
 }
 
-impl Body {
-    fn new(file: &str, reset_noise: f64) -> Result<Self, EnvError> {
-        Ok(Self { sim: Sim::new(Arc::new(load_model(Assets::Gymnasium, file)?), SUBSTEPS), reset_noise })
+#[derive(Clone, Copy)]
+enum Body {
+    Ant { contact_forces: bool },
+    HalfCheetah,
+}
+
+impl Locomotion {
+    pub const HALF_CHEETAH_OBS_DIM: usize = 17;
+
+    pub fn ant(config: &AntConfig) -> Result<Self, EnvError> {
+        Self::new("ant.xml", Body::Ant { contact_forces: config.contact_forces }, config.reset_noise)
     }
 
-    fn reset(&mut self, rng: &mut Rng) {
+    pub fn half_cheetah(config: &HalfCheetahConfig) -> Result<Self, EnvError> {
+        Self::new("half_cheetah.xml", Body::HalfCheetah, config.reset_noise)
+    }
+
+    fn new(file: &str, body: Body, reset_noise: f64) -> Result<Self, EnvError> {
+        check_reset_noise(reset_noise)?;
+        let mut env = Self { sim: Sim::new(Arc::new(load_model(Assets::Gymnasium, file)?), SUBSTEPS), body, reset_noise };
+        env.reset(&mut Rng::new(0));
+        Ok(env)
+    }
+
+    pub fn ant_obs_dim(contact_forces: bool) -> usize {
+        13 + 14 + if contact_forces { 78 } else { 0 }
+    }
+}
+
+impl Environment for Locomotion {
+    fn obs_dim(&self) -> usize {
+        match self.body {
+            Body::Ant { contact_forces } => Self::ant_obs_dim(contact_forces),
+            Body::HalfCheetah => Self::HALF_CHEETAH_OBS_DIM,
+        }
+    }
+
+    fn action_dim(&self) -> usize {
+        self.sim.model().ffi().nu as usize
+    }
+
+    fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
         let d = &mut self.sim.data;
         d.reset();
         let noise = self.reset_noise as f32;
@@ -72,140 +109,53 @@ impl Body {
         }
         d.forward();
         self.sim.mark_episode_start();
-    }
-
-    fn step(&mut self, action: &[f32]) {
-        self.sim.set_ctrl_from_normalised(action);
-        self.sim.step();
-        // cfrc_ext is only computed on demand (gymnasium does the same after every step).
-        self.sim.data.rne_post_constraint();
-    }
-}
-
-pub struct Ant {
-    pub(super) body: Body,
-    contact_forces: bool,
-}
-
-impl Ant {
-    pub fn new(config: &AntConfig) -> Result<Self, EnvError> {
-        check_reset_noise(config.reset_noise)?;
-        let mut env = Self { body: Body::new("ant.xml", config.reset_noise)?, contact_forces: config.contact_forces };
-        env.reset(&mut Rng::new(0));
-        Ok(env)
-    }
-
-    pub fn obs_dim(contact_forces: bool) -> usize {
-        13 + 14 + if contact_forces { 78 } else { 0 }
-    }
-
-    pub fn xy(&self) -> [f64; 2] {
-        let q = self.body.sim.data.qpos();
-        [q[0], q[1]]
-    }
-}
-
-impl Environment for Ant {
-    fn obs_dim(&self) -> usize {
-        Self::obs_dim(self.contact_forces)
-    }
-
-    fn action_dim(&self) -> usize {
-        8
-    }
-
-    fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
-        self.body.reset(rng);
         self.observe()
     }
 
     fn step(&mut self, action: &[f32]) -> Vec<f32> {
-        self.body.step(action);
+        self.sim.set_ctrl_from_normalised(action);
+        self.sim.step();
+        // cfrc_ext is only computed on demand (gymnasium does the same after every step).
+        self.sim.data.rne_post_constraint();
         self.observe()
     }
 
+    /// The original's observation: the position without the x(-y) the part holds.
     fn observe(&self) -> Vec<f32> {
-        let d = &self.body.sim.data;
-        let mut obs: Vec<f64> = d.qpos()[2..].to_vec();
+        let d = &self.sim.data;
+        let mut obs: Vec<f64> = match self.body {
+            Body::Ant { .. } => d.qpos()[2..].to_vec(),
+            Body::HalfCheetah => d.qpos()[1..].to_vec(),
+        };
         obs.extend_from_slice(d.qvel());
-        if self.contact_forces {
+        if let Body::Ant { contact_forces: true } = self.body {
             obs.extend(d.cfrc_ext()[1..].iter().flatten().map(|f| f.clamp(-1.0, 1.0)));
         }
         obs.into_iter().map(|v| v as f32).collect()
     }
 
+    /// Ant: the torso's x-y; HalfCheetah: its x.
     fn features(&self) -> Vec<f32> {
-        self.xy().map(|v| v as f32).to_vec()
+        let q = self.sim.data.qpos();
+        let n = match self.body {
+            Body::Ant { .. } => 2,
+            Body::HalfCheetah => 1,
+        };
+        q[..n].iter().map(|&v| v as f32).collect()
     }
 
     fn diverged(&self) -> bool {
-        self.body.sim.diverged() || !finite(&self.observe())
+        self.sim.diverged() || !finite(&self.observe())
     }
 
     fn state(&self) -> Vec<f64> {
-        self.body.sim.state()
+        self.sim.state()
     }
 
     fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
-        if self.body.sim.set_state(state)? {
-            self.body.sim.data.rne_post_constraint();
+        if self.sim.set_state(state)? {
+            self.sim.data.rne_post_constraint();
         }
         Ok(())
-    }
-}
-
-pub struct HalfCheetah {
-    pub(super) body: Body,
-}
-
-impl HalfCheetah {
-    pub const OBS_DIM: usize = 17;
-
-    pub fn new(config: &HalfCheetahConfig) -> Result<Self, EnvError> {
-        check_reset_noise(config.reset_noise)?;
-        let mut env = Self { body: Body::new("half_cheetah.xml", config.reset_noise)? };
-        env.reset(&mut Rng::new(0));
-        Ok(env)
-    }
-}
-
-impl Environment for HalfCheetah {
-    fn obs_dim(&self) -> usize {
-        Self::OBS_DIM
-    }
-
-    fn action_dim(&self) -> usize {
-        6
-    }
-
-    fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
-        self.body.reset(rng);
-        self.observe()
-    }
-
-    fn step(&mut self, action: &[f32]) -> Vec<f32> {
-        self.body.step(action);
-        self.observe()
-    }
-
-    fn observe(&self) -> Vec<f32> {
-        let d = &self.body.sim.data;
-        d.qpos()[1..].iter().chain(d.qvel()).map(|&v| v as f32).collect()
-    }
-
-    fn features(&self) -> Vec<f32> {
-        vec![self.body.sim.data.qpos()[0] as f32]
-    }
-
-    fn diverged(&self) -> bool {
-        self.body.sim.diverged() || !finite(&self.observe())
-    }
-
-    fn state(&self) -> Vec<f64> {
-        self.body.sim.state()
-    }
-
-    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
-        self.body.sim.set_state(state).map(|_| ())
     }
 }

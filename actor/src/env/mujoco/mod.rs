@@ -12,7 +12,7 @@ mod locomotion;
 
 pub use fetch::{Fetch, FetchConfig, FetchTask};
 pub use hand::{HandReach, HandReachConfig};
-pub use locomotion::{Ant, AntConfig, HalfCheetah, HalfCheetahConfig};
+pub use locomotion::{AntConfig, HalfCheetahConfig, Locomotion};
 pub(crate) use locomotion::check_reset_noise;
 
 use super::{EnvConfig, EnvError};

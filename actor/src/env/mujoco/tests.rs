@@ -131,13 +131,13 @@ fn hand_reach_observes_joints_velocities_and_fingertips() {
 
 #[test]
 fn ant_reports_its_torso_xy_outside_the_observation() {
-    let mut env = Ant::new(&AntConfig::default()).unwrap();
+    let mut env = Locomotion::ant(&AntConfig::default()).unwrap();
     assert_eq!((env.obs_dim(), env.action_dim()), (105, 8));
     env.reset(&mut Rng::new(4));
     for t in 0..40 {
         env.step(&[(t as f32).sin(), 1.0, -1.0, 0.5, -0.5, 1.0, 0.0, -1.0]);
     }
-    let sim = &env.body.sim;
+    let sim = &env.sim;
     let root = sim.qpos_adr(sim.joint("root").unwrap());
     let qpos = &sim.data.qpos()[root..root + 3];
     let xy = env.features();
@@ -149,13 +149,13 @@ fn ant_reports_its_torso_xy_outside_the_observation() {
     let obs = env.observe();
     assert!(close(&obs[..1], &qpos[2..3], 1e-6), "the observation starts at the torso z");
     assert!(obs[27..].iter().all(|f| f.abs() <= 1.0), "contact forces are clipped");
-    assert_eq!(Ant::new(&AntConfig { contact_forces: false, ..Default::default() }).unwrap().observe().len(), 27);
-    let mut cheetah = HalfCheetah::new(&HalfCheetahConfig::default()).unwrap();
+    assert_eq!(Locomotion::ant(&AntConfig { contact_forces: false, ..Default::default() }).unwrap().observe().len(), 27);
+    let mut cheetah = Locomotion::half_cheetah(&HalfCheetahConfig::default()).unwrap();
     assert_eq!((cheetah.observe().len(), cheetah.action_dim()), (17, 6));
     for _ in 0..20 {
         cheetah.step(&[1.0, -1.0, 1.0, -1.0, 1.0, -1.0]);
     }
-    assert_eq!(cheetah.features()[0], cheetah.body.sim.data.qpos()[0] as f32);
+    assert_eq!(cheetah.features()[0], cheetah.sim.data.qpos()[0] as f32);
 }
 
 #[test]
@@ -174,7 +174,7 @@ fn a_saved_state_continues_exactly() {
     assert_eq!(got, expected);
     assert!(other.set_state(&saved[1..]).is_err());
     // Right after a reset, and for a body that reads contact forces.
-    let mut ant = Ant::new(&AntConfig::default()).unwrap();
+    let mut ant = Locomotion::ant(&AntConfig::default()).unwrap();
     for saved_after_steps in [0, 3] {
         ant.reset(&mut Rng::new(9));
         for _ in 0..saved_after_steps {
@@ -182,7 +182,7 @@ fn a_saved_state_continues_exactly() {
         }
         let saved = ant.state();
         let expected: Vec<Vec<f32>> = (0..4).map(|_| ant.step(&[-0.5; 8])).collect();
-        let mut other = Ant::new(&AntConfig::default()).unwrap();
+        let mut other = Locomotion::ant(&AntConfig::default()).unwrap();
         other.set_state(&saved).unwrap();
         assert_eq!((0..4).map(|_| other.step(&[-0.5; 8])).collect::<Vec<_>>(), expected);
     }
@@ -193,7 +193,7 @@ fn diverged_physics_ends_the_episode_and_never_reaches_the_batch() {
     let env_config = EnvConfig::FetchPush(FetchConfig::default());
     let mut envs: Vec<Box<dyn Environment>> = (0..2).map(|_| env_config.build().unwrap()).collect();
     let disc = Selector::new("discriminator.obs", &"gripper_pos".into(), &env_config).unwrap();
-    let rollout = RolloutConfig { skill_length: 5, episode_length: 10, state_norm: true, disc };
+    let rollout = RolloutConfig { skill_length: 5, episode_length: 10, state_norm: true, disc, env_threads: 2 };
     envs[0].reset(&mut Rng::new(0));
     let mut collector = Collector::from_envs(envs, Default::default(), SkillPrior::Continuous { dim: 2 }, rollout, Rng::new(1));
     let mut rng = Rng::new(2);
@@ -209,4 +209,19 @@ fn diverged_physics_ends_the_episode_and_never_reaches_the_batch() {
     assert_eq!(batch.disc_dim, 3);
     assert!(batch.obs.iter().chain(&batch.next_obs).chain(&batch.disc_next).all(|v| v.is_finite()));
     assert_eq!(collector.diverged_episodes(), 1);
+}
+
+#[test]
+fn environment_threads_do_not_change_what_is_collected() {
+    let env = EnvConfig::FetchPickAndPlace(FetchConfig::default());
+    let collect = |threads: usize| {
+        let disc = Selector::new("discriminator.obs", &"obs".into(), &env).unwrap();
+        let rollout = RolloutConfig { skill_length: 4, episode_length: 6, state_norm: true, disc, env_threads: threads };
+        let mut c = Collector::new(&env, 5, Default::default(), SkillPrior::Continuous { dim: 2 }, rollout, Rng::new(3)).unwrap();
+        let policy = Policy::new(25 + 2, 4, &[16], (-5.0, 2.0), 1.0, &mut Rng::new(4)).unwrap();
+        c.collect(&policy, 30, 0).unwrap()
+    };
+    let one = collect(1);
+    assert_eq!(collect(2), one);
+    assert_eq!(collect(3), one);
 }
