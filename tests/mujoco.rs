@@ -69,6 +69,7 @@ fn bad_environments_filters_and_missing_models_are_named() {
         .unwrap();
     assert_eq!(o.status.code(), Some(1), "an error exit, not a crash: {}", stderr(&o));
     assert!(stderr(&o).contains("fetch/push.xml not found") && stderr(&o).contains("cargo build") && stderr(&o).contains("STRATA_DEPS_DIR"), "{}", stderr(&o));
+    assert!(!out.exists(), "no run directory for an environment that cannot load");
 }
 
 /// metrics.csv without the wall-clock columns.

@@ -250,6 +250,8 @@ fn open_run(config: Option<Config>, out: &Path, fresh: bool) -> Result<Config, R
     }
     let config = config.ok_or_else(|| RunError::NotARun(out.to_path_buf()))?;
     config.validate()?;
+    // The environment must build (its model files load) before a run directory exists.
+    config.env.build()?;
     create_empty(out)?;
     std::fs::write(&config_path, config.to_toml()).map_err(io_err(&config_path))?;
     Ok(config)

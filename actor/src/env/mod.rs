@@ -33,6 +33,9 @@ pub enum EnvError {
     State { got: usize, expected: usize },
     #[error("`{key}`: {message}")]
     Select { key: String, message: String },
+    /// A MuJoCo model that is missing, does not load, or lacks what the environment needs.
+    #[error("{0}")]
+    Model(String),
 }
 
 /// A reward-free, seedable environment. Randomness (start states) comes from the

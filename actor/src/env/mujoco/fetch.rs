@@ -14,7 +14,7 @@
 //! (25 numbers; Reach has no object: grip_pos, gripper_state, grip_velp, gripper_vel = 10).
 //! Velocities are per step (times dt = 0.04 s), as there.
 
-use super::{Assets, Sim, finite, load_model};
+use super::{Assets, Sim, Start, finite, load_model};
 use crate::env::{EnvError, Environment};
 use crate::rng::Rng;
 use mujoco_rs::mujoco_c::{mjtBias, mjtEq};
@@ -86,8 +86,7 @@ pub struct Fetch {
     task: FetchTask,
     pub(super) sim: Sim,
     ids: Ids,
-    /// time, qpos and qvel of the settled start (what the original's reset restores).
-    initial: (f64, Vec<f64>, Vec<f64>),
+    initial: Start,
     initial_gripper_xpos: [f64; 3],
     obj_range: f64,
     block_gripper: bool,
@@ -125,7 +124,7 @@ impl Fetch {
             sim.step();
         }
         let initial_gripper_xpos = sim.data.site_xpos()[ids.grip];
-        let initial = (sim.data.time(), sim.data.qpos().to_vec(), sim.data.qvel().to_vec());
+        let initial = sim.start_here();
         let mut env = Self { task, sim, ids, initial, initial_gripper_xpos, obj_range: t.obj_range, block_gripper: t.block_gripper };
         env.reset(&mut Rng::new(0));
         Ok(env)
@@ -135,13 +134,13 @@ impl Fetch {
         let m = sim.model();
         let robot_joints: Vec<usize> = (0..m.ffi().njnt as usize).filter(|&j| m.id_to_name(MjtObjBase::mjOBJ_JOINT, j).is_some_and(|n| n.starts_with("robot"))).collect();
         let [.., a, b] = robot_joints[..] else {
-            return Err(EnvError::Config("the Fetch model has fewer than two robot joints".into()));
+            return Err(EnvError::Model("the Fetch model has fewer than two robot joints".into()));
         };
         let mocap_body = sim.body("robot0:mocap")?;
-        let mocap = usize::try_from(m.body_mocapid()[mocap_body]).map_err(|_| EnvError::Config("robot0:mocap is not a mocap body".into()))?;
+        let mocap = usize::try_from(m.body_mocapid()[mocap_body]).map_err(|_| EnvError::Model("robot0:mocap is not a mocap body".into()))?;
         let weld = (0..m.ffi().neq as usize)
             .find(|&i| m.eq_type()[i] == mjtEq::mjEQ_WELD && (m.eq_obj1id()[i] as usize == mocap_body || m.eq_obj2id()[i] as usize == mocap_body))
-            .ok_or_else(|| EnvError::Config("the Fetch model has no weld on robot0:mocap".into()))?;
+            .ok_or_else(|| EnvError::Model("the Fetch model has no weld on robot0:mocap".into()))?;
         let (o1, o2) = (m.eq_obj1id()[weld] as usize, m.eq_obj2id()[weld] as usize);
         let welded = if o1 == mocap_body { o2 } else { o1 };
         let (object_site, object_joint_qpos) = if has_object { (Some(sim.site("object0")?), Some(sim.qpos_adr(sim.joint("object0:joint")?))) } else { (None, None) };
@@ -208,13 +207,8 @@ impl Environment for Fetch {
     }
 
     fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
-        // mj_resetData, then the settled start's time, qpos and qvel; the mocap returns to its
-        // model default until the first step moves it onto the gripper.
-        self.sim.data.reset();
-        let (time, qpos, qvel) = &self.initial;
-        self.sim.data.set_time(*time);
-        self.sim.data.qpos_mut().copy_from_slice(qpos);
-        self.sim.data.qvel_mut().copy_from_slice(qvel);
+        // The mocap returns to its model default until the first step moves it onto the gripper.
+        self.sim.reset_to(&self.initial);
         if let Some(adr) = self.ids.object_joint_qpos {
             let g = self.initial_gripper_xpos;
             let mut xy = [g[0], g[1]];

@@ -5,7 +5,7 @@
 //! the original's order: the 24 robot joint positions, their 24 velocities (not scaled), and
 //! the positions of the five fingertip sites (ff, mf, rf, lf, th; 15 numbers) = 63.
 
-use super::{Assets, Sim, finite, load_model};
+use super::{Assets, Sim, Start, finite, load_model};
 use crate::env::{EnvError, Environment};
 use crate::rng::Rng;
 use mujoco_rs::prelude::*;
@@ -53,7 +53,7 @@ pub struct HandReach {
     /// (qpos, qvel) addresses of the `robot*` joints, in joint order.
     joints: Vec<(usize, usize)>,
     tips: [usize; 5],
-    initial: (f64, Vec<f64>, Vec<f64>),
+    initial: Start,
 }
 
 impl HandReach {
@@ -67,7 +67,7 @@ impl HandReach {
             .map(|j| (sim.qpos_adr(j), sim.qvel_adr(j)))
             .collect();
         if joints.len() != 24 || m.ffi().nu as usize != ACTION_DIM {
-            return Err(EnvError::Config(format!("the hand model has {} robot joints and {} actuators, expected 24 and 20", joints.len(), m.ffi().nu)));
+            return Err(EnvError::Model(format!("the hand model has {} robot joints and {} actuators, expected 24 and 20", joints.len(), m.ffi().nu)));
         }
         let mut tips = [0; 5];
         for (t, name) in tips.iter_mut().zip(FINGERTIPS) {
@@ -78,7 +78,7 @@ impl HandReach {
             sim.data.qpos_mut()[adr] = value;
         }
         sim.data.forward();
-        let initial = (sim.data.time(), sim.data.qpos().to_vec(), sim.data.qvel().to_vec());
+        let initial = sim.start_here();
         let mut env = Self { sim, joints, tips, initial };
         env.reset(&mut Rng::new(0));
         Ok(env)
@@ -100,11 +100,7 @@ impl Environment for HandReach {
 
     /// The start pose is fixed: `rng` is not drawn from.
     fn reset(&mut self, _rng: &mut Rng) -> Vec<f32> {
-        self.sim.data.reset();
-        let (time, qpos, qvel) = &self.initial;
-        self.sim.data.set_time(*time);
-        self.sim.data.qpos_mut().copy_from_slice(qpos);
-        self.sim.data.qvel_mut().copy_from_slice(qvel);
+        self.sim.reset_to(&self.initial);
         self.sim.data.forward();
         self.sim.mark_episode_start();
         self.observe()

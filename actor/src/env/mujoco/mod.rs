@@ -65,17 +65,17 @@ pub(crate) fn load_model(assets: Assets, file: &str) -> Result<MjModel, EnvError
     route_mujoco_log();
     let path = model_path(assets, file);
     if !path.is_file() {
-        return Err(EnvError::Config(format!(
+        return Err(EnvError::Model(format!(
             "MuJoCo model {} not found. The build of the strata-actor crate fetches the models from PyPI into \
              .deps (delete .deps/*/.complete and run `cargo build` again to re-fetch), or set STRATA_DEPS_DIR to a \
              folder laid out the same way",
             path.display()
         )));
     }
-    MjModel::from_xml(&path).map_err(|e| EnvError::Config(format!("loading MuJoCo model {}: {e:?}", path.display())))
+    MjModel::from_xml(&path).map_err(|e| EnvError::Model(format!("loading MuJoCo model {}: {e:?}", path.display())))
 }
 
-/// One simulation: the model (shared by every copy of an environment) and its data, plus
+/// One simulation: a model and its data, plus
 /// the bookkeeping every environment needs.
 pub(crate) struct Sim {
     pub data: MjData<Arc<MjModel>>,
@@ -86,6 +86,14 @@ pub(crate) struct Sim {
     /// Observations read quantities `mj_step` computed before integrating (positions one
     /// substep old, as in the Python originals), so restoring exactly means redoing that substep.
     before_last_substep: Option<Vec<f64>>,
+}
+
+/// What the robotics originals' reset restores after `mj_resetData`: time, qpos and qvel of
+/// the settled start pose.
+pub(crate) struct Start {
+    time: f64,
+    qpos: Vec<f64>,
+    qvel: Vec<f64>,
 }
 
 /// Everything `mj_step` integrates; restoring it continues an episode exactly.
@@ -100,8 +108,20 @@ impl Sim {
         self.data.model()
     }
 
+    pub fn start_here(&self) -> Start {
+        Start { time: self.data.time(), qpos: self.data.qpos().to_vec(), qvel: self.data.qvel().to_vec() }
+    }
+
+    /// `mj_resetData`, then `start` (the caller finishes the reset and runs `mj_forward`).
+    pub fn reset_to(&mut self, start: &Start) {
+        self.data.reset();
+        self.data.set_time(start.time);
+        self.data.qpos_mut().copy_from_slice(&start.qpos);
+        self.data.qvel_mut().copy_from_slice(&start.qvel);
+    }
+
     fn id(&self, kind: MjtObjBase, what: &str, name: &str) -> Result<usize, EnvError> {
-        self.model().name_to_id(kind, name).ok_or_else(|| EnvError::Config(format!("the MuJoCo model has no {what} named {name:?}")))
+        self.model().name_to_id(kind, name).ok_or_else(|| EnvError::Model(format!("the MuJoCo model has no {what} named {name:?}")))
     }
 
     pub fn site(&self, name: &str) -> Result<usize, EnvError> {
@@ -189,7 +209,7 @@ impl Sim {
     pub fn set_state(&mut self, state: &[f64]) -> Result<bool, EnvError> {
         super::check_state(state, 1 + self.model().state_size(STATE))?;
         let (stepped, physics) = (state[0] == 1.0, &state[1..]);
-        self.data.set_state(physics, STATE).map_err(|e| EnvError::Config(format!("restoring a MuJoCo state: {e:?}")))?;
+        self.data.set_state(physics, STATE).map_err(|e| EnvError::Model(format!("restoring a MuJoCo state: {e:?}")))?;
         self.data.forward();
         self.mark_episode_start();
         if stepped {
