@@ -195,9 +195,10 @@ pub struct SkillRollouts<'a> {
 }
 
 impl SkillRollouts<'_> {
-    /// The coverage part of every base state of one rollout per skill, start included: each rollout holds its `z` for `decisions` decisions with
-    /// state normalisation from its start, and acts with the mean action unless `action_rng`
-    /// is given; frozen lower layers draw from `lower_rng`.
+    /// The coverage part of every base state of one rollout per skill, start included: each
+    /// rollout holds its `z` for `decisions` decisions with state normalisation from its start,
+    /// and acts with the mean action unless `action_rng` is given; frozen lower layers draw
+    /// from `lower_rng`.
     pub fn paths(&self, skills: &[Vec<f32>], starts: Starts, mut action_rng: Option<&mut Rng>, lower_rng: &mut Rng) -> candle_core::Result<Vec<Vec<Vec<f32>>>> {
         let fail = |e: EnvError| candle_core::Error::Msg(e.to_string());
         let mut envs = (0..skills.len()).map(|_| self.env.build()).collect::<Result<Vec<_>, _>>().map_err(fail)?;
