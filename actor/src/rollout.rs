@@ -33,6 +33,11 @@ impl RolloutConfig {
     }
 }
 
+/// A NaN or infinity that reaches the replay buffer poisons every later update.
+fn finite(values: &[f32]) -> bool {
+    values.iter().all(|v| v.is_finite())
+}
+
 pub fn normalise(obs: &[f32], s0: &[f32], state_norm: bool) -> Vec<f32> {
     if state_norm { obs.iter().zip(s0).map(|(s, s0)| s - s0).collect() } else { obs.to_vec() }
 }
@@ -109,7 +114,8 @@ impl Collector {
 
     /// Collect exactly `steps` transitions of the collected layer (each one decision, which
     /// costs `stack.base_steps_per_decision()` base steps). A transition whose physics diverged
-    /// is dropped and ends its episode (counted in [`Collector::diverged_episodes`]).
+    /// ([`Environment::diverged`], or anything not finite) is dropped and ends its episode
+    /// (counted in [`Collector::diverged_episodes`]).
     pub fn collect(&mut self, policy: &Policy, steps: usize, policy_version: u64) -> candle_core::Result<TransitionBatch> {
         let n = self.envs.len();
         let m = self.action_dim();
@@ -125,7 +131,9 @@ impl Collector {
             self.stack.step(&mut self.envs[..k], &mut next, &actions, &mut self.rng, self.config.env_threads, &mut |_, _| {})?;
             for (i, (next, slot)) in next.into_iter().zip(self.slots.iter_mut()).enumerate() {
                 let env = &mut self.envs[i];
-                let diverged = env.diverged();
+                // What the discriminator sees, from the observation in hand plus the named parts.
+                let disc = self.config.disc.apply(&next, &env.features());
+                let diverged = env.diverged() || !finite(&next) || !finite(&disc);
                 let steps_left = (skill_length - slot.t_skill).min(episode_length - slot.t_episode);
                 slot.t_skill += 1;
                 slot.t_episode += 1;
@@ -135,8 +143,7 @@ impl Collector {
                     self.diverged += 1;
                     tracing::warn!(diverged_episodes = self.diverged, "the physics diverged; the episode ends and its last transition is dropped");
                 } else {
-                    let disc = normalise(&self.config.disc.read(env.as_ref()), &slot.s0_disc, state_norm);
-                    batch.push(&xs[i], &slot.z, &actions[i * m..(i + 1) * m], &normalise(&next, &slot.s0, state_norm), &disc, steps_left);
+                    batch.push(&xs[i], &slot.z, &actions[i * m..(i + 1) * m], &normalise(&next, &slot.s0, state_norm), &normalise(&disc, &slot.s0_disc, state_norm), steps_left);
                 }
                 slot.obs = if episode_end { env.reset(&mut self.rng) } else { next };
                 if episode_end {
@@ -144,8 +151,8 @@ impl Collector {
                 }
                 if skill_end || episode_end {
                     slot.z = self.prior.sample(&mut self.rng);
+                    slot.s0_disc = if episode_end { self.config.disc.read(env.as_ref()) } else { disc };
                     slot.s0 = slot.obs.clone();
-                    slot.s0_disc = self.config.disc.read(env.as_ref());
                     slot.t_skill = 0;
                 }
             }

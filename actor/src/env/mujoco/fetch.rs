@@ -14,7 +14,7 @@
 //! (25 numbers; Reach has no object: grip_pos, gripper_state, grip_velp, gripper_vel = 10).
 //! Velocities are per step (times dt = 0.04 s), as there.
 
-use super::{Assets, Sim, Start, finite, load_model};
+use super::{Assets, Sim, Start, load_model};
 use crate::env::{EnvError, Environment};
 use crate::rng::Rng;
 use mujoco_rs::mujoco_c::{mjtBias, mjtEq};
@@ -268,7 +268,7 @@ impl Environment for Fetch {
     }
 
     fn diverged(&self) -> bool {
-        self.sim.diverged() || !finite(&self.observe())
+        self.sim.diverged()
     }
 
     fn state(&self) -> Vec<f64> {

@@ -5,7 +5,7 @@
 //! the original's order: the 24 robot joint positions, their 24 velocities (not scaled), and
 //! the positions of the five fingertip sites (ff, mf, rf, lf, th; 15 numbers) = 63.
 
-use super::{Assets, Sim, Start, finite, load_model};
+use super::{Assets, Sim, Start, load_model};
 use crate::env::{EnvError, Environment};
 use crate::rng::Rng;
 use mujoco_rs::prelude::*;
@@ -125,7 +125,7 @@ impl Environment for HandReach {
     }
 
     fn diverged(&self) -> bool {
-        self.sim.diverged() || !finite(&self.observe())
+        self.sim.diverged()
     }
 
     fn state(&self) -> Vec<f64> {

@@ -9,7 +9,7 @@
 //!   105. The torso x-y (`qpos[0..2]`) is left out of it, as in v5, and is the part `xy`.
 //! - `half_cheetah`: observation `qpos[1..]` (8) and `qvel` (9) = 17; the x position is `x`.
 
-use super::{Assets, Sim, finite, load_model};
+use super::{Assets, Sim, load_model};
 use crate::env::{EnvError, Environment};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -145,7 +145,7 @@ impl Environment for Locomotion {
     }
 
     fn diverged(&self) -> bool {
-        self.sim.diverged() || !finite(&self.observe())
+        self.sim.diverged()
     }
 
     fn state(&self) -> Vec<f64> {

@@ -267,10 +267,5 @@ impl Drop for PhysicsTimer {
     }
 }
 
-/// Every finite? A NaN that reaches the replay buffer poisons every later update.
-pub(crate) fn finite(values: &[f32]) -> bool {
-    values.iter().all(|v| v.is_finite())
-}
-
 #[cfg(test)]
 mod tests;
