@@ -1,24 +1,11 @@
 //! End-to-end tests of the MuJoCo environments through `strata train`: the real binary, the
 //! MuJoCo library and the model files the build fetched from PyPI, small budgets, fixed seeds.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn strata(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_strata")).args(args).current_dir(repo()).output().expect("running strata")
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-fn ok(out: &Output) {
-    assert!(out.status.success(), "strata failed:\nstdout: {}\nstderr: {}", String::from_utf8_lossy(&out.stdout), stderr(out));
-}
+use common::{deterministic_metrics, ok, repo, stderr, strata};
+use std::path::Path;
+use std::process::Command;
 
 #[test]
 fn fetch_push_skills_reach_more_gripper_positions_than_a_random_policy() {
@@ -70,14 +57,6 @@ fn bad_environments_filters_and_missing_models_are_named() {
     assert_eq!(o.status.code(), Some(1), "an error exit, not a crash: {}", stderr(&o));
     assert!(stderr(&o).contains("fetch/push.xml not found") && stderr(&o).contains("cargo build") && stderr(&o).contains("STRATA_DEPS_DIR"), "{}", stderr(&o));
     assert!(!out.exists(), "no run directory for an environment that cannot load");
-}
-
-/// metrics.csv without the wall-clock columns.
-fn deterministic_metrics(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
-    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
-    let keep: Vec<usize> = (0..header.len()).filter(|&i| !header[i].starts_with("time_")).collect();
-    text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap_or("")).collect::<Vec<_>>().join(",")).collect()
 }
 
 #[test]

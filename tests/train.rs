@@ -1,35 +1,14 @@
 //! End-to-end tests of `strata train`: they run the real binary on small budgets with
 //! fixed seeds, so every number they check is deterministic.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn strata(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_strata")).args(args).current_dir(repo()).output().expect("running strata")
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
-}
-
-fn ok(out: &Output) {
-    assert!(out.status.success(), "strata failed:\nstdout: {}\nstderr: {}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
+use common::{deterministic_metrics, ok, repo, stderr, strata};
+use std::path::Path;
+use std::process::Command;
 
 fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).expect("summary is JSON")
-}
-
-/// metrics.csv without the wall-clock columns.
-fn deterministic_metrics(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
-    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
-    let keep: Vec<usize> = (0..header.len()).filter(|&i| !header[i].starts_with("time_")).collect();
-    text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap_or("")).collect::<Vec<_>>().join(",")).collect()
 }
 
 const SMALL: [&str; 6] = ["--set", "collect.steps_per_epoch=200", "--set", "sac.steps=16", "--set", "discriminator.steps=8"];

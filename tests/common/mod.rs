@@ -73,6 +73,28 @@ pub fn repo() -> &'static Path {
     Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
 }
 
+/// `strata ARGS`, run from the repository root.
+pub fn strata(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_strata")).args(args).current_dir(repo()).output().expect("running strata")
+}
+
+/// Asserts that a `strata` command succeeded, showing its output otherwise.
+pub fn ok(out: &Output) {
+    assert!(out.status.success(), "strata failed:\nstdout: {}\nstderr: {}", String::from_utf8_lossy(&out.stdout), stderr(out));
+}
+
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// metrics.csv without the wall-clock columns.
+pub fn deterministic_metrics(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let keep: Vec<usize> = (0..header.len()).filter(|&i| !header[i].starts_with("time_")).collect();
+    text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap_or("")).collect::<Vec<_>>().join(",")).collect()
+}
+
 /// `strata run ARGS --coordinator URL`, run from the repository root.
 pub fn strata_run(url: &str, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_strata")).arg("run").args(args).args(["--coordinator", url]).current_dir(repo()).stderr(Stdio::inherit()).output().unwrap()
