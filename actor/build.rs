@@ -30,7 +30,10 @@ const WHEELS: &[Wheel] = &[
         members: &[
             ("mujoco/libmujoco.so.3.17.0", "lib/libmujoco.so.3.17.0"),
             ("mujoco-3.17.0.dist-info/licenses/LICENSE", "LICENSE"),
-            ("mujoco-3.17.0.dist-info/licenses/LICENSES_THIRD_PARTY.md", "LICENSES_THIRD_PARTY.md"),
+            (
+                "mujoco-3.17.0.dist-info/licenses/LICENSES_THIRD_PARTY.md",
+                "LICENSES_THIRD_PARTY.md",
+            ),
         ],
     },
     Wheel {
@@ -41,9 +44,18 @@ const WHEELS: &[Wheel] = &[
             ("gymnasium_robotics/envs/assets/fetch/", "assets/fetch/"),
             ("gymnasium_robotics/envs/assets/hand/", "assets/hand/"),
             ("gymnasium_robotics/envs/assets/stls/", "assets/stls/"),
-            ("gymnasium_robotics/envs/assets/textures/", "assets/textures/"),
-            ("gymnasium_robotics/envs/assets/LICENSE.md", "assets/LICENSE.md"),
-            ("gymnasium_robotics-1.4.2.dist-info/licenses/LICENSE", "LICENSE"),
+            (
+                "gymnasium_robotics/envs/assets/textures/",
+                "assets/textures/",
+            ),
+            (
+                "gymnasium_robotics/envs/assets/LICENSE.md",
+                "assets/LICENSE.md",
+            ),
+            (
+                "gymnasium_robotics-1.4.2.dist-info/licenses/LICENSE",
+                "LICENSE",
+            ),
         ],
     },
     Wheel {
@@ -52,7 +64,10 @@ const WHEELS: &[Wheel] = &[
         binary: false,
         members: &[
             ("gymnasium/envs/mujoco/assets/ant.xml", "assets/ant.xml"),
-            ("gymnasium/envs/mujoco/assets/half_cheetah.xml", "assets/half_cheetah.xml"),
+            (
+                "gymnasium/envs/mujoco/assets/half_cheetah.xml",
+                "assets/half_cheetah.xml",
+            ),
             ("gymnasium-1.4.0.dist-info/licenses/LICENSE", "LICENSE"),
         ],
     },
@@ -86,8 +101,14 @@ fn main() {
         Some(dir) => PathBuf::from(dir),
         None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../.deps"),
     };
-    if let Err(message) = std::fs::create_dir_all(&deps).map_err(|e| e.to_string()).and_then(|_| fetch_all(&deps)) {
-        println!("cargo::error=could not fetch MuJoCo and its models from PyPI into {}: {message}", deps.display());
+    if let Err(message) = std::fs::create_dir_all(&deps)
+        .map_err(|e| e.to_string())
+        .and_then(|_| fetch_all(&deps))
+    {
+        println!(
+            "cargo::error=could not fetch MuJoCo and its models from PyPI into {}: {message}",
+            deps.display()
+        );
         println!(
             "cargo::error=strata needs python3 with pip and PyPI (or the mirror pip is configured for) once, at build \
              time. Offline: `pip download --no-deps --only-binary=:all: --platform manylinux_2_28_x86_64 \
@@ -104,11 +125,23 @@ fn main() {
     println!("cargo::rustc-link-arg=-Wl,-rpath,{}", lib.display());
     println!("cargo::metadata=lib_dir={}", lib.display());
     println!("cargo::rustc-env=STRATA_DEPS_DIR={}", deps.display());
-    println!("cargo::rustc-env=STRATA_ROBOTICS_ASSETS={}/assets", WHEELS[1].dir);
-    println!("cargo::rustc-env=STRATA_GYMNASIUM_ASSETS={}/assets", WHEELS[2].dir);
-    println!("cargo::rustc-env=STRATA_MUJOCO_LIB={}", lib.join(MUJOCO_LIB).display());
+    println!(
+        "cargo::rustc-env=STRATA_ROBOTICS_ASSETS={}/assets",
+        WHEELS[1].dir
+    );
+    println!(
+        "cargo::rustc-env=STRATA_GYMNASIUM_ASSETS={}/assets",
+        WHEELS[2].dir
+    );
+    println!(
+        "cargo::rustc-env=STRATA_MUJOCO_LIB={}",
+        lib.join(MUJOCO_LIB).display()
+    );
     for wheel in WHEELS {
-        println!("cargo::rerun-if-changed={}", deps.join(wheel.dir).join(STAMP).display());
+        println!(
+            "cargo::rerun-if-changed={}",
+            deps.join(wheel.dir).join(STAMP).display()
+        );
     }
 }
 
@@ -124,9 +157,11 @@ fn fetch_all(deps: &Path) -> Result<(), String> {
         let result = fetch(wheel, &staging).and_then(|files| {
             std::fs::write(files.join(STAMP), wheel.requirement).map_err(|e| e.to_string())?;
             if target.exists() {
-                std::fs::remove_dir_all(&target).map_err(|e| format!("removing stale {}: {e}", target.display()))?;
+                std::fs::remove_dir_all(&target)
+                    .map_err(|e| format!("removing stale {}: {e}", target.display()))?;
             }
-            std::fs::rename(&files, &target).map_err(|e| format!("moving into {}: {e}", target.display()))
+            std::fs::rename(&files, &target)
+                .map_err(|e| format!("moving into {}: {e}", target.display()))
         });
         let _ = std::fs::remove_dir_all(&staging);
         result.map_err(|e| format!("{}: {e}", wheel.requirement))?;
@@ -141,12 +176,25 @@ fn fetch(wheel: &Wheel, staging: &Path) -> Result<PathBuf, String> {
     std::fs::create_dir_all(&download).map_err(|e| e.to_string())?;
     let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
     let mut pip = Command::new(&python);
-    pip.args(["-m", "pip", "download", "--no-deps", "--only-binary=:all:", "--disable-pip-version-check", "--quiet"])
-        .arg("--dest")
-        .arg(&download);
+    pip.args([
+        "-m",
+        "pip",
+        "download",
+        "--no-deps",
+        "--only-binary=:all:",
+        "--disable-pip-version-check",
+        "--quiet",
+    ])
+    .arg("--dest")
+    .arg(&download);
     if wheel.binary {
         let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_else(|_| "x86_64".into());
-        pip.args(["--platform", &format!("manylinux_2_28_{arch}"), "--python-version", "3.11"]);
+        pip.args([
+            "--platform",
+            &format!("manylinux_2_28_{arch}"),
+            "--python-version",
+            "3.11",
+        ]);
         pip.args(["--implementation", "cp", "--abi", "cp311"]);
     }
     if let Some(wheels) = std::env::var_os("STRATA_WHEELS") {
@@ -168,10 +216,16 @@ fn fetch(wheel: &Wheel, staging: &Path) -> Result<PathBuf, String> {
 }
 
 fn run(command: &mut Command, python: &str) -> Result<(), String> {
-    let out = command.output().map_err(|e| format!("cannot start {python}: {e}"))?;
+    let out = command
+        .output()
+        .map_err(|e| format!("cannot start {python}: {e}"))?;
     if out.status.success() {
         Ok(())
     } else {
-        Err(format!("{python} failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim()))
+        Err(format!(
+            "{python} failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
     }
 }

@@ -10,7 +10,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     // Reflection describes what the coordinator serves, and only that.
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
-    std::fs::write(out.join("strata_descriptor.bin"), protox::compile([served], ["proto"])?.encode_to_vec())?;
+    std::fs::write(
+        out.join("strata_descriptor.bin"),
+        protox::compile([served], ["proto"])?.encode_to_vec(),
+    )?;
     tonic_prost_build::configure().compile_fds(protox::compile(files, ["proto"])?)?;
     Ok(())
 }

@@ -18,7 +18,19 @@ fn exclusive() -> std::sync::MutexGuard<'static, ()> {
 
 fn start(url: &str, epochs: usize, name: &str) -> i64 {
     let epochs = format!("train.epochs={epochs}");
-    let run = json(url, &["start", "configs/nav2d.toml", "--set", &epochs, "--set", "checkpoint.every=1", "--name", name]);
+    let run = json(
+        url,
+        &[
+            "start",
+            "configs/nav2d.toml",
+            "--set",
+            &epochs,
+            "--set",
+            "checkpoint.every=1",
+            "--name",
+            name,
+        ],
+    );
     assert_eq!(run["state"], "RUNNING", "{run}");
     run["id"].as_i64().unwrap()
 }
@@ -41,25 +53,51 @@ fn wait_for(url: &str, id: i64, limit: Duration, done: impl Fn(&Value) -> bool) 
 }
 
 fn pid_of(run: &Value, role: &str, slot: u64) -> u64 {
-    run["members"].as_array().unwrap().iter().find(|m| m["role"] == role && m["slot"] == slot).and_then(|m| m["pid"].as_u64()).unwrap_or_else(|| panic!("no {role} {slot} in {run}"))
+    run["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["role"] == role && m["slot"] == slot)
+        .and_then(|m| m["pid"].as_u64())
+        .unwrap_or_else(|| panic!("no {role} {slot} in {run}"))
 }
 
 fn kill9(pid: u64) {
-    assert!(std::process::Command::new("kill").arg("-KILL").arg(pid.to_string()).status().unwrap().success());
+    assert!(
+        std::process::Command::new("kill")
+            .arg("-KILL")
+            .arg(pid.to_string())
+            .status()
+            .unwrap()
+            .success()
+    );
 }
 
 fn succeeded(url: &str, id: i64) -> Value {
-    let done = wait_for(url, id, Duration::from_secs(300), |r| r["state"] != "RUNNING");
+    let done = wait_for(url, id, Duration::from_secs(300), |r| {
+        r["state"] != "RUNNING"
+    });
     assert_eq!(done["state"], "SUCCEEDED", "{done}");
-    assert_eq!((done["epoch"].as_u64(), done["env_steps"].as_u64()), (Some(15), Some(15_000)), "{done}");
-    assert!(done["members"].as_array().unwrap().is_empty(), "every process has left: {done}");
+    assert_eq!(
+        (done["epoch"].as_u64(), done["env_steps"].as_u64()),
+        (Some(15), Some(15_000)),
+        "{done}"
+    );
+    assert!(
+        done["members"].as_array().unwrap().is_empty(),
+        "every process has left: {done}"
+    );
     done
 }
 
 fn events(url: &str, id: i64) -> Vec<String> {
     let out = strata_run(url, &["watch", &id.to_string()]);
     assert!(out.status.success());
-    String::from_utf8(out.stdout).unwrap().lines().map(String::from).collect()
+    String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(String::from)
+        .collect()
 }
 
 #[test]
@@ -73,8 +111,19 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     let watched = strata_run(&up.url, &["watch", &id.to_string()]);
     assert!(watched.status.success());
     let text = String::from_utf8(watched.stdout).unwrap();
-    for line in ["state RUNNING", "joined learner 0", "joined actor 1", "epoch 15:", "checkpoint ", "state SUCCEEDED", &format!("run {id} SUCCEEDED")] {
-        assert!(text.contains(line), "no `{line}` in the watch output:\n{text}");
+    for line in [
+        "state RUNNING",
+        "joined learner 0",
+        "joined actor 1",
+        "epoch 15:",
+        "checkpoint ",
+        "state SUCCEEDED",
+        &format!("run {id} SUCCEEDED"),
+    ] {
+        assert!(
+            text.contains(line),
+            "no `{line}` in the watch output:\n{text}"
+        );
     }
 
     let done = succeeded(&up.url, id);
@@ -82,39 +131,100 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
     assert!(ratio >= 1.8, "coverage ratio {ratio}: {done}");
     let out_dir = std::path::Path::new(done["out_dir"].as_str().unwrap());
-    assert!(out_dir.join("summary.json").exists() && out_dir.join("figures/skills.png").exists(), "{done}");
-    assert!(done["last_checkpoint"].as_str().unwrap().ends_with("epoch-000015"));
-    assert!(done["env_steps_per_s"].as_f64().unwrap() > 0.0 && done["updates_per_s"].as_f64().unwrap() > 0.0, "{done}");
+    assert!(
+        out_dir.join("summary.json").exists() && out_dir.join("figures/skills.png").exists(),
+        "{done}"
+    );
+    assert!(
+        done["last_checkpoint"]
+            .as_str()
+            .unwrap()
+            .ends_with("epoch-000015")
+    );
+    assert!(
+        done["env_steps_per_s"].as_f64().unwrap() > 0.0
+            && done["updates_per_s"].as_f64().unwrap() > 0.0,
+        "{done}"
+    );
     let logs = json(&up.url, &["logs", &id.to_string(), "--role", "learner"]);
-    assert!(logs[0]["text"].as_str().unwrap().contains("epoch 15/15"), "{logs}");
+    assert!(
+        logs[0]["text"].as_str().unwrap().contains("epoch 15/15"),
+        "{logs}"
+    );
 
     // The exported policy is the final checkpoint's, under the names the actors' policy uses.
     let file = tmp.path().join("policy.safetensors");
-    let exported = json(&up.url, &["export", &id.to_string(), "--out", file.to_str().unwrap()]);
-    assert_eq!((exported["epoch"].as_u64(), exported["policy_version"].as_u64()), (Some(15), Some(15)), "{exported}");
+    let exported = json(
+        &up.url,
+        &["export", &id.to_string(), "--out", file.to_str().unwrap()],
+    );
+    assert_eq!(
+        (
+            exported["epoch"].as_u64(),
+            exported["policy_version"].as_u64()
+        ),
+        (Some(15), Some(15)),
+        "{exported}"
+    );
     let policy = candle_core::safetensors::load(&file, &candle_core::Device::Cpu).unwrap();
-    let checkpoint = candle_core::safetensors::load(out_dir.join("checkpoints/epoch-000015/tensors.safetensors"), &candle_core::Device::Cpu).unwrap();
+    let checkpoint = candle_core::safetensors::load(
+        out_dir.join("checkpoints/epoch-000015/tensors.safetensors"),
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
     let mut names: Vec<&String> = policy.keys().collect();
     names.sort();
-    assert_eq!(names, ["actor.fc1.bias", "actor.fc1.weight", "actor.fc2.bias", "actor.fc2.weight", "actor.fc3.bias", "actor.fc3.weight"]);
+    assert_eq!(
+        names,
+        [
+            "actor.fc1.bias",
+            "actor.fc1.weight",
+            "actor.fc2.bias",
+            "actor.fc2.weight",
+            "actor.fc3.bias",
+            "actor.fc3.weight"
+        ]
+    );
     for (name, t) in &policy {
         let saved = &checkpoint[&format!("weights/{name}")];
-        assert_eq!(t.flatten_all().unwrap().to_vec1::<f32>().unwrap(), saved.flatten_all().unwrap().to_vec1::<f32>().unwrap(), "{name}");
+        assert_eq!(
+            t.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            saved.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            "{name}"
+        );
     }
 
     let long = start(&up.url, 500, "long");
-    wait_for(&up.url, long, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(2));
+    wait_for(&up.url, long, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(2)
+    });
     let asked = Instant::now();
     let stopped = json(&up.url, &["stop", &long.to_string()]);
     eprintln!("strata run stop returned after {:?}", asked.elapsed());
-    assert!(asked.elapsed() < Duration::from_secs(5), "stopped after {:?}", asked.elapsed());
+    assert!(
+        asked.elapsed() < Duration::from_secs(5),
+        "stopped after {:?}",
+        asked.elapsed()
+    );
     assert_eq!(stopped["state"], "STOPPED", "{stopped}");
     let checkpoint = stopped["last_checkpoint"].as_str().unwrap();
     let epoch = stopped["epoch"].as_u64().unwrap();
-    assert!(checkpoint.ends_with(&format!("epoch-{epoch:06}")) && std::path::Path::new(checkpoint).exists(), "the final checkpoint is the last epoch's: {stopped}");
+    assert!(
+        checkpoint.ends_with(&format!("epoch-{epoch:06}"))
+            && std::path::Path::new(checkpoint).exists(),
+        "the final checkpoint is the last epoch's: {stopped}"
+    );
 
     let listed = json(&up.url, &["list", "--state", "succeeded"]);
-    assert_eq!(listed.as_array().unwrap().iter().map(|r| r["id"].as_i64().unwrap()).collect::<Vec<_>>(), vec![id]);
+    assert_eq!(
+        listed
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["id"].as_i64().unwrap())
+            .collect::<Vec<_>>(),
+        vec![id]
+    );
     let missing = strata_run(&up.url, &["status", "99"]);
     assert!(!missing.status.success());
 }
@@ -126,23 +236,47 @@ fn a_killed_actor_is_replaced_and_a_killed_learner_restarts_from_its_checkpoint(
     let up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
     let id = start(&up.url, 15, "faults");
 
-    let run = wait_for(&up.url, id, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(3));
+    let run = wait_for(&up.url, id, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(3)
+    });
     let actor = pid_of(&run, "actor", 0);
     kill9(actor);
-    wait_for(&up.url, id, Duration::from_secs(30), |r| r["members"].as_array().unwrap().iter().any(|m| m["role"] == "actor" && m["slot"] == 0 && m["pid"].as_u64() != Some(actor)));
+    wait_for(&up.url, id, Duration::from_secs(30), |r| {
+        r["members"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|m| m["role"] == "actor" && m["slot"] == 0 && m["pid"].as_u64() != Some(actor))
+    });
 
-    let run = wait_for(&up.url, id, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(6));
+    let run = wait_for(&up.url, id, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(6)
+    });
     let learner = pid_of(&run, "learner", 0);
     kill9(learner);
-    let restarted = wait_for(&up.url, id, Duration::from_secs(30), |r| r["learner_restarts"] == 1 && r["members"].as_array().unwrap().iter().any(|m| m["role"] == "learner" && m["pid"].as_u64() != Some(learner)));
+    let restarted = wait_for(&up.url, id, Duration::from_secs(30), |r| {
+        r["learner_restarts"] == 1
+            && r["members"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|m| m["role"] == "learner" && m["pid"].as_u64() != Some(learner))
+    });
     assert_eq!(restarted["state"], "RUNNING");
 
     let done = succeeded(&up.url, id);
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
     assert!(ratio > 1.0, "still beats random actions: {done}");
     let events = events(&up.url, id);
-    for wanted in ["left actor 0: killed by signal 9", "left learner 0: killed by signal 9", "restart learner killed by signal 9; restarting from its latest checkpoint"] {
-        assert!(events.iter().any(|e| e.starts_with(wanted)), "no `{wanted}` in {events:#?}");
+    for wanted in [
+        "left actor 0: killed by signal 9",
+        "left learner 0: killed by signal 9",
+        "restart learner killed by signal 9; restarting from its latest checkpoint",
+    ] {
+        assert!(
+            events.iter().any(|e| e.starts_with(wanted)),
+            "no `{wanted}` in {events:#?}"
+        );
     }
 }
 
@@ -152,33 +286,76 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
     let tmp = tempfile::tempdir().unwrap();
     let mut up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
     let id = start(&up.url, 15, "adopted");
-    let before = wait_for(&up.url, id, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(4));
+    let before = wait_for(&up.url, id, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(4)
+    });
     up.kill();
 
-    let mut up = Coordinator::start_at(env!("CARGO_BIN_EXE_strata"), &up.data.clone(), up.url.trim_start_matches("http://"));
+    let mut up = Coordinator::start_at(
+        env!("CARGO_BIN_EXE_strata"),
+        &up.data.clone(),
+        up.url.trim_start_matches("http://"),
+    );
     let listed = json(&up.url, &["list"]);
     let run = &listed[0];
-    assert_eq!((run["id"].as_i64(), run["state"].as_str()), (Some(id), Some("RUNNING")), "the registry survived: {listed}");
-    assert_eq!(run["members"], before["members"], "the same processes, now adopted");
+    assert_eq!(
+        (run["id"].as_i64(), run["state"].as_str()),
+        (Some(id), Some("RUNNING")),
+        "the registry survived: {listed}"
+    );
+    assert_eq!(
+        run["members"], before["members"],
+        "the same processes, now adopted"
+    );
     let done = succeeded(&up.url, id);
-    assert!(done["summary"]["coverage_ratio"].as_f64().unwrap() > 1.0, "{done}");
+    assert!(
+        done["summary"]["coverage_ratio"].as_f64().unwrap() > 1.0,
+        "{done}"
+    );
     let events = events(&up.url, id);
-    assert!(events.iter().any(|e| e == "coordinator restarted; adopting 3 processes"), "{events:#?}");
-    assert_eq!(events.iter().filter(|e| e.starts_with("joined")).count(), 3, "nothing was relaunched: {events:#?}");
+    assert!(
+        events
+            .iter()
+            .any(|e| e == "coordinator restarted; adopting 3 processes"),
+        "{events:#?}"
+    );
+    assert_eq!(
+        events.iter().filter(|e| e.starts_with("joined")).count(),
+        3,
+        "nothing was relaunched: {events:#?}"
+    );
 
     // Ctrl-C (SIGTERM) of `strata up` stops its runs cleanly: each learner checkpoints and
     // reports, every process ends, and the registry says why.
     let long = start(&up.url, 500, "interrupted");
-    let running = wait_for(&up.url, long, Duration::from_secs(120), |r| r["epoch"].as_u64() >= Some(2));
+    let running = wait_for(&up.url, long, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(2)
+    });
     assert!(up.terminate().success());
     for m in running["members"].as_array().unwrap() {
         let pid = m["pid"].as_u64().unwrap();
-        assert!(!std::path::Path::new(&format!("/proc/{pid}")).exists(), "{m} is still there");
+        assert!(
+            !std::path::Path::new(&format!("/proc/{pid}")).exists(),
+            "{m} is still there"
+        );
     }
-    let up = Coordinator::start_at(env!("CARGO_BIN_EXE_strata"), &up.data.clone(), up.url.trim_start_matches("http://"));
+    let up = Coordinator::start_at(
+        env!("CARGO_BIN_EXE_strata"),
+        &up.data.clone(),
+        up.url.trim_start_matches("http://"),
+    );
     let stopped = status(&up.url, long);
     assert_eq!(stopped["state"], "STOPPED", "{stopped}");
-    assert_eq!(stopped["reason"], "the coordinator shut down (checkpoint kept)");
+    assert_eq!(
+        stopped["reason"],
+        "the coordinator shut down (checkpoint kept)"
+    );
     let epoch = stopped["epoch"].as_u64().unwrap();
-    assert!(stopped["last_checkpoint"].as_str().unwrap().ends_with(&format!("epoch-{epoch:06}")), "the final checkpoint is registered: {stopped}");
+    assert!(
+        stopped["last_checkpoint"]
+            .as_str()
+            .unwrap()
+            .ends_with(&format!("epoch-{epoch:06}")),
+        "the final checkpoint is registered: {stopped}"
+    );
 }

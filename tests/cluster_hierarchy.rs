@@ -10,7 +10,13 @@ use std::time::{Duration, Instant};
 
 /// `strata run ARGS`, which must fail; its stderr.
 fn refused(url: &str, args: &[&str]) -> String {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_strata")).arg("run").args(args).args(["--coordinator", url]).current_dir(common::repo()).output().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_strata"))
+        .arg("run")
+        .args(args)
+        .args(["--coordinator", url])
+        .current_dir(common::repo())
+        .output()
+        .unwrap();
     assert!(!out.status.success(), "strata run {args:?} should fail");
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -23,7 +29,10 @@ fn finished(url: &str, id: i64) -> Value {
             assert_eq!(run["state"], "SUCCEEDED", "{run}");
             return run;
         }
-        assert!(start.elapsed() < Duration::from_secs(300), "run {id}: {run}");
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "run {id}: {run}"
+        );
         std::thread::sleep(Duration::from_millis(200));
     }
 }
@@ -39,7 +48,9 @@ const BASE: &str = "seed = 2\ncheckpoint = { every = 1 }\n[env]\nkind = \"nav\"\
 fn layers(lengths: &[usize], env_steps: usize, epochs: usize) -> String {
     let mut t = BASE.to_string();
     for l in lengths {
-        t += &format!("[[layers]]\nskill_length = {l}\nepisode_length = {l}\nenv_steps_per_epoch = {env_steps}\nepochs = {epochs}\n");
+        t += &format!(
+            "[[layers]]\nskill_length = {l}\nepisode_length = {l}\nenv_steps_per_epoch = {env_steps}\nepochs = {epochs}\n"
+        );
     }
     t
 }
@@ -49,29 +60,64 @@ fn layers(lengths: &[usize], env_steps: usize, epochs: usize) -> String {
 /// frozen stack they downloaded.
 fn check_layers(url: &str, run: &Value, k: usize, first: usize) {
     let id = run["id"].as_i64().unwrap().to_string();
-    assert_eq!((run["layer"].as_u64(), run["layers"].as_u64()), (Some(k as u64), Some(k as u64)), "{run}");
+    assert_eq!(
+        (run["layer"].as_u64(), run["layers"].as_u64()),
+        (Some(k as u64), Some(k as u64)),
+        "{run}"
+    );
     let frozen = run["frozen"].as_array().unwrap();
-    assert_eq!(frozen.len(), k, "every layer is frozen and registered: {run}");
-    assert_eq!(run["summary"]["layers"].as_array().map(|l| l.len()), Some(k), "{run}");
+    assert_eq!(
+        frozen.len(),
+        k,
+        "every layer is frozen and registered: {run}"
+    );
+    assert_eq!(
+        run["summary"]["layers"].as_array().map(|l| l.len()),
+        Some(k),
+        "{run}"
+    );
     let dir = std::path::PathBuf::from(run["out_dir"].as_str().unwrap());
     for layer in 1..=k {
         let d = dir.join(format!("layer-{layer}"));
-        for f in ["metrics.csv", "summary.json", "figures/skills.png", "figures/coverage.png", "figures/curves.png"] {
+        for f in [
+            "metrics.csv",
+            "summary.json",
+            "figures/skills.png",
+            "figures/coverage.png",
+            "figures/curves.png",
+        ] {
             assert!(d.join(f).exists(), "{}", d.join(f).display());
         }
-        assert_eq!(frozen[layer - 1]["summary"]["layer"].as_u64(), Some(layer as u64));
+        assert_eq!(
+            frozen[layer - 1]["summary"]["layer"].as_u64(),
+            Some(layer as u64)
+        );
     }
     let events = text(url, &["watch", &id]);
     for layer in first..=k {
-        assert!(layer == k || events.contains(&format!("layer {layer} of {k} finished")), "{events}");
-        assert!(events.contains(&format!("frozen layer {layer}: ")), "{events}");
+        assert!(
+            layer == k || events.contains(&format!("layer {layer} of {k} finished")),
+            "{events}"
+        );
+        assert!(
+            events.contains(&format!("frozen layer {layer}: ")),
+            "{events}"
+        );
     }
     let logs = text(url, &["logs", &id, "--role", "actor"]);
     let below: Vec<String> = (1..k).map(|l| l.to_string()).collect();
     if k > 1 {
         let expected = format!("layer {k} acts through frozen layers ");
-        assert!(logs.contains(&expected) && logs.contains("checksums verified"), "{logs}");
-        assert!(below.iter().all(|l| logs.contains(&format!("{l} (version "))), "{logs}");
+        assert!(
+            logs.contains(&expected) && logs.contains("checksums verified"),
+            "{logs}"
+        );
+        assert!(
+            below
+                .iter()
+                .all(|l| logs.contains(&format!("{l} (version "))),
+            "{logs}"
+        );
     }
 }
 
@@ -85,38 +131,135 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
     let three = tmp.path().join("three.toml");
     std::fs::write(&three, layers(&[5, 5, 5], 500, 3)).unwrap();
 
-    let id2 = json(url, &["start", two.to_str().unwrap(), "--name", "two", "--actors", "2"])["id"].as_i64().unwrap();
+    let id2 = json(
+        url,
+        &[
+            "start",
+            two.to_str().unwrap(),
+            "--name",
+            "two",
+            "--actors",
+            "2",
+        ],
+    )["id"]
+        .as_i64()
+        .unwrap();
     let run2 = finished(url, id2);
     check_layers(url, &run2, 2, 1);
-    let cov: Vec<u64> = run2["summary"]["layers"].as_array().unwrap().iter().map(|l| l["coverage"].as_u64().unwrap()).collect();
+    let cov: Vec<u64> = run2["summary"]["layers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["coverage"].as_u64().unwrap())
+        .collect();
     assert!(cov[1] > cov[0], "layer 2 covers more base cells: {cov:?}");
 
-    let id3 = json(url, &["start", three.to_str().unwrap(), "--name", "three", "--actors", "2"])["id"].as_i64().unwrap();
+    let id3 = json(
+        url,
+        &[
+            "start",
+            three.to_str().unwrap(),
+            "--name",
+            "three",
+            "--actors",
+            "2",
+        ],
+    )["id"]
+        .as_i64()
+        .unwrap();
     check_layers(url, &finished(url, id3), 3, 1);
 
     // Layer 2 on top of run two's frozen layer 1, without retraining it.
-    let id = json(url, &["start", two.to_str().unwrap(), "--name", "on-top", "--from-run", &id2.to_string(), "--layers", "1"])["id"].as_i64().unwrap();
+    let id = json(
+        url,
+        &[
+            "start",
+            two.to_str().unwrap(),
+            "--name",
+            "on-top",
+            "--from-run",
+            &id2.to_string(),
+            "--layers",
+            "1",
+        ],
+    )["id"]
+        .as_i64()
+        .unwrap();
     let run = finished(url, id);
     check_layers(url, &run, 2, 2);
-    assert_eq!(run["summary"]["layers"][0], run2["summary"]["layers"][0], "layer 1 is run two's");
+    assert_eq!(
+        run["summary"]["layers"][0], run2["summary"]["layers"][0],
+        "layer 1 is run two's"
+    );
     assert_eq!(run["frozen"][0]["checksum"], run2["frozen"][0]["checksum"]);
     let events = text(url, &["watch", &id.to_string()]);
-    assert!(events.contains(&format!("layers 1-1 frozen from run {id2}")), "{events}");
+    assert!(
+        events.contains(&format!("layers 1-1 frozen from run {id2}")),
+        "{events}"
+    );
 
     // Bad input is refused before anything starts.
     let from = id2.to_string();
-    let e = refused(url, &["start", two.to_str().unwrap(), "--from-run", &from, "--layers", "3"]);
+    let e = refused(
+        url,
+        &[
+            "start",
+            two.to_str().unwrap(),
+            "--from-run",
+            &from,
+            "--layers",
+            "3",
+        ],
+    );
     assert!(e.contains("has 2 frozen layers; 3 were asked for"), "{e}");
-    let e = refused(url, &["start", two.to_str().unwrap(), "--from-run", &from, "--layers", "2"]);
+    let e = refused(
+        url,
+        &[
+            "start",
+            two.to_str().unwrap(),
+            "--from-run",
+            &from,
+            "--layers",
+            "2",
+        ],
+    );
     assert!(e.contains("none is left to train"), "{e}");
-    let e = refused(url, &["start", three.to_str().unwrap(), "--from-run", &from, "--layers", "1"]);
-    assert!(e.contains("skill_length 10") && e.contains("has 2, 5, true"), "{e}");
-    let blob = std::path::PathBuf::from(run2["out_dir"].as_str().unwrap()).join("frozen/layer-1.safetensors");
+    let e = refused(
+        url,
+        &[
+            "start",
+            three.to_str().unwrap(),
+            "--from-run",
+            &from,
+            "--layers",
+            "1",
+        ],
+    );
+    assert!(
+        e.contains("skill_length 10") && e.contains("has 2, 5, true"),
+        "{e}"
+    );
+    let blob = std::path::PathBuf::from(run2["out_dir"].as_str().unwrap())
+        .join("frozen/layer-1.safetensors");
     let mut bytes = std::fs::read(&blob).unwrap();
     bytes[100] ^= 1;
     std::fs::write(&blob, bytes).unwrap();
-    let e = refused(url, &["start", two.to_str().unwrap(), "--from-run", &from, "--layers", "1"]);
+    let e = refused(
+        url,
+        &[
+            "start",
+            two.to_str().unwrap(),
+            "--from-run",
+            &from,
+            "--layers",
+            "1",
+        ],
+    );
     assert!(e.contains("checksum"), "{e}");
     let listed = json(url, &["list"]);
-    assert_eq!(listed.as_array().map(|l| l.len()), Some(3), "refused runs were never created: {listed}");
+    assert_eq!(
+        listed.as_array().map(|l| l.len()),
+        Some(3),
+        "refused runs were never created: {listed}"
+    );
 }

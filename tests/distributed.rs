@@ -11,7 +11,10 @@ fn repo() -> &'static Path {
 
 /// A run id no other test (or earlier test run) uses.
 fn run_id() -> String {
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
     format!("{}", (std::process::id() as u64) << 20 ^ nanos as u64)
 }
 
@@ -26,7 +29,13 @@ impl Drop for Process {
 }
 
 fn spawn(bin: &str, args: &[&str]) -> Process {
-    let child = Command::new(bin).args(args).current_dir(repo()).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().unwrap_or_else(|e| panic!("starting {bin}: {e}"));
+    let child = Command::new(bin)
+        .args(args)
+        .current_dir(repo())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting {bin}: {e}"));
     Process(child)
 }
 
@@ -36,26 +45,44 @@ fn wait(p: &mut Process, limit: Duration) -> std::process::ExitStatus {
         if let Some(status) = p.0.try_wait().unwrap() {
             return status;
         }
-        assert!(start.elapsed() < limit, "process still running after {limit:?}");
+        assert!(
+            start.elapsed() < limit,
+            "process still running after {limit:?}"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
 
 /// Epochs the learner has written to metrics.csv so far.
 fn epochs_done(out: &Path) -> usize {
-    std::fs::read_to_string(out.join("metrics.csv")).map(|t| t.lines().count().saturating_sub(1)).unwrap_or(0)
+    std::fs::read_to_string(out.join("metrics.csv"))
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0)
 }
 
 fn wait_for_epoch(out: &Path, epoch: usize, learner: &mut Process) {
     let start = Instant::now();
     while epochs_done(out) < epoch {
-        assert!(learner.0.try_wait().unwrap().is_none(), "learner exited before epoch {epoch}");
-        assert!(start.elapsed() < Duration::from_secs(120), "no epoch {epoch} after 2 minutes");
+        assert!(
+            learner.0.try_wait().unwrap().is_none(),
+            "learner exited before epoch {epoch}"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no epoch {epoch} after 2 minutes"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
 
-const COMMON: [&str; 6] = ["--config", "configs/nav2d.toml", "--set", "train.epochs=15", "--set", "checkpoint.every=1"];
+const COMMON: [&str; 6] = [
+    "--config",
+    "configs/nav2d.toml",
+    "--set",
+    "train.epochs=15",
+    "--set",
+    "checkpoint.every=1",
+];
 
 struct Cluster {
     out: std::path::PathBuf,
@@ -70,7 +97,13 @@ impl Cluster {
         let tmp = tempfile::tempdir().unwrap();
         let out = tmp.path().join("run");
         let run = run_id();
-        let mut cluster = Cluster { learner: Self::learner(&out, &run, false), actors: Vec::new(), out, run, _tmp: tmp };
+        let mut cluster = Cluster {
+            learner: Self::learner(&out, &run, false),
+            actors: Vec::new(),
+            out,
+            run,
+            _tmp: tmp,
+        };
         for i in 0..actors {
             let a = cluster.actor(i);
             cluster.actors.push(a);
@@ -79,7 +112,14 @@ impl Cluster {
     }
 
     fn learner(out: &Path, run: &str, resume: bool) -> Process {
-        let mut args = vec!["--out", out.to_str().unwrap(), "--run", run, "--receive-timeout", "20"];
+        let mut args = vec![
+            "--out",
+            out.to_str().unwrap(),
+            "--run",
+            run,
+            "--receive-timeout",
+            "20",
+        ];
         if resume {
             args.push("--resume");
         } else {
@@ -90,7 +130,14 @@ impl Cluster {
 
     fn actor(&self, id: usize) -> Process {
         let id = id.to_string();
-        let mut args = vec!["--run", &self.run, "--actor", &id, "--learner-timeout", "10"];
+        let mut args = vec![
+            "--run",
+            &self.run,
+            "--actor",
+            &id,
+            "--learner-timeout",
+            "10",
+        ];
         args.extend_from_slice(&COMMON);
         spawn(env!("CARGO_BIN_EXE_strata-actor"), &args)
     }
@@ -99,11 +146,17 @@ impl Cluster {
     fn finish(&mut self) -> serde_json::Value {
         let status = wait(&mut self.learner, Duration::from_secs(300));
         assert!(status.success(), "learner: {status}");
-        let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(self.out.join("summary.json")).unwrap()).unwrap();
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(self.out.join("summary.json")).unwrap())
+                .unwrap();
         // The same bar as `strata train`'s 15-epoch test: the algorithm code is the same.
         let ratio = summary["coverage_ratio"].as_f64().unwrap();
         assert!(ratio >= 1.8, "coverage ratio {ratio}: {summary}");
-        assert_eq!(summary["env_steps"].as_u64(), Some(15_000), "exactly M transitions per epoch, however many actors send");
+        assert_eq!(
+            summary["env_steps"].as_u64(),
+            Some(15_000),
+            "exactly M transitions per epoch, however many actors send"
+        );
         assert_eq!(epochs_done(&self.out), 15);
         summary
     }
@@ -142,6 +195,9 @@ fn a_killed_learner_resumes_from_its_checkpoint_and_the_actors_carry_on() {
     assert!(before >= 6);
     // The same actor processes served both learners: none gave up during the restart.
     for a in &mut c.actors {
-        assert!(a.0.try_wait().unwrap().is_none(), "an actor exited while the learner restarted");
+        assert!(
+            a.0.try_wait().unwrap().is_none(),
+            "an actor exited while the learner restarted"
+        );
     }
 }

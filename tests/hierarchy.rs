@@ -8,17 +8,29 @@ use std::path::Path;
 use std::process::Output;
 
 fn ok(out: &Output) -> String {
-    assert!(out.status.success(), "strata failed:\nstdout: {}\nstderr: {}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "strata failed:\nstdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 fn failure(out: &Output) -> String {
-    assert!(!out.status.success(), "strata should have failed:\nstdout: {}", String::from_utf8_lossy(&out.stdout));
+    assert!(
+        !out.status.success(),
+        "strata should have failed:\nstdout: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).expect("JSON")
+    serde_json::from_str(
+        &std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .expect("JSON")
 }
 
 /// T = (10, 10) in a 20 x 20 box, 6 epochs of 500 environment steps per layer.
@@ -45,22 +57,52 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
     let config = tmp.path().join("two.toml");
     std::fs::write(&config, TWO_LAYERS).unwrap();
     let run = tmp.path().join("run");
-    ok(&strata(&["train", "--config", config.to_str().unwrap(), "--out", run.to_str().unwrap(), "--quiet"]));
+    ok(&strata(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+    ]));
 
     let s = json(&run.join("summary.json"));
     let layers = s["layers"].as_array().expect("layers");
     assert_eq!(layers.len(), 2, "{s}");
-    let (c1, c2) = (layers[0]["coverage"].as_u64().unwrap(), layers[1]["coverage"].as_u64().unwrap());
+    let (c1, c2) = (
+        layers[0]["coverage"].as_u64().unwrap(),
+        layers[1]["coverage"].as_u64().unwrap(),
+    );
     assert!(c2 > c1, "layer 2 covers {c2} base cells, layer 1 {c1}: {s}");
     assert!(layers[1]["coverage_ratio"].as_f64().unwrap() > 1.0, "{s}");
-    assert_eq!((layers[0]["env_steps"].as_u64(), layers[1]["env_steps"].as_u64()), (Some(3000), Some(3000)), "each layer collects 6 x 500 base steps");
-    assert_eq!((s["layer"].as_u64(), s["coverage"].as_u64()), (Some(2), Some(c2)), "the top-level keys describe the top layer");
+    assert_eq!(
+        (
+            layers[0]["env_steps"].as_u64(),
+            layers[1]["env_steps"].as_u64()
+        ),
+        (Some(3000), Some(3000)),
+        "each layer collects 6 x 500 base steps"
+    );
+    assert_eq!(
+        (s["layer"].as_u64(), s["coverage"].as_u64()),
+        (Some(2), Some(c2)),
+        "the top-level keys describe the top layer"
+    );
     for k in 1..=2 {
         let dir = run.join(format!("layer-{k}"));
         assert_eq!(deterministic_metrics(&dir).len(), 7);
         assert!(dir.join("checkpoints/latest").exists() && dir.join("config.toml").exists());
-        for f in ["skills.png", "discriminator.png", "coverage.png", "curves.png"] {
-            assert_eq!(&std::fs::read(dir.join("figures").join(f)).unwrap()[..4], b"\x89PNG", "layer {k} {f}");
+        for f in [
+            "skills.png",
+            "discriminator.png",
+            "coverage.png",
+            "curves.png",
+        ] {
+            assert_eq!(
+                &std::fs::read(dir.join("figures").join(f)).unwrap()[..4],
+                b"\x89PNG",
+                "layer {k} {f}"
+            );
         }
         assert_eq!(json(&dir.join("summary.json"))["layer"].as_u64(), Some(k));
     }
@@ -69,11 +111,29 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
 
     // Stopped in layer 1 and resumed, the run ends exactly as the uninterrupted one.
     let split = tmp.path().join("split");
-    let o = strata(&["train", "--config", config.to_str().unwrap(), "--out", split.to_str().unwrap(), "--quiet", "--stop-after", "3"]);
+    let o = strata(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        split.to_str().unwrap(),
+        "--quiet",
+        "--stop-after",
+        "3",
+    ]);
     assert!(ok(&o).is_empty() && !split.join("layer-2").exists());
-    ok(&strata(&["train", "--resume", split.to_str().unwrap(), "--quiet"]));
+    ok(&strata(&[
+        "train",
+        "--resume",
+        split.to_str().unwrap(),
+        "--quiet",
+    ]));
     for k in 1..=2 {
-        assert_eq!(deterministic_metrics(&split.join(format!("layer-{k}"))), deterministic_metrics(&run.join(format!("layer-{k}"))), "layer {k}");
+        assert_eq!(
+            deterministic_metrics(&split.join(format!("layer-{k}"))),
+            deterministic_metrics(&run.join(format!("layer-{k}"))),
+            "layer {k}"
+        );
     }
 
     // A frozen blob that fails its checksum is refused, never executed.
@@ -82,8 +142,17 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
     let last = bytes.len() - 1;
     bytes[last] ^= 0x20;
     std::fs::write(&blob, bytes).unwrap();
-    let e = failure(&strata(&["eval", "composability", run.to_str().unwrap(), "--layer", "2"]));
-    assert!(e.contains("frozen layer 1") && e.contains("checksum"), "{e}");
+    let e = failure(&strata(&[
+        "eval",
+        "composability",
+        run.to_str().unwrap(),
+        "--layer",
+        "2",
+    ]));
+    assert!(
+        e.contains("frozen layer 1") && e.contains("checksum"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -93,25 +162,70 @@ fn state_normalised_skills_compose_better_than_unnormalised_ones() {
     for norm in [true, false] {
         let run = tmp.path().join(format!("norm-{norm}"));
         let norm_key = format!("skills.state_norm={norm}");
-        ok(&strata(&["train", "--config", "configs/nav2d.toml", "--set", "train.epochs=10", "--set", &norm_key, "--out", run.to_str().unwrap(), "--quiet"]));
-        let out = ok(&strata(&["eval", "composability", run.to_str().unwrap(), "--json"]));
+        ok(&strata(&[
+            "train",
+            "--config",
+            "configs/nav2d.toml",
+            "--set",
+            "train.epochs=10",
+            "--set",
+            &norm_key,
+            "--out",
+            run.to_str().unwrap(),
+            "--quiet",
+        ]));
+        let out = ok(&strata(&[
+            "eval",
+            "composability",
+            run.to_str().unwrap(),
+            "--json",
+        ]));
         let report: serde_json::Value = serde_json::from_str(&out).expect("--json prints JSON");
         assert_eq!(report["skills"].as_array().map(|s| s.len()), Some(16));
         assert_eq!(report["starts"].as_array().map(|s| s.len()), Some(9));
         spread.push(report["spread"].as_f64().unwrap());
     }
-    assert!(spread[0] < spread[1], "spread with state normalisation {} vs without {}", spread[0], spread[1]);
+    assert!(
+        spread[0] < spread[1],
+        "spread with state normalisation {} vs without {}",
+        spread[0],
+        spread[1]
+    );
 
     // Start states from a file, far from the training start; a malformed one is named.
     let run = tmp.path().join("norm-true");
     let starts = tmp.path().join("starts.txt");
     std::fs::write(&starts, "0 0\n0.9 -0.9\n-0.9 0.9\n").unwrap();
-    let out = ok(&strata(&["eval", "composability", run.to_str().unwrap(), "--starts", starts.to_str().unwrap(), "--json"]));
-    assert_eq!(serde_json::from_str::<serde_json::Value>(&out).unwrap()["starts"].as_array().map(|s| s.len()), Some(3));
+    let out = ok(&strata(&[
+        "eval",
+        "composability",
+        run.to_str().unwrap(),
+        "--starts",
+        starts.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()["starts"]
+            .as_array()
+            .map(|s| s.len()),
+        Some(3)
+    );
     std::fs::write(&starts, "0 0\n0.5\n").unwrap();
-    let e = failure(&strata(&["eval", "composability", run.to_str().unwrap(), "--starts", starts.to_str().unwrap()]));
+    let e = failure(&strata(&[
+        "eval",
+        "composability",
+        run.to_str().unwrap(),
+        "--starts",
+        starts.to_str().unwrap(),
+    ]));
     assert!(e.contains("line 2: 1 numbers"), "{e}");
-    let e = failure(&strata(&["eval", "composability", run.to_str().unwrap(), "--layer", "2"]));
+    let e = failure(&strata(&[
+        "eval",
+        "composability",
+        run.to_str().unwrap(),
+        "--layer",
+        "2",
+    ]));
     assert!(e.contains("layer 2 does not exist"), "{e}");
 }
 
@@ -120,14 +234,30 @@ fn impossible_hierarchies_are_refused_before_anything_starts() {
     let tmp = tempfile::tempdir().unwrap();
     for (text, expected) in [
         ("layers = []\n", "the list is empty"),
-        ("[[layers]]\nskill_dim = 3\n[[layers]]\naction_dim = 2\n", "layer 2 (entry 2 of [[layers]]), `action_dim`: 2 does not match layer 1's skill_dim, 3"),
-        ("[[layers]]\naction_dim = 5\n", "does not match the environment's action dimension, 2"),
-        ("[[layers]]\nskill_length = 30\n[[layers]]\n", "`env_steps_per_epoch`: 1000 is not a multiple of 30"),
+        (
+            "[[layers]]\nskill_dim = 3\n[[layers]]\naction_dim = 2\n",
+            "layer 2 (entry 2 of [[layers]]), `action_dim`: 2 does not match layer 1's skill_dim, 3",
+        ),
+        (
+            "[[layers]]\naction_dim = 5\n",
+            "does not match the environment's action dimension, 2",
+        ),
+        (
+            "[[layers]]\nskill_length = 30\n[[layers]]\n",
+            "`env_steps_per_epoch`: 1000 is not a multiple of 30",
+        ),
     ] {
         let config = tmp.path().join("bad.toml");
         std::fs::write(&config, text).unwrap();
         let run = tmp.path().join("never");
-        let e = failure(&strata(&["train", "--config", config.to_str().unwrap(), "--out", run.to_str().unwrap(), "--quiet"]));
+        let e = failure(&strata(&[
+            "train",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--quiet",
+        ]));
         assert!(e.contains(expected), "{text}: {e}");
         assert!(!run.exists(), "nothing starts for {text}");
     }

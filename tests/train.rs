@@ -8,24 +8,51 @@ use std::path::Path;
 use std::process::Command;
 
 fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).expect("summary is JSON")
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"))
+        .expect("summary is JSON")
 }
 
-const SMALL: [&str; 6] = ["--set", "collect.steps_per_epoch=200", "--set", "sac.steps=16", "--set", "discriminator.steps=8"];
+const SMALL: [&str; 6] = [
+    "--set",
+    "collect.steps_per_epoch=200",
+    "--set",
+    "sac.steps=16",
+    "--set",
+    "discriminator.steps=8",
+];
 
 #[test]
 fn default_config_learns_skills_that_cover_more_than_a_random_policy() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
-    let o = strata(&["train", "--config", "configs/nav2d.toml", "--seed", "1", "--set", "train.epochs=15", "--out", out.to_str().unwrap(), "--quiet"]);
+    let o = strata(&[
+        "train",
+        "--config",
+        "configs/nav2d.toml",
+        "--seed",
+        "1",
+        "--set",
+        "train.epochs=15",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
     ok(&o);
     let s = summary(&out);
     let ratio = s["coverage_ratio"].as_f64().unwrap();
     // The full 50-epoch runs reach >= 2.5 (README); 15 epochs is 30% of the budget.
     assert!(ratio >= 1.8, "coverage ratio {ratio} after 15 epochs: {s}");
-    assert!(s["grid_final_mean_distance"].as_f64().unwrap() >= 0.4, "{s}");
+    assert!(
+        s["grid_final_mean_distance"].as_f64().unwrap() >= 0.4,
+        "{s}"
+    );
     assert_eq!(s["env_steps"].as_u64(), Some(15_000));
-    for f in ["skills.png", "discriminator.png", "coverage.png", "curves.png"] {
+    for f in [
+        "skills.png",
+        "discriminator.png",
+        "coverage.png",
+        "curves.png",
+    ] {
         let png = std::fs::read(out.join("figures").join(f)).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{f}");
     }
@@ -33,14 +60,26 @@ fn default_config_learns_skills_that_cover_more_than_a_random_policy() {
     assert!(std::fs::read_dir(out.join("tensorboard")).unwrap().count() >= 1);
     assert!(out.join("checkpoints/latest").exists());
     let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
-    assert!(config.contains("[sac]") && config.contains("seed = 1"), "config.toml is fully resolved");
+    assert!(
+        config.contains("[sac]") && config.contains("seed = 1"),
+        "config.toml is fully resolved"
+    );
 }
 
 #[test]
 fn maze_skills_cover_more_than_a_random_policy() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("maze");
-    ok(&strata(&["train", "--config", "configs/maze-bottleneck.toml", "--set", "train.epochs=10", "--out", out.to_str().unwrap(), "--quiet"]));
+    ok(&strata(&[
+        "train",
+        "--config",
+        "configs/maze-bottleneck.toml",
+        "--set",
+        "train.epochs=10",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]));
     let s = summary(&out);
     // 2.2 at 10 epochs, 2.7 at 50 (README).
     assert!(s["coverage_ratio"].as_f64().unwrap() >= 1.5, "{s}");
@@ -50,7 +89,16 @@ fn maze_skills_cover_more_than_a_random_policy() {
 fn discrete_diayn_learns_eight_skills_that_end_apart() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("diayn");
-    ok(&strata(&["train", "--config", "configs/nav2d-diayn.toml", "--set", "train.epochs=12", "--out", out.to_str().unwrap(), "--quiet"]));
+    ok(&strata(&[
+        "train",
+        "--config",
+        "configs/nav2d-diayn.toml",
+        "--set",
+        "train.epochs=12",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]));
     let s = summary(&out);
     // Chance is log(1/8) = -2.08; this run reaches about -0.6 by epoch 12, and its closest
     // two end points are 0.41 apart (0.39-0.43 at 50 epochs over seeds 1-5, README).
@@ -65,7 +113,18 @@ fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let run = |name: &str, extra: &[&str]| {
         let dir = tmp.path().join(name);
-        let mut args = vec!["train", "--config", "configs/nav2d.toml", "--seed", "7", "--set", "train.epochs=6", "--out", dir.to_str().unwrap(), "--quiet"];
+        let mut args = vec![
+            "train",
+            "--config",
+            "configs/nav2d.toml",
+            "--seed",
+            "7",
+            "--set",
+            "train.epochs=6",
+            "--out",
+            dir.to_str().unwrap(),
+            "--quiet",
+        ];
         args.extend_from_slice(&SMALL);
         args.extend_from_slice(extra);
         ok(&strata(&args));
@@ -76,9 +135,17 @@ fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
     assert_eq!(deterministic_metrics(&a), deterministic_metrics(&b));
 
     let c = run("c", &["--stop-after", "3"]);
-    assert!(!c.join("summary.json").exists(), "a stopped run has no summary yet");
+    assert!(
+        !c.join("summary.json").exists(),
+        "a stopped run has no summary yet"
+    );
     assert_eq!(deterministic_metrics(&c).len(), 4);
-    ok(&strata(&["train", "--resume", c.to_str().unwrap(), "--quiet"]));
+    ok(&strata(&[
+        "train",
+        "--resume",
+        c.to_str().unwrap(),
+        "--quiet",
+    ]));
     // Weights, optimiser moments, replay, RNG streams and the actor's episode state are all
     // restored, so the resumed run is bit-identical, not merely close.
     assert_eq!(deterministic_metrics(&a), deterministic_metrics(&c));
@@ -89,36 +156,74 @@ fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
 fn a_killed_run_resumes_from_its_last_checkpoint_and_ends_as_an_uninterrupted_one() {
     let tmp = tempfile::tempdir().unwrap();
     let args = |dir: &Path| -> Vec<String> {
-        let mut a: Vec<String> = ["train", "--config", "configs/nav2d.toml", "--seed", "3", "--set", "train.epochs=40", "--set", "checkpoint.every=1", "--quiet", "--out"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+        let mut a: Vec<String> = [
+            "train",
+            "--config",
+            "configs/nav2d.toml",
+            "--seed",
+            "3",
+            "--set",
+            "train.epochs=40",
+            "--set",
+            "checkpoint.every=1",
+            "--quiet",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
         a.push(dir.to_str().unwrap().to_string());
         a.extend(SMALL.iter().map(|s| s.to_string()));
         a
     };
     let whole = tmp.path().join("whole");
-    ok(&strata(&args(&whole).iter().map(String::as_str).collect::<Vec<_>>()));
+    ok(&strata(
+        &args(&whole).iter().map(String::as_str).collect::<Vec<_>>(),
+    ));
 
     let killed = tmp.path().join("killed");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_strata")).args(args(&killed)).current_dir(repo()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_strata"))
+        .args(args(&killed))
+        .current_dir(repo())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
     let latest = killed.join("checkpoints/latest");
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
     while !std::fs::read_to_string(&latest).is_ok_and(|l| l.trim() >= "epoch-000003") {
-        assert!(std::time::Instant::now() < deadline, "no checkpoint appeared");
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no checkpoint appeared"
+        );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     child.kill().unwrap(); // SIGKILL: no chance to clean up
     child.wait().unwrap();
-    ok(&strata(&["train", "--resume", killed.to_str().unwrap(), "--quiet"]));
-    assert_eq!(deterministic_metrics(&whole), deterministic_metrics(&killed));
+    ok(&strata(&[
+        "train",
+        "--resume",
+        killed.to_str().unwrap(),
+        "--quiet",
+    ]));
+    assert_eq!(
+        deterministic_metrics(&whole),
+        deterministic_metrics(&killed)
+    );
 }
 
 #[test]
 fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("bad");
-    let o = strata(&["train", "--config", "configs/nav2d.toml", "--set", "sac.learning_rate=1", "--out", out.to_str().unwrap()]);
+    let o = strata(&[
+        "train",
+        "--config",
+        "configs/nav2d.toml",
+        "--set",
+        "sac.learning_rate=1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("learning_rate"), "{}", stderr(&o));
     assert!(!out.exists(), "nothing is created for a bad config");
@@ -129,31 +234,79 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
         ("sac.batch_size=5000", "sac.batch_size"),
         ("skills.dim=0", "skills.dim"),
     ] {
-        let o = strata(&["train", "--config", "configs/nav2d.toml", "--set", set, "--out", out.to_str().unwrap()]);
-        assert!(!o.status.success() && stderr(&o).contains(key), "{set}: {}", stderr(&o));
+        let o = strata(&[
+            "train",
+            "--config",
+            "configs/nav2d.toml",
+            "--set",
+            set,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(
+            !o.status.success() && stderr(&o).contains(key),
+            "{set}: {}",
+            stderr(&o)
+        );
     }
 
     // A good run that stops after epoch 2 leaves a checkpoint.
     let run = tmp.path().join("run");
-    let mut args = vec!["train", "--config", "configs/nav2d.toml", "--set", "train.epochs=5", "--set", "checkpoint.every=1", "--stop-after", "2", "--out", run.to_str().unwrap(), "--quiet"];
+    let mut args = vec![
+        "train",
+        "--config",
+        "configs/nav2d.toml",
+        "--set",
+        "train.epochs=5",
+        "--set",
+        "checkpoint.every=1",
+        "--stop-after",
+        "2",
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+    ];
     args.extend_from_slice(&SMALL);
     ok(&strata(&args));
     // The same --out again is refused.
-    let o = strata(&["train", "--config", "configs/nav2d.toml", "--out", run.to_str().unwrap()]);
-    assert!(!o.status.success() && stderr(&o).contains("--resume"), "{}", stderr(&o));
+    let o = strata(&[
+        "train",
+        "--config",
+        "configs/nav2d.toml",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("--resume"),
+        "{}",
+        stderr(&o)
+    );
 
     // An absurd learning rate makes the next epoch's losses non-finite: the run stops with
     // an error naming the epoch and the epoch-2 checkpoint stays the latest, loadable.
     let cfg = run.join("config.toml");
-    let text = std::fs::read_to_string(&cfg).unwrap().replace("lr = 0.0003", "lr = 1e30");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("lr = 0.0003", "lr = 1e30");
     std::fs::write(&cfg, text).unwrap();
     let o = strata(&["train", "--resume", run.to_str().unwrap(), "--quiet"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("at epoch 3"), "{}", stderr(&o));
-    assert_eq!(std::fs::read_to_string(run.join("checkpoints/latest")).unwrap(), "epoch-000002");
+    assert_eq!(
+        std::fs::read_to_string(run.join("checkpoints/latest")).unwrap(),
+        "epoch-000002"
+    );
 
     // A corrupt checkpoint is named in the error.
-    std::fs::write(run.join("checkpoints/epoch-000002/tensors.safetensors"), b"not safetensors").unwrap();
+    std::fs::write(
+        run.join("checkpoints/epoch-000002/tensors.safetensors"),
+        b"not safetensors",
+    )
+    .unwrap();
     let o = strata(&["train", "--resume", run.to_str().unwrap(), "--quiet"]);
-    assert!(!o.status.success() && stderr(&o).contains("tensors.safetensors"), "{}", stderr(&o));
+    assert!(
+        !o.status.success() && stderr(&o).contains("tensors.safetensors"),
+        "{}",
+        stderr(&o)
+    );
 }

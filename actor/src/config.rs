@@ -5,14 +5,17 @@
 //! are checked exactly like the file. [`Config::validate`] rejects impossible values
 //! before any work starts; its errors name the key.
 
-use serde::{Deserialize, Serialize};
 use crate::env::{PartSpec, Selector};
 use crate::{EnvConfig, LowerActions, SkillPrior};
+use serde::{Deserialize, Serialize};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("reading config {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("config: {0}")]
     Parse(String),
     #[error("config key `{key}`: {message}")]
@@ -20,11 +23,18 @@ pub enum ConfigError {
     #[error("--set {0}: expected key=value")]
     Override(String),
     #[error("config: layer {layer} (entry {layer} of [[layers]]), `{key}`: {message}")]
-    Layer { layer: usize, key: String, message: String },
+    Layer {
+        layer: usize,
+        key: String,
+        message: String,
+    },
 }
 
 fn invalid(key: &str, message: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid { key: key.into(), message: message.into() }
+    ConfigError::Invalid {
+        key: key.into(),
+        message: message.into(),
+    }
 }
 
 fn env_error(e: crate::EnvError) -> ConfigError {
@@ -108,7 +118,14 @@ pub struct SkillsConfig {
 
 impl Default for SkillsConfig {
     fn default() -> Self {
-        Self { kind: SkillKind::Continuous, dim: 2, count: 8, length: 20, episode_length: 20, state_norm: true }
+        Self {
+            kind: SkillKind::Continuous,
+            dim: 2,
+            count: 8,
+            length: 20,
+            episode_length: 20,
+            state_norm: true,
+        }
     }
 }
 
@@ -137,7 +154,12 @@ pub struct CollectConfig {
 
 impl Default for CollectConfig {
     fn default() -> Self {
-        Self { steps_per_epoch: 1000, num_envs: 1, actor_batch: 200, env_threads: 1 }
+        Self {
+            steps_per_epoch: 1000,
+            num_envs: 1,
+            actor_batch: 200,
+            env_threads: 1,
+        }
     }
 }
 
@@ -155,7 +177,12 @@ pub struct TrainConfig {
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        Self { epochs: 50, stop: StopRule::Fixed, patience: 10, min_delta: 0.0 }
+        Self {
+            epochs: 50,
+            stop: StopRule::Fixed,
+            patience: 10,
+            min_delta: 0.0,
+        }
     }
 }
 
@@ -228,7 +255,15 @@ pub struct DiscriminatorConfig {
 impl Default for DiscriminatorConfig {
     fn default() -> Self {
         // 128 x 256 rather than the thesis's 32 x 128: see README, Stability.
-        Self { hidden: vec![128, 128], lr: 1e-3, steps: 128, batch_size: 256, buffer_size: 1000, sigma: 0.1, obs: "obs".into() }
+        Self {
+            hidden: vec![128, 128],
+            lr: 1e-3,
+            steps: 128,
+            batch_size: 256,
+            buffer_size: 1000,
+            sigma: 0.1,
+            obs: "obs".into(),
+        }
     }
 }
 
@@ -256,7 +291,10 @@ pub struct RewardConfig {
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        Self { kind: RewardKind::Thesis, prior_samples: 400 }
+        Self {
+            kind: RewardKind::Thesis,
+            prior_samples: 400,
+        }
     }
 }
 
@@ -293,7 +331,20 @@ pub struct SacConfig {
 
 impl Default for SacConfig {
     fn default() -> Self {
-        Self { hidden: vec![128, 128], lr: 3e-4, gamma: 1.0, tau: 0.005, steps: 128, batch_size: 128, buffer_size: 1000, log_std_min: -5.0, log_std_max: 2.0, actor_init_scale: 1.0, critic_time: true, publish_every: 0 }
+        Self {
+            hidden: vec![128, 128],
+            lr: 3e-4,
+            gamma: 1.0,
+            tau: 0.005,
+            steps: 128,
+            batch_size: 128,
+            buffer_size: 1000,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+            actor_init_scale: 1.0,
+            critic_time: true,
+            publish_every: 0,
+        }
     }
 }
 
@@ -324,7 +375,14 @@ pub struct AlphaConfig {
 
 impl Default for AlphaConfig {
     fn default() -> Self {
-        Self { schedule: AlphaScheduleKind::Linear, initial: 3.0, final_value: 0.1, anneal_steps: 4000, period: 4000, target_entropy: None }
+        Self {
+            schedule: AlphaScheduleKind::Linear,
+            initial: 3.0,
+            final_value: 0.1,
+            anneal_steps: 4000,
+            period: 4000,
+            target_entropy: None,
+        }
     }
 }
 
@@ -344,7 +402,12 @@ pub struct EvalConfig {
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { rollouts: 64, cell: 0.1, every: 1, part: None }
+        Self {
+            rollouts: 64,
+            cell: 0.1,
+            every: 1,
+            part: None,
+        }
     }
 }
 
@@ -365,23 +428,35 @@ impl Default for CheckpointConfig {
 
 /// Read a value written after `=` in `--set key=value`: a TOML value, or a bare string.
 fn parse_value(text: &str) -> toml::Value {
-    toml::from_str::<toml::Table>(&format!("v = {text}")).ok().and_then(|mut t| t.remove("v")).unwrap_or_else(|| toml::Value::String(text.to_string()))
+    toml::from_str::<toml::Table>(&format!("v = {text}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(text.to_string()))
 }
 
 /// Apply `key.path=value` overrides to a TOML tree.
 pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<(), ConfigError> {
     for o in overrides {
-        let (key, value) = o.split_once('=').ok_or_else(|| ConfigError::Override(o.clone()))?;
+        let (key, value) = o
+            .split_once('=')
+            .ok_or_else(|| ConfigError::Override(o.clone()))?;
         let parts: Vec<&str> = key.trim().split('.').collect();
         if parts.iter().any(|p| p.is_empty()) {
             return Err(ConfigError::Override(o.clone()));
         }
         let mut node = &mut *table;
         for part in &parts[..parts.len() - 1] {
-            let entry = node.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
-            node = entry.as_table_mut().ok_or_else(|| invalid(key, format!("`{part}` is not a table")))?;
+            let entry = node
+                .entry(part.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            node = entry
+                .as_table_mut()
+                .ok_or_else(|| invalid(key, format!("`{part}` is not a table")))?;
         }
-        node.insert(parts[parts.len() - 1].to_string(), parse_value(value.trim()));
+        node.insert(
+            parts[parts.len() - 1].to_string(),
+            parse_value(value.trim()),
+        );
     }
     Ok(())
 }
@@ -389,19 +464,26 @@ pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<
 impl Config {
     /// Parse TOML text with overrides, then validate.
     pub fn from_toml(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let mut table: toml::Table =
+            toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
         apply_overrides(&mut table, overrides)?;
         // `env.kind` defaults to nav, like every other key defaults (serde cannot default a tag).
         if let Some(env) = table.get_mut("env").and_then(|e| e.as_table_mut()) {
-            env.entry("kind").or_insert_with(|| toml::Value::String("nav".into()));
+            env.entry("kind")
+                .or_insert_with(|| toml::Value::String("nav".into()));
         }
-        let config: Config = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
+        let config: Config = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
         config.validate()?;
         Ok(config)
     }
 
     pub fn load(path: &std::path::Path, overrides: &[String]) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::from_toml(&text, overrides)
     }
 
@@ -420,7 +502,13 @@ impl Config {
 
     /// Base-environment steps one decision of layer `k` (1-based) costs: `prod_{j<k} T_j`.
     pub fn base_steps_per_decision(&self, k: usize) -> usize {
-        (1..k).map(|j| self.layer_entry(j).and_then(|l| l.skill_length).unwrap_or(self.skills.length)).product()
+        (1..k)
+            .map(|j| {
+                self.layer_entry(j)
+                    .and_then(|l| l.skill_length)
+                    .unwrap_or(self.skills.length)
+            })
+            .product()
     }
 
     /// Layer `k` (1-based) as a one-layer config: what its learner and actors run. Without
@@ -428,17 +516,27 @@ impl Config {
     pub fn layer(&self, k: usize) -> Config {
         let mut c = self.clone();
         c.layers = None;
-        let Some(l) = self.layer_entry(k) else { return c };
+        let Some(l) = self.layer_entry(k) else {
+            return c;
+        };
         let below = self.base_steps_per_decision(k);
         let t = &self.train;
         c.skills.dim = l.skill_dim.unwrap_or(self.skills.dim);
         c.skills.length = l.skill_length.unwrap_or(self.skills.length);
         c.skills.episode_length = l.episode_length.unwrap_or(self.skills.episode_length);
         c.skills.state_norm = l.state_norm.unwrap_or(self.skills.state_norm);
-        c.collect.steps_per_epoch = l.env_steps_per_epoch.unwrap_or(self.collect.steps_per_epoch) / below;
+        c.collect.steps_per_epoch = l
+            .env_steps_per_epoch
+            .unwrap_or(self.collect.steps_per_epoch)
+            / below;
         // Actor batches stay about as long in environment steps as layer 1's.
         c.collect.actor_batch = (self.collect.actor_batch / below).max(1);
-        c.train = TrainConfig { epochs: l.epochs.unwrap_or(t.epochs), stop: l.stop.unwrap_or(t.stop), patience: l.patience.unwrap_or(t.patience), min_delta: l.min_delta.unwrap_or(t.min_delta) };
+        c.train = TrainConfig {
+            epochs: l.epochs.unwrap_or(t.epochs),
+            stop: l.stop.unwrap_or(t.stop),
+            patience: l.patience.unwrap_or(t.patience),
+            min_delta: l.min_delta.unwrap_or(t.min_delta),
+        };
         if let Some(a) = &l.alpha {
             c.alpha = a.clone();
         }
@@ -452,16 +550,35 @@ impl Config {
     }
 
     fn validate_layers(&self) -> Result<(), ConfigError> {
-        let Some(layers) = &self.layers else { return Ok(()) };
+        let Some(layers) = &self.layers else {
+            return Ok(());
+        };
         if layers.is_empty() {
-            return Err(invalid("layers", "the list is empty; leave `layers` out to train one layer"));
+            return Err(invalid(
+                "layers",
+                "the list is empty; leave `layers` out to train one layer",
+            ));
         }
-        let base_action_dim = self.env.build().map_err(|e| invalid("env", e.to_string()))?.action_dim();
+        let base_action_dim = self
+            .env
+            .build()
+            .map_err(|e| invalid("env", e.to_string()))?
+            .action_dim();
         let mut below_dim = base_action_dim;
         for (i, l) in layers.iter().enumerate() {
             let k = i + 1;
-            let err = |key: &str, message: String| ConfigError::Layer { layer: k, key: key.into(), message };
-            for (key, v) in [("skill_dim", l.skill_dim), ("skill_length", l.skill_length), ("episode_length", l.episode_length), ("env_steps_per_epoch", l.env_steps_per_epoch), ("epochs", l.epochs)] {
+            let err = |key: &str, message: String| ConfigError::Layer {
+                layer: k,
+                key: key.into(),
+                message,
+            };
+            for (key, v) in [
+                ("skill_dim", l.skill_dim),
+                ("skill_length", l.skill_length),
+                ("episode_length", l.episode_length),
+                ("env_steps_per_epoch", l.env_steps_per_epoch),
+                ("epochs", l.epochs),
+            ] {
                 if v == Some(0) {
                     return Err(err(key, "must be at least 1, got 0".into()));
                 }
@@ -469,17 +586,39 @@ impl Config {
             if let Some(a) = l.action_dim
                 && a != below_dim
             {
-                let what = if k == 1 { "the environment's action dimension".to_string() } else { format!("layer {}'s skill_dim", k - 1) };
-                return Err(err("action_dim", format!("{a} does not match {what}, {below_dim}")));
+                let what = if k == 1 {
+                    "the environment's action dimension".to_string()
+                } else {
+                    format!("layer {}'s skill_dim", k - 1)
+                };
+                return Err(err(
+                    "action_dim",
+                    format!("{a} does not match {what}, {below_dim}"),
+                ));
             }
             let flat = self.layer(k);
             if k < layers.len() && flat.skills.kind != SkillKind::Continuous {
-                return Err(err("skills.kind", format!("layer {} acts in this layer's skill space, which must be continuous", k + 1)));
+                return Err(err(
+                    "skills.kind",
+                    format!(
+                        "layer {} acts in this layer's skill space, which must be continuous",
+                        k + 1
+                    ),
+                ));
             }
-            let env_steps = l.env_steps_per_epoch.unwrap_or(self.collect.steps_per_epoch);
+            let env_steps = l
+                .env_steps_per_epoch
+                .unwrap_or(self.collect.steps_per_epoch);
             let unit = self.base_steps_per_decision(k) * self.collect.num_envs;
             if !env_steps.is_multiple_of(unit) {
-                return Err(err("env_steps_per_epoch", format!("{env_steps} is not a multiple of {unit} (base steps per decision {} x collect.num_envs {})", self.base_steps_per_decision(k), self.collect.num_envs)));
+                return Err(err(
+                    "env_steps_per_epoch",
+                    format!(
+                        "{env_steps} is not a multiple of {unit} (base steps per decision {} x collect.num_envs {})",
+                        self.base_steps_per_decision(k),
+                        self.collect.num_envs
+                    ),
+                ));
             }
             flat.validate().map_err(|e| match e {
                 ConfigError::Invalid { key, message } => err(&key, message),
@@ -509,8 +648,15 @@ impl Config {
         self.coverage_selector()?;
         let s = &self.skills;
         match s.kind {
-            SkillKind::Continuous if s.dim == 0 => return Err(invalid("skills.dim", "must be at least 1")),
-            SkillKind::Discrete if s.count < 2 => return Err(invalid("skills.count", "a discrete prior needs at least 2 skills")),
+            SkillKind::Continuous if s.dim == 0 => {
+                return Err(invalid("skills.dim", "must be at least 1"));
+            }
+            SkillKind::Discrete if s.count < 2 => {
+                return Err(invalid(
+                    "skills.count",
+                    "a discrete prior needs at least 2 skills",
+                ));
+            }
             _ => {}
         }
         positive("skills.length", s.length)?;
@@ -519,15 +665,28 @@ impl Config {
         positive("collect.num_envs", self.collect.num_envs)?;
         positive("collect.actor_batch", self.collect.actor_batch)?;
         positive("collect.env_threads", self.collect.env_threads)?;
-        if !self.collect.steps_per_epoch.is_multiple_of(self.collect.num_envs) {
-            return Err(invalid("collect.steps_per_epoch", format!("must be a multiple of collect.num_envs ({})", self.collect.num_envs)));
+        if !self
+            .collect
+            .steps_per_epoch
+            .is_multiple_of(self.collect.num_envs)
+        {
+            return Err(invalid(
+                "collect.steps_per_epoch",
+                format!(
+                    "must be a multiple of collect.num_envs ({})",
+                    self.collect.num_envs
+                ),
+            ));
         }
         positive("train.epochs", self.train.epochs)?;
         if self.train.stop == StopRule::Patience {
             positive("train.patience", self.train.patience)?;
         }
         if !(self.train.min_delta >= 0.0 && self.train.min_delta.is_finite()) {
-            return Err(invalid("train.min_delta", format!("must be >= 0, got {}", self.train.min_delta)));
+            return Err(invalid(
+                "train.min_delta",
+                format!("must be >= 0, got {}", self.train.min_delta),
+            ));
         }
         let d = &self.discriminator;
         hidden("discriminator.hidden", &d.hidden)?;
@@ -535,10 +694,19 @@ impl Config {
         positive("discriminator.batch_size", d.batch_size)?;
         positive("discriminator.buffer_size", d.buffer_size)?;
         if d.batch_size > d.buffer_size {
-            return Err(invalid("discriminator.batch_size", format!("{} is larger than discriminator.buffer_size ({})", d.batch_size, d.buffer_size)));
+            return Err(invalid(
+                "discriminator.batch_size",
+                format!(
+                    "{} is larger than discriminator.buffer_size ({})",
+                    d.batch_size, d.buffer_size
+                ),
+            ));
         }
         if !(d.sigma > 0.0 && d.sigma.is_finite()) {
-            return Err(invalid("discriminator.sigma", format!("must be positive, got {}", d.sigma)));
+            return Err(invalid(
+                "discriminator.sigma",
+                format!("must be positive, got {}", d.sigma),
+            ));
         }
         if matches!(self.reward.kind, RewardKind::Thesis | RewardKind::Expected) {
             positive("reward.prior_samples", self.reward.prior_samples)?;
@@ -547,29 +715,53 @@ impl Config {
         hidden("sac.hidden", &q.hidden)?;
         rate("sac.lr", q.lr)?;
         if !(0.0..=1.0).contains(&q.gamma) {
-            return Err(invalid("sac.gamma", format!("must be in [0, 1], got {}", q.gamma)));
+            return Err(invalid(
+                "sac.gamma",
+                format!("must be in [0, 1], got {}", q.gamma),
+            ));
         }
         if !(q.tau > 0.0 && q.tau <= 1.0) {
-            return Err(invalid("sac.tau", format!("must be in (0, 1], got {}", q.tau)));
+            return Err(invalid(
+                "sac.tau",
+                format!("must be in (0, 1], got {}", q.tau),
+            ));
         }
         positive("sac.batch_size", q.batch_size)?;
         positive("sac.buffer_size", q.buffer_size)?;
         if q.batch_size > q.buffer_size {
-            return Err(invalid("sac.batch_size", format!("{} is larger than sac.buffer_size ({})", q.batch_size, q.buffer_size)));
+            return Err(invalid(
+                "sac.batch_size",
+                format!(
+                    "{} is larger than sac.buffer_size ({})",
+                    q.batch_size, q.buffer_size
+                ),
+            ));
         }
         if !(q.actor_init_scale >= 0.0 && q.actor_init_scale.is_finite()) {
-            return Err(invalid("sac.actor_init_scale", format!("must be >= 0 and finite, got {}", q.actor_init_scale)));
+            return Err(invalid(
+                "sac.actor_init_scale",
+                format!("must be >= 0 and finite, got {}", q.actor_init_scale),
+            ));
         }
         if q.log_std_min.partial_cmp(&q.log_std_max) != Some(std::cmp::Ordering::Less) {
             return Err(invalid("sac.log_std_min", "must be below sac.log_std_max"));
         }
         let a = &self.alpha;
         if !(a.initial > 0.0 && a.initial.is_finite()) {
-            return Err(invalid("alpha.initial", format!("must be positive, got {}", a.initial)));
+            return Err(invalid(
+                "alpha.initial",
+                format!("must be positive, got {}", a.initial),
+            ));
         }
-        if matches!(a.schedule, AlphaScheduleKind::Linear | AlphaScheduleKind::Cyclical) {
+        if matches!(
+            a.schedule,
+            AlphaScheduleKind::Linear | AlphaScheduleKind::Cyclical
+        ) {
             if !(a.final_value >= 0.0 && a.final_value.is_finite()) {
-                return Err(invalid("alpha.final_value", format!("must be >= 0, got {}", a.final_value)));
+                return Err(invalid(
+                    "alpha.final_value",
+                    format!("must be >= 0, got {}", a.final_value),
+                ));
             }
             if a.anneal_steps == 0 {
                 return Err(invalid("alpha.anneal_steps", "must be at least 1"));
@@ -580,7 +772,10 @@ impl Config {
         }
         positive("eval.rollouts", self.eval.rollouts)?;
         if !(self.eval.cell > 0.0 && self.eval.cell.is_finite()) {
-            return Err(invalid("eval.cell", format!("must be positive, got {}", self.eval.cell)));
+            return Err(invalid(
+                "eval.cell",
+                format!("must be positive, got {}", self.eval.cell),
+            ));
         }
         positive("eval.every", self.eval.every)?;
         positive("checkpoint.every", self.checkpoint.every)?;
@@ -590,15 +785,30 @@ impl Config {
 }
 
 fn positive(key: &str, v: usize) -> Result<(), ConfigError> {
-    if v == 0 { Err(invalid(key, "must be at least 1, got 0")) } else { Ok(()) }
+    if v == 0 {
+        Err(invalid(key, "must be at least 1, got 0"))
+    } else {
+        Ok(())
+    }
 }
 
 fn rate(key: &str, v: f64) -> Result<(), ConfigError> {
-    if v > 0.0 && v.is_finite() { Ok(()) } else { Err(invalid(key, format!("must be positive and finite, got {v}"))) }
+    if v > 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(
+            key,
+            format!("must be positive and finite, got {v}"),
+        ))
+    }
 }
 
 fn hidden(key: &str, sizes: &[usize]) -> Result<(), ConfigError> {
-    if sizes.contains(&0) { Err(invalid(key, "hidden widths must be at least 1")) } else { Ok(()) }
+    if sizes.contains(&0) {
+        Err(invalid(key, "hidden widths must be at least 1"))
+    } else {
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -642,7 +852,10 @@ mod tests {
         assert!(err("", &["discriminator.batch_size=5000"]).contains("discriminator.batch_size"));
         assert!(err("", &["skills.dim=0"]).contains("skills.dim"));
         assert!(err("", &["sac.gamma=1.5"]).contains("sac.gamma"));
-        assert!(err("", &["collect.steps_per_epoch=1001", "collect.num_envs=4"]).contains("collect.steps_per_epoch"));
+        assert!(
+            err("", &["collect.steps_per_epoch=1001", "collect.num_envs=4"])
+                .contains("collect.steps_per_epoch")
+        );
     }
 
     const TWO_LAYERS: &str = "[[layers]]\nskill_dim = 2\nskill_length = 10\nepisode_length = 10\n\n[[layers]]\nskill_dim = 3\nskill_length = 10\nepisode_length = 10\nepochs = 7\nsac_hidden = [32]\n";
@@ -656,8 +869,25 @@ mod tests {
         assert_eq!(c.num_layers(), 2);
         assert_eq!(Config::from_toml(&c.to_toml(), &[]).unwrap(), c);
         let (l1, l2) = (c.layer(1), c.layer(2));
-        assert_eq!((l1.skills.length, l1.collect.steps_per_epoch, l1.train.epochs, l1.layers.clone()), (10, 1000, 50, None));
-        assert_eq!((l2.skills.dim, l2.collect.steps_per_epoch, l2.collect.actor_batch, l2.train.epochs, l2.sac.hidden.clone()), (3, 100, 20, 7, vec![32]));
+        assert_eq!(
+            (
+                l1.skills.length,
+                l1.collect.steps_per_epoch,
+                l1.train.epochs,
+                l1.layers.clone()
+            ),
+            (10, 1000, 50, None)
+        );
+        assert_eq!(
+            (
+                l2.skills.dim,
+                l2.collect.steps_per_epoch,
+                l2.collect.actor_batch,
+                l2.train.epochs,
+                l2.sac.hidden.clone()
+            ),
+            (3, 100, 20, 7, vec![32])
+        );
         assert_eq!(l2.discriminator.hidden, c.discriminator.hidden);
         assert_eq!(c.base_steps_per_decision(2), 10);
     }
@@ -667,14 +897,27 @@ mod tests {
         let e = err("layers = []\n", &[]);
         assert!(e.contains("`layers`") && e.contains("empty"), "{e}");
         let e = err(&format!("{TWO_LAYERS}action_dim = 4\n"), &[]);
-        assert!(e.contains("layer 2") && e.contains("action_dim") && e.contains("layer 1's skill_dim, 2"), "{e}");
+        assert!(
+            e.contains("layer 2")
+                && e.contains("action_dim")
+                && e.contains("layer 1's skill_dim, 2"),
+            "{e}"
+        );
         let e = err("[[layers]]\naction_dim = 3\n", &[]);
         assert!(e.contains("environment's action dimension, 2"), "{e}");
         let e = err("[[layers]]\nskill_length = 7\n[[layers]]\n", &[]);
-        assert!(e.contains("layer 2") && e.contains("env_steps_per_epoch") && e.contains("multiple of 7"), "{e}");
+        assert!(
+            e.contains("layer 2")
+                && e.contains("env_steps_per_epoch")
+                && e.contains("multiple of 7"),
+            "{e}"
+        );
         let e = err("[[layers]]\nskill_length = 0\n", &[]);
         assert!(e.contains("layer 1") && e.contains("skill_length"), "{e}");
-        let e = err("[skills]\nkind = \"discrete\"\n[[layers]]\n[[layers]]\n", &[]);
+        let e = err(
+            "[skills]\nkind = \"discrete\"\n[[layers]]\n[[layers]]\n",
+            &[],
+        );
         assert!(e.contains("layer 1") && e.contains("continuous"), "{e}");
         let e = err("[[layers]]\nsac_hidden = [0]\n", &[]);
         assert!(e.contains("layer 1") && e.contains("sac.hidden"), "{e}");
@@ -684,10 +927,21 @@ mod tests {
 
     #[test]
     fn overrides_take_toml_values_and_bare_strings() {
-        let c = Config::from_toml("", &["sac.lr=1e-3".into(), "skills.kind=discrete".into(), "discriminator.hidden=[64, 64]".into()]).unwrap();
+        let c = Config::from_toml(
+            "",
+            &[
+                "sac.lr=1e-3".into(),
+                "skills.kind=discrete".into(),
+                "discriminator.hidden=[64, 64]".into(),
+            ],
+        )
+        .unwrap();
         assert_eq!(c.sac.lr, 1e-3);
         assert_eq!(c.skills.kind, SkillKind::Discrete);
         assert_eq!(c.discriminator.hidden, vec![64, 64]);
-        assert!(matches!(Config::from_toml("", &["sac.lr".into()]), Err(ConfigError::Override(_))));
+        assert!(matches!(
+            Config::from_toml("", &["sac.lr".into()]),
+            Err(ConfigError::Override(_))
+        ));
     }
 }

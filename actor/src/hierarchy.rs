@@ -30,14 +30,23 @@ pub const META_KEY: &str = "strata.frozen";
 
 #[derive(Debug, thiserror::Error)]
 pub enum FrozenError {
-    #[error("frozen layer {layer}: checksum {found:016x} differs from the registered {expected:016x}; the blob is refused")]
-    Checksum { layer: usize, expected: u64, found: u64 },
+    #[error(
+        "frozen layer {layer}: checksum {found:016x} differs from the registered {expected:016x}; the blob is refused"
+    )]
+    Checksum {
+        layer: usize,
+        expected: u64,
+        found: u64,
+    },
     #[error("frozen layer {layer}: {message}")]
     Invalid { layer: usize, message: String },
     #[error("frozen layers: {0}")]
     Stack(String),
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: {message}")]
     Manifest { path: PathBuf, message: String },
 }
@@ -66,11 +75,22 @@ impl FrozenMeta {
     /// dimension, skill length and state normalisation.
     pub fn check_against(&self, config: &crate::Config) -> Result<(), FrozenError> {
         let c = config.layer(self.layer);
-        let wanted = (c.skills.prior().input_dim(), c.skills.length, c.skills.state_norm);
+        let wanted = (
+            c.skills.prior().input_dim(),
+            c.skills.length,
+            c.skills.state_norm,
+        );
         if (self.skill_dim, self.skill_length, self.state_norm) != wanted {
             return Err(FrozenError::Stack(format!(
                 "frozen layer {} has skill_dim {}, skill_length {}, state_norm {}; the config's layer {} has {}, {}, {}",
-                self.layer, self.skill_dim, self.skill_length, self.state_norm, self.layer, wanted.0, wanted.1, wanted.2
+                self.layer,
+                self.skill_dim,
+                self.skill_length,
+                self.state_norm,
+                self.layer,
+                wanted.0,
+                wanted.1,
+                wanted.2
             )));
         }
         Ok(())
@@ -85,15 +105,28 @@ pub struct FrozenLayer {
 
 impl std::fmt::Debug for FrozenLayer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("FrozenLayer").field("meta", &self.meta).finish_non_exhaustive()
+        f.debug_struct("FrozenLayer")
+            .field("meta", &self.meta)
+            .finish_non_exhaustive()
     }
 }
 
 impl FrozenLayer {
     /// Freeze a trained policy.
     pub fn new(meta: FrozenMeta, weights: &[(String, Tensor)]) -> Result<Self, FrozenError> {
-        let invalid = |e: candle_core::Error| FrozenError::Invalid { layer: meta.layer, message: e.to_string() };
-        let policy = Policy::new(meta.obs_dim + meta.skill_dim, meta.action_dim, &meta.hidden, (meta.log_std_min, meta.log_std_max), 1.0, &mut Rng::new(0)).map_err(invalid)?;
+        let invalid = |e: candle_core::Error| FrozenError::Invalid {
+            layer: meta.layer,
+            message: e.to_string(),
+        };
+        let policy = Policy::new(
+            meta.obs_dim + meta.skill_dim,
+            meta.action_dim,
+            &meta.hidden,
+            (meta.log_std_min, meta.log_std_max),
+            1.0,
+            &mut Rng::new(0),
+        )
+        .map_err(invalid)?;
         policy.set_weights(weights).map_err(invalid)?;
         Ok(Self { meta, policy })
     }
@@ -104,26 +137,48 @@ impl FrozenLayer {
 
     /// The blob's bytes: the policy tensors with the description as metadata.
     pub fn to_blob(&self) -> Result<Vec<u8>, FrozenError> {
-        let invalid = |message: String| FrozenError::Invalid { layer: self.meta.layer, message };
+        let invalid = |message: String| FrozenError::Invalid {
+            layer: self.meta.layer,
+            message,
+        };
         let weights = self.policy.weights().map_err(|e| invalid(e.to_string()))?;
         let meta = serde_json::to_string(&self.meta).map_err(|e| invalid(e.to_string()))?;
-        safetensors::serialize(weights.iter().map(|(n, t)| (n.as_str(), t)), Some(HashMap::from([(META_KEY.to_string(), meta)]))).map_err(|e| invalid(e.to_string()))
+        safetensors::serialize(
+            weights.iter().map(|(n, t)| (n.as_str(), t)),
+            Some(HashMap::from([(META_KEY.to_string(), meta)])),
+        )
+        .map_err(|e| invalid(e.to_string()))
     }
 
     /// Read a blob after checking it against the checksum it was registered with.
-    pub fn from_blob(layer: usize, bytes: &[u8], expected_checksum: u64) -> Result<Self, FrozenError> {
+    pub fn from_blob(
+        layer: usize,
+        bytes: &[u8],
+        expected_checksum: u64,
+    ) -> Result<Self, FrozenError> {
         let found = fnv1a(bytes);
         if found != expected_checksum {
-            return Err(FrozenError::Checksum { layer, expected: expected_checksum, found });
+            return Err(FrozenError::Checksum {
+                layer,
+                expected: expected_checksum,
+                found,
+            });
         }
         let invalid = |message: String| FrozenError::Invalid { layer, message };
-        let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| invalid(e.to_string()))?;
-        let meta_json = header.metadata().as_ref().and_then(|m| m.get(META_KEY)).ok_or_else(|| invalid(format!("the blob has no `{META_KEY}` metadata")))?;
-        let meta: FrozenMeta = serde_json::from_str(meta_json).map_err(|e| invalid(format!("metadata: {e}")))?;
+        let (_, header) =
+            safetensors::SafeTensors::read_metadata(bytes).map_err(|e| invalid(e.to_string()))?;
+        let meta_json = header
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get(META_KEY))
+            .ok_or_else(|| invalid(format!("the blob has no `{META_KEY}` metadata")))?;
+        let meta: FrozenMeta =
+            serde_json::from_str(meta_json).map_err(|e| invalid(format!("metadata: {e}")))?;
         if meta.layer != layer {
             return Err(invalid(format!("the blob describes layer {}", meta.layer)));
         }
-        let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu).map_err(|e| invalid(e.to_string()))?;
+        let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
+            .map_err(|e| invalid(e.to_string()))?;
         Self::new(meta, &tensors.into_iter().collect::<Vec<_>>())
     }
 }
@@ -148,28 +203,52 @@ pub struct FrozenStack {
 
 impl FrozenStack {
     /// Check that each layer acts in the skill space of the one below and sees the base observation.
-    pub fn new(layers: Vec<FrozenLayer>, lower_actions: LowerActions, obs_dim: usize, base_action_dim: usize) -> Result<Self, FrozenError> {
+    pub fn new(
+        layers: Vec<FrozenLayer>,
+        lower_actions: LowerActions,
+        obs_dim: usize,
+        base_action_dim: usize,
+    ) -> Result<Self, FrozenError> {
         let mut action_dim = base_action_dim;
         for (i, l) in layers.iter().enumerate() {
             let m = &l.meta;
             if m.layer != i + 1 {
-                return Err(FrozenError::Stack(format!("entry {} is layer {}", i + 1, m.layer)));
+                return Err(FrozenError::Stack(format!(
+                    "entry {} is layer {}",
+                    i + 1,
+                    m.layer
+                )));
             }
             if m.action_dim != action_dim {
-                let below = if i == 0 { "the environment's action dimension".to_string() } else { format!("layer {}'s skill_dim", i) };
-                return Err(FrozenError::Stack(format!("layer {} has action dim {}, but {below} is {action_dim}", m.layer, m.action_dim)));
+                let below = if i == 0 {
+                    "the environment's action dimension".to_string()
+                } else {
+                    format!("layer {}'s skill_dim", i)
+                };
+                return Err(FrozenError::Stack(format!(
+                    "layer {} has action dim {}, but {below} is {action_dim}",
+                    m.layer, m.action_dim
+                )));
             }
             if m.obs_dim != obs_dim {
-                return Err(FrozenError::Stack(format!("layer {} was trained on {}-dim observations; the environment has {obs_dim}", m.layer, m.obs_dim)));
+                return Err(FrozenError::Stack(format!(
+                    "layer {} was trained on {}-dim observations; the environment has {obs_dim}",
+                    m.layer, m.obs_dim
+                )));
             }
             action_dim = m.skill_dim;
         }
-        Ok(Self { layers, lower_actions })
+        Ok(Self {
+            layers,
+            lower_actions,
+        })
     }
 
     /// The action dimension of the layer above the stack.
     pub fn action_dim(&self, base_action_dim: usize) -> usize {
-        self.layers.last().map_or(base_action_dim, |l| l.meta.skill_dim)
+        self.layers
+            .last()
+            .map_or(base_action_dim, |l| l.meta.skill_dim)
     }
 
     /// Base environment steps one decision of the layer above costs.
@@ -182,13 +261,38 @@ impl FrozenStack {
     /// `threads` threads step the base environments (the policy forwards stay on this one;
     /// the result does not depend on it). `on_base_step(i, env)` sees environment `i` after
     /// each of its base steps.
-    pub fn step(&self, envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32], rng: &mut Rng, threads: usize, on_base_step: &mut dyn FnMut(usize, &dyn Environment)) -> candle_core::Result<()> {
-        self.act(self.layers.len(), envs, obs, actions, rng, threads, on_base_step)
+    pub fn step(
+        &self,
+        envs: &mut [Box<dyn Environment>],
+        obs: &mut [Vec<f32>],
+        actions: &[f32],
+        rng: &mut Rng,
+        threads: usize,
+        on_base_step: &mut dyn FnMut(usize, &dyn Environment),
+    ) -> candle_core::Result<()> {
+        self.act(
+            self.layers.len(),
+            envs,
+            obs,
+            actions,
+            rng,
+            threads,
+            on_base_step,
+        )
     }
 
     /// `level` layers remain below the actions given.
     #[allow(clippy::too_many_arguments)]
-    fn act(&self, level: usize, envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32], rng: &mut Rng, threads: usize, on_base_step: &mut dyn FnMut(usize, &dyn Environment)) -> candle_core::Result<()> {
+    fn act(
+        &self,
+        level: usize,
+        envs: &mut [Box<dyn Environment>],
+        obs: &mut [Vec<f32>],
+        actions: &[f32],
+        rng: &mut Rng,
+        threads: usize,
+        on_base_step: &mut dyn FnMut(usize, &dyn Environment),
+    ) -> candle_core::Result<()> {
         let n = obs.len();
         if level == 0 {
             step_base(&mut envs[..n], obs, actions, threads);
@@ -203,7 +307,13 @@ impl FrozenStack {
         let s0 = obs.to_vec();
         let sample = matches!(self.lower_actions, LowerActions::Sample);
         for _ in 0..layer.meta.skill_length {
-            let inputs: Vec<f32> = (0..n).flat_map(|i| normalise(&obs[i], &s0[i], layer.meta.state_norm).into_iter().chain(z[i * d..(i + 1) * d].iter().copied())).collect();
+            let inputs: Vec<f32> = (0..n)
+                .flat_map(|i| {
+                    normalise(&obs[i], &s0[i], layer.meta.state_norm)
+                        .into_iter()
+                        .chain(z[i * d..(i + 1) * d].iter().copied())
+                })
+                .collect();
             let lower = layer.policy.act(inputs, n, sample.then_some(&mut *rng))?;
             self.act(level - 1, envs, obs, &lower, rng, threads, on_base_step)?;
         }
@@ -213,7 +323,12 @@ impl FrozenStack {
 
 /// One base step of every environment; with `threads > 1` contiguous chunks of them step on
 /// scoped threads (worth it where a step costs far more than a thread start: MuJoCo bodies).
-fn step_base(envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32], threads: usize) {
+fn step_base(
+    envs: &mut [Box<dyn Environment>],
+    obs: &mut [Vec<f32>],
+    actions: &[f32],
+    threads: usize,
+) {
     let n = obs.len();
     let m = actions.len() / n.max(1);
     let step = |envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &[f32]| {
@@ -226,7 +341,10 @@ fn step_base(envs: &mut [Box<dyn Environment>], obs: &mut [Vec<f32>], actions: &
     }
     let chunk = n.div_ceil(threads.min(n));
     std::thread::scope(|scope| {
-        let mut parts = envs.chunks_mut(chunk).zip(obs.chunks_mut(chunk)).zip(actions.chunks(chunk * m));
+        let mut parts = envs
+            .chunks_mut(chunk)
+            .zip(obs.chunks_mut(chunk))
+            .zip(actions.chunks(chunk * m));
         let first = parts.next();
         for ((e, o), a) in parts {
             scope.spawn(move || step(e, o, a));
@@ -258,7 +376,9 @@ pub struct FrozenDir {
 
 impl FrozenDir {
     pub fn new(run_dir: &Path) -> Self {
-        Self { dir: run_dir.join("frozen") }
+        Self {
+            dir: run_dir.join("frozen"),
+        }
     }
 
     fn manifest_path(&self) -> PathBuf {
@@ -268,7 +388,10 @@ impl FrozenDir {
     pub fn entries(&self) -> Result<Vec<FrozenEntry>, FrozenError> {
         let path = self.manifest_path();
         match std::fs::read_to_string(&path) {
-            Ok(text) => serde_json::from_str(&text).map_err(|e| FrozenError::Manifest { path, message: e.to_string() }),
+            Ok(text) => serde_json::from_str(&text).map_err(|e| FrozenError::Manifest {
+                path,
+                message: e.to_string(),
+            }),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
             Err(source) => Err(FrozenError::Io { path, source }),
         }
@@ -276,12 +399,21 @@ impl FrozenDir {
 
     /// Write layer `layer`'s blob and list it (replacing an earlier freeze of the same layer).
     pub fn freeze(&self, layer: &FrozenLayer) -> Result<FrozenEntry, FrozenError> {
-        self.write(layer.meta.layer, &layer.to_blob()?, layer.meta.policy_version)
+        self.write(
+            layer.meta.layer,
+            &layer.to_blob()?,
+            layer.meta.policy_version,
+        )
     }
 
     /// List a blob frozen elsewhere (another run's layer), byte for byte, after checking it
     /// against `checksum`.
-    pub fn add(&self, layer: usize, bytes: &[u8], checksum: u64) -> Result<FrozenEntry, FrozenError> {
+    pub fn add(
+        &self,
+        layer: usize,
+        bytes: &[u8],
+        checksum: u64,
+    ) -> Result<FrozenEntry, FrozenError> {
         let meta = FrozenLayer::from_blob(layer, bytes, checksum)?.meta;
         self.write(layer, bytes, meta.policy_version)
     }
@@ -289,19 +421,39 @@ impl FrozenDir {
     fn write(&self, layer: usize, blob: &[u8], version: u64) -> Result<FrozenEntry, FrozenError> {
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
         let file = format!("layer-{layer}.safetensors");
-        let entry = FrozenEntry { layer, file: file.clone(), checksum: fnv1a(blob), bytes: blob.len() as u64, version };
+        let entry = FrozenEntry {
+            layer,
+            file: file.clone(),
+            checksum: fnv1a(blob),
+            bytes: blob.len() as u64,
+            version,
+        };
         write_atomically(&self.dir.join(&file), blob).map_err(io(&self.dir.join(&file)))?;
-        let mut entries: Vec<FrozenEntry> = self.entries()?.into_iter().filter(|e| e.layer != entry.layer).collect();
+        let mut entries: Vec<FrozenEntry> = self
+            .entries()?
+            .into_iter()
+            .filter(|e| e.layer != entry.layer)
+            .collect();
         entries.push(entry.clone());
         entries.sort_by_key(|e| e.layer);
-        let text = serde_json::to_string_pretty(&entries).map_err(|e| FrozenError::Manifest { path: self.manifest_path(), message: e.to_string() })?;
-        write_atomically(&self.manifest_path(), text.as_bytes()).map_err(io(&self.manifest_path()))?;
+        let text = serde_json::to_string_pretty(&entries).map_err(|e| FrozenError::Manifest {
+            path: self.manifest_path(),
+            message: e.to_string(),
+        })?;
+        write_atomically(&self.manifest_path(), text.as_bytes())
+            .map_err(io(&self.manifest_path()))?;
         Ok(entry)
     }
 
     /// Layer `k`'s entry among `entries` (this directory's manifest).
-    fn entry<'a>(&self, entries: &'a [FrozenEntry], k: usize) -> Result<&'a FrozenEntry, FrozenError> {
-        entries.iter().find(|e| e.layer == k).ok_or_else(|| FrozenError::Stack(format!("{} lists no frozen layer {k}", self.dir.display())))
+    fn entry<'a>(
+        &self,
+        entries: &'a [FrozenEntry],
+        k: usize,
+    ) -> Result<&'a FrozenEntry, FrozenError> {
+        entries.iter().find(|e| e.layer == k).ok_or_else(|| {
+            FrozenError::Stack(format!("{} lists no frozen layer {k}", self.dir.display()))
+        })
     }
 
     /// The bytes of a listed layer's blob (unchecked: [`FrozenLayer::from_blob`] checks them).
@@ -325,14 +477,24 @@ impl FrozenDir {
 /// The directory of layer `k`'s metrics, checkpoints, figures and summary: the run directory
 /// itself for a one-layer run, `layer-K/` inside it otherwise.
 pub fn layer_dir(run_dir: &Path, k: usize, layers: usize) -> PathBuf {
-    if layers == 1 { run_dir.to_path_buf() } else { run_dir.join(format!("layer-{k}")) }
+    if layers == 1 {
+        run_dir.to_path_buf()
+    } else {
+        run_dir.join(format!("layer-{k}"))
+    }
 }
 
 /// Start the run in `target` (`target_layers` layers) from the first `checksums.len()` frozen
 /// layers of the run in `source` (`source_layers` layers): each blob is checked against its
 /// checksum and listed in `target`'s `frozen/`, and each layer's summary, metrics and figures
 /// are copied into its layer directory, so the new run's summary lists them too.
-pub fn copy_frozen(source: &Path, source_layers: usize, target: &Path, target_layers: usize, checksums: &[u64]) -> Result<Vec<FrozenEntry>, FrozenError> {
+pub fn copy_frozen(
+    source: &Path,
+    source_layers: usize,
+    target: &Path,
+    target_layers: usize,
+    checksums: &[u64],
+) -> Result<Vec<FrozenEntry>, FrozenError> {
     let from = FrozenDir::new(source);
     let entries = from.entries()?;
     let to = FrozenDir::new(target);
@@ -340,8 +502,19 @@ pub fn copy_frozen(source: &Path, source_layers: usize, target: &Path, target_la
     for (i, &checksum) in checksums.iter().enumerate() {
         let k = i + 1;
         let added = to.add(k, &from.blob(from.entry(&entries, k)?)?, checksum)?;
-        let (from_dir, to_dir) = (layer_dir(source, k, source_layers), layer_dir(target, k, target_layers));
-        for file in ["summary.json", "metrics.csv", "config.toml", "figures/skills.png", "figures/discriminator.png", "figures/coverage.png", "figures/curves.png"] {
+        let (from_dir, to_dir) = (
+            layer_dir(source, k, source_layers),
+            layer_dir(target, k, target_layers),
+        );
+        for file in [
+            "summary.json",
+            "metrics.csv",
+            "config.toml",
+            "figures/skills.png",
+            "figures/discriminator.png",
+            "figures/coverage.png",
+            "figures/curves.png",
+        ] {
             let (from_file, to_file) = (from_dir.join(file), to_dir.join(file));
             // A one-layer source keeps its layer in the run directory, whose config is the run's.
             if !from_file.exists() || (file == "config.toml" && source_layers == 1) {
@@ -353,7 +526,10 @@ pub fn copy_frozen(source: &Path, source_layers: usize, target: &Path, target_la
             std::fs::copy(&from_file, &to_file).map_err(io(&from_file))?;
         }
         if !to_dir.join("summary.json").exists() {
-            return Err(FrozenError::Stack(format!("{} has no summary.json for layer {k}", from_dir.display())));
+            return Err(FrozenError::Stack(format!(
+                "{} has no summary.json for layer {k}",
+                from_dir.display()
+            )));
         }
         copied.push(added);
     }
@@ -361,7 +537,10 @@ pub fn copy_frozen(source: &Path, source_layers: usize, target: &Path, target_la
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> FrozenError + '_ {
-    move |source| FrozenError::Io { path: path.to_path_buf(), source }
+    move |source| FrozenError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
@@ -376,44 +555,120 @@ mod tests {
     use crate::env::{EnvError, Nav, NavConfig};
     use std::sync::Arc;
 
-    fn layer(k: usize, skill_dim: usize, action_dim: usize, skill_length: usize, seed: u64) -> FrozenLayer {
-        let meta = FrozenMeta { layer: k, obs_dim: 2, skill_dim, action_dim, skill_length, state_norm: true, hidden: vec![8], log_std_min: -5.0, log_std_max: 2.0, policy_version: 7 };
-        let policy = Policy::new(2 + skill_dim, action_dim, &[8], (-5.0, 2.0), 1.0, &mut Rng::new(seed)).unwrap();
+    fn layer(
+        k: usize,
+        skill_dim: usize,
+        action_dim: usize,
+        skill_length: usize,
+        seed: u64,
+    ) -> FrozenLayer {
+        let meta = FrozenMeta {
+            layer: k,
+            obs_dim: 2,
+            skill_dim,
+            action_dim,
+            skill_length,
+            state_norm: true,
+            hidden: vec![8],
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+            policy_version: 7,
+        };
+        let policy = Policy::new(
+            2 + skill_dim,
+            action_dim,
+            &[8],
+            (-5.0, 2.0),
+            1.0,
+            &mut Rng::new(seed),
+        )
+        .unwrap();
         FrozenLayer::new(meta, &policy.weights().unwrap()).unwrap()
     }
 
     /// Counts the base steps it is asked for.
     struct Counting(Nav, std::sync::Arc<std::sync::atomic::AtomicUsize>);
     impl Environment for Counting {
-        fn obs_dim(&self) -> usize { self.0.obs_dim() }
-        fn action_dim(&self) -> usize { self.0.action_dim() }
-        fn reset(&mut self, rng: &mut Rng) -> Vec<f32> { self.0.reset(rng) }
+        fn obs_dim(&self) -> usize {
+            self.0.obs_dim()
+        }
+        fn action_dim(&self) -> usize {
+            self.0.action_dim()
+        }
+        fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
+            self.0.reset(rng)
+        }
         fn step(&mut self, a: &[f32]) -> Vec<f32> {
             self.1.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
             self.0.step(a)
         }
-        fn features(&self) -> Vec<f32> { self.0.features() }
-        fn observe(&self) -> Vec<f32> { self.0.observe() }
-        fn state(&self) -> Vec<f64> { self.0.state() }
-        fn set_state(&mut self, s: &[f64]) -> Result<(), EnvError> { self.0.set_state(s) }
-        fn bounds(&self) -> Option<Vec<(f32, f32)>> { self.0.bounds() }
+        fn features(&self) -> Vec<f32> {
+            self.0.features()
+        }
+        fn observe(&self) -> Vec<f32> {
+            self.0.observe()
+        }
+        fn state(&self) -> Vec<f64> {
+            self.0.state()
+        }
+        fn set_state(&mut self, s: &[f64]) -> Result<(), EnvError> {
+            self.0.set_state(s)
+        }
+        fn bounds(&self) -> Option<Vec<(f32, f32)>> {
+            self.0.bounds()
+        }
     }
 
     #[test]
     fn one_decision_costs_the_product_of_the_lower_skill_lengths() {
-        let stack = FrozenStack::new(vec![layer(1, 3, 2, 5, 1), layer(2, 2, 3, 4, 2)], LowerActions::Sample, 2, 2).unwrap();
+        let stack = FrozenStack::new(
+            vec![layer(1, 3, 2, 5, 1), layer(2, 2, 3, 4, 2)],
+            LowerActions::Sample,
+            2,
+            2,
+        )
+        .unwrap();
         assert_eq!(stack.base_steps_per_decision(), 20);
         assert_eq!(stack.action_dim(2), 2);
         let count = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
-        let mut envs: Vec<Box<dyn Environment>> = (0..3).map(|_| Box::new(Counting(Nav::new(NavConfig { unbounded: true, ..Default::default() }).unwrap(), count.clone())) as Box<dyn Environment>).collect();
+        let mut envs: Vec<Box<dyn Environment>> = (0..3)
+            .map(|_| {
+                Box::new(Counting(
+                    Nav::new(NavConfig {
+                        unbounded: true,
+                        ..Default::default()
+                    })
+                    .unwrap(),
+                    count.clone(),
+                )) as Box<dyn Environment>
+            })
+            .collect();
         let mut obs = vec![vec![0.0, 0.0]; 3];
         let mut seen = vec![0usize; 3];
         let mut rng = Rng::new(3);
-        stack.step(&mut envs, &mut obs, &[0.5, -0.5, 0.9, 0.1, -1.0, 0.0], &mut rng, 1, &mut |i, _| seen[i] += 1).unwrap();
+        stack
+            .step(
+                &mut envs,
+                &mut obs,
+                &[0.5, -0.5, 0.9, 0.1, -1.0, 0.0],
+                &mut rng,
+                1,
+                &mut |i, _| seen[i] += 1,
+            )
+            .unwrap();
         assert_eq!(count.load(std::sync::atomic::Ordering::SeqCst), 60);
         assert_eq!(seen, vec![20, 20, 20]);
         // Stepping a prefix leaves the other environments alone.
-        stack.step(&mut envs[..1], &mut obs[..1], &[0.5, -0.5], &mut rng, 1, &mut |i, _| seen[i] += 1).unwrap();
+        stack
+            .step(
+                &mut envs[..1],
+                &mut obs[..1],
+                &[0.5, -0.5],
+                &mut rng,
+                1,
+                &mut |i, _| seen[i] += 1,
+            )
+            .unwrap();
         assert_eq!(seen, vec![40, 20, 20]);
         assert_eq!(obs[0], envs[0].features());
     }
@@ -424,12 +679,38 @@ mod tests {
     fn a_layer_two_transition_costs_exactly_t1_base_steps() {
         use crate::rollout::{Collector, RolloutConfig};
         use crate::skill::SkillPrior;
-        let stack = Arc::new(FrozenStack::new(vec![layer(1, 2, 2, 10, 1)], LowerActions::Sample, 2, 2).unwrap());
+        let stack = Arc::new(
+            FrozenStack::new(vec![layer(1, 2, 2, 10, 1)], LowerActions::Sample, 2, 2).unwrap(),
+        );
         let count = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
-        let envs: Vec<Box<dyn Environment>> = (0..4).map(|_| Box::new(Counting(Nav::new(NavConfig::default()).unwrap(), count.clone())) as Box<dyn Environment>).collect();
-        let disc = crate::env::Selector::new("discriminator.obs", &"obs".into(), &crate::EnvConfig::Nav(NavConfig::default())).unwrap();
-        let rollout = RolloutConfig { skill_length: 5, episode_length: 10, state_norm: true, disc, env_threads: 1 };
-        let mut collector = Collector::from_envs(envs, stack, SkillPrior::Continuous { dim: 2 }, rollout, Rng::new(5));
+        let envs: Vec<Box<dyn Environment>> = (0..4)
+            .map(|_| {
+                Box::new(Counting(
+                    Nav::new(NavConfig::default()).unwrap(),
+                    count.clone(),
+                )) as Box<dyn Environment>
+            })
+            .collect();
+        let disc = crate::env::Selector::new(
+            "discriminator.obs",
+            &"obs".into(),
+            &crate::EnvConfig::Nav(NavConfig::default()),
+        )
+        .unwrap();
+        let rollout = RolloutConfig {
+            skill_length: 5,
+            episode_length: 10,
+            state_norm: true,
+            disc,
+            env_threads: 1,
+        };
+        let mut collector = Collector::from_envs(
+            envs,
+            stack,
+            SkillPrior::Continuous { dim: 2 },
+            rollout,
+            Rng::new(5),
+        );
         let policy = Policy::new(4, 2, &[8], (-5.0, 2.0), 1.0, &mut Rng::new(6)).unwrap();
         assert_eq!(collector.action_dim(), 2);
         let batch = collector.collect(&policy, 36, 0).unwrap();
@@ -444,9 +725,24 @@ mod tests {
     fn lower_layers_sample_unless_told_to_take_their_mean_action() {
         let run = |lower: LowerActions, seed: u64| {
             let stack = FrozenStack::new(vec![layer(1, 2, 2, 5, 1)], lower, 2, 2).unwrap();
-            let mut envs: Vec<Box<dyn Environment>> = vec![Box::new(Nav::new(NavConfig { unbounded: true, ..Default::default() }).unwrap())];
+            let mut envs: Vec<Box<dyn Environment>> = vec![Box::new(
+                Nav::new(NavConfig {
+                    unbounded: true,
+                    ..Default::default()
+                })
+                .unwrap(),
+            )];
             let mut obs = vec![vec![0.0, 0.0]];
-            stack.step(&mut envs, &mut obs, &[0.3, -0.6], &mut Rng::new(seed), 1, &mut |_, _| {}).unwrap();
+            stack
+                .step(
+                    &mut envs,
+                    &mut obs,
+                    &[0.3, -0.6],
+                    &mut Rng::new(seed),
+                    1,
+                    &mut |_, _| {},
+                )
+                .unwrap();
             obs[0].clone()
         };
         assert_eq!(run(LowerActions::Mean, 1), run(LowerActions::Mean, 2));
@@ -456,9 +752,21 @@ mod tests {
 
     #[test]
     fn mismatched_dimensions_are_refused() {
-        let e = FrozenStack::new(vec![layer(1, 3, 2, 5, 1), layer(2, 2, 4, 4, 2)], LowerActions::Sample, 2, 2).unwrap_err().to_string();
-        assert!(e.contains("layer 2 has action dim 4, but layer 1's skill_dim is 3"), "{e}");
-        let e = FrozenStack::new(vec![layer(1, 3, 1, 5, 1)], LowerActions::Sample, 2, 2).unwrap_err().to_string();
+        let e = FrozenStack::new(
+            vec![layer(1, 3, 2, 5, 1), layer(2, 2, 4, 4, 2)],
+            LowerActions::Sample,
+            2,
+            2,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("layer 2 has action dim 4, but layer 1's skill_dim is 3"),
+            "{e}"
+        );
+        let e = FrozenStack::new(vec![layer(1, 3, 1, 5, 1)], LowerActions::Sample, 2, 2)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("environment's action dimension is 2"), "{e}");
     }
 
@@ -469,11 +777,17 @@ mod tests {
         let back = FrozenLayer::from_blob(1, &blob, fnv1a(&blob)).unwrap();
         assert_eq!(back.meta, l.meta);
         let input = vec![0.1, 0.2, 0.3, -0.3, 0.9];
-        assert_eq!(back.policy.act(input.clone(), 1, None).unwrap(), l.policy.act(input, 1, None).unwrap());
+        assert_eq!(
+            back.policy.act(input.clone(), 1, None).unwrap(),
+            l.policy.act(input, 1, None).unwrap()
+        );
         let mut bad = blob.clone();
         let last = bad.len() - 1;
         bad[last] ^= 1;
-        assert!(matches!(FrozenLayer::from_blob(1, &bad, fnv1a(&blob)), Err(FrozenError::Checksum { layer: 1, .. })));
+        assert!(matches!(
+            FrozenLayer::from_blob(1, &bad, fnv1a(&blob)),
+            Err(FrozenError::Checksum { layer: 1, .. })
+        ));
     }
 
     #[test]
@@ -484,11 +798,28 @@ mod tests {
         assert!(frozen.entries().unwrap().is_empty());
         frozen.freeze(&layer(1, 3, 2, 5, 1)).unwrap();
         frozen.freeze(&layer(2, 2, 3, 4, 2)).unwrap();
-        assert_eq!(frozen.entries().unwrap().iter().map(|e| e.layer).collect::<Vec<_>>(), vec![1, 2]);
+        assert_eq!(
+            frozen
+                .entries()
+                .unwrap()
+                .iter()
+                .map(|e| e.layer)
+                .collect::<Vec<_>>(),
+            vec![1, 2]
+        );
         assert_eq!(frozen.load(2).unwrap().len(), 2);
-        assert!(frozen.load(3).unwrap_err().to_string().contains("no frozen layer 3"));
+        assert!(
+            frozen
+                .load(3)
+                .unwrap_err()
+                .to_string()
+                .contains("no frozen layer 3")
+        );
         std::fs::write(dir.join("frozen/layer-2.safetensors"), b"garbage").unwrap();
-        assert!(matches!(frozen.load(2), Err(FrozenError::Checksum { layer: 2, .. })));
+        assert!(matches!(
+            frozen.load(2),
+            Err(FrozenError::Checksum { layer: 2, .. })
+        ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -16,14 +16,23 @@ pub struct Linear {
 impl Linear {
     fn new(inputs: usize, outputs: usize, rng: &mut Rng) -> Result<Self> {
         let bound = 1.0 / (inputs as f32).sqrt();
-        let mut draw = |n: usize| (0..n).map(|_| rng.uniform_in(-bound, bound)).collect::<Vec<f32>>();
-        let weight = Var::from_tensor(&Tensor::from_vec(draw(outputs * inputs), (outputs, inputs), &Device::Cpu)?)?;
+        let mut draw = |n: usize| {
+            (0..n)
+                .map(|_| rng.uniform_in(-bound, bound))
+                .collect::<Vec<f32>>()
+        };
+        let weight = Var::from_tensor(&Tensor::from_vec(
+            draw(outputs * inputs),
+            (outputs, inputs),
+            &Device::Cpu,
+        )?)?;
         let bias = Var::from_tensor(&Tensor::from_vec(draw(outputs), outputs, &Device::Cpu)?)?;
         Ok(Self { weight, bias })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.matmul(&self.weight.as_tensor().t()?)?.broadcast_add(self.bias.as_tensor())
+        x.matmul(&self.weight.as_tensor().t()?)?
+            .broadcast_add(self.bias.as_tensor())
     }
 }
 
@@ -35,8 +44,14 @@ pub struct Mlp {
 impl Mlp {
     /// `sizes = [in, hidden.., out]`.
     pub fn new(prefix: &str, sizes: &[usize], rng: &mut Rng) -> Result<Self> {
-        let layers = sizes.windows(2).map(|w| Linear::new(w[0], w[1], rng)).collect::<Result<_>>()?;
-        Ok(Self { prefix: prefix.to_string(), layers })
+        let layers = sizes
+            .windows(2)
+            .map(|w| Linear::new(w[0], w[1], rng))
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            prefix: prefix.to_string(),
+            layers,
+        })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -60,7 +75,10 @@ impl Mlp {
     }
 
     pub fn vars(&self) -> Vec<Var> {
-        self.layers.iter().flat_map(|l| [l.weight.clone(), l.bias.clone()]).collect()
+        self.layers
+            .iter()
+            .flat_map(|l| [l.weight.clone(), l.bias.clone()])
+            .collect()
     }
 
     pub fn named_vars(&self) -> Vec<(String, Var)> {
@@ -69,7 +87,10 @@ impl Mlp {
             .enumerate()
             .flat_map(|(i, l)| {
                 [
-                    (format!("{}.fc{}.weight", self.prefix, i + 1), l.weight.clone()),
+                    (
+                        format!("{}.fc{}.weight", self.prefix, i + 1),
+                        l.weight.clone(),
+                    ),
                     (format!("{}.fc{}.bias", self.prefix, i + 1), l.bias.clone()),
                 ]
             })

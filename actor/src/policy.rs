@@ -34,11 +34,26 @@ fn softplus(x: &Tensor) -> Result<Tensor> {
 impl Policy {
     /// `output_init_scale` multiplies the last layer's initial weights: small values make
     /// every skill start as an unbiased random walk instead of sharing one drift.
-    pub fn new(input_dim: usize, action_dim: usize, hidden: &[usize], log_std_range: (f64, f64), output_init_scale: f64, rng: &mut Rng) -> Result<Self> {
-        let sizes: Vec<usize> = std::iter::once(input_dim).chain(hidden.iter().copied()).chain([2 * action_dim]).collect();
+    pub fn new(
+        input_dim: usize,
+        action_dim: usize,
+        hidden: &[usize],
+        log_std_range: (f64, f64),
+        output_init_scale: f64,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        let sizes: Vec<usize> = std::iter::once(input_dim)
+            .chain(hidden.iter().copied())
+            .chain([2 * action_dim])
+            .collect();
         let net = Mlp::new("actor", &sizes, rng)?;
         net.scale_output_layer(output_init_scale)?;
-        Ok(Self { net, action_dim, log_std_min: log_std_range.0, log_std_max: log_std_range.1 })
+        Ok(Self {
+            net,
+            action_dim,
+            log_std_min: log_std_range.0,
+            log_std_max: log_std_range.1,
+        })
     }
 
     pub fn action_dim(&self) -> usize {
@@ -60,7 +75,8 @@ impl Policy {
         let u = (mean + (log_std.exp()? * noise)?)?;
         let action = u.tanh()?;
         let gauss = ((noise.sqr()? * -0.5)? - &log_std)? - 0.5 * (2.0 * std::f64::consts::PI).ln();
-        let log_one_minus_a2 = ((softplus(&(&u * -2.0)?)? + &u)?.neg()? + std::f64::consts::LN_2)? * 2.0;
+        let log_one_minus_a2 =
+            ((softplus(&(&u * -2.0)?)? + &u)?.neg()? + std::f64::consts::LN_2)? * 2.0;
         let log_prob = (gauss? - log_one_minus_a2?)?.sum(D::Minus1)?;
         Ok(PolicySample { action, log_prob })
     }
@@ -76,7 +92,13 @@ impl Policy {
         let cols = inputs.len() / batch.max(1);
         let input = matrix(inputs, batch, cols)?;
         let action = match rng {
-            Some(rng) => self.sample(&input, &matrix(rng.normals(batch * self.action_dim), batch, self.action_dim)?)?.action,
+            Some(rng) => {
+                self.sample(
+                    &input,
+                    &matrix(rng.normals(batch * self.action_dim), batch, self.action_dim)?,
+                )?
+                .action
+            }
             None => self.mean_action(&input)?,
         };
         action.flatten_all()?.to_vec1()
@@ -93,9 +115,17 @@ impl Policy {
     /// Load published weights by name; every tensor of this policy must be present with its shape.
     pub fn set_weights(&self, weights: &[(String, Tensor)]) -> Result<()> {
         for (name, var) in self.named_vars() {
-            let t = weights.iter().find(|(n, _)| *n == name).map(|(_, t)| t).ok_or_else(|| candle_core::Error::Msg(format!("policy weights lack `{name}`")))?;
+            let t = weights
+                .iter()
+                .find(|(n, _)| *n == name)
+                .map(|(_, t)| t)
+                .ok_or_else(|| candle_core::Error::Msg(format!("policy weights lack `{name}`")))?;
             if t.dims() != var.as_tensor().dims() {
-                return Err(candle_core::Error::Msg(format!("policy weight `{name}` has shape {:?}, expected {:?}", t.dims(), var.as_tensor().dims())));
+                return Err(candle_core::Error::Msg(format!(
+                    "policy weight `{name}` has shape {:?}, expected {:?}",
+                    t.dims(),
+                    var.as_tensor().dims()
+                )));
             }
             var.set(t)?;
         }
@@ -104,7 +134,10 @@ impl Policy {
 
     /// The current weights, named, for publishing to actors.
     pub fn weights(&self) -> Result<Vec<(String, Tensor)>> {
-        self.named_vars().into_iter().map(|(n, v)| Ok((n, v.as_tensor().copy()?))).collect()
+        self.named_vars()
+            .into_iter()
+            .map(|(n, v)| Ok((n, v.as_tensor().copy()?)))
+            .collect()
     }
 }
 
@@ -121,18 +154,28 @@ mod tests {
         let noise = matrix(vec![0.3, -1.2, 2.0, 0.1], 2, 2).unwrap();
         let s = policy.sample(&input, &noise).unwrap();
         let (mean, log_std) = policy.mean_and_log_std(&input).unwrap();
-        let (m, ls, e) = (mean.to_vec2::<f32>().unwrap(), log_std.to_vec2::<f32>().unwrap(), noise.to_vec2::<f32>().unwrap());
+        let (m, ls, e) = (
+            mean.to_vec2::<f32>().unwrap(),
+            log_std.to_vec2::<f32>().unwrap(),
+            noise.to_vec2::<f32>().unwrap(),
+        );
         let lp = s.log_prob.to_vec1::<f32>().unwrap();
         for b in 0..2 {
             let mut expected = 0.0f64;
             for j in 0..2 {
                 let (m, ls, e) = (m[b][j] as f64, ls[b][j] as f64, e[b][j] as f64);
                 let u = m + ls.exp() * e;
-                let normal = -0.5 * ((u - m) / ls.exp()).powi(2) - ls - 0.5 * (2.0 * std::f64::consts::PI).ln();
+                let normal = -0.5 * ((u - m) / ls.exp()).powi(2)
+                    - ls
+                    - 0.5 * (2.0 * std::f64::consts::PI).ln();
                 expected += normal - (1.0 - u.tanh().powi(2)).ln();
                 assert!((-5.0..=2.0).contains(&ls));
             }
-            assert!((lp[b] as f64 - expected).abs() < 1e-4, "{} vs {expected}", lp[b]);
+            assert!(
+                (lp[b] as f64 - expected).abs() < 1e-4,
+                "{} vs {expected}",
+                lp[b]
+            );
         }
     }
 
@@ -144,6 +187,9 @@ mod tests {
         let a = policy.act(inputs.clone(), 3, Some(&mut rng)).unwrap();
         assert_eq!(a.len(), 6);
         assert!(a.iter().all(|x| x.abs() <= 1.0));
-        assert_eq!(policy.act(inputs.clone(), 3, None).unwrap(), policy.act(inputs, 3, None).unwrap());
+        assert_eq!(
+            policy.act(inputs.clone(), 3, None).unwrap(),
+            policy.act(inputs, 3, None).unwrap()
+        );
     }
 }

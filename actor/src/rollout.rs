@@ -4,11 +4,11 @@
 
 use crate::config::{Config, ConfigError};
 use crate::env::{EnvConfig, EnvError, Environment, Selector};
+use crate::hierarchy::FrozenStack;
 use crate::policy::Policy;
 use crate::rng::Rng;
 use crate::skill::SkillPrior;
 use crate::transport::TransitionBatch;
-use crate::hierarchy::FrozenStack;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -29,7 +29,13 @@ pub struct RolloutConfig {
 impl RolloutConfig {
     /// The rollout settings of a (one-layer) config.
     pub fn new(config: &Config) -> Result<Self, ConfigError> {
-        Ok(Self { skill_length: config.skills.length, episode_length: config.skills.episode_length, state_norm: config.skills.state_norm, disc: config.disc_selector()?, env_threads: config.collect.env_threads })
+        Ok(Self {
+            skill_length: config.skills.length,
+            episode_length: config.skills.episode_length,
+            state_norm: config.skills.state_norm,
+            disc: config.disc_selector()?,
+            env_threads: config.collect.env_threads,
+        })
     }
 }
 
@@ -39,7 +45,11 @@ fn finite(values: &[f32]) -> bool {
 }
 
 pub fn normalise(obs: &[f32], s0: &[f32], state_norm: bool) -> Vec<f32> {
-    if state_norm { obs.iter().zip(s0).map(|(s, s0)| s - s0).collect() } else { obs.to_vec() }
+    if state_norm {
+        obs.iter().zip(s0).map(|(s, s0)| s - s0).collect()
+    } else {
+        obs.to_vec()
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,20 +87,50 @@ pub struct Collector {
 
 impl Collector {
     /// `stack`: the frozen layers the collected layer acts through (empty for layer 1).
-    pub fn new(env: &EnvConfig, num_envs: usize, stack: Arc<FrozenStack>, prior: SkillPrior, config: RolloutConfig, rng: Rng) -> Result<Self, EnvError> {
-        let envs = (0..num_envs).map(|_| env.build()).collect::<Result<Vec<_>, _>>()?;
+    pub fn new(
+        env: &EnvConfig,
+        num_envs: usize,
+        stack: Arc<FrozenStack>,
+        prior: SkillPrior,
+        config: RolloutConfig,
+        rng: Rng,
+    ) -> Result<Self, EnvError> {
+        let envs = (0..num_envs)
+            .map(|_| env.build())
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(Self::from_envs(envs, stack, prior, config, rng))
     }
 
-    pub fn from_envs(mut envs: Vec<Box<dyn Environment>>, stack: Arc<FrozenStack>, prior: SkillPrior, config: RolloutConfig, mut rng: Rng) -> Self {
+    pub fn from_envs(
+        mut envs: Vec<Box<dyn Environment>>,
+        stack: Arc<FrozenStack>,
+        prior: SkillPrior,
+        config: RolloutConfig,
+        mut rng: Rng,
+    ) -> Self {
         let slots = envs
             .iter_mut()
             .map(|e| {
                 let obs = e.reset(&mut rng);
-                Slot { s0: obs.clone(), s0_disc: config.disc.read(e.as_ref()), obs, z: prior.sample(&mut rng), t_skill: 0, t_episode: 0 }
+                Slot {
+                    s0: obs.clone(),
+                    s0_disc: config.disc.read(e.as_ref()),
+                    obs,
+                    z: prior.sample(&mut rng),
+                    t_skill: 0,
+                    t_episode: 0,
+                }
             })
             .collect();
-        Self { envs, stack, prior, config, slots, rng, diverged: 0 }
+        Self {
+            envs,
+            stack,
+            prior,
+            config,
+            slots,
+            rng,
+            diverged: 0,
+        }
     }
 
     #[cfg(test)]
@@ -116,19 +156,48 @@ impl Collector {
     /// costs `stack.base_steps_per_decision()` base steps). A transition whose physics diverged
     /// ([`Environment::diverged`], or anything not finite) is dropped and ends its episode
     /// (counted in [`Collector::diverged_episodes`]).
-    pub fn collect(&mut self, policy: &Policy, steps: usize, policy_version: u64) -> candle_core::Result<TransitionBatch> {
+    pub fn collect(
+        &mut self,
+        policy: &Policy,
+        steps: usize,
+        policy_version: u64,
+    ) -> candle_core::Result<TransitionBatch> {
         let n = self.envs.len();
         let m = self.action_dim();
-        let mut batch = TransitionBatch::new(self.obs_dim(), self.prior.input_dim(), m, self.config.disc.dim());
+        let mut batch = TransitionBatch::new(
+            self.obs_dim(),
+            self.prior.input_dim(),
+            m,
+            self.config.disc.dim(),
+        );
         batch.policy_version = policy_version;
-        let RolloutConfig { skill_length, episode_length, state_norm, .. } = self.config;
+        let RolloutConfig {
+            skill_length,
+            episode_length,
+            state_norm,
+            ..
+        } = self.config;
         while batch.len() < steps {
             let k = n.min(steps - batch.len());
-            let xs: Vec<Vec<f32>> = self.slots[..k].iter().map(|s| normalise(&s.obs, &s.s0, state_norm)).collect();
-            let inputs: Vec<f32> = xs.iter().zip(&self.slots).flat_map(|(x, s)| x.iter().chain(&s.z).copied()).collect();
+            let xs: Vec<Vec<f32>> = self.slots[..k]
+                .iter()
+                .map(|s| normalise(&s.obs, &s.s0, state_norm))
+                .collect();
+            let inputs: Vec<f32> = xs
+                .iter()
+                .zip(&self.slots)
+                .flat_map(|(x, s)| x.iter().chain(&s.z).copied())
+                .collect();
             let actions = policy.act(inputs, k, Some(&mut self.rng))?;
             let mut next: Vec<Vec<f32>> = self.slots[..k].iter().map(|s| s.obs.clone()).collect();
-            self.stack.step(&mut self.envs[..k], &mut next, &actions, &mut self.rng, self.config.env_threads, &mut |_, _| {})?;
+            self.stack.step(
+                &mut self.envs[..k],
+                &mut next,
+                &actions,
+                &mut self.rng,
+                self.config.env_threads,
+                &mut |_, _| {},
+            )?;
             for (i, (next, slot)) in next.into_iter().zip(self.slots.iter_mut()).enumerate() {
                 let env = &mut self.envs[i];
                 // What the discriminator sees, from the observation in hand plus the named parts.
@@ -141,17 +210,35 @@ impl Collector {
                 let skill_end = slot.t_skill >= skill_length;
                 if diverged {
                     self.diverged += 1;
-                    tracing::warn!(diverged_episodes = self.diverged, "the physics diverged; the episode ends and its last transition is dropped");
+                    tracing::warn!(
+                        diverged_episodes = self.diverged,
+                        "the physics diverged; the episode ends and its last transition is dropped"
+                    );
                 } else {
-                    batch.push(&xs[i], &slot.z, &actions[i * m..(i + 1) * m], &normalise(&next, &slot.s0, state_norm), &normalise(&disc, &slot.s0_disc, state_norm), steps_left);
+                    batch.push(
+                        &xs[i],
+                        &slot.z,
+                        &actions[i * m..(i + 1) * m],
+                        &normalise(&next, &slot.s0, state_norm),
+                        &normalise(&disc, &slot.s0_disc, state_norm),
+                        steps_left,
+                    );
                 }
-                slot.obs = if episode_end { env.reset(&mut self.rng) } else { next };
+                slot.obs = if episode_end {
+                    env.reset(&mut self.rng)
+                } else {
+                    next
+                };
                 if episode_end {
                     slot.t_episode = 0;
                 }
                 if skill_end || episode_end {
                     slot.z = self.prior.sample(&mut self.rng);
-                    slot.s0_disc = if episode_end { self.config.disc.read(env.as_ref()) } else { disc };
+                    slot.s0_disc = if episode_end {
+                        self.config.disc.read(env.as_ref())
+                    } else {
+                        disc
+                    };
                     slot.s0 = slot.obs.clone();
                     slot.t_skill = 0;
                 }
@@ -161,15 +248,30 @@ impl Collector {
     }
 
     pub fn state(&self) -> CollectorState {
-        CollectorState { rng: self.rng.clone(), slots: self.slots.clone(), env_states: self.envs.iter().map(|e| e.state()).collect(), diverged: self.diverged }
+        CollectorState {
+            rng: self.rng.clone(),
+            slots: self.slots.clone(),
+            env_states: self.envs.iter().map(|e| e.state()).collect(),
+            diverged: self.diverged,
+        }
     }
 
     pub fn restore(&mut self, state: CollectorState) -> Result<(), EnvError> {
         if state.slots.len() != self.envs.len() || state.env_states.len() != self.envs.len() {
-            return Err(EnvError::State { got: state.slots.len(), expected: self.envs.len() });
+            return Err(EnvError::State {
+                got: state.slots.len(),
+                expected: self.envs.len(),
+            });
         }
-        if let Some(slot) = state.slots.iter().find(|s| s.s0_disc.len() != self.config.disc.dim()) {
-            return Err(EnvError::State { got: slot.s0_disc.len(), expected: self.config.disc.dim() });
+        if let Some(slot) = state
+            .slots
+            .iter()
+            .find(|s| s.s0_disc.len() != self.config.disc.dim())
+        {
+            return Err(EnvError::State {
+                got: slot.s0_disc.len(),
+                expected: self.config.disc.dim(),
+            });
         }
         for (env, s) in self.envs.iter_mut().zip(&state.env_states) {
             env.set_state(s)?;
@@ -206,9 +308,18 @@ impl SkillRollouts<'_> {
     /// rollout holds its `z` for `decisions` decisions with state normalisation from its start,
     /// and acts with the mean action unless `action_rng` is given; frozen lower layers draw
     /// from `lower_rng`.
-    pub fn paths(&self, skills: &[Vec<f32>], starts: Starts, mut action_rng: Option<&mut Rng>, lower_rng: &mut Rng) -> candle_core::Result<Vec<Vec<Vec<f32>>>> {
+    pub fn paths(
+        &self,
+        skills: &[Vec<f32>],
+        starts: Starts,
+        mut action_rng: Option<&mut Rng>,
+        lower_rng: &mut Rng,
+    ) -> candle_core::Result<Vec<Vec<Vec<f32>>>> {
         let fail = |e: EnvError| candle_core::Error::Msg(e.to_string());
-        let mut envs = (0..skills.len()).map(|_| self.env.build()).collect::<Result<Vec<_>, _>>().map_err(fail)?;
+        let mut envs = (0..skills.len())
+            .map(|_| self.env.build())
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(fail)?;
         let mut obs: Vec<Vec<f32>> = match starts {
             Starts::Reset(rng) => envs.iter_mut().map(|e| e.reset(rng)).collect(),
             Starts::States(states) => envs
@@ -224,25 +335,52 @@ impl SkillRollouts<'_> {
         };
         let s0 = obs.clone();
         let part = self.part;
-        let mut paths: Vec<Vec<Vec<f32>>> = envs.iter().map(|e| vec![part.read(e.as_ref())]).collect();
+        let mut paths: Vec<Vec<Vec<f32>>> =
+            envs.iter().map(|e| vec![part.read(e.as_ref())]).collect();
         for _ in 0..self.decisions {
-            let inputs: Vec<f32> = obs.iter().zip(&s0).zip(skills).flat_map(|((o, s0), z)| normalise(o, s0, self.state_norm).into_iter().chain(z.iter().copied())).collect();
-            let actions = self.policy.act(inputs, skills.len(), action_rng.as_deref_mut())?;
-            self.stack.step(&mut envs, &mut obs, &actions, lower_rng, 1, &mut |i, env| paths[i].push(part.read(env)))?;
+            let inputs: Vec<f32> = obs
+                .iter()
+                .zip(&s0)
+                .zip(skills)
+                .flat_map(|((o, s0), z)| {
+                    normalise(o, s0, self.state_norm)
+                        .into_iter()
+                        .chain(z.iter().copied())
+                })
+                .collect();
+            let actions = self
+                .policy
+                .act(inputs, skills.len(), action_rng.as_deref_mut())?;
+            self.stack.step(
+                &mut envs,
+                &mut obs,
+                &actions,
+                lower_rng,
+                1,
+                &mut |i, env| paths[i].push(part.read(env)),
+            )?;
         }
         Ok(paths)
     }
 }
 
 /// The coverage part of every state of `count` rollouts of uniformly random base actions, start included.
-pub fn random_trajectories(env: &EnvConfig, part: &Selector, count: usize, steps: usize, rng: &mut Rng) -> Result<Vec<Vec<Vec<f32>>>, EnvError> {
+pub fn random_trajectories(
+    env: &EnvConfig,
+    part: &Selector,
+    count: usize,
+    steps: usize,
+    rng: &mut Rng,
+) -> Result<Vec<Vec<Vec<f32>>>, EnvError> {
     let mut paths = Vec::with_capacity(count);
     for _ in 0..count {
         let mut e = env.build()?;
         e.reset(rng);
         let mut path = vec![part.read(e.as_ref())];
         for _ in 0..steps {
-            let a: Vec<f32> = (0..e.action_dim()).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
+            let a: Vec<f32> = (0..e.action_dim())
+                .map(|_| rng.uniform_in(-1.0, 1.0))
+                .collect();
             e.step(&a);
             path.push(part.read(e.as_ref()));
         }
@@ -260,8 +398,22 @@ mod tests {
         let mut rng = Rng::new(9);
         let policy = Policy::new(4, 2, &[16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
         let env = EnvConfig::Nav(NavConfig::default());
-        let cfg = RolloutConfig { skill_length: t, episode_length: h, state_norm, disc: Selector::new("discriminator.obs", &"obs".into(), &env).unwrap(), env_threads: 1 };
-        let c = Collector::new(&env, n, Arc::default(), SkillPrior::Continuous { dim: 2 }, cfg, rng).unwrap();
+        let cfg = RolloutConfig {
+            skill_length: t,
+            episode_length: h,
+            state_norm,
+            disc: Selector::new("discriminator.obs", &"obs".into(), &env).unwrap(),
+            env_threads: 1,
+        };
+        let c = Collector::new(
+            &env,
+            n,
+            Arc::default(),
+            SkillPrior::Continuous { dim: 2 },
+            cfg,
+            rng,
+        )
+        .unwrap();
         (c, policy)
     }
 
@@ -275,9 +427,18 @@ mod tests {
         // Skills end every 5 steps and are cut short by the episode end at 12.
         assert_eq!(done, vec![4, 9, 11, 16, 21, 23]);
         let left: Vec<f32> = b.steps_left[..13].to_vec();
-        assert_eq!(left, vec![5.0, 4.0, 3.0, 2.0, 1.0, 5.0, 4.0, 3.0, 2.0, 1.0, 2.0, 1.0, 5.0]);
+        assert_eq!(
+            left,
+            vec![
+                5.0, 4.0, 3.0, 2.0, 1.0, 5.0, 4.0, 3.0, 2.0, 1.0, 2.0, 1.0, 5.0
+            ]
+        );
         for i in [0, 5, 10, 12, 17, 22] {
-            assert_eq!(&b.obs[2 * i..2 * i + 2], &[0.0, 0.0], "transition {i} starts a skill");
+            assert_eq!(
+                &b.obs[2 * i..2 * i + 2],
+                &[0.0, 0.0],
+                "transition {i} starts a skill"
+            );
         }
         // Within a skill z is constant and x' of one step is x of the next.
         for i in 0..23 {

@@ -48,8 +48,13 @@ impl SkillPrior {
     pub fn grid(&self) -> Vec<Vec<f32>> {
         let ticks = [-0.75f32, -0.25, 0.25, 0.75];
         match *self {
-            SkillPrior::Continuous { dim: 1 } => (0..16).map(|i| vec![-1.0 + (2 * i + 1) as f32 / 16.0]).collect(),
-            SkillPrior::Continuous { dim: 2 } => ticks.iter().flat_map(|&y| ticks.iter().map(move |&x| vec![x, y])).collect(),
+            SkillPrior::Continuous { dim: 1 } => (0..16)
+                .map(|i| vec![-1.0 + (2 * i + 1) as f32 / 16.0])
+                .collect(),
+            SkillPrior::Continuous { dim: 2 } => ticks
+                .iter()
+                .flat_map(|&y| ticks.iter().map(move |&x| vec![x, y]))
+                .collect(),
             SkillPrior::Continuous { .. } => Vec::new(),
             SkillPrior::Discrete { count } => (0..count).map(|i| one_hot(i, count)).collect(),
         }
@@ -57,7 +62,13 @@ impl SkillPrior {
 
     /// The index of a one-hot skill (discrete prior only).
     pub fn index_of(z: &[f32]) -> usize {
-        z.iter().enumerate().fold((0, f32::MIN), |best, (i, &v)| if v > best.1 { (i, v) } else { best }).0
+        z.iter()
+            .enumerate()
+            .fold(
+                (0, f32::MIN),
+                |best, (i, &v)| if v > best.1 { (i, v) } else { best },
+            )
+            .0
     }
 }
 

@@ -50,7 +50,13 @@ pub struct TransitionBatch {
 
 impl TransitionBatch {
     pub fn new(obs_dim: usize, skill_dim: usize, action_dim: usize, disc_dim: usize) -> Self {
-        Self { obs_dim, skill_dim, action_dim, disc_dim, ..Default::default() }
+        Self {
+            obs_dim,
+            skill_dim,
+            action_dim,
+            disc_dim,
+            ..Default::default()
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -62,7 +68,15 @@ impl TransitionBatch {
     }
 
     /// Append one transition; it ends its skill (`done`) when `steps_left` is 1.
-    pub fn push(&mut self, obs: &[f32], skill: &[f32], action: &[f32], next_obs: &[f32], disc_next: &[f32], steps_left: usize) {
+    pub fn push(
+        &mut self,
+        obs: &[f32],
+        skill: &[f32],
+        action: &[f32],
+        next_obs: &[f32],
+        disc_next: &[f32],
+        steps_left: usize,
+    ) {
         self.obs.extend_from_slice(obs);
         self.skill.extend_from_slice(skill);
         self.action.extend_from_slice(action);
@@ -74,13 +88,29 @@ impl TransitionBatch {
 
     /// Append row `i` of `other`.
     pub fn push_row(&mut self, other: &TransitionBatch, i: usize) {
-        let (o, z, a, d) = (other.obs_dim, other.skill_dim, other.action_dim, other.disc_dim);
-        self.push(&other.obs[i * o..(i + 1) * o], &other.skill[i * z..(i + 1) * z], &other.action[i * a..(i + 1) * a], &other.next_obs[i * o..(i + 1) * o], &other.disc_next[i * d..(i + 1) * d], other.steps_left[i] as usize);
+        let (o, z, a, d) = (
+            other.obs_dim,
+            other.skill_dim,
+            other.action_dim,
+            other.disc_dim,
+        );
+        self.push(
+            &other.obs[i * o..(i + 1) * o],
+            &other.skill[i * z..(i + 1) * z],
+            &other.action[i * a..(i + 1) * a],
+            &other.next_obs[i * o..(i + 1) * o],
+            &other.disc_next[i * d..(i + 1) * d],
+            other.steps_left[i] as usize,
+        );
     }
 
     /// Append all of `other`; the result's policy version is the older of the two (the lag that counts).
     pub fn append(&mut self, other: &TransitionBatch) {
-        self.policy_version = if self.is_empty() { other.policy_version } else { self.policy_version.min(other.policy_version) };
+        self.policy_version = if self.is_empty() {
+            other.policy_version
+        } else {
+            self.policy_version.min(other.policy_version)
+        };
         self.obs.extend_from_slice(&other.obs);
         self.skill.extend_from_slice(&other.skill);
         self.action.extend_from_slice(&other.action);
@@ -132,5 +162,6 @@ pub trait TransitionSource {
 
 /// Where a learner sends the policy weights actors act with.
 pub trait WeightsSink {
-    fn publish(&mut self, version: u64, weights: &[(String, Tensor)]) -> Result<(), TransportError>;
+    fn publish(&mut self, version: u64, weights: &[(String, Tensor)])
+    -> Result<(), TransportError>;
 }

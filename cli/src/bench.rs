@@ -10,11 +10,13 @@ use std::sync::{Arc, Barrier};
 use std::time::Instant;
 use strata_actor::TransitionBatch;
 use strata_actor::transport::TransitionSource;
-use strata_actor::transport::shm::{ShmConfig, TransitionPublisher, TransitionSubscriber, decode, validate};
-use strata_proto::v1;
-use strata_proto::wire::BatchHeader;
+use strata_actor::transport::shm::{
+    ShmConfig, TransitionPublisher, TransitionSubscriber, decode, validate,
+};
 use strata_learner::run::{RunOptions, RunOutcome};
 use strata_learner::{Config, train};
+use strata_proto::v1;
+use strata_proto::wire::BatchHeader;
 
 #[derive(clap::Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -39,7 +41,11 @@ enum Target {
 #[derive(clap::Args)]
 pub struct EnvArgs {
     /// Environment kinds to measure.
-    #[arg(long, value_delimiter = ',', default_value = "fetch_push,hand_reach,ant")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "fetch_push,hand_reach,ant"
+    )]
     envs: Vec<String>,
     /// Environments per actor, one measurement each.
     #[arg(long, value_delimiter = ',', default_value = "1,8,32")]
@@ -103,7 +109,13 @@ pub struct EpochArgs {
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
-    if v.is_empty() { 0.0 } else if v.len() % 2 == 1 { v[v.len() / 2] } else { 0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2]) }
+    if v.is_empty() {
+        0.0
+    } else if v.len() % 2 == 1 {
+        v[v.len() / 2]
+    } else {
+        0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+    }
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
@@ -127,9 +139,12 @@ fn epoch(args: EpochArgs) -> Result<()> {
     let dir = std::env::temp_dir().join(format!("strata-bench-{}", std::process::id()));
     let opts = RunOptions::new(dir.clone());
     let mut rows = Vec::new();
-    let outcome = train(Some(config), &opts, &mut |m, _| rows.push(m.clone())).context("benchmark run");
+    let outcome =
+        train(Some(config), &opts, &mut |m, _| rows.push(m.clone())).context("benchmark run");
     let _ = std::fs::remove_dir_all(&dir);
-    let RunOutcome::Finished(_) = outcome? else { anyhow::bail!("benchmark run stopped early") };
+    let RunOutcome::Finished(_) = outcome? else {
+        anyhow::bail!("benchmark run stopped early")
+    };
     let col = |f: fn(&strata_learner::EpochMetrics) -> f64| median(rows.iter().map(f).collect());
     let report = serde_json::json!({
         "benchmark": "nav2d_epoch",
@@ -154,7 +169,14 @@ fn synthetic_batch(args: &TransportArgs) -> TransitionBatch {
     for i in 0..args.batch {
         let v = i as f32 * 1e-3;
         let next = vec![v + 1e-3; args.obs_dim];
-        b.push(&vec![v; args.obs_dim], &vec![0.5; args.skill_dim], &vec![-0.5; args.action_dim], &next, &next, 20 - i % 20);
+        b.push(
+            &vec![v; args.obs_dim],
+            &vec![0.5; args.skill_dim],
+            &vec![-0.5; args.action_dim],
+            &next,
+            &next,
+            20 - i % 20,
+        );
     }
     b
 }
@@ -180,7 +202,13 @@ fn transport(args: TransportArgs) -> Result<()> {
     Ok(())
 }
 
-fn rate(publishers: usize, batches: u64, transitions: u64, seconds: f64, args: &TransportArgs) -> serde_json::Value {
+fn rate(
+    publishers: usize,
+    batches: u64,
+    transitions: u64,
+    seconds: f64,
+    args: &TransportArgs,
+) -> serde_json::Value {
     let row_bytes = 4 * (3 * args.obs_dim + args.skill_dim + args.action_dim + 2);
     serde_json::json!({
         "publishers": publishers,
@@ -196,7 +224,11 @@ fn shm_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
     let mut results = Vec::new();
     for &publishers in &args.publishers {
         let run = (std::process::id() as u64) << 8 | publishers as u64;
-        let config = ShmConfig { max_actors: publishers, max_batch: args.batch, ..ShmConfig::new(run, 0) };
+        let config = ShmConfig {
+            max_actors: publishers,
+            max_batch: args.batch,
+            ..ShmConfig::new(run, 0)
+        };
         let mut learner = TransitionSubscriber::new(&config, dims)?;
         let per_publisher = (args.batches / publishers).max(1);
         let ready = Arc::new(Barrier::new(publishers + 1));
@@ -204,7 +236,13 @@ fn shm_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
             .map(|actor| {
                 let (config, ready, batch) = (config.clone(), ready.clone(), synthetic_batch(args));
                 std::thread::spawn(move || -> Result<()> {
-                    let mut publisher = TransitionPublisher::new(&config, actor as u32, std::process::id() as u64, dims, Default::default())?;
+                    let mut publisher = TransitionPublisher::new(
+                        &config,
+                        actor as u32,
+                        std::process::id() as u64,
+                        dims,
+                        Default::default(),
+                    )?;
                     ready.wait();
                     for _ in 0..per_publisher {
                         publisher.send(&batch)?;
@@ -215,18 +253,27 @@ fn shm_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
             .collect();
         ready.wait();
         let start = Instant::now();
-        let received = (0..per_publisher * publishers).try_for_each(|_| learner.next_transitions(args.batch).map(drop));
+        let received = (0..per_publisher * publishers)
+            .try_for_each(|_| learner.next_transitions(args.batch).map(drop));
         let seconds = start.elapsed().as_secs_f64();
         // A publisher's error explains a learner that waited in vain: report it first.
         for t in threads {
-            t.join().map_err(|_| anyhow::anyhow!("publisher thread panicked"))?.context("a publisher")?;
+            t.join()
+                .map_err(|_| anyhow::anyhow!("publisher thread panicked"))?
+                .context("a publisher")?;
         }
         received.context("the learner")?;
         let stats = learner.stats();
         if stats.gaps + stats.rejected + stats.duplicates > 0 {
             bail!("transport lost or refused batches: {stats:?}");
         }
-        results.push(rate(publishers, stats.batches, stats.transitions, seconds, args));
+        results.push(rate(
+            publishers,
+            stats.batches,
+            stats.transitions,
+            seconds,
+            args,
+        ));
     }
     Ok(results)
 }
@@ -243,13 +290,32 @@ struct GrpcLearner {
 
 #[tonic::async_trait]
 impl v1::transitions_server::Transitions for GrpcLearner {
-    async fn push(&self, request: tonic::Request<tonic::Streaming<v1::TransitionBlock>>) -> Result<tonic::Response<v1::PushSummary>, tonic::Status> {
+    async fn push(
+        &self,
+        request: tonic::Request<tonic::Streaming<v1::TransitionBlock>>,
+    ) -> Result<tonic::Response<v1::PushSummary>, tonic::Status> {
         let mut blocks = request.into_inner();
         let mut summary = v1::PushSummary::default();
         while let Some(b) = blocks.message().await? {
-            let header = BatchHeader { run: b.run, layer: b.layer, actor: b.actor, incarnation: b.incarnation, sequence: b.sequence, policy_version: b.policy_version, count: b.count, obs_dim: b.obs_dim, skill_dim: b.skill_dim, action_dim: b.action_dim, disc_dim: b.disc_dim };
+            let header = BatchHeader {
+                run: b.run,
+                layer: b.layer,
+                actor: b.actor,
+                incarnation: b.incarnation,
+                sequence: b.sequence,
+                policy_version: b.policy_version,
+                count: b.count,
+                obs_dim: b.obs_dim,
+                skill_dim: b.skill_dim,
+                action_dim: b.action_dim,
+                disc_dim: b.disc_dim,
+            };
             // A length that is not whole floats fails validate's length check.
-            let payload: Vec<f32> = b.payload.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            let payload: Vec<f32> = b
+                .payload
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
             if validate(&header, &payload, &self.expected_header, self.max_batch).is_err() {
                 summary.rejected += 1;
                 continue;
@@ -257,7 +323,12 @@ impl v1::transitions_server::Transitions for GrpcLearner {
             let batch = decode(&header, &payload);
             summary.batches += 1;
             summary.transitions += batch.len() as u64;
-            if self.transitions.fetch_add(batch.len() as u64, Ordering::SeqCst) + batch.len() as u64 >= self.expected {
+            if self
+                .transitions
+                .fetch_add(batch.len() as u64, Ordering::SeqCst)
+                + batch.len() as u64
+                >= self.expected
+            {
                 self.done.notify_one();
             }
         }
@@ -266,24 +337,50 @@ impl v1::transitions_server::Transitions for GrpcLearner {
 }
 
 fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-    let dims = (args.obs_dim as u32, args.skill_dim as u32, args.action_dim as u32);
-    let expected_header = BatchHeader { run: 1, layer: 1, obs_dim: dims.0, skill_dim: dims.1, action_dim: dims.2, disc_dim: dims.0, ..Default::default() };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let dims = (
+        args.obs_dim as u32,
+        args.skill_dim as u32,
+        args.action_dim as u32,
+    );
+    let expected_header = BatchHeader {
+        run: 1,
+        layer: 1,
+        obs_dim: dims.0,
+        skill_dim: dims.1,
+        action_dim: dims.2,
+        disc_dim: dims.0,
+        ..Default::default()
+    };
     let mut results = Vec::new();
     for &publishers in &args.publishers {
         let per_publisher = (args.grpc_batches / publishers).max(1);
         let expected = (per_publisher * publishers * args.batch) as u64;
         let transitions = Arc::new(AtomicU64::new(0));
         let done = Arc::new(tokio::sync::Notify::new());
-        let learner = GrpcLearner { expected_header, max_batch: args.batch, transitions: transitions.clone(), expected, done: done.clone() };
+        let learner = GrpcLearner {
+            expected_header,
+            max_batch: args.batch,
+            transitions: transitions.clone(),
+            expected,
+            done: done.clone(),
+        };
         let batch = synthetic_batch(args);
         let seconds = runtime.block_on(async {
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
             let url = format!("http://{}", listener.local_addr()?);
-            let server = tokio::spawn(tonic::transport::Server::builder().add_service(v1::transitions_server::TransitionsServer::new(learner)).serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)));
+            let server = tokio::spawn(
+                tonic::transport::Server::builder()
+                    .add_service(v1::transitions_server::TransitionsServer::new(learner))
+                    .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+            );
             let mut clients = Vec::new();
             for _ in 0..publishers {
-                clients.push(v1::transitions_client::TransitionsClient::connect(url.clone()).await?);
+                clients
+                    .push(v1::transitions_client::TransitionsClient::connect(url.clone()).await?);
             }
             let start = Instant::now();
             let sends: Vec<_> = clients
@@ -293,10 +390,36 @@ fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
                     let batch = batch.clone();
                     tokio::spawn(async move {
                         // As an actor would: encode every batch as it goes.
-                        let blocks = tokio_stream::iter((0..per_publisher as u64).map(move |sequence| {
-                            let payload: Vec<u8> = [&batch.obs, &batch.skill, &batch.action, &batch.next_obs, &batch.disc_next, &batch.done, &batch.steps_left].into_iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-                            v1::TransitionBlock { run: 1, layer: 1, actor: actor as u32, incarnation: 1, sequence, policy_version: 0, count: batch.len() as u32, obs_dim: dims.0, skill_dim: dims.1, action_dim: dims.2, disc_dim: dims.0, payload }
-                        }));
+                        let blocks =
+                            tokio_stream::iter((0..per_publisher as u64).map(move |sequence| {
+                                let payload: Vec<u8> = [
+                                    &batch.obs,
+                                    &batch.skill,
+                                    &batch.action,
+                                    &batch.next_obs,
+                                    &batch.disc_next,
+                                    &batch.done,
+                                    &batch.steps_left,
+                                ]
+                                .into_iter()
+                                .flatten()
+                                .flat_map(|v| v.to_le_bytes())
+                                .collect();
+                                v1::TransitionBlock {
+                                    run: 1,
+                                    layer: 1,
+                                    actor: actor as u32,
+                                    incarnation: 1,
+                                    sequence,
+                                    policy_version: 0,
+                                    count: batch.len() as u32,
+                                    obs_dim: dims.0,
+                                    skill_dim: dims.1,
+                                    action_dim: dims.2,
+                                    disc_dim: dims.0,
+                                    payload,
+                                }
+                            }));
                         client.push(blocks).await
                     })
                 })
@@ -312,7 +435,13 @@ fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
             server.abort();
             Ok::<_, anyhow::Error>(seconds)
         })?;
-        results.push(rate(publishers, (per_publisher * publishers) as u64, transitions.load(Ordering::SeqCst), seconds, args));
+        results.push(rate(
+            publishers,
+            (per_publisher * publishers) as u64,
+            transitions.load(Ordering::SeqCst),
+            seconds,
+            args,
+        ));
     }
     Ok(results)
 }
@@ -329,7 +458,10 @@ impl Drop for Process {
 
 fn cluster(args: ClusterArgs) -> Result<()> {
     let mut set = args.set.clone();
-    set.extend([format!("train.epochs={}", args.epochs), format!("eval.every={}", args.epochs)]);
+    set.extend([
+        format!("train.epochs={}", args.epochs),
+        format!("eval.every={}", args.epochs),
+    ]);
     let mut config = match &args.config {
         Some(p) => Config::load(p, &set)?,
         None => Config::from_toml("", &set)?,
@@ -350,31 +482,71 @@ fn cluster(args: ClusterArgs) -> Result<()> {
         for k in 1..=layers {
             let run = ((std::process::id() as u64) << 8 | actors as u64).to_string();
             let layer = k.to_string();
-            let common = |extra: &[&str]| -> Vec<String> { ["--config", &config_path.display().to_string(), "--run", &run, "--layer", &layer].iter().chain(extra).map(|s| s.to_string()).collect() };
+            let common = |extra: &[&str]| -> Vec<String> {
+                [
+                    "--config",
+                    &config_path.display().to_string(),
+                    "--run",
+                    &run,
+                    "--layer",
+                    &layer,
+                ]
+                .iter()
+                .chain(extra)
+                .map(|s| s.to_string())
+                .collect()
+            };
             let quiet = || std::process::Stdio::null();
             let out_arg = out.display().to_string();
-            let mut learner = Process(std::process::Command::new(&bins.learner).args(common(&["--out", &out_arg])).stdout(quiet()).stderr(quiet()).spawn().with_context(|| format!("starting {}", bins.learner.display()))?);
+            let mut learner = Process(
+                std::process::Command::new(&bins.learner)
+                    .args(common(&["--out", &out_arg]))
+                    .stdout(quiet())
+                    .stderr(quiet())
+                    .spawn()
+                    .with_context(|| format!("starting {}", bins.learner.display()))?,
+            );
             // Actors of an upper layer read the frozen layers the learners below wrote.
             let frozen: &[&str] = if k > 1 { &["--frozen", &out_arg] } else { &[] };
             let _actors: Vec<Process> = (0..actors)
-                .map(|a| std::process::Command::new(&bins.actor).args(common(&[&["--actor", &a.to_string()], frozen].concat())).stdout(quiet()).stderr(quiet()).spawn().map(Process))
+                .map(|a| {
+                    std::process::Command::new(&bins.actor)
+                        .args(common(&[&["--actor", &a.to_string()], frozen].concat()))
+                        .stdout(quiet())
+                        .stderr(quiet())
+                        .spawn()
+                        .map(Process)
+                })
                 .collect::<Result<_, _>>()
                 .with_context(|| format!("starting {}", bins.actor.display()))?;
             let status = learner.0.wait()?;
             if !status.success() {
                 bail!("the learner of layer {k} with {actors} actors {status}");
             }
-            let text = std::fs::read_to_string(strata_learner::run::layer_dir(&out, k, layers).join("metrics.csv"))?;
+            let text = std::fs::read_to_string(
+                strata_learner::run::layer_dir(&out, k, layers).join("metrics.csv"),
+            )?;
             let mut lines = text.lines();
             let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-            let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
+            let rows: Vec<Vec<f64>> = lines
+                .map(|l| {
+                    l.split(',')
+                        .map(|v| v.parse().unwrap_or(f64::NAN))
+                        .collect()
+                })
+                .collect();
             let column = |name: &str| -> Result<Vec<f64>> {
-                let i = header.iter().position(|h| *h == name).with_context(|| format!("metrics.csv has no {name}"))?;
+                let i = header
+                    .iter()
+                    .position(|h| *h == name)
+                    .with_context(|| format!("metrics.csv has no {name}"))?;
                 Ok(rows.iter().map(|r| r[i]).collect())
             };
             let epoch_s = median(column("time_epoch_s")?);
-            let sac_per_epoch = column("sac_steps")?.last().copied().unwrap_or(0.0) / rows.len().max(1) as f64;
-            let env_steps_per_epoch = column("env_steps")?.last().copied().unwrap_or(0.0) / rows.len().max(1) as f64;
+            let sac_per_epoch =
+                column("sac_steps")?.last().copied().unwrap_or(0.0) / rows.len().max(1) as f64;
+            let env_steps_per_epoch =
+                column("env_steps")?.last().copied().unwrap_or(0.0) / rows.len().max(1) as f64;
             results.push(serde_json::json!({
                 "actors": actors,
                 "layer": k,
@@ -406,10 +578,20 @@ fn cluster(args: ClusterArgs) -> Result<()> {
 fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<f64> {
     let layer = config.layer(k);
     let stack = strata_learner::run::frozen_stack(config, run_dir, k)?;
-    let policy = strata_actor::hierarchy::FrozenDir::new(run_dir).load(k)?.pop().context("no frozen layer")?;
+    let policy = strata_actor::hierarchy::FrozenDir::new(run_dir)
+        .load(k)?
+        .pop()
+        .context("no frozen layer")?;
     let rollout = strata_actor::RolloutConfig::new(&layer)?;
     let per_decision = stack.base_steps_per_decision();
-    let mut collector = strata_actor::Collector::new(&layer.env, 8, stack, layer.skills.prior(), rollout, strata_actor::Rng::new(7))?;
+    let mut collector = strata_actor::Collector::new(
+        &layer.env,
+        8,
+        stack,
+        layer.skills.prior(),
+        rollout,
+        strata_actor::Rng::new(7),
+    )?;
     let decisions = (20_000 / per_decision).max(8).next_multiple_of(8);
     let start = Instant::now();
     collector.collect(policy.policy(), decisions, 0)?;
@@ -425,13 +607,31 @@ fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<
 fn env_rates(args: EnvArgs) -> Result<()> {
     let mut results = Vec::new();
     for kind in &args.envs {
-        let toml = format!("[env]\nkind = \"{kind}\"\n[skills]\nlength = 50\nepisode_length = 50\n[sac]\nhidden = [256, 256]\n[collect]\nenv_threads = {}", args.threads);
+        let toml = format!(
+            "[env]\nkind = \"{kind}\"\n[skills]\nlength = 50\nepisode_length = 50\n[sac]\nhidden = [256, 256]\n[collect]\nenv_threads = {}",
+            args.threads
+        );
         let config = Config::from_toml(&toml, &[])?;
-        let substeps = strata_actor::env::mujoco::substeps(&config.env).with_context(|| format!("{kind} is not a MuJoCo environment"))?;
+        let substeps = strata_actor::env::mujoco::substeps(&config.env)
+            .with_context(|| format!("{kind} is not a MuJoCo environment"))?;
         let rate = |n: usize| -> Result<f64> {
             let prior = config.skills.prior();
-            let mut collector = strata_actor::Collector::new(&config.env, n, Default::default(), prior, strata_actor::RolloutConfig::new(&config)?, strata_actor::Rng::new(7))?;
-            let policy = strata_actor::Policy::new(collector.obs_dim() + prior.input_dim(), collector.action_dim(), &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut strata_actor::Rng::new(0))?;
+            let mut collector = strata_actor::Collector::new(
+                &config.env,
+                n,
+                Default::default(),
+                prior,
+                strata_actor::RolloutConfig::new(&config)?,
+                strata_actor::Rng::new(7),
+            )?;
+            let policy = strata_actor::Policy::new(
+                collector.obs_dim() + prior.input_dim(),
+                collector.action_dim(),
+                &config.sac.hidden,
+                (config.sac.log_std_min, config.sac.log_std_max),
+                1.0,
+                &mut strata_actor::Rng::new(0),
+            )?;
             let start = Instant::now();
             let mut steps = 0;
             while start.elapsed().as_secs_f64() < args.seconds {
@@ -450,6 +650,11 @@ fn env_rates(args: EnvArgs) -> Result<()> {
         }
         results.push(serde_json::json!({ "env": kind, "substeps": substeps, "raw_physics_steps_per_s": raw, "num_envs": sizes }));
     }
-    println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "benchmark": "env", "env_threads": args.threads, "results": results }))?);
+    println!(
+        "{}",
+        serde_json::to_string_pretty(
+            &serde_json::json!({ "benchmark": "env", "env_threads": args.threads, "results": results })
+        )?
+    );
     Ok(())
 }

@@ -18,7 +18,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use strata_learner::{Config, RunOptions, RunOutcome};
 
 #[derive(Parser)]
-#[command(name = "strata", version, about = "Unsupervised hierarchical skill discovery (cDIAYN)")]
+#[command(
+    name = "strata",
+    version,
+    about = "Unsupervised hierarchical skill discovery (cDIAYN)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -84,51 +88,112 @@ enum EvalCommand {
 fn main() -> Result<()> {
     preamble::init();
     match Cli::parse().command {
-        Command::Train { config, set, seed, out, resume, stop_after, quiet } => train(config, set, seed, out, resume, stop_after, quiet),
+        Command::Train {
+            config,
+            set,
+            seed,
+            out,
+            resume,
+            stop_after,
+            quiet,
+        } => train(config, set, seed, out, resume, stop_after, quiet),
         Command::Up(args) => cluster::up(args),
         Command::Run(args) => cluster::run(args),
         Command::Bench(args) => bench::run(args),
-        Command::Eval(EvalCommand::Composability { run_dir, layer, starts, json }) => composability(&run_dir, layer, starts, json),
+        Command::Eval(EvalCommand::Composability {
+            run_dir,
+            layer,
+            starts,
+            json,
+        }) => composability(&run_dir, layer, starts, json),
     }
 }
 
-fn composability(run_dir: &std::path::Path, layer: Option<usize>, starts: Option<PathBuf>, json: bool) -> Result<()> {
+fn composability(
+    run_dir: &std::path::Path,
+    layer: Option<usize>,
+    starts: Option<PathBuf>,
+    json: bool,
+) -> Result<()> {
     let starts = match starts {
         Some(path) => {
-            let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-            let config = Config::load(&run_dir.join("config.toml"), &[]).with_context(|| format!("{} is not a run directory", run_dir.display()))?;
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let config = Config::load(&run_dir.join("config.toml"), &[])
+                .with_context(|| format!("{} is not a run directory", run_dir.display()))?;
             let dim = config.env.build()?.state().len();
-            Some(strata_learner::composability::read_starts(&text, dim).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?)
+            Some(
+                strata_learner::composability::read_starts(&text, dim)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+            )
         }
         None => None,
     };
-    let report = strata_learner::composability::evaluate(run_dir, layer, starts).with_context(|| format!("composability of {}", run_dir.display()))?;
+    let report = strata_learner::composability::evaluate(run_dir, layer, starts)
+        .with_context(|| format!("composability of {}", run_dir.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
-    println!("layer {}: {} skills x {} start states, {} base steps each", report.layer, report.skills.len(), report.starts.len(), report.base_steps);
-    println!("mean displacement length {:.3}", report.mean_displacement_length);
-    println!("spread {:.4}  (mean over skills of the displacements' spread across starts / mean displacement length)", report.spread);
+    println!(
+        "layer {}: {} skills x {} start states, {} base steps each",
+        report.layer,
+        report.skills.len(),
+        report.starts.len(),
+        report.base_steps
+    );
+    println!(
+        "mean displacement length {:.3}",
+        report.mean_displacement_length
+    );
+    println!(
+        "spread {:.4}  (mean over skills of the displacements' spread across starts / mean displacement length)",
+        report.spread
+    );
     for s in &report.skills {
         let z: Vec<String> = s.z.iter().map(|v| format!("{v:+.2}")).collect();
-        let d: Vec<String> = s.mean_displacement.iter().map(|v| format!("{v:+.3}")).collect();
-        println!("  z [{}]  mean displacement [{}]  spread {:.4}", z.join(" "), d.join(" "), s.std);
+        let d: Vec<String> = s
+            .mean_displacement
+            .iter()
+            .map(|v| format!("{v:+.3}"))
+            .collect();
+        println!(
+            "  z [{}]  mean displacement [{}]  spread {:.4}",
+            z.join(" "),
+            d.join(" "),
+            s.std
+        );
     }
     Ok(())
 }
 
-fn train(config: Option<PathBuf>, mut set: Vec<String>, seed: Option<u64>, out: Option<PathBuf>, resume: Option<PathBuf>, stop_after: Option<usize>, quiet: bool) -> Result<()> {
+fn train(
+    config: Option<PathBuf>,
+    mut set: Vec<String>,
+    seed: Option<u64>,
+    out: Option<PathBuf>,
+    resume: Option<PathBuf>,
+    stop_after: Option<usize>,
+    quiet: bool,
+) -> Result<()> {
     let (config, out, resuming) = match resume {
         Some(dir) => (None, dir, true),
         None => {
-            let Some(path) = config else { bail!("strata train needs --config FILE (or --resume DIR)") };
+            let Some(path) = config else {
+                bail!("strata train needs --config FILE (or --resume DIR)")
+            };
             if let Some(s) = seed {
                 set.push(format!("seed={s}"));
             }
-            let c = Config::load(&path, &set).with_context(|| format!("loading {}", path.display()))?;
-            let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string();
-            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{name}-seed{}", c.seed)));
+            let c =
+                Config::load(&path, &set).with_context(|| format!("loading {}", path.display()))?;
+            let name = path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or("run")
+                .to_string();
+            let out =
+                out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{name}-seed{}", c.seed)));
             (Some(c), out, false)
         }
     };
@@ -139,35 +204,67 @@ fn train(config: Option<PathBuf>, mut set: Vec<String>, seed: Option<u64>, out: 
             std::process::exit(130);
         }
         // Ignore write errors: stderr may be a pipe that the same Ctrl-C just closed.
-        let _ = writeln!(std::io::stderr(), "\nstopping after this epoch (checkpoint kept; Ctrl-C again to abort now)");
+        let _ = writeln!(
+            std::io::stderr(),
+            "\nstopping after this epoch (checkpoint kept; Ctrl-C again to abort now)"
+        );
     })
     .context("installing the Ctrl-C handler")?;
-    let opts = RunOptions { out: out.clone(), resume: resuming, stop_after, stop, layer: None };
+    let opts = RunOptions {
+        out: out.clone(),
+        resume: resuming,
+        stop_after,
+        stop,
+        layer: None,
+    };
 
     let bar = ProgressBar::hidden();
     if !quiet {
         bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
-        bar.set_style(ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed} < {eta}]").map_err(|e| anyhow::anyhow!("{e}"))?);
+        bar.set_style(
+            ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed} < {eta}]")
+                .map_err(|e| anyhow::anyhow!("{e}"))?,
+        );
     }
     let mut on_epoch = |m: &strata_learner::EpochMetrics, at: strata_learner::run::Progress| {
         bar.set_length(at.epochs as u64);
         bar.set_position(m.epoch as u64);
-        let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
-        let layer = if at.layers > 1 { format!("layer {}/{} ", at.layer, at.layers) } else { String::new() };
-        let msg = format!("{layer}log q {:.2} reward {:.2}{cov}", m.log_q, m.intrinsic_reward);
+        let cov = m
+            .coverage
+            .map(|c| format!(" coverage {c}"))
+            .unwrap_or_default();
+        let layer = if at.layers > 1 {
+            format!("layer {}/{} ", at.layer, at.layers)
+        } else {
+            String::new()
+        };
+        let msg = format!(
+            "{layer}log q {:.2} reward {:.2}{cov}",
+            m.log_q, m.intrinsic_reward
+        );
         if quiet || bar.is_hidden() {
-            let _ = writeln!(std::io::stderr(), "epoch {}/{} {msg} ({:.2} s)", m.epoch, at.epochs, m.time_epoch);
+            let _ = writeln!(
+                std::io::stderr(),
+                "epoch {}/{} {msg} ({:.2} s)",
+                m.epoch,
+                at.epochs,
+                m.time_epoch
+            );
         }
         bar.set_message(msg);
     };
-    let outcome = strata_learner::train(config, &opts, &mut on_epoch).with_context(|| format!("run {}", out.display()));
+    let outcome = strata_learner::train(config, &opts, &mut on_epoch)
+        .with_context(|| format!("run {}", out.display()));
     bar.finish_and_clear();
     match outcome? {
         RunOutcome::Finished(summary) => {
             println!("{}", serde_json::to_string_pretty(&summary)?);
             eprintln!("run finished: {}", out.display());
         }
-        RunOutcome::Stopped { epoch } => eprintln!("stopped after epoch {epoch}; continue with: strata train --resume {}", out.display()),
+        RunOutcome::Stopped { epoch } => eprintln!(
+            "stopped after epoch {epoch}; continue with: strata train --resume {}",
+            out.display()
+        ),
     }
     Ok(())
 }

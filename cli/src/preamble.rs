@@ -11,7 +11,13 @@ pub fn init() {
         // SAFETY: called first thing in main, before any thread is started.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG").unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("STRATA_LOG")
+                .unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
 }
 
 /// A flag that SIGTERM and Ctrl-C set: the process finishes what it is doing and stops.
@@ -19,7 +25,8 @@ pub fn init() {
 pub fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).map_err(|e| anyhow::anyhow!("installing the SIGTERM handler: {e}"))?;
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .map_err(|e| anyhow::anyhow!("installing the SIGTERM handler: {e}"))?;
     Ok(stop)
 }
 
@@ -35,11 +42,27 @@ pub struct Member {
 /// `stop` (set by a signal) ends a registration that waits, and is set if the coordinator
 /// no longer knows the process.
 #[allow(dead_code)]
-pub fn join(url: &str, run_id: i64, role: &str, slot: u32, stop: &Arc<AtomicBool>) -> anyhow::Result<Member> {
-    let who = strata_proto::v1::HeartbeatRequest { run_id, role: role.into(), slot, pid: std::process::id(), progress: None };
-    let assignment = strata_proto::member::register(url, &who, std::time::Duration::from_secs(30), stop)?;
+pub fn join(
+    url: &str,
+    run_id: i64,
+    role: &str,
+    slot: u32,
+    stop: &Arc<AtomicBool>,
+) -> anyhow::Result<Member> {
+    let who = strata_proto::v1::HeartbeatRequest {
+        run_id,
+        role: role.into(),
+        slot,
+        pid: std::process::id(),
+        progress: None,
+    };
+    let assignment =
+        strata_proto::member::register(url, &who, std::time::Duration::from_secs(30), stop)?;
     let heartbeats = strata_proto::member::Heartbeats::start(url.to_string(), who, stop.clone())?;
-    Ok(Member { assignment, heartbeats })
+    Ok(Member {
+        assignment,
+        heartbeats,
+    })
 }
 
 /// Completes on Ctrl-C or SIGTERM (for the servers, which stop in order themselves).

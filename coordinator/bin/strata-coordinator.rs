@@ -12,7 +12,11 @@ use std::path::PathBuf;
 use strata_coordinator::server::{Binaries, ServeOptions, serve};
 
 #[derive(Parser)]
-#[command(name = "strata-coordinator", version, about = "The strata control plane (gRPC)")]
+#[command(
+    name = "strata-coordinator",
+    version,
+    about = "The strata control plane (gRPC)"
+)]
 struct Args {
     /// Registry, run configs, logs and run directories live here.
     #[arg(long, default_value = "strata-data")]
@@ -29,7 +33,25 @@ struct Args {
 async fn main() -> Result<()> {
     preamble::init();
     let args = Args::parse();
-    let bins = Binaries::beside_current_exe().context("locating strata-learner and strata-actor")?;
-    let opts = ServeOptions { data_dir: args.data_dir.clone(), listen: args.listen, bins, default_actors: args.actors };
-    serve(opts, |addr| println!("strata-coordinator listening on {addr}"), preamble::shutdown_signal()).await.with_context(|| format!("coordinator on {} with data dir {}", args.listen, args.data_dir.display()))
+    let bins =
+        Binaries::beside_current_exe().context("locating strata-learner and strata-actor")?;
+    let opts = ServeOptions {
+        data_dir: args.data_dir.clone(),
+        listen: args.listen,
+        bins,
+        default_actors: args.actors,
+    };
+    serve(
+        opts,
+        |addr| println!("strata-coordinator listening on {addr}"),
+        preamble::shutdown_signal(),
+    )
+    .await
+    .with_context(|| {
+        format!(
+            "coordinator on {} with data dir {}",
+            args.listen,
+            args.data_dir.display()
+        )
+    })
 }

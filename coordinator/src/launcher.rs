@@ -13,9 +13,15 @@ use std::time::{Duration, Instant};
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
     #[error("starting {program}: {source}")]
-    Spawn { program: String, source: std::io::Error },
+    Spawn {
+        program: String,
+        source: std::io::Error,
+    },
     #[error("log file {path}: {source}")]
-    Log { path: PathBuf, source: std::io::Error },
+    Log {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("waiting for pid {pid}: {source}")]
     Wait { pid: u32, source: std::io::Error },
 }
@@ -62,7 +68,10 @@ impl std::fmt::Display for Exit {
         match self {
             Exit::Code(c) => write!(f, "exited {c}"),
             Exit::Signal(s) => write!(f, "killed by signal {s}"),
-            Exit::Gone => write!(f, "ended (exit status unknown: a previous coordinator started it)"),
+            Exit::Gone => write!(
+                f,
+                "ended (exit status unknown: a previous coordinator started it)"
+            ),
             Exit::Silent(d) => write!(f, "no heartbeat for {} s; killed", d.as_secs()),
         }
     }
@@ -98,22 +107,35 @@ impl Process {
 /// Whether `pid` runs the program of `spec` with its arguments, whatever `--coordinator`
 /// address it was given (a coordinator may come back on another one).
 fn runs_spec(pid: u32, spec: &ProcessSpec) -> bool {
-    let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else { return false };
-    let mut argv = cmdline.strip_suffix(&[0]).unwrap_or(&cmdline).split(|&b| b == 0);
+    let Ok(cmdline) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+        return false;
+    };
+    let mut argv = cmdline
+        .strip_suffix(&[0])
+        .unwrap_or(&cmdline)
+        .split(|&b| b == 0);
     let program = spec.program.file_name().map(|n| n.as_encoded_bytes());
-    let same_program = argv.next().is_some_and(|a| program.is_some_and(|p| a.ends_with(p)));
-    same_program && without_coordinator(argv).eq(without_coordinator(spec.args.iter().map(|a| a.as_bytes())))
+    let same_program = argv
+        .next()
+        .is_some_and(|a| program.is_some_and(|p| a.ends_with(p)));
+    same_program
+        && without_coordinator(argv).eq(without_coordinator(spec.args.iter().map(|a| a.as_bytes())))
 }
 
 /// The arguments with the value of `--coordinator` left out.
 fn without_coordinator<'a>(args: impl Iterator<Item = &'a [u8]>) -> impl Iterator<Item = &'a [u8]> {
     let mut after_flag = false;
-    args.filter(move |a| !std::mem::replace(&mut after_flag, *a == b"--coordinator") || *a == b"--coordinator")
+    args.filter(move |a| {
+        !std::mem::replace(&mut after_flag, *a == b"--coordinator") || *a == b"--coordinator"
+    })
 }
 
 fn pid_exists(pid: u32) -> bool {
     // SAFETY: signal 0 only checks that the process exists.
-    unsafe { libc::kill(pid as libc::pid_t, 0) == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM) }
+    unsafe {
+        libc::kill(pid as libc::pid_t, 0) == 0
+            || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+    }
 }
 
 #[derive(Default)]
@@ -123,8 +145,18 @@ pub struct ProcessLauncher {
 
 impl ProcessLauncher {
     pub fn launch(&mut self, spec: ProcessSpec) -> Result<u32, LaunchError> {
-        let log = OpenOptions::new().create(true).append(true).open(&spec.log).map_err(|source| LaunchError::Log { path: spec.log.clone(), source })?;
-        let err = log.try_clone().map_err(|source| LaunchError::Log { path: spec.log.clone(), source })?;
+        let log = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&spec.log)
+            .map_err(|source| LaunchError::Log {
+                path: spec.log.clone(),
+                source,
+            })?;
+        let err = log.try_clone().map_err(|source| LaunchError::Log {
+            path: spec.log.clone(),
+            source,
+        })?;
         let child = Command::new(&spec.program)
             .args(&spec.args)
             .stdin(Stdio::null())
@@ -134,10 +166,20 @@ impl ProcessLauncher {
             // coordinator, which then stops its children in order.
             .process_group(0)
             .spawn()
-            .map_err(|source| LaunchError::Spawn { program: spec.program.display().to_string(), source })?;
+            .map_err(|source| LaunchError::Spawn {
+                program: spec.program.display().to_string(),
+                source,
+            })?;
         let pid = child.id();
         tracing::info!(role = %spec.role, slot = spec.slot, pid, "launched");
-        self.processes.push(Process { spec, pid, child: Some(child), ours: true, since: Instant::now(), heard: None });
+        self.processes.push(Process {
+            spec,
+            pid,
+            child: Some(child),
+            ours: true,
+            since: Instant::now(),
+            heard: None,
+        });
         Ok(pid)
     }
 
@@ -146,17 +188,31 @@ impl ProcessLauncher {
     pub fn adopt(&mut self, spec: ProcessSpec, pid: u32) {
         let ours = runs_spec(pid, &spec);
         tracing::info!(role = %spec.role, slot = spec.slot, pid, ours, "adopted");
-        self.processes.push(Process { spec, pid, child: None, ours, since: Instant::now(), heard: None });
+        self.processes.push(Process {
+            spec,
+            pid,
+            child: None,
+            ours,
+            since: Instant::now(),
+            heard: None,
+        });
     }
 
     /// (role, slot, pid) of every process still running.
     pub fn running(&self) -> Vec<(String, u32, u32)> {
-        self.processes.iter().map(|p| (p.spec.role.clone(), p.spec.slot, p.pid)).collect()
+        self.processes
+            .iter()
+            .map(|p| (p.spec.role.clone(), p.spec.slot, p.pid))
+            .collect()
     }
 
     /// Record a heartbeat. False when no process of ours has that role, slot and pid.
     pub fn heartbeat(&mut self, role: &str, slot: u32, pid: u32) -> bool {
-        match self.processes.iter_mut().find(|p| p.spec.role == role && p.spec.slot == slot && p.pid == pid) {
+        match self
+            .processes
+            .iter_mut()
+            .find(|p| p.spec.role == role && p.spec.slot == slot && p.pid == pid)
+        {
             Some(p) => {
                 p.heard = Some(Instant::now());
                 true
@@ -167,7 +223,11 @@ impl ProcessLauncher {
 
     /// SIGTERM the process in (`role`, `slot`), if it is running. Returns whether it was.
     pub fn terminate(&self, role: &str, slot: u32) -> bool {
-        match self.processes.iter().find(|p| p.spec.role == role && p.spec.slot == slot) {
+        match self
+            .processes
+            .iter()
+            .find(|p| p.spec.role == role && p.spec.slot == slot)
+        {
             Some(p) => {
                 p.signal(libc::SIGTERM);
                 true
@@ -184,17 +244,28 @@ impl ProcessLauncher {
         let mut still = Vec::new();
         for mut p in self.processes.drain(..) {
             let exit = match &mut p.child {
-                Some(child) => child.try_wait().map_err(|source| LaunchError::Wait { pid: p.pid, source })?.map(Exit::from_status),
+                Some(child) => child
+                    .try_wait()
+                    .map_err(|source| LaunchError::Wait { pid: p.pid, source })?
+                    .map(Exit::from_status),
                 None => (!p.ours || !pid_exists(p.pid)).then_some(Exit::Gone),
             };
             let quiet = p.heard.unwrap_or(p.since).elapsed();
             match exit {
-                Some(exit) => ended.push(Ended { spec: p.spec, pid: p.pid, exit }),
+                Some(exit) => ended.push(Ended {
+                    spec: p.spec,
+                    pid: p.pid,
+                    exit,
+                }),
                 None if quiet > silence => {
                     tracing::warn!(role = %p.spec.role, slot = p.spec.slot, pid = p.pid, "no heartbeat for {quiet:?}");
                     p.signal(libc::SIGKILL);
                     match &mut p.child {
-                        Some(child) => drop(child.wait().map_err(|source| LaunchError::Wait { pid: p.pid, source })?),
+                        Some(child) => drop(
+                            child
+                                .wait()
+                                .map_err(|source| LaunchError::Wait { pid: p.pid, source })?,
+                        ),
                         // Not ours to wait for: give its parent a moment to reap it, so that a
                         // replacement does not meet it.
                         None => {
@@ -204,7 +275,11 @@ impl ProcessLauncher {
                             }
                         }
                     }
-                    ended.push(Ended { spec: p.spec, pid: p.pid, exit: Exit::Silent(silence) });
+                    ended.push(Ended {
+                        spec: p.spec,
+                        pid: p.pid,
+                        exit: Exit::Silent(silence),
+                    });
                 }
                 None => still.push(p),
             }
@@ -229,11 +304,19 @@ impl ProcessLauncher {
         for mut p in self.processes.drain(..) {
             p.signal(libc::SIGKILL);
             let exit = match &mut p.child {
-                Some(child) => Exit::from_status(child.wait().map_err(|source| LaunchError::Wait { pid: p.pid, source })?),
+                Some(child) => Exit::from_status(
+                    child
+                        .wait()
+                        .map_err(|source| LaunchError::Wait { pid: p.pid, source })?,
+                ),
                 None => Exit::Gone,
             };
             tracing::warn!(role = %p.spec.role, slot = p.spec.slot, pid = p.pid, "did not stop within {grace:?}; killed");
-            ended.push(Ended { spec: p.spec, pid: p.pid, exit });
+            ended.push(Ended {
+                spec: p.spec,
+                pid: p.pid,
+                exit,
+            });
         }
         Ok(ended)
     }
@@ -250,7 +333,13 @@ mod tests {
     use super::*;
 
     fn spec(dir: &std::path::Path, slot: u32, script: &str) -> ProcessSpec {
-        ProcessSpec { role: "actor".into(), slot, program: "sh".into(), args: vec!["-c".into(), script.into()], log: dir.join(format!("actor-{slot}.log")) }
+        ProcessSpec {
+            role: "actor".into(),
+            slot,
+            program: "sh".into(),
+            args: vec!["-c".into(), script.into()],
+            log: dir.join(format!("actor-{slot}.log")),
+        }
     }
 
     #[test]
@@ -270,8 +359,16 @@ mod tests {
         let exits: Vec<String> = ended.iter().map(|e| e.exit.to_string()).collect();
         assert_eq!(exits, vec!["exited 3", "killed by signal 9"]);
         // A zombie keeps its /proc entry until it is waited for.
-        assert!(ended.iter().all(|e| !std::path::Path::new(&format!("/proc/{}", e.pid)).exists()), "reaped, not zombies");
-        assert_eq!(std::fs::read_to_string(dir.path().join("actor-0.log")).unwrap(), "hello\n");
+        assert!(
+            ended
+                .iter()
+                .all(|e| !std::path::Path::new(&format!("/proc/{}", e.pid)).exists()),
+            "reaped, not zombies"
+        );
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("actor-0.log")).unwrap(),
+            "hello\n"
+        );
         assert_eq!(l.running(), vec![("actor".to_string(), 2, sleeper)]);
     }
 
@@ -281,13 +378,24 @@ mod tests {
         let mut l = ProcessLauncher::default();
         l.launch(spec(dir.path(), 0, "sleep 30")).unwrap();
         // Ignores SIGTERM: only the SIGKILL after the grace period ends it.
-        l.launch(spec(dir.path(), 1, "trap '' TERM; while true; do sleep 0.05; done")).unwrap();
+        l.launch(spec(
+            dir.path(),
+            1,
+            "trap '' TERM; while true; do sleep 0.05; done",
+        ))
+        .unwrap();
         std::thread::sleep(Duration::from_millis(200));
         let start = Instant::now();
         let mut ended = l.stop_all(Duration::from_millis(500)).unwrap();
         ended.sort_by_key(|e| e.spec.slot);
-        assert_eq!(ended.iter().map(|e| e.exit).collect::<Vec<_>>(), vec![Exit::Signal(libc::SIGTERM), Exit::Signal(libc::SIGKILL)]);
-        assert!(start.elapsed() >= Duration::from_millis(500) && start.elapsed() < Duration::from_secs(5));
+        assert_eq!(
+            ended.iter().map(|e| e.exit).collect::<Vec<_>>(),
+            vec![Exit::Signal(libc::SIGTERM), Exit::Signal(libc::SIGKILL)]
+        );
+        assert!(
+            start.elapsed() >= Duration::from_millis(500)
+                && start.elapsed() < Duration::from_secs(5)
+        );
         assert!(l.running().is_empty());
     }
 
@@ -305,9 +413,15 @@ mod tests {
             std::thread::sleep(Duration::from_millis(20));
         }
         assert!(start.elapsed() >= Duration::from_millis(300));
-        assert_eq!((ended[0].pid, ended[0].exit), (silent, Exit::Silent(Duration::from_millis(300))));
+        assert_eq!(
+            (ended[0].pid, ended[0].exit),
+            (silent, Exit::Silent(Duration::from_millis(300)))
+        );
         assert_eq!(l.running(), vec![("actor".to_string(), 1, beating)]);
-        assert!(!l.heartbeat("actor", 1, beating + 1), "a pid that is not the slot's is not a member");
+        assert!(
+            !l.heartbeat("actor", 1, beating + 1),
+            "a pid that is not the slot's is not a member"
+        );
     }
 
     #[test]
@@ -315,8 +429,21 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         // As a previous coordinator would have started it; this test is its parent.
         let ready = dir.path().join("ready");
-        let script = format!("trap 'exit 0' TERM; touch {}; while true; do sleep 0.05; done", ready.display());
-        let s = ProcessSpec { args: vec!["-c".into(), script.clone(), "--coordinator".into(), "http://old:1".into(), "--run".into(), "7".into()], ..spec(dir.path(), 0, "") };
+        let script = format!(
+            "trap 'exit 0' TERM; touch {}; while true; do sleep 0.05; done",
+            ready.display()
+        );
+        let s = ProcessSpec {
+            args: vec![
+                "-c".into(),
+                script.clone(),
+                "--coordinator".into(),
+                "http://old:1".into(),
+                "--run".into(),
+                "7".into(),
+            ],
+            ..spec(dir.path(), 0, "")
+        };
         // Killed when the test ends, passed or not.
         struct Guard(Child);
         impl Drop for Guard {
@@ -338,13 +465,29 @@ mod tests {
         // The same pid, but another command (another run's): not ours, so taken as gone and
         // never signalled.
         let mut wrong = ProcessLauncher::default();
-        let elsewhere = ProcessSpec { args: vec!["-c".into(), script, "--coordinator".into(), "http://old:1".into(), "--run".into(), "8".into()], ..s };
+        let elsewhere = ProcessSpec {
+            args: vec![
+                "-c".into(),
+                script,
+                "--coordinator".into(),
+                "http://old:1".into(),
+                "--run".into(),
+                "8".into(),
+            ],
+            ..s
+        };
         wrong.adopt(elsewhere, other.id());
-        assert_eq!(wrong.reap(Duration::from_secs(60)).unwrap()[0].exit, Exit::Gone);
+        assert_eq!(
+            wrong.reap(Duration::from_secs(60)).unwrap()[0].exit,
+            Exit::Gone
+        );
         drop(wrong);
         assert!(other.try_wait().unwrap().is_none(), "left alone");
 
-        assert!(l.reap(Duration::from_secs(60)).unwrap().is_empty(), "still running");
+        assert!(
+            l.reap(Duration::from_secs(60)).unwrap().is_empty(),
+            "still running"
+        );
         assert!(l.terminate("actor", 0));
         let status = other.wait().unwrap();
         assert!(status.success(), "it got our SIGTERM: {status}");
@@ -355,7 +498,10 @@ mod tests {
     fn a_missing_program_is_named() {
         let dir = tempfile::tempdir().unwrap();
         let mut l = ProcessLauncher::default();
-        let bad = ProcessSpec { program: "/no/such/strata-actor".into(), ..spec(dir.path(), 0, "") };
+        let bad = ProcessSpec {
+            program: "/no/such/strata-actor".into(),
+            ..spec(dir.path(), 0, "")
+        };
         let err = l.launch(bad).unwrap_err().to_string();
         assert!(err.starts_with("starting /no/such/strata-actor:"), "{err}");
     }

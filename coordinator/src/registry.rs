@@ -66,15 +66,31 @@ const MIGRATIONS: &[&str] = &[
 #[derive(Debug, thiserror::Error)]
 pub enum RegistryError {
     #[error("run registry {path}: {source}")]
-    Open { path: PathBuf, source: rusqlite::Error },
+    Open {
+        path: PathBuf,
+        source: rusqlite::Error,
+    },
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
-    #[error("run registry {path} has schema version {found}, newer than this strata understands ({known})")]
-    TooNew { path: PathBuf, found: i64, known: i64 },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(
+        "run registry {path} has schema version {found}, newer than this strata understands ({known})"
+    )]
+    TooNew {
+        path: PathBuf,
+        found: i64,
+        known: i64,
+    },
     #[error("run {0} not found")]
     NotFound(i64),
     #[error("run {id} is {from}; it cannot become {to}")]
-    Transition { id: i64, from: RunState, to: RunState },
+    Transition {
+        id: i64,
+        from: RunState,
+        to: RunState,
+    },
     #[error("run {id} is {state}; stop it before deleting it")]
     Live { id: i64, state: RunState },
     #[error("run registry: {0}")]
@@ -96,7 +112,14 @@ pub enum RunState {
 }
 
 impl RunState {
-    pub const ALL: [RunState; 6] = [Self::Pending, Self::Running, Self::Stopping, Self::Stopped, Self::Succeeded, Self::Failed];
+    pub const ALL: [RunState; 6] = [
+        Self::Pending,
+        Self::Running,
+        Self::Stopping,
+        Self::Stopped,
+        Self::Succeeded,
+        Self::Failed,
+    ];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -120,7 +143,12 @@ impl RunState {
 
     pub fn can_become(self, next: RunState) -> bool {
         use RunState::*;
-        matches!((self, next), (Pending, Running | Stopping | Stopped | Failed) | (Running, Stopping | Succeeded | Failed) | (Stopping, Stopped | Failed))
+        matches!(
+            (self, next),
+            (Pending, Running | Stopping | Stopped | Failed)
+                | (Running, Stopping | Succeeded | Failed)
+                | (Stopping, Stopped | Failed)
+        )
     }
 }
 
@@ -190,7 +218,10 @@ pub struct Checkpoint {
 }
 
 fn now() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0)
 }
 
 const RUN_COLUMNS: &str = "id, name, config, state, reason, out_dir, created_at, updated_at, layer, epoch, env_steps, metrics, summary";
@@ -229,29 +260,49 @@ pub struct Registry {
 impl Registry {
     /// Open (creating if needed) the registry file and bring its schema up to date.
     pub fn open(path: &Path) -> Result<Self, RegistryError> {
-        let open_err = |source| RegistryError::Open { path: path.to_path_buf(), source };
+        let open_err = |source| RegistryError::Open {
+            path: path.to_path_buf(),
+            source,
+        };
         let mut conn = Connection::open(path).map_err(open_err)?;
         // A file that is not a database fails here, with its name, before anything is written.
-        let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0)).map_err(open_err)?;
+        let version: i64 = conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(open_err)?;
         let known = MIGRATIONS.len() as i64;
         if version > known {
-            return Err(RegistryError::TooNew { path: path.to_path_buf(), found: version, known });
+            return Err(RegistryError::TooNew {
+                path: path.to_path_buf(),
+                found: version,
+                known,
+            });
         }
-        conn.execute_batch("PRAGMA foreign_keys = ON; PRAGMA journal_mode = WAL; PRAGMA busy_timeout = 5000;").map_err(open_err)?;
+        conn.execute_batch(
+            "PRAGMA foreign_keys = ON; PRAGMA journal_mode = WAL; PRAGMA busy_timeout = 5000;",
+        )
+        .map_err(open_err)?;
         for (i, sql) in MIGRATIONS.iter().enumerate().skip(version as usize) {
             let tx = conn.transaction().map_err(open_err)?;
             tx.execute_batch(sql).map_err(open_err)?;
-            tx.pragma_update(None, "user_version", i as i64 + 1).map_err(open_err)?;
+            tx.pragma_update(None, "user_version", i as i64 + 1)
+                .map_err(open_err)?;
             tx.commit().map_err(open_err)?;
         }
         Ok(Self { conn })
     }
 
     pub fn schema_version(&self) -> Result<i64, RegistryError> {
-        Ok(self.conn.query_row("PRAGMA user_version", [], |r| r.get(0))?)
+        Ok(self
+            .conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))?)
     }
 
-    pub fn create_run(&self, name: &str, config: &str, out_dir: &str) -> Result<RunRecord, RegistryError> {
+    pub fn create_run(
+        &self,
+        name: &str,
+        config: &str,
+        out_dir: &str,
+    ) -> Result<RunRecord, RegistryError> {
         let t = now();
         self.conn.execute("INSERT INTO runs (name, config, state, out_dir, created_at, updated_at) VALUES (?1, ?2, ?3, ?4, ?5, ?5)", params![name, config, RunState::Pending.as_str(), out_dir, t])?;
         let id = self.conn.last_insert_rowid();
@@ -260,28 +311,61 @@ impl Registry {
     }
 
     pub fn set_out_dir(&self, id: i64, out_dir: &str) -> Result<(), RegistryError> {
-        let n = self.conn.execute("UPDATE runs SET out_dir = ?2 WHERE id = ?1", params![id, out_dir])?;
-        if n == 0 { Err(RegistryError::NotFound(id)) } else { Ok(()) }
+        let n = self.conn.execute(
+            "UPDATE runs SET out_dir = ?2 WHERE id = ?1",
+            params![id, out_dir],
+        )?;
+        if n == 0 {
+            Err(RegistryError::NotFound(id))
+        } else {
+            Ok(())
+        }
     }
 
     pub fn get(&self, id: i64) -> Result<RunRecord, RegistryError> {
-        let row = self.conn.query_row(&format!("SELECT {RUN_COLUMNS} FROM runs WHERE id = ?1"), [id], run_from_row).optional()?;
+        let row = self
+            .conn
+            .query_row(
+                &format!("SELECT {RUN_COLUMNS} FROM runs WHERE id = ?1"),
+                [id],
+                run_from_row,
+            )
+            .optional()?;
         with_state(row.ok_or(RegistryError::NotFound(id))?)
     }
 
     /// Every run, oldest first; only those in `states` when it is not empty.
     pub fn list(&self, states: &[RunState]) -> Result<Vec<RunRecord>, RegistryError> {
-        let mut stmt = self.conn.prepare(&format!("SELECT {RUN_COLUMNS} FROM runs ORDER BY id"))?;
-        let rows = stmt.query_map([], run_from_row)?.collect::<Result<Vec<_>, _>>()?;
-        let runs = rows.into_iter().map(with_state).collect::<Result<Vec<_>, _>>()?;
-        Ok(runs.into_iter().filter(|r| states.is_empty() || states.contains(&r.state)).collect())
+        let mut stmt = self
+            .conn
+            .prepare(&format!("SELECT {RUN_COLUMNS} FROM runs ORDER BY id"))?;
+        let rows = stmt
+            .query_map([], run_from_row)?
+            .collect::<Result<Vec<_>, _>>()?;
+        let runs = rows
+            .into_iter()
+            .map(with_state)
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(runs
+            .into_iter()
+            .filter(|r| states.is_empty() || states.contains(&r.state))
+            .collect())
     }
 
     /// Move a run to `next`, if its state allows it, and record why.
-    pub fn set_state(&self, id: i64, next: RunState, reason: Option<&str>) -> Result<RunRecord, RegistryError> {
+    pub fn set_state(
+        &self,
+        id: i64,
+        next: RunState,
+        reason: Option<&str>,
+    ) -> Result<RunRecord, RegistryError> {
         let run = self.get(id)?;
         if !run.state.can_become(next) {
-            return Err(RegistryError::Transition { id, from: run.state, to: next });
+            return Err(RegistryError::Transition {
+                id,
+                from: run.state,
+                to: next,
+            });
         }
         self.conn.execute("UPDATE runs SET state = ?2, reason = COALESCE(?3, reason), updated_at = ?4 WHERE id = ?1", params![id, next.as_str(), reason, now()])?;
         let detail = match reason {
@@ -292,17 +376,41 @@ impl Registry {
         self.get(id)
     }
 
-    pub fn record_progress(&self, id: i64, layer: u32, epoch: u64, env_steps: u64, metrics_json: &str) -> Result<(), RegistryError> {
+    pub fn record_progress(
+        &self,
+        id: i64,
+        layer: u32,
+        epoch: u64,
+        env_steps: u64,
+        metrics_json: &str,
+    ) -> Result<(), RegistryError> {
         let n = self.conn.execute("UPDATE runs SET layer = ?2, epoch = ?3, env_steps = ?4, metrics = ?5, updated_at = ?6 WHERE id = ?1", params![id, layer, epoch, env_steps, metrics_json, now()])?;
-        if n == 0 { Err(RegistryError::NotFound(id)) } else { Ok(()) }
+        if n == 0 {
+            Err(RegistryError::NotFound(id))
+        } else {
+            Ok(())
+        }
     }
 
     pub fn set_summary(&self, id: i64, summary_json: &str) -> Result<(), RegistryError> {
-        let n = self.conn.execute("UPDATE runs SET summary = ?2, updated_at = ?3 WHERE id = ?1", params![id, summary_json, now()])?;
-        if n == 0 { Err(RegistryError::NotFound(id)) } else { Ok(()) }
+        let n = self.conn.execute(
+            "UPDATE runs SET summary = ?2, updated_at = ?3 WHERE id = ?1",
+            params![id, summary_json, now()],
+        )?;
+        if n == 0 {
+            Err(RegistryError::NotFound(id))
+        } else {
+            Ok(())
+        }
     }
 
-    pub fn record_checkpoint(&self, id: i64, layer: u32, epoch: u64, path: &str) -> Result<(), RegistryError> {
+    pub fn record_checkpoint(
+        &self,
+        id: i64,
+        layer: u32,
+        epoch: u64,
+        path: &str,
+    ) -> Result<(), RegistryError> {
         self.get(id)?;
         self.conn.execute("INSERT OR REPLACE INTO checkpoints (run, layer, epoch, path, at) VALUES (?1, ?2, ?3, ?4, ?5)", params![id, layer, epoch, path, now()])?;
         Ok(())
@@ -317,7 +425,11 @@ impl Registry {
     }
 
     /// The checkpoint the learner of `layer` last reported.
-    pub fn last_checkpoint_of(&self, id: i64, layer: u32) -> Result<Option<Checkpoint>, RegistryError> {
+    pub fn last_checkpoint_of(
+        &self,
+        id: i64,
+        layer: u32,
+    ) -> Result<Option<Checkpoint>, RegistryError> {
         self.get(id)?;
         Ok(self
             .conn
@@ -338,11 +450,31 @@ impl Registry {
     /// The run's frozen layers, bottom first.
     pub fn frozen(&self, id: i64) -> Result<Vec<Frozen>, RegistryError> {
         let mut stmt = self.conn.prepare("SELECT layer, path, checksum, bytes, version, summary FROM frozen WHERE run = ?1 ORDER BY layer")?;
-        let rows = stmt.query_map([id], |r| Ok((r.get::<_, u32>(0)?, r.get::<_, String>(1)?, r.get::<_, String>(2)?, r.get::<_, i64>(3)?, r.get::<_, i64>(4)?, r.get::<_, String>(5)?)))?;
+        let rows = stmt.query_map([id], |r| {
+            Ok((
+                r.get::<_, u32>(0)?,
+                r.get::<_, String>(1)?,
+                r.get::<_, String>(2)?,
+                r.get::<_, i64>(3)?,
+                r.get::<_, i64>(4)?,
+                r.get::<_, String>(5)?,
+            ))
+        })?;
         rows.map(|row| {
             let (layer, path, checksum, bytes, version, summary) = row?;
-            let checksum = u64::from_str_radix(&checksum, 16).map_err(|_| RegistryError::Corrupt(format!("frozen layer {layer} of run {id}: checksum `{checksum}`")))?;
-            Ok(Frozen { layer, path, checksum, bytes: bytes as u64, version: version as u64, summary })
+            let checksum = u64::from_str_radix(&checksum, 16).map_err(|_| {
+                RegistryError::Corrupt(format!(
+                    "frozen layer {layer} of run {id}: checksum `{checksum}`"
+                ))
+            })?;
+            Ok(Frozen {
+                layer,
+                path,
+                checksum,
+                bytes: bytes as u64,
+                version: version as u64,
+                summary,
+            })
         })
         .collect()
     }
@@ -350,7 +482,11 @@ impl Registry {
     /// The run moves on to `layer`: its progress counters start again.
     pub fn set_layer(&self, id: i64, layer: u32) -> Result<(), RegistryError> {
         let n = self.conn.execute("UPDATE runs SET layer = ?2, epoch = 0, env_steps = 0, metrics = NULL, updated_at = ?3 WHERE id = ?1", params![id, layer, now()])?;
-        if n == 0 { Err(RegistryError::NotFound(id)) } else { Ok(()) }
+        if n == 0 {
+            Err(RegistryError::NotFound(id))
+        } else {
+            Ok(())
+        }
     }
 
     /// A process joined the run (`role` "learner" or "actor", `slot` its index), or replaced
@@ -363,51 +499,90 @@ impl Registry {
     }
 
     pub fn heartbeat(&self, id: i64, role: &str, slot: u32) -> Result<(), RegistryError> {
-        self.conn.execute("UPDATE members SET last_heartbeat = ?4 WHERE run = ?1 AND role = ?2 AND slot = ?3", params![id, role, slot, now()])?;
+        self.conn.execute(
+            "UPDATE members SET last_heartbeat = ?4 WHERE run = ?1 AND role = ?2 AND slot = ?3",
+            params![id, role, slot, now()],
+        )?;
         Ok(())
     }
 
     /// A process left the run; `why` goes into the run's events ("exited 0", "killed by signal 9").
     pub fn leave(&self, id: i64, role: &str, slot: u32, why: &str) -> Result<(), RegistryError> {
-        self.conn.execute("DELETE FROM members WHERE run = ?1 AND role = ?2 AND slot = ?3", params![id, role, slot])?;
+        self.conn.execute(
+            "DELETE FROM members WHERE run = ?1 AND role = ?2 AND slot = ?3",
+            params![id, role, slot],
+        )?;
         self.event(id, "left", &format!("{role} {slot}: {why}"))
     }
 
     pub fn members(&self, id: i64) -> Result<Vec<Member>, RegistryError> {
         let mut stmt = self.conn.prepare("SELECT role, slot, pid, started_at, last_heartbeat FROM members WHERE run = ?1 ORDER BY role, slot")?;
-        let rows = stmt.query_map([id], |r| Ok(Member { role: r.get(0)?, slot: r.get(1)?, pid: r.get(2)?, started_at: r.get(3)?, last_heartbeat: r.get(4)? }))?;
+        let rows = stmt.query_map([id], |r| {
+            Ok(Member {
+                role: r.get(0)?,
+                slot: r.get(1)?,
+                pid: r.get(2)?,
+                started_at: r.get(3)?,
+                last_heartbeat: r.get(4)?,
+            })
+        })?;
         Ok(rows.collect::<Result<Vec<_>, _>>()?)
     }
 
     pub fn event(&self, id: i64, kind: &str, detail: &str) -> Result<(), RegistryError> {
-        self.conn.execute("INSERT INTO events (run, at, kind, detail) VALUES (?1, ?2, ?3, ?4)", params![id, now(), kind, detail])?;
+        self.conn.execute(
+            "INSERT INTO events (run, at, kind, detail) VALUES (?1, ?2, ?3, ?4)",
+            params![id, now(), kind, detail],
+        )?;
         Ok(())
     }
 
     /// The run's events after event number `after` (0: all), oldest first, with their numbers.
     pub fn events(&self, id: i64, after: i64) -> Result<Vec<(i64, Event)>, RegistryError> {
         self.get(id)?;
-        let mut stmt = self.conn.prepare("SELECT id, at, kind, detail FROM events WHERE run = ?1 AND id > ?2 ORDER BY id")?;
-        let rows = stmt.query_map(params![id, after], |r| Ok((r.get(0)?, Event { at: r.get(1)?, kind: r.get(2)?, detail: r.get(3)? })))?;
+        let mut stmt = self.conn.prepare(
+            "SELECT id, at, kind, detail FROM events WHERE run = ?1 AND id > ?2 ORDER BY id",
+        )?;
+        let rows = stmt.query_map(params![id, after], |r| {
+            Ok((
+                r.get(0)?,
+                Event {
+                    at: r.get(1)?,
+                    kind: r.get(2)?,
+                    detail: r.get(3)?,
+                },
+            ))
+        })?;
         Ok(rows.collect::<Result<Vec<_>, _>>()?)
     }
 
     /// How many processes have joined the run in (`role`, `slot`), the current one included.
     pub fn times_joined(&self, id: i64, role: &str, slot: u32) -> Result<u64, RegistryError> {
         let prefix = format!("{role} {slot} (%");
-        Ok(self.conn.query_row("SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = 'joined' AND detail LIKE ?2", params![id, prefix], |r| r.get(0))?)
+        Ok(self.conn.query_row(
+            "SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = 'joined' AND detail LIKE ?2",
+            params![id, prefix],
+            |r| r.get(0),
+        )?)
     }
 
     /// How many of the run's events are of `kind`.
     pub fn count_events(&self, id: i64, kind: &str) -> Result<u64, RegistryError> {
-        Ok(self.conn.query_row("SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = ?2", params![id, kind], |r| r.get(0))?)
+        Ok(self.conn.query_row(
+            "SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = ?2",
+            params![id, kind],
+            |r| r.get(0),
+        )?)
     }
 
     /// Forget a finished run (its run directory stays on disk); refused while it is live.
     pub fn delete(&self, id: i64) -> Result<(), RegistryError> {
         let run = self.get(id)?;
         if !run.state.is_final() {
-            return Err(RegistryError::Live { id, state: run.state });
+            return Err(RegistryError::Live {
+                id,
+                state: run.state,
+            });
         }
         self.conn.execute("DELETE FROM runs WHERE id = ?1", [id])?;
         Ok(())
@@ -431,35 +606,83 @@ mod tests {
         let run = r.create_run("nav", "seed = 1", "/tmp/out").unwrap();
         assert_eq!((run.state, run.epoch, run.layer), (RunState::Pending, 0, 1));
         r.set_state(run.id, RunState::Running, None).unwrap();
-        let err = r.set_state(run.id, RunState::Pending, None).unwrap_err().to_string();
-        assert_eq!(err, format!("run {} is RUNNING; it cannot become PENDING", run.id));
-        assert!(matches!(r.delete(run.id), Err(RegistryError::Live { state: RunState::Running, .. })));
-        r.set_state(run.id, RunState::Failed, Some("learner exited 1")).unwrap();
+        let err = r
+            .set_state(run.id, RunState::Pending, None)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            err,
+            format!("run {} is RUNNING; it cannot become PENDING", run.id)
+        );
+        assert!(matches!(
+            r.delete(run.id),
+            Err(RegistryError::Live {
+                state: RunState::Running,
+                ..
+            })
+        ));
+        r.set_state(run.id, RunState::Failed, Some("learner exited 1"))
+            .unwrap();
         let failed = r.get(run.id).unwrap();
-        assert_eq!((failed.state, failed.reason.as_deref()), (RunState::Failed, Some("learner exited 1")));
-        assert!(r.set_state(run.id, RunState::Running, None).is_err(), "final states are final");
-        let kinds: Vec<String> = r.events(run.id, 0).unwrap().into_iter().map(|(_, e)| e.detail).collect();
-        assert_eq!(kinds, vec!["PENDING", "RUNNING", "FAILED: learner exited 1"]);
+        assert_eq!(
+            (failed.state, failed.reason.as_deref()),
+            (RunState::Failed, Some("learner exited 1"))
+        );
+        assert!(
+            r.set_state(run.id, RunState::Running, None).is_err(),
+            "final states are final"
+        );
+        let kinds: Vec<String> = r
+            .events(run.id, 0)
+            .unwrap()
+            .into_iter()
+            .map(|(_, e)| e.detail)
+            .collect();
+        assert_eq!(
+            kinds,
+            vec!["PENDING", "RUNNING", "FAILED: learner exited 1"]
+        );
         r.delete(run.id).unwrap();
         assert!(matches!(r.get(run.id), Err(RegistryError::NotFound(_))));
-        assert!(matches!(r.set_state(99, RunState::Running, None), Err(RegistryError::NotFound(99))));
+        assert!(matches!(
+            r.set_state(99, RunState::Running, None),
+            Err(RegistryError::NotFound(99))
+        ));
     }
 
     #[test]
     fn frozen_layers_and_layer_changes_are_kept() {
         let (_d, path, r) = registry();
         let run = r.create_run("h", "", "/h").unwrap();
-        r.record_checkpoint(run.id, 1, 4, "/h/layer-1/checkpoints/epoch-000004").unwrap();
+        r.record_checkpoint(run.id, 1, 4, "/h/layer-1/checkpoints/epoch-000004")
+            .unwrap();
         // Checksums use all 64 bits; SQLite integers are signed.
-        let f = Frozen { layer: 1, path: "/h/frozen/layer-1.safetensors".into(), checksum: u64::MAX - 5, bytes: 71360, version: 4, summary: "{\"layer\": 1}".into() };
+        let f = Frozen {
+            layer: 1,
+            path: "/h/frozen/layer-1.safetensors".into(),
+            checksum: u64::MAX - 5,
+            bytes: 71360,
+            version: 4,
+            summary: "{\"layer\": 1}".into(),
+        };
         r.register_frozen(run.id, &f).unwrap();
         r.set_layer(run.id, 2).unwrap();
-        assert_eq!(r.last_checkpoint_of(run.id, 2).unwrap(), None, "layer 2 has no checkpoint of its own yet");
-        assert_eq!(r.last_checkpoint_of(run.id, 1).unwrap().map(|c| c.epoch), Some(4));
+        assert_eq!(
+            r.last_checkpoint_of(run.id, 2).unwrap(),
+            None,
+            "layer 2 has no checkpoint of its own yet"
+        );
+        assert_eq!(
+            r.last_checkpoint_of(run.id, 1).unwrap().map(|c| c.epoch),
+            Some(4)
+        );
         drop(r);
         let r = Registry::open(&path).unwrap();
         assert_eq!(r.frozen(run.id).unwrap(), vec![f]);
-        assert_eq!((r.get(run.id).unwrap().layer, r.get(run.id).unwrap().epoch), (2, 0));
+        assert_eq!(
+            (r.get(run.id).unwrap().layer, r.get(run.id).unwrap().epoch),
+            (2, 0)
+        );
         assert!(r.frozen(run.id + 1).unwrap().is_empty());
     }
 
@@ -469,9 +692,12 @@ mod tests {
         let a = r.create_run("a", "", "/a").unwrap();
         let b = r.create_run("b", "", "/b").unwrap();
         r.set_state(b.id, RunState::Running, None).unwrap();
-        r.record_progress(b.id, 1, 7, 7000, "{\"log_q\": -3.5}").unwrap();
-        r.record_checkpoint(b.id, 1, 5, "/b/checkpoints/epoch-000005").unwrap();
-        r.record_checkpoint(b.id, 1, 6, "/b/checkpoints/epoch-000006").unwrap();
+        r.record_progress(b.id, 1, 7, 7000, "{\"log_q\": -3.5}")
+            .unwrap();
+        r.record_checkpoint(b.id, 1, 5, "/b/checkpoints/epoch-000005")
+            .unwrap();
+        r.record_checkpoint(b.id, 1, 6, "/b/checkpoints/epoch-000006")
+            .unwrap();
         r.join(b.id, "learner", 0, 100).unwrap();
         r.join(b.id, "actor", 0, 101).unwrap();
         r.join(b.id, "actor", 1, 102).unwrap();
@@ -481,16 +707,42 @@ mod tests {
 
         let r = Registry::open(&path).unwrap();
         assert_eq!(r.schema_version().unwrap(), MIGRATIONS.len() as i64);
-        assert_eq!(r.list(&[]).unwrap().iter().map(|x| x.id).collect::<Vec<_>>(), vec![a.id, b.id]);
+        assert_eq!(
+            r.list(&[])
+                .unwrap()
+                .iter()
+                .map(|x| x.id)
+                .collect::<Vec<_>>(),
+            vec![a.id, b.id]
+        );
         assert_eq!(r.list(&[RunState::Running]).unwrap().len(), 1);
         let run = r.get(b.id).unwrap();
-        assert_eq!((run.epoch, run.env_steps, run.metrics.as_deref()), (7, 7000, Some("{\"log_q\": -3.5}")));
+        assert_eq!(
+            (run.epoch, run.env_steps, run.metrics.as_deref()),
+            (7, 7000, Some("{\"log_q\": -3.5}"))
+        );
         assert_eq!(r.last_checkpoint(b.id).unwrap().unwrap().epoch, 6);
         assert_eq!(r.last_checkpoint(a.id).unwrap(), None);
-        let pids: Vec<(String, u32, u32)> = r.members(b.id).unwrap().into_iter().map(|m| (m.role, m.slot, m.pid)).collect();
-        assert_eq!(pids, vec![("actor".into(), 0, 103), ("actor".into(), 1, 102), ("learner".into(), 0, 100)]);
+        let pids: Vec<(String, u32, u32)> = r
+            .members(b.id)
+            .unwrap()
+            .into_iter()
+            .map(|m| (m.role, m.slot, m.pid))
+            .collect();
+        assert_eq!(
+            pids,
+            vec![
+                ("actor".into(), 0, 103),
+                ("actor".into(), 1, 102),
+                ("learner".into(), 0, 100)
+            ]
+        );
         let events = r.events(b.id, 0).unwrap();
-        assert!(events.iter().any(|(_, e)| e.detail == "actor 0: killed by signal 9"));
+        assert!(
+            events
+                .iter()
+                .any(|(_, e)| e.detail == "actor 0: killed by signal 9")
+        );
         let after = events[2].0;
         assert_eq!(r.events(b.id, after).unwrap().len(), events.len() - 3);
     }
@@ -509,18 +761,28 @@ mod tests {
         let r = Registry::open(&path).unwrap();
         assert_eq!(r.schema_version().unwrap(), MIGRATIONS.len() as i64);
         let old = &r.list(&[]).unwrap()[0];
-        assert_eq!((old.name.as_str(), old.state, old.layer, old.epoch), ("old", RunState::Stopped, 1, 0));
+        assert_eq!(
+            (old.name.as_str(), old.state, old.layer, old.epoch),
+            ("old", RunState::Stopped, 1, 0)
+        );
         drop(r);
 
         let newer = Connection::open(&path).unwrap();
         newer.pragma_update(None, "user_version", 99).unwrap();
         drop(newer);
-        assert!(matches!(Registry::open(&path), Err(RegistryError::TooNew { found: 99, .. })));
+        assert!(matches!(
+            Registry::open(&path),
+            Err(RegistryError::TooNew { found: 99, .. })
+        ));
 
         let junk = dir.path().join("junk.db");
         std::fs::write(&junk, vec![0x5a; 4096]).unwrap();
         let err = Registry::open(&junk).err().unwrap().to_string();
         assert!(err.contains("junk.db"), "{err}");
-        assert_eq!(std::fs::read(&junk).unwrap(), vec![0x5a; 4096], "a foreign file is left as it was");
+        assert_eq!(
+            std::fs::read(&junk).unwrap(),
+            vec![0x5a; 4096],
+            "a foreign file is left as it was"
+        );
     }
 }

@@ -10,17 +10,21 @@ mod preamble;
 use anyhow::{Context, Result};
 use clap::Parser;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
+use strata_actor::FrozenStack;
 use strata_actor::transport::shm::ShmConfig;
 use strata_learner::remote::ShmActors;
-use std::sync::Arc;
-use strata_actor::FrozenStack;
 use strata_learner::run::{Actors, Progress, RunError, layer_dir, train_with};
 use strata_learner::{Config, EpochMetrics, RunOptions, RunOutcome};
 use strata_proto::v1::LearnerProgress;
 
 #[derive(Parser)]
-#[command(name = "strata-learner", version, about = "The learner process of a distributed strata run")]
+#[command(
+    name = "strata-learner",
+    version,
+    about = "The learner process of a distributed strata run"
+)]
 struct Args {
     /// The run's TOML config (omit with --resume).
     #[arg(long, required_unless_present_any = ["resume", "coordinator"])]
@@ -66,43 +70,88 @@ fn main() -> Result<()> {
     let (config, out, resume, run, layer, max_actors) = match &member {
         Some(m) => {
             let a = &m.assignment;
-            let config = if a.resume { None } else { Some(Config::from_toml(&a.config_toml, &[]).context("the coordinator's config")?) };
-            (config, PathBuf::from(&a.out_dir), a.resume, a.stream_id, a.layer, a.max_actors as usize)
+            let config = if a.resume {
+                None
+            } else {
+                Some(Config::from_toml(&a.config_toml, &[]).context("the coordinator's config")?)
+            };
+            (
+                config,
+                PathBuf::from(&a.out_dir),
+                a.resume,
+                a.stream_id,
+                a.layer,
+                a.max_actors as usize,
+            )
         }
         None => {
             let config = match &args.config {
-                Some(path) if !args.resume => Some(Config::load(path, &args.set).with_context(|| format!("loading {}", path.display()))?),
+                Some(path) if !args.resume => Some(
+                    Config::load(path, &args.set)
+                        .with_context(|| format!("loading {}", path.display()))?,
+                ),
                 _ => None,
             };
             let out = args.out.clone().context("--out is required")?;
-            (config, out, args.resume, args.run.context("--run is required")?, args.layer, args.max_actors)
+            (
+                config,
+                out,
+                args.resume,
+                args.run.context("--run is required")?,
+                args.layer,
+                args.max_actors,
+            )
         }
     };
     let layers = match &config {
         Some(c) => c.num_layers(),
-        None => Config::load(&out.join("config.toml"), &[]).with_context(|| format!("resuming {}", out.display()))?.num_layers(),
+        None => Config::load(&out.join("config.toml"), &[])
+            .with_context(|| format!("resuming {}", out.display()))?
+            .num_layers(),
     };
     // Where this layer's checkpoints go (the progress reports name them).
     let layer_out = layer_dir(&out, layer as usize, layers);
-    let opts = RunOptions { out: out.clone(), resume, stop_after: None, stop, layer: Some(layer as usize) };
+    let opts = RunOptions {
+        out: out.clone(),
+        resume,
+        stop_after: None,
+        stop,
+        layer: Some(layer as usize),
+    };
 
     let timeout = Duration::from_secs(args.receive_timeout);
-    let actors = move |config: &Config, stack: &Arc<FrozenStack>| -> Result<Box<dyn Actors>, RunError> {
-        let env = config.env.build()?;
-        let dims = (env.obs_dim(), config.skills.prior().input_dim(), stack.action_dim(env.action_dim()), config.disc_selector()?.dim());
-        let shm = ShmConfig { receive_timeout: timeout, ..ShmConfig::for_run(config, run, layer, max_actors) };
-        Ok(Box::new(ShmActors::new(&shm, dims, 1 << 16)?))
-    };
+    let actors =
+        move |config: &Config, stack: &Arc<FrozenStack>| -> Result<Box<dyn Actors>, RunError> {
+            let env = config.env.build()?;
+            let dims = (
+                env.obs_dim(),
+                config.skills.prior().input_dim(),
+                stack.action_dim(env.action_dim()),
+                config.disc_selector()?.dim(),
+            );
+            let shm = ShmConfig {
+                receive_timeout: timeout,
+                ..ShmConfig::for_run(config, run, layer, max_actors)
+            };
+            Ok(Box::new(ShmActors::new(&shm, dims, 1 << 16)?))
+        };
     let mut last: Option<EpochMetrics> = None;
     let mut on_epoch = |m: &EpochMetrics, at: Progress| {
-        let cov = m.coverage.map(|c| format!(" coverage {c}")).unwrap_or_default();
-        eprintln!("layer {}/{} epoch {}/{} log q {:.2} reward {:.2}{cov} ({:.2} s)", at.layer, at.layers, m.epoch, at.epochs, m.log_q, m.intrinsic_reward, m.time_epoch);
+        let cov = m
+            .coverage
+            .map(|c| format!(" coverage {c}"))
+            .unwrap_or_default();
+        eprintln!(
+            "layer {}/{} epoch {}/{} log q {:.2} reward {:.2}{cov} ({:.2} s)",
+            at.layer, at.layers, m.epoch, at.epochs, m.log_q, m.intrinsic_reward, m.time_epoch
+        );
         if let Some(member) = &member {
             member.heartbeats.report(progress(&layer_out, Some(m), ""));
         }
         last = Some(m.clone());
     };
-    let outcome = train_with(config, &opts, &actors, &mut on_epoch).with_context(|| format!("run {}", out.display()))?;
+    let outcome = train_with(config, &opts, &actors, &mut on_epoch)
+        .with_context(|| format!("run {}", out.display()))?;
     let summary = match &outcome {
         RunOutcome::Finished(summary) => serde_json::to_string_pretty(summary)?,
         RunOutcome::Stopped { epoch } => {
@@ -112,7 +161,9 @@ fn main() -> Result<()> {
     };
     if let Some(member) = &member {
         // The final checkpoint and the summary reach the coordinator before this process ends.
-        member.heartbeats.report(progress(&layer_out, last.as_ref(), &summary));
+        member
+            .heartbeats
+            .report(progress(&layer_out, last.as_ref(), &summary));
         if !member.heartbeats.flush(Duration::from_secs(30)) {
             eprintln!("the coordinator did not acknowledge the final report within 30 s");
         }
@@ -129,12 +180,21 @@ fn progress(out: &Path, m: Option<&EpochMetrics>, summary: &str) -> LearnerProgr
     let checkpoints = out.join("checkpoints");
     let latest = std::fs::read_to_string(checkpoints.join("latest")).unwrap_or_default();
     let name = latest.trim();
-    let checkpoint_epoch = name.strip_prefix("epoch-").and_then(|e| e.parse().ok()).unwrap_or(0);
+    let checkpoint_epoch = name
+        .strip_prefix("epoch-")
+        .and_then(|e| e.parse().ok())
+        .unwrap_or(0);
     LearnerProgress {
         epoch: m.map_or(0, |m| m.epoch as u64),
         env_steps: m.map_or(0, |m| m.env_steps),
-        metrics_json: m.map(|m| strata_learner::metrics::to_json(m).to_string()).unwrap_or_default(),
-        checkpoint: if name.is_empty() { String::new() } else { checkpoints.join(name).display().to_string() },
+        metrics_json: m
+            .map(|m| strata_learner::metrics::to_json(m).to_string())
+            .unwrap_or_default(),
+        checkpoint: if name.is_empty() {
+            String::new()
+        } else {
+            checkpoints.join(name).display().to_string()
+        },
         checkpoint_epoch,
         summary_json: summary.to_string(),
     }

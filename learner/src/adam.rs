@@ -26,7 +26,14 @@ impl Adam {
         let zeros = |v: &Var| Var::from_tensor(&v.as_tensor().zeros_like()?);
         let m = vars.iter().map(|(_, v)| zeros(v)).collect::<Result<_>>()?;
         let v = vars.iter().map(|(_, v)| zeros(v)).collect::<Result<_>>()?;
-        Ok(Self { name: name.into(), vars, m, v, step: 0, lr })
+        Ok(Self {
+            name: name.into(),
+            vars,
+            m,
+            v,
+            step: 0,
+            lr,
+        })
     }
 
     /// One update from the gradients of a loss; vars the loss does not reach are left alone.
@@ -35,7 +42,9 @@ impl Adam {
         let t = self.step as i32;
         let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
         for (i, (_, var)) in self.vars.iter().enumerate() {
-            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
             let m = ((self.m[i].as_tensor() * BETA1)? + (g * (1.0 - BETA1))?)?;
             let v = ((self.v[i].as_tensor() * BETA2)? + (g.sqr()? * (1.0 - BETA2))?)?;
             let update = ((&m / c1)? / ((&v / c2)?.sqrt()? + EPS)?)?;
@@ -54,8 +63,14 @@ impl Adam {
 impl Checkpointable for Adam {
     fn save(&self, snap: &mut Snapshot) -> std::result::Result<(), SnapshotError> {
         for (i, (name, _)) in self.vars.iter().enumerate() {
-            snap.put_tensor(format!("optim/{}/{name}/m", self.name), self.m[i].as_tensor())?;
-            snap.put_tensor(format!("optim/{}/{name}/v", self.name), self.v[i].as_tensor())?;
+            snap.put_tensor(
+                format!("optim/{}/{name}/m", self.name),
+                self.m[i].as_tensor(),
+            )?;
+            snap.put_tensor(
+                format!("optim/{}/{name}/v", self.name),
+                self.v[i].as_tensor(),
+            )?;
         }
         snap.put(&format!("optim/{}/step", self.name), &self.step)
     }
@@ -85,12 +100,22 @@ mod tests {
     fn adam_first_step_is_lr_and_it_converges() {
         let w = Var::from_tensor(&Tensor::new(&[0.0f32], &Device::Cpu).unwrap()).unwrap();
         let mut opt = Adam::new("t", vec![("w".into(), w.clone())], 0.1).unwrap();
-        let loss = (w.as_tensor() - 3.0).unwrap().sqr().unwrap().sum_all().unwrap();
+        let loss = (w.as_tensor() - 3.0)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap();
         opt.step(&loss.backward().unwrap()).unwrap();
         let after = w.as_tensor().to_vec1::<f32>().unwrap()[0];
         assert!((after - 0.1).abs() < 1e-5, "{after}");
         for _ in 0..500 {
-            let loss = (w.as_tensor() - 3.0).unwrap().sqr().unwrap().sum_all().unwrap();
+            let loss = (w.as_tensor() - 3.0)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap();
             opt.step(&loss.backward().unwrap()).unwrap();
         }
         assert!((w.as_tensor().to_vec1::<f32>().unwrap()[0] - 3.0).abs() < 0.05);

@@ -10,7 +10,10 @@ pub enum CheckpointError {
     #[error("no checkpoint in {0} (the run stopped before its first checkpoint)")]
     None(PathBuf),
     #[error("checkpoint {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("`latest` in {0} does not name a checkpoint directory")]
     BadLatest(PathBuf),
     #[error(transparent)]
@@ -18,14 +21,22 @@ pub enum CheckpointError {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
-    move |source| CheckpointError::Io { path: path.to_path_buf(), source }
+    move |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 fn name(epoch: usize) -> String {
     format!("epoch-{epoch:06}")
 }
 
-pub fn save(dir: &Path, epoch: usize, snap: &Snapshot, keep: usize) -> Result<PathBuf, CheckpointError> {
+pub fn save(
+    dir: &Path,
+    epoch: usize,
+    snap: &Snapshot,
+    keep: usize,
+) -> Result<PathBuf, CheckpointError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let tmp = dir.join(format!(".tmp-{}", name(epoch)));
     if tmp.exists() {
@@ -49,7 +60,12 @@ fn epochs(dir: &Path) -> Result<Vec<usize>, CheckpointError> {
     let mut found: Vec<usize> = std::fs::read_dir(dir)
         .map_err(io(dir))?
         .filter_map(|e| e.ok())
-        .filter_map(|e| e.file_name().to_str().and_then(|n| n.strip_prefix("epoch-")).and_then(|n| n.parse().ok()))
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()
+                .and_then(|n| n.strip_prefix("epoch-"))
+                .and_then(|n| n.parse().ok())
+        })
         .collect();
     found.sort_unstable();
     Ok(found)
@@ -57,8 +73,15 @@ fn epochs(dir: &Path) -> Result<Vec<usize>, CheckpointError> {
 
 /// Drop old checkpoints, and half-written ones a killed process left behind.
 fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
-    for entry in std::fs::read_dir(dir).map_err(io(dir))?.filter_map(|e| e.ok()) {
-        if entry.file_name().to_str().is_some_and(|n| n.starts_with(".tmp-")) {
+    for entry in std::fs::read_dir(dir)
+        .map_err(io(dir))?
+        .filter_map(|e| e.ok())
+    {
+        if entry
+            .file_name()
+            .to_str()
+            .is_some_and(|n| n.starts_with(".tmp-"))
+        {
             let p = entry.path();
             std::fs::remove_dir_all(&p).map_err(io(&p))?;
         }
@@ -78,7 +101,11 @@ pub fn load_latest(dir: &Path) -> Result<(usize, Snapshot), CheckpointError> {
         return Err(CheckpointError::None(dir.to_path_buf()));
     }
     let text = std::fs::read_to_string(&latest).map_err(io(&latest))?;
-    let epoch: usize = text.trim().strip_prefix("epoch-").and_then(|n| n.parse().ok()).ok_or_else(|| CheckpointError::BadLatest(dir.to_path_buf()))?;
+    let epoch: usize = text
+        .trim()
+        .strip_prefix("epoch-")
+        .and_then(|n| n.parse().ok())
+        .ok_or_else(|| CheckpointError::BadLatest(dir.to_path_buf()))?;
     let snap = Snapshot::read(&dir.join(name(epoch)))?;
     Ok((epoch, snap))
 }
@@ -93,24 +120,41 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         for epoch in [10, 20, 30, 40] {
             let mut snap = Snapshot::default();
-            snap.put_tensor("w", &Tensor::new(&[epoch as f32], &Device::Cpu).unwrap()).unwrap();
+            snap.put_tensor("w", &Tensor::new(&[epoch as f32], &Device::Cpu).unwrap())
+                .unwrap();
             snap.put("epoch", &epoch).unwrap();
             save(dir.path(), epoch, &snap, 2).unwrap();
         }
         assert_eq!(epochs(dir.path()).unwrap(), vec![30, 40]);
         std::fs::create_dir(dir.path().join(".tmp-epoch-000050")).unwrap();
         save(dir.path(), 45, &Snapshot::default(), 2).unwrap();
-        assert!(!dir.path().join(".tmp-epoch-000050").exists(), "half-written checkpoints are removed");
+        assert!(
+            !dir.path().join(".tmp-epoch-000050").exists(),
+            "half-written checkpoints are removed"
+        );
         assert_eq!(epochs(dir.path()).unwrap(), vec![40, 45]);
         std::fs::remove_dir_all(dir.path().join("epoch-000045")).unwrap();
         std::fs::write(dir.path().join("latest"), "epoch-000040").unwrap();
         let (epoch, snap) = load_latest(dir.path()).unwrap();
         assert_eq!(epoch, 40);
-        assert_eq!(snap.tensor("w").unwrap().to_vec1::<f32>().unwrap(), vec![40.0]);
-        std::fs::write(dir.path().join("epoch-000040/tensors.safetensors"), b"garbage").unwrap();
+        assert_eq!(
+            snap.tensor("w").unwrap().to_vec1::<f32>().unwrap(),
+            vec![40.0]
+        );
+        std::fs::write(
+            dir.path().join("epoch-000040/tensors.safetensors"),
+            b"garbage",
+        )
+        .unwrap();
         let e = load_latest(dir.path()).err().unwrap().to_string();
-        assert!(e.contains("epoch-000040") && e.contains("tensors.safetensors"), "{e}");
+        assert!(
+            e.contains("epoch-000040") && e.contains("tensors.safetensors"),
+            "{e}"
+        );
         let empty = tempfile::tempdir().unwrap();
-        assert!(matches!(load_latest(empty.path()), Err(CheckpointError::None(_))));
+        assert!(matches!(
+            load_latest(empty.path()),
+            Err(CheckpointError::None(_))
+        ));
     }
 }

@@ -47,11 +47,21 @@ pub fn default_starts(env: &mut dyn Environment, seed: u64) -> Vec<Vec<f64>> {
     let dims = base.len().min(2);
     let offsets = [-0.5f32, 0.0, 0.5];
     let mut starts = vec![base.clone()];
-    let grid: Vec<Vec<f32>> = if dims == 2 { offsets.iter().flat_map(|&y| offsets.iter().map(move |&x| vec![x, y])).collect() } else { offsets.iter().map(|&x| vec![x]).collect() };
+    let grid: Vec<Vec<f32>> = if dims == 2 {
+        offsets
+            .iter()
+            .flat_map(|&y| offsets.iter().map(move |&x| vec![x, y]))
+            .collect()
+    } else {
+        offsets.iter().map(|&x| vec![x]).collect()
+    };
     for g in grid {
         let mut s = base.clone();
         for (i, o) in g.iter().enumerate() {
-            let (lo, hi) = bounds.as_ref().and_then(|b| b.get(i).copied()).unwrap_or((-2.0, 2.0));
+            let (lo, hi) = bounds
+                .as_ref()
+                .and_then(|b| b.get(i).copied())
+                .unwrap_or((-2.0, 2.0));
             s[i] = (0.5 * (lo + hi) + o * 0.5 * (hi - lo)) as f64;
         }
         if !starts.contains(&s) {
@@ -69,9 +79,19 @@ pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, String> {
         if line.is_empty() {
             continue;
         }
-        let s = line.split_whitespace().map(|t| t.parse::<f64>().map_err(|e| format!("line {}: `{t}`: {e}", i + 1))).collect::<Result<Vec<_>, _>>()?;
+        let s = line
+            .split_whitespace()
+            .map(|t| {
+                t.parse::<f64>()
+                    .map_err(|e| format!("line {}: `{t}`: {e}", i + 1))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         if s.len() != dim {
-            return Err(format!("line {}: {} numbers, the environment's state has {dim}", i + 1, s.len()));
+            return Err(format!(
+                "line {}: {} numbers, the environment's state has {dim}",
+                i + 1,
+                s.len()
+            ));
         }
         if s.iter().any(|v| !v.is_finite()) {
             return Err(format!("line {}: not finite", i + 1));
@@ -85,7 +105,11 @@ pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, String> {
 }
 
 /// Evaluate frozen layer `layer` (default: the run's top) of the run in `run_dir`.
-pub fn evaluate(run_dir: &Path, layer: Option<usize>, starts: Option<Vec<Vec<f64>>>) -> Result<Composability, RunError> {
+pub fn evaluate(
+    run_dir: &Path,
+    layer: Option<usize>,
+    starts: Option<Vec<Vec<f64>>>,
+) -> Result<Composability, RunError> {
     let config_path = run_dir.join("config.toml");
     if !config_path.exists() {
         return Err(RunError::NotARun(run_dir.to_path_buf()));
@@ -93,20 +117,36 @@ pub fn evaluate(run_dir: &Path, layer: Option<usize>, starts: Option<Vec<Vec<f64
     let config = Config::load(&config_path, &[])?;
     let k = layer.unwrap_or(config.num_layers());
     if k == 0 || k > config.num_layers() {
-        return Err(RunError::Layer(format!("layer {k} does not exist; the run has {}", config.num_layers())));
+        return Err(RunError::Layer(format!(
+            "layer {k} does not exist; the run has {}",
+            config.num_layers()
+        )));
     }
     let frozen = FrozenDir::new(run_dir);
     if !frozen.entries()?.iter().any(|e| e.layer == k) {
-        return Err(RunError::Layer(format!("layer {k} of {} is not frozen yet (finish training it first)", run_dir.display())));
+        return Err(RunError::Layer(format!(
+            "layer {k} of {} is not frozen yet (finish training it first)",
+            run_dir.display()
+        )));
     }
-    let top = frozen.load(k)?.pop().ok_or_else(|| RunError::Layer(format!("layer {k} did not load")))?;
+    let top = frozen
+        .load(k)?
+        .pop()
+        .ok_or_else(|| RunError::Layer(format!("layer {k} did not load")))?;
     let stack = frozen_stack(&config, run_dir, k)?;
     let layer_config = config.layer(k);
     let mut env = config.env.build()?;
     let starts = match starts {
         Some(s) => s,
-        None if matches!(config.env, EnvConfig::Nav(_) | EnvConfig::Maze(_)) => default_starts(env.as_mut(), config.seed),
-        None => return Err(RunError::Layer(format!("the built-in start states move a nav or maze position; give --starts FILE for {}", config.env.kind()))),
+        None if matches!(config.env, EnvConfig::Nav(_) | EnvConfig::Maze(_)) => {
+            default_starts(env.as_mut(), config.seed)
+        }
+        None => {
+            return Err(RunError::Layer(format!(
+                "the built-in start states move a nav or maze position; give --starts FILE for {}",
+                config.env.kind()
+            )));
+        }
     };
     let part = config.coverage_selector()?;
     let prior = layer_config.skills.prior();
@@ -114,32 +154,75 @@ pub fn evaluate(run_dir: &Path, layer: Option<usize>, starts: Option<Vec<Vec<f64
     if skills.is_empty() {
         skills = prior.evaluation_set(16, &mut Rng::stream(config.seed, COMPOSABILITY_STREAM));
     }
-    let rollouts = SkillRollouts { env: &config.env, stack: &stack, policy: top.policy(), decisions: layer_config.skills.length, state_norm: layer_config.skills.state_norm, part: &part };
+    let rollouts = SkillRollouts {
+        env: &config.env,
+        stack: &stack,
+        policy: top.policy(),
+        decisions: layer_config.skills.length,
+        state_norm: layer_config.skills.state_norm,
+        part: &part,
+    };
     // One rollout per (skill, start) pair, all stepped together.
-    let pairs: Vec<(usize, usize)> = (0..skills.len()).flat_map(|z| (0..starts.len()).map(move |s| (z, s))).collect();
+    let pairs: Vec<(usize, usize)> = (0..skills.len())
+        .flat_map(|z| (0..starts.len()).map(move |s| (z, s)))
+        .collect();
     let zs: Vec<Vec<f32>> = pairs.iter().map(|&(z, _)| skills[z].clone()).collect();
     let states: Vec<Vec<f64>> = pairs.iter().map(|&(_, s)| starts[s].clone()).collect();
-    let paths = rollouts.paths(&zs, Starts::States(&states), None, &mut Rng::stream(config.seed, COMPOSABILITY_STREAM + 1))?;
+    let paths = rollouts.paths(
+        &zs,
+        Starts::States(&states),
+        None,
+        &mut Rng::stream(config.seed, COMPOSABILITY_STREAM + 1),
+    )?;
     let displacement = |p: &Vec<Vec<f32>>| -> Vec<f64> {
         let (first, last) = (&p[0], &p[p.len() - 1]);
-        first.iter().zip(last).map(|(a, b)| (b - a) as f64).collect()
+        first
+            .iter()
+            .zip(last)
+            .map(|(a, b)| (b - a) as f64)
+            .collect()
     };
     let per_skill = starts.len();
     let (mut std_sum, mut length_sum) = (0.0, 0.0);
     let mut details = Vec::new();
     for (zi, z) in skills.iter().enumerate() {
-        let ds: Vec<Vec<f64>> = paths[zi * per_skill..(zi + 1) * per_skill].iter().map(displacement).collect();
+        let ds: Vec<Vec<f64>> = paths[zi * per_skill..(zi + 1) * per_skill]
+            .iter()
+            .map(displacement)
+            .collect();
         let dim = ds[0].len();
-        let mean: Vec<f64> = (0..dim).map(|j| ds.iter().map(|d| d[j]).sum::<f64>() / per_skill as f64).collect();
-        let var = ds.iter().map(|d| d.iter().zip(&mean).map(|(a, m)| (a - m).powi(2)).sum::<f64>()).sum::<f64>() / per_skill as f64;
+        let mean: Vec<f64> = (0..dim)
+            .map(|j| ds.iter().map(|d| d[j]).sum::<f64>() / per_skill as f64)
+            .collect();
+        let var = ds
+            .iter()
+            .map(|d| {
+                d.iter()
+                    .zip(&mean)
+                    .map(|(a, m)| (a - m).powi(2))
+                    .sum::<f64>()
+            })
+            .sum::<f64>()
+            / per_skill as f64;
         std_sum += var.sqrt();
-        length_sum += ds.iter().map(|d| d.iter().map(|x| x * x).sum::<f64>().sqrt()).sum::<f64>();
-        details.push(SkillSpread { z: z.clone(), mean_displacement: mean, std: var.sqrt() });
+        length_sum += ds
+            .iter()
+            .map(|d| d.iter().map(|x| x * x).sum::<f64>().sqrt())
+            .sum::<f64>();
+        details.push(SkillSpread {
+            z: z.clone(),
+            mean_displacement: mean,
+            std: var.sqrt(),
+        });
     }
     let mean_length = length_sum / (skills.len() * per_skill) as f64;
     let mean_std = std_sum / skills.len() as f64;
     Ok(Composability {
-        spread: if mean_length > 0.0 { mean_std / mean_length } else { 0.0 },
+        spread: if mean_length > 0.0 {
+            mean_std / mean_length
+        } else {
+            0.0
+        },
         layer: k,
         starts,
         mean_displacement_length: mean_length,
@@ -159,8 +242,15 @@ mod tests {
         let starts = default_starts(&mut env, 1);
         assert_eq!(starts.len(), 9, "{starts:?}");
         assert!(starts.contains(&vec![0.0, 0.0]) && starts.contains(&vec![-0.5, 0.5]));
-        assert_eq!(read_starts("0 0\n# far away\n0.9 -0.9  \n\n", 2).unwrap(), vec![vec![0.0, 0.0], vec![0.9, -0.9]]);
-        assert!(read_starts("0 0 0\n", 2).unwrap_err().contains("line 1: 3 numbers"));
+        assert_eq!(
+            read_starts("0 0\n# far away\n0.9 -0.9  \n\n", 2).unwrap(),
+            vec![vec![0.0, 0.0], vec![0.9, -0.9]]
+        );
+        assert!(
+            read_starts("0 0 0\n", 2)
+                .unwrap_err()
+                .contains("line 1: 3 numbers")
+        );
         assert!(read_starts("0 x\n", 2).unwrap_err().contains("`x`"));
         assert!(read_starts("", 2).unwrap_err().contains("no start"));
     }

@@ -27,7 +27,11 @@ pub fn squash_terms(z: &[f32]) -> (Vec<f32>, f32) {
 /// Host-side `log q(z|x)` of the tanh-squashed Gaussian with mean `mu`.
 pub fn tanh_gaussian_log_density(z: &[f32], mu: &[f32], sigma: f64) -> f64 {
     let (u, log_jac) = squash_terms(z);
-    let quad: f64 = u.iter().zip(mu).map(|(&u, &m)| ((u - m) as f64 / sigma).powi(2)).sum();
+    let quad: f64 = u
+        .iter()
+        .zip(mu)
+        .map(|(&u, &m)| ((u - m) as f64 / sigma).powi(2))
+        .sum();
     -0.5 * quad - z.len() as f64 * (sigma.ln() + HALF_LN_TAU) - log_jac as f64
 }
 
@@ -46,11 +50,26 @@ pub struct DiscriminatorMetrics {
 }
 
 impl Discriminator {
-    pub fn new(prior: SkillPrior, obs_dim: usize, hidden: &[usize], sigma: f64, lr: f64, rng: &mut Rng) -> Result<Self> {
-        let sizes: Vec<usize> = std::iter::once(obs_dim).chain(hidden.iter().copied()).chain([prior.input_dim()]).collect();
+    pub fn new(
+        prior: SkillPrior,
+        obs_dim: usize,
+        hidden: &[usize],
+        sigma: f64,
+        lr: f64,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        let sizes: Vec<usize> = std::iter::once(obs_dim)
+            .chain(hidden.iter().copied())
+            .chain([prior.input_dim()])
+            .collect();
         let net = Mlp::new("disc", &sizes, rng)?;
         let opt = Adam::new("disc", net.named_vars(), lr)?;
-        Ok(Self { prior, net, sigma, opt })
+        Ok(Self {
+            prior,
+            net,
+            sigma,
+            opt,
+        })
     }
 
     pub fn prior(&self) -> SkillPrior {
@@ -79,7 +98,9 @@ impl Discriminator {
                     u.extend(ur);
                     log_jac.push(j);
                 }
-                let quad = ((matrix(u, batch, d)? - &out)? / self.sigma)?.sqr()?.sum(D::Minus1)?;
+                let quad = ((matrix(u, batch, d)? - &out)? / self.sigma)?
+                    .sqr()?
+                    .sum(D::Minus1)?;
                 let constant = d as f64 * (self.sigma.ln() + HALF_LN_TAU);
                 let log_n = ((quad * -0.5)? - constant)?;
                 log_n - Tensor::from_vec(log_jac, batch, out.device())?
@@ -104,7 +125,9 @@ impl Discriminator {
 
     /// Host copy of the network output for a batch of observations.
     pub fn output_rows(&self, x: Vec<f32>, rows: usize, cols: usize) -> Result<Vec<f32>> {
-        self.forward(&matrix(x, rows, cols)?)?.flatten_all()?.to_vec1()
+        self.forward(&matrix(x, rows, cols)?)?
+            .flatten_all()?
+            .to_vec1()
     }
 }
 
@@ -149,21 +172,37 @@ mod tests {
             // P(z < 0.5) = Phi((atanh 0.5 - mu) / sigma).
             let t = ((0.5f64).atanh() - mu as f64) / sigma;
             let phi = 0.5 * (1.0 + erf(t / std::f64::consts::SQRT_2));
-            assert!((below_half - phi).abs() < 2e-3, "mu {mu}: cdf {below_half} vs {phi}");
+            assert!(
+                (below_half - phi).abs() < 2e-3,
+                "mu {mu}: cdf {below_half} vs {phi}"
+            );
         }
     }
 
     fn erf(x: f64) -> f64 {
         // Abramowitz-Stegun 7.1.26, |error| < 1.5e-7.
         let t = 1.0 / (1.0 + 0.327_591_1 * x.abs());
-        let y = 1.0 - (((((1.061_405_429 * t - 1.453_152_027) * t) + 1.421_413_741) * t - 0.284_496_736) * t + 0.254_829_592) * t * (-x * x).exp();
+        let y = 1.0
+            - (((((1.061_405_429 * t - 1.453_152_027) * t) + 1.421_413_741) * t - 0.284_496_736)
+                * t
+                + 0.254_829_592)
+                * t
+                * (-x * x).exp();
         if x >= 0.0 { y } else { -y }
     }
 
     #[test]
     fn tensor_log_q_matches_the_host_formula_and_training_raises_it() {
         let mut rng = Rng::new(3);
-        let mut d = Discriminator::new(SkillPrior::Continuous { dim: 2 }, 2, &[32, 32], 0.1, 1e-3, &mut rng).unwrap();
+        let mut d = Discriminator::new(
+            SkillPrior::Continuous { dim: 2 },
+            2,
+            &[32, 32],
+            0.1,
+            1e-3,
+            &mut rng,
+        )
+        .unwrap();
         // The discriminator sees x' only through disc_next: next_obs is left at zero.
         let mut batch = TransitionBatch::new(2, 2, 2, 2);
         for _ in 0..128 {
@@ -176,8 +215,16 @@ mod tests {
         let lq = d.log_q(&x, &batch.skill).unwrap().to_vec1::<f32>().unwrap();
         let mu = d.output_rows(batch.disc_next.clone(), 128, 2).unwrap();
         for i in 0..4 {
-            let host = tanh_gaussian_log_density(&batch.skill[2 * i..2 * i + 2], &mu[2 * i..2 * i + 2], 0.1);
-            assert!((lq[i] as f64 - host).abs() < 1e-3 * host.abs().max(1.0), "{} vs {host}", lq[i]);
+            let host = tanh_gaussian_log_density(
+                &batch.skill[2 * i..2 * i + 2],
+                &mu[2 * i..2 * i + 2],
+                0.1,
+            );
+            assert!(
+                (lq[i] as f64 - host).abs() < 1e-3 * host.abs().max(1.0),
+                "{} vs {host}",
+                lq[i]
+            );
         }
         let first = d.train_step(&batch).unwrap().log_q;
         let mut last = first;

@@ -10,8 +10,8 @@
 use crate::config::{Config, ConfigError};
 use std::collections::HashSet;
 use std::sync::Arc;
-use strata_actor::rollout::{SkillRollouts, Starts, random_trajectories};
 use strata_actor::env::Selector;
+use strata_actor::rollout::{SkillRollouts, Starts, random_trajectories};
 use strata_actor::{EnvConfig, FrozenStack, Policy, Rng};
 
 /// Seed-stream ids, so evaluation never disturbs training randomness.
@@ -23,7 +23,15 @@ const EVAL_LOWER: u64 = 104;
 pub type Paths = Vec<Vec<Vec<f32>>>;
 
 pub fn coverage(paths: &Paths, cell: f64) -> usize {
-    let cells: HashSet<Vec<i64>> = paths.iter().flatten().map(|p| p.iter().map(|&x| (x as f64 / cell).floor() as i64).collect()).collect();
+    let cells: HashSet<Vec<i64>> = paths
+        .iter()
+        .flatten()
+        .map(|p| {
+            p.iter()
+                .map(|&x| (x as f64 / cell).floor() as i64)
+                .collect()
+        })
+        .collect();
     cells.len()
 }
 
@@ -44,9 +52,21 @@ pub struct Evaluator {
 impl Evaluator {
     /// `config` is the layer's own (see [`Config::layer`]); `stack` the frozen layers below it.
     pub fn new(config: &Config, stack: Arc<FrozenStack>) -> Result<Self, ConfigError> {
-        let skills = config.skills.prior().evaluation_set(config.eval.rollouts, &mut Rng::stream(config.seed, EVAL_SKILLS));
+        let skills = config.skills.prior().evaluation_set(
+            config.eval.rollouts,
+            &mut Rng::stream(config.seed, EVAL_SKILLS),
+        );
         let part = config.coverage_selector()?;
-        Ok(Self { env: config.env.clone(), stack, skills, decisions: config.skills.length, state_norm: config.skills.state_norm, seed: config.seed, cell: config.eval.cell, part })
+        Ok(Self {
+            env: config.env.clone(),
+            stack,
+            skills,
+            decisions: config.skills.length,
+            state_norm: config.skills.state_norm,
+            seed: config.seed,
+            cell: config.eval.cell,
+            part,
+        })
     }
 
     pub fn skills(&self) -> &[Vec<f32>] {
@@ -60,7 +80,14 @@ impl Evaluator {
 
     /// Rollouts of `policy`'s skills (the layer's skill length each) through the frozen stack.
     pub fn rollouts<'a>(&'a self, policy: &'a Policy) -> SkillRollouts<'a> {
-        SkillRollouts { env: &self.env, stack: &self.stack, policy, decisions: self.decisions, state_norm: self.state_norm, part: &self.part }
+        SkillRollouts {
+            env: &self.env,
+            stack: &self.stack,
+            policy,
+            decisions: self.decisions,
+            state_norm: self.state_norm,
+            part: &self.part,
+        }
     }
 
     /// The lower layers' stream for evaluation rollouts (a fresh copy each time).
@@ -70,12 +97,23 @@ impl Evaluator {
 
     /// Deterministic rollouts of the evaluation skills, from the same start states every time.
     pub fn skill_paths(&self, policy: &Policy) -> candle_core::Result<Paths> {
-        self.rollouts(policy).paths(&self.skills, Starts::Reset(&mut Rng::stream(self.seed, EVAL_STARTS)), None, &mut self.lower_rng())
+        self.rollouts(policy).paths(
+            &self.skills,
+            Starts::Reset(&mut Rng::stream(self.seed, EVAL_STARTS)),
+            None,
+            &mut self.lower_rng(),
+        )
     }
 
     /// Uniformly random base actions for as many base steps as a skill takes.
     pub fn random_paths(&self) -> Result<Paths, strata_actor::EnvError> {
-        random_trajectories(&self.env, &self.part, self.skills.len(), self.base_steps(), &mut Rng::stream(self.seed, RANDOM_POLICY))
+        random_trajectories(
+            &self.env,
+            &self.part,
+            self.skills.len(),
+            self.base_steps(),
+            &mut Rng::stream(self.seed, RANDOM_POLICY),
+        )
     }
 
     pub fn coverage(&self, paths: &Paths) -> usize {
@@ -89,13 +127,22 @@ pub fn final_position_spread(paths: &[Vec<Vec<f32>>]) -> (f64, f64) {
     let (mut sum, mut min, mut n) = (0.0, f64::INFINITY, 0usize);
     for i in 0..ends.len() {
         for j in i + 1..ends.len() {
-            let d = ends[i].iter().zip(ends[j]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt();
+            let d = ends[i]
+                .iter()
+                .zip(ends[j])
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                .sqrt();
             sum += d;
             min = min.min(d);
             n += 1;
         }
     }
-    if n == 0 { (0.0, 0.0) } else { (sum / n as f64, min) }
+    if n == 0 {
+        (0.0, 0.0)
+    } else {
+        (sum / n as f64, min)
+    }
 }
 
 #[cfg(test)]
@@ -104,7 +151,10 @@ mod tests {
 
     #[test]
     fn coverage_counts_distinct_cells() {
-        let paths = vec![vec![vec![0.05, 0.05], vec![0.06, 0.09], vec![0.15, 0.05]], vec![vec![-0.05, 0.05], vec![0.15, 0.01]]];
+        let paths = vec![
+            vec![vec![0.05, 0.05], vec![0.06, 0.09], vec![0.15, 0.05]],
+            vec![vec![-0.05, 0.05], vec![0.15, 0.01]],
+        ];
         // Cells (0,0), (1,0), (-1,0).
         assert_eq!(coverage(&paths, 0.1), 3);
         assert_eq!(coverage(&paths, 1.0), 2);
@@ -112,7 +162,11 @@ mod tests {
 
     #[test]
     fn spread_of_final_positions() {
-        let paths = vec![vec![vec![0.0, 0.0]], vec![vec![3.0, 4.0]], vec![vec![0.0, 4.0]]];
+        let paths = vec![
+            vec![vec![0.0, 0.0]],
+            vec![vec![3.0, 4.0]],
+            vec![vec![0.0, 4.0]],
+        ];
         let (mean, min) = final_position_spread(&paths);
         assert!((mean - 4.0).abs() < 1e-9 && (min - 3.0).abs() < 1e-9);
     }

@@ -17,8 +17,15 @@ use strata_actor::{Rng, SkillPrior, TransitionBatch};
 
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
-    #[error("{what} is {value} at epoch {epoch} (step {step}); the run stops and the last good checkpoint is kept")]
-    NonFinite { what: &'static str, value: f64, epoch: usize, step: usize },
+    #[error(
+        "{what} is {value} at epoch {epoch} (step {step}); the run stops and the last good checkpoint is kept"
+    )]
+    NonFinite {
+        what: &'static str,
+        value: f64,
+        epoch: usize,
+        step: usize,
+    },
     #[error(transparent)]
     Transport(#[from] TransportError),
     #[error(transparent)]
@@ -76,15 +83,30 @@ pub struct Learner {
 impl Learner {
     /// `base_steps_per_transition`: base-environment steps one transition of this layer costs
     /// (1 for layer 1, `prod_{j<k} T_j` above).
-    pub fn new(config: &Config, obs_dim: usize, action_dim: usize, base_steps_per_transition: u64) -> candle_core::Result<Self> {
+    pub fn new(
+        config: &Config,
+        obs_dim: usize,
+        action_dim: usize,
+        base_steps_per_transition: u64,
+    ) -> candle_core::Result<Self> {
         let prior = config.skills.prior();
         let skill_dim = prior.input_dim();
         let mut rng = Rng::stream(config.seed, LEARNER_STREAM);
         let schedule = AlphaSchedule::from_config(&config.alpha, action_dim);
         let critic_input_dim = obs_dim + skill_dim + usize::from(config.sac.critic_time);
-        let sac = Sac::new(obs_dim + skill_dim, critic_input_dim, action_dim, &config.sac, schedule, &mut rng)?;
+        let sac = Sac::new(
+            obs_dim + skill_dim,
+            critic_input_dim,
+            action_dim,
+            &config.sac,
+            schedule,
+            &mut rng,
+        )?;
         let d = &config.discriminator;
-        let disc_dim = config.disc_selector().map_err(|e| candle_core::Error::Msg(e.to_string()))?.dim();
+        let disc_dim = config
+            .disc_selector()
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?
+            .dim();
         let disc = Discriminator::new(prior, disc_dim, &d.hidden, d.sigma, d.lr, &mut rng)?;
         let empty = TransitionBatch::new(obs_dim, skill_dim, action_dim, disc_dim);
         Ok(Self {
@@ -123,13 +145,20 @@ impl Learner {
     #[tracing::instrument(skip_all, fields(epoch = self.epoch + 1))]
     /// One epoch from `actors`' transitions; with `sac.publish_every = K` the policy goes to
     /// them after every K updates too (the caller publishes the epoch's final one).
-    pub fn train_epoch<A: TransitionSource + WeightsSink + ?Sized>(&mut self, actors: &mut A) -> Result<EpochMetrics, LearnerError> {
+    pub fn train_epoch<A: TransitionSource + WeightsSink + ?Sized>(
+        &mut self,
+        actors: &mut A,
+    ) -> Result<EpochMetrics, LearnerError> {
         let start = Instant::now();
         self.epoch += 1;
         let epoch = self.epoch;
-        let mut m = EpochMetrics { epoch, ..Default::default() };
+        let mut m = EpochMetrics {
+            epoch,
+            ..Default::default()
+        };
 
-        let batch = tracing::info_span!("collect").in_scope(|| actors.next_transitions(self.config.collect.steps_per_epoch))?;
+        let batch = tracing::info_span!("collect")
+            .in_scope(|| actors.next_transitions(self.config.collect.steps_per_epoch))?;
         self.env_steps += batch.len() as u64 * self.base_steps_per_transition;
         m.policy_lag = self.version.saturating_sub(batch.policy_version);
         self.replay.push(&batch);
@@ -140,7 +169,9 @@ impl Learner {
         let disc_steps = self.config.discriminator.steps;
         let mut d_sum = DiscriminatorMetrics::default();
         for step in 0..disc_steps {
-            let mb = self.fifo.sample(self.config.discriminator.batch_size, &mut self.rng);
+            let mb = self
+                .fifo
+                .sample(self.config.discriminator.batch_size, &mut self.rng);
             let dm = self.disc.train_step(&mb)?;
             finite("discriminator loss", dm.loss, epoch, step)?;
             d_sum.loss += dm.loss;
@@ -154,7 +185,9 @@ impl Learner {
         let sac_steps = self.config.sac.steps;
         let (mut s_sum, mut reward_sum, mut reward_time) = (SacMetrics::default(), 0.0, 0.0);
         for step in 0..sac_steps {
-            let mb = self.replay.sample(self.config.sac.batch_size, &mut self.rng);
+            let mb = self
+                .replay
+                .sample(self.config.sac.batch_size, &mut self.rng);
             let tr = Instant::now();
             let reward = self.intrinsic_reward(&mb)?;
             reward_time += tr.elapsed().as_secs_f64();
@@ -182,8 +215,21 @@ impl Learner {
             }
         }
         let n = sac_steps.max(1) as f64;
-        (m.critic_loss, m.actor_loss, m.alpha, m.alpha_loss, m.entropy, m.q) =
-            (s_sum.critic_loss / n, s_sum.actor_loss / n, s_sum.alpha / n, s_sum.alpha_loss / n, s_sum.entropy / n, s_sum.q / n);
+        (
+            m.critic_loss,
+            m.actor_loss,
+            m.alpha,
+            m.alpha_loss,
+            m.entropy,
+            m.q,
+        ) = (
+            s_sum.critic_loss / n,
+            s_sum.actor_loss / n,
+            s_sum.alpha / n,
+            s_sum.alpha_loss / n,
+            s_sum.entropy / n,
+            s_sum.q / n,
+        );
         m.intrinsic_reward = reward_sum / n;
         m.time_reward = reward_time;
         m.time_sac = t.elapsed().as_secs_f64() - reward_time;
@@ -198,30 +244,66 @@ impl Learner {
 
     /// The reward of each transition under the current discriminator, from `x'`.
     fn intrinsic_reward(&mut self, mb: &TransitionBatch) -> candle_core::Result<Vec<f32>> {
-        let out = self.disc.output_rows(mb.disc_next.clone(), mb.len(), self.disc_dim)?;
+        let out = self
+            .disc
+            .output_rows(mb.disc_next.clone(), mb.len(), self.disc_dim)?;
         Ok(match self.disc.prior() {
             SkillPrior::Discrete { count } => discrete_reward(&out, &mb.skill, count),
             SkillPrior::Continuous { dim } => match self.config.reward.kind {
                 RewardKind::Exact => exact_reward(&out, &mb.skill, dim, self.disc.sigma()),
-                RewardKind::Expected => expected_reward(&out, &mb.skill, dim, self.disc.sigma(), self.config.reward.prior_samples),
+                RewardKind::Expected => expected_reward(
+                    &out,
+                    &mb.skill,
+                    dim,
+                    self.disc.sigma(),
+                    self.config.reward.prior_samples,
+                ),
                 RewardKind::Thesis => {
-                    let samples = PriorSamples::draw(self.config.reward.prior_samples, dim, &mut self.rng);
+                    let samples =
+                        PriorSamples::draw(self.config.reward.prior_samples, dim, &mut self.rng);
                     thesis_reward(&out, &mb.skill, self.disc.sigma(), &samples)
                 }
             },
         })
     }
 
-    fn sac_batch(&mut self, mb: &TransitionBatch, reward: Vec<f32>) -> candle_core::Result<SacBatch> {
+    fn sac_batch(
+        &mut self,
+        mb: &TransitionBatch,
+        reward: Vec<f32>,
+    ) -> candle_core::Result<SacBatch> {
         let (n, o, z, a) = (mb.len(), mb.obs_dim, mb.skill_dim, mb.action_dim);
-        let with_skill = |obs: &[f32]| -> Vec<f32> { (0..n).flat_map(|i| obs[i * o..(i + 1) * o].iter().chain(&mb.skill[i * z..(i + 1) * z]).copied()).collect() };
-        let (input, next_input) = (matrix(with_skill(&mb.obs), n, o + z)?, matrix(with_skill(&mb.next_obs), n, o + z)?);
+        let with_skill = |obs: &[f32]| -> Vec<f32> {
+            (0..n)
+                .flat_map(|i| {
+                    obs[i * o..(i + 1) * o]
+                        .iter()
+                        .chain(&mb.skill[i * z..(i + 1) * z])
+                        .copied()
+                })
+                .collect()
+        };
+        let (input, next_input) = (
+            matrix(with_skill(&mb.obs), n, o + z)?,
+            matrix(with_skill(&mb.next_obs), n, o + z)?,
+        );
         // The critics' time feature: the fraction of the skill left before (x) and after (x') the step.
         let (critic_input, next_critic_input) = if self.config.sac.critic_time {
             let t = self.config.skills.length as f32;
-            let left = Tensor::from_vec(mb.steps_left.iter().map(|s| s / t).collect(), (n, 1), &Device::Cpu)?;
-            let next_left = Tensor::from_vec(mb.steps_left.iter().map(|s| (s - 1.0) / t).collect(), (n, 1), &Device::Cpu)?;
-            (Tensor::cat(&[&input, &left], 1)?, Tensor::cat(&[&next_input, &next_left], 1)?)
+            let left = Tensor::from_vec(
+                mb.steps_left.iter().map(|s| s / t).collect(),
+                (n, 1),
+                &Device::Cpu,
+            )?;
+            let next_left = Tensor::from_vec(
+                mb.steps_left.iter().map(|s| (s - 1.0) / t).collect(),
+                (n, 1),
+                &Device::Cpu,
+            )?;
+            (
+                Tensor::cat(&[&input, &left], 1)?,
+                Tensor::cat(&[&next_input, &next_left], 1)?,
+            )
         } else {
             (input.clone(), next_input.clone())
         };
@@ -240,7 +322,16 @@ impl Learner {
 }
 
 fn finite(what: &'static str, value: f64, epoch: usize, step: usize) -> Result<(), LearnerError> {
-    if value.is_finite() { Ok(()) } else { Err(LearnerError::NonFinite { what, value, epoch, step }) }
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(LearnerError::NonFinite {
+            what,
+            value,
+            epoch,
+            step,
+        })
+    }
 }
 
 impl Checkpointable for Learner {
@@ -280,22 +371,40 @@ mod tests {
     }
 
     impl TransitionSource for Recording {
-        fn next_transitions(&mut self, count: usize) -> Result<strata_actor::TransitionBatch, strata_actor::transport::TransportError> {
+        fn next_transitions(
+            &mut self,
+            count: usize,
+        ) -> Result<strata_actor::TransitionBatch, strata_actor::transport::TransportError>
+        {
             self.actors.next_transitions(count)
         }
     }
 
     impl WeightsSink for Recording {
-        fn publish(&mut self, version: u64, weights: &[(String, candle_core::Tensor)]) -> Result<(), strata_actor::transport::TransportError> {
+        fn publish(
+            &mut self,
+            version: u64,
+            weights: &[(String, candle_core::Tensor)],
+        ) -> Result<(), strata_actor::transport::TransportError> {
             self.versions.push(version);
             self.actors.publish(version, weights)
         }
     }
 
     fn epoch_with(publish_every: usize) -> (Vec<u64>, EpochMetrics) {
-        let config = Config::from_toml("", &[format!("sac.publish_every={publish_every}"), "sac.steps=10".into()]).unwrap();
+        let config = Config::from_toml(
+            "",
+            &[
+                format!("sac.publish_every={publish_every}"),
+                "sac.steps=10".into(),
+            ],
+        )
+        .unwrap();
         let mut learner = Learner::new(&config, 2, 2, 1).unwrap();
-        let mut actors = Recording { actors: local_actors(&config, &Default::default()).unwrap(), versions: Vec::new() };
+        let mut actors = Recording {
+            actors: local_actors(&config, &Default::default()).unwrap(),
+            versions: Vec::new(),
+        };
         let m = learner.train_epoch(&mut actors).unwrap();
         (actors.versions, m)
     }
@@ -303,12 +412,22 @@ mod tests {
     #[test]
     fn the_policy_is_published_every_k_updates_when_asked_and_training_is_the_same() {
         let (none, plain) = epoch_with(0);
-        assert!(none.is_empty(), "by default the caller publishes once, at the end");
+        assert!(
+            none.is_empty(),
+            "by default the caller publishes once, at the end"
+        );
         assert_eq!(plain.policy_version, 1);
         let (versions, m) = epoch_with(3);
-        assert_eq!(versions, [1, 2, 3], "after updates 3, 6 and 9 of 10; the 10th is the caller's");
+        assert_eq!(
+            versions,
+            [1, 2, 3],
+            "after updates 3, 6 and 9 of 10; the 10th is the caller's"
+        );
         assert_eq!(m.policy_version, 4);
         // The in-process actor collects before training, so the numbers do not change.
-        assert_eq!((m.critic_loss, m.actor_loss, m.log_q), (plain.critic_loss, plain.actor_loss, plain.log_q));
+        assert_eq!(
+            (m.critic_loss, m.actor_loss, m.log_q),
+            (plain.critic_loss, plain.actor_loss, plain.log_q)
+        );
     }
 }

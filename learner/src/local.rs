@@ -14,19 +14,31 @@ pub struct LocalActor {
 
 impl LocalActor {
     pub fn new(collector: Collector, policy: Policy) -> Self {
-        Self { collector, policy, version: 0 }
+        Self {
+            collector,
+            policy,
+            version: 0,
+        }
     }
 }
 
 impl TransitionSource for LocalActor {
     fn next_transitions(&mut self, count: usize) -> Result<TransitionBatch, TransportError> {
-        self.collector.collect(&self.policy, count, self.version).map_err(|e| TransportError::Collect(e.to_string()))
+        self.collector
+            .collect(&self.policy, count, self.version)
+            .map_err(|e| TransportError::Collect(e.to_string()))
     }
 }
 
 impl WeightsSink for LocalActor {
-    fn publish(&mut self, version: u64, weights: &[(String, Tensor)]) -> Result<(), TransportError> {
-        self.policy.set_weights(weights).map_err(|e| TransportError::Closed(e.to_string()))?;
+    fn publish(
+        &mut self,
+        version: u64,
+        weights: &[(String, Tensor)],
+    ) -> Result<(), TransportError> {
+        self.policy
+            .set_weights(weights)
+            .map_err(|e| TransportError::Closed(e.to_string()))?;
         self.version = version;
         Ok(())
     }
@@ -40,7 +52,12 @@ impl Checkpointable for LocalActor {
 
     fn restore(&mut self, snap: &Snapshot) -> Result<(), SnapshotError> {
         let state = snap.get("actor/collector")?;
-        self.collector.restore(state).map_err(|e| SnapshotError::Mismatch { name: "actor/collector".into(), message: e.to_string() })?;
+        self.collector
+            .restore(state)
+            .map_err(|e| SnapshotError::Mismatch {
+                name: "actor/collector".into(),
+                message: e.to_string(),
+            })?;
         self.version = snap.get("actor/version")?;
         Ok(())
     }

@@ -8,8 +8,27 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 pub const COLUMNS: [&str; 21] = [
-    "epoch", "env_steps", "sac_steps", "policy_version", "policy_lag", "disc_loss", "log_q", "intrinsic_reward", "alpha", "alpha_loss", "critic_loss", "actor_loss",
-    "entropy", "q", "coverage", "time_collect_s", "time_disc_s", "time_reward_s", "time_sac_s", "time_eval_s", "time_epoch_s",
+    "epoch",
+    "env_steps",
+    "sac_steps",
+    "policy_version",
+    "policy_lag",
+    "disc_loss",
+    "log_q",
+    "intrinsic_reward",
+    "alpha",
+    "alpha_loss",
+    "critic_loss",
+    "actor_loss",
+    "entropy",
+    "q",
+    "coverage",
+    "time_collect_s",
+    "time_disc_s",
+    "time_reward_s",
+    "time_sac_s",
+    "time_eval_s",
+    "time_epoch_s",
 ];
 
 fn to_row(m: &EpochMetrics) -> String {
@@ -43,7 +62,14 @@ fn to_row(m: &EpochMetrics) -> String {
 /// An epoch's `metrics.csv` row as a JSON object (an empty field is null).
 pub fn to_json(m: &EpochMetrics) -> serde_json::Value {
     let row = to_row(m);
-    let fields = COLUMNS.iter().zip(row.split(',')).map(|(k, v)| (k.to_string(), v.parse::<f64>().map(serde_json::Value::from).unwrap_or(serde_json::Value::Null)));
+    let fields = COLUMNS.iter().zip(row.split(',')).map(|(k, v)| {
+        (
+            k.to_string(),
+            v.parse::<f64>()
+                .map(serde_json::Value::from)
+                .unwrap_or(serde_json::Value::Null),
+        )
+    });
     serde_json::Value::Object(fields.collect())
 }
 
@@ -89,13 +115,22 @@ impl MetricsLog {
     pub fn open(out: &Path, resume: bool) -> Result<Self, RunError> {
         let csv = out.join("metrics.csv");
         let rows = if resume && csv.exists() {
-            std::fs::read_to_string(&csv).map_err(io_err(&csv))?.lines().skip(1).filter_map(from_row).collect()
+            std::fs::read_to_string(&csv)
+                .map_err(io_err(&csv))?
+                .lines()
+                .skip(1)
+                .filter_map(from_row)
+                .collect()
         } else {
             Vec::new()
         };
         let tb_dir = out.join("tensorboard");
         let tensorboard = EventWriter::create(&tb_dir).map_err(io_err(&tb_dir))?;
-        let log = Self { csv, tensorboard, rows };
+        let log = Self {
+            csv,
+            tensorboard,
+            rows,
+        };
         log.rewrite()?;
         Ok(log)
     }
@@ -119,7 +154,10 @@ impl MetricsLog {
     }
 
     pub fn append(&mut self, m: &EpochMetrics) -> Result<(), RunError> {
-        let mut f = std::fs::OpenOptions::new().append(true).open(&self.csv).map_err(io_err(&self.csv))?;
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&self.csv)
+            .map_err(io_err(&self.csv))?;
         writeln!(f, "{}", to_row(m)).map_err(io_err(&self.csv))?;
         let mut scalars = vec![
             ("discriminator/loss", m.disc_loss),
@@ -144,7 +182,9 @@ impl MetricsLog {
             scalars.push(("eval/coverage", c as f64));
         }
         let tb = self.csv.with_file_name("tensorboard");
-        self.tensorboard.scalars(m.epoch as i64, &scalars).map_err(io_err(&tb))?;
+        self.tensorboard
+            .scalars(m.epoch as i64, &scalars)
+            .map_err(io_err(&tb))?;
         self.rows.push(m.clone());
         Ok(())
     }
@@ -156,9 +196,20 @@ mod tests {
 
     #[test]
     fn rows_round_trip() {
-        let m = EpochMetrics { epoch: 3, env_steps: 3000, policy_lag: 2, log_q: -1.25, coverage: Some(17), time_epoch: 0.5, ..Default::default() };
+        let m = EpochMetrics {
+            epoch: 3,
+            env_steps: 3000,
+            policy_lag: 2,
+            log_q: -1.25,
+            coverage: Some(17),
+            time_epoch: 0.5,
+            ..Default::default()
+        };
         assert_eq!(from_row(&to_row(&m)).unwrap(), m);
-        let none = EpochMetrics { coverage: None, ..m };
+        let none = EpochMetrics {
+            coverage: None,
+            ..m
+        };
         assert_eq!(from_row(&to_row(&none)).unwrap().coverage, None);
     }
 }

@@ -4,7 +4,9 @@
 use crate::run::Actors;
 use candle_core::Tensor;
 use strata_actor::TransitionBatch;
-use strata_actor::transport::shm::{ShmConfig, ShmError, StreamStats, TransitionSubscriber, WeightsPublisher};
+use strata_actor::transport::shm::{
+    ShmConfig, ShmError, StreamStats, TransitionSubscriber, WeightsPublisher,
+};
 use strata_actor::transport::{TransitionSource, TransportError, WeightsSink};
 
 pub struct ShmActors {
@@ -14,8 +16,16 @@ pub struct ShmActors {
 }
 
 impl ShmActors {
-    pub fn new(config: &ShmConfig, dims: (usize, usize, usize, usize), policy_bytes: usize) -> Result<Self, ShmError> {
-        Ok(Self { transitions: TransitionSubscriber::new(config, dims)?, weights: WeightsPublisher::new(config, policy_bytes)?, last_logged: StreamStats::default() })
+    pub fn new(
+        config: &ShmConfig,
+        dims: (usize, usize, usize, usize),
+        policy_bytes: usize,
+    ) -> Result<Self, ShmError> {
+        Ok(Self {
+            transitions: TransitionSubscriber::new(config, dims)?,
+            weights: WeightsPublisher::new(config, policy_bytes)?,
+            last_logged: StreamStats::default(),
+        })
     }
 }
 
@@ -29,7 +39,17 @@ impl TransitionSource for ShmActors {
             }
         })?;
         let stats = self.transitions.stats();
-        if (stats.gaps, stats.duplicates, stats.rejected, stats.incarnations) != (self.last_logged.gaps, self.last_logged.duplicates, self.last_logged.rejected, self.last_logged.incarnations) {
+        if (
+            stats.gaps,
+            stats.duplicates,
+            stats.rejected,
+            stats.incarnations,
+        ) != (
+            self.last_logged.gaps,
+            self.last_logged.duplicates,
+            self.last_logged.rejected,
+            self.last_logged.incarnations,
+        ) {
             tracing::info!(?stats, "transition stream");
             self.last_logged = stats;
         }
@@ -38,7 +58,11 @@ impl TransitionSource for ShmActors {
 }
 
 impl WeightsSink for ShmActors {
-    fn publish(&mut self, version: u64, weights: &[(String, Tensor)]) -> Result<(), TransportError> {
+    fn publish(
+        &mut self,
+        version: u64,
+        weights: &[(String, Tensor)],
+    ) -> Result<(), TransportError> {
         self.weights.publish(version, weights)
     }
 }

@@ -16,7 +16,12 @@ pub struct Replay {
 impl Replay {
     /// `empty`: a batch with the widths the ring holds.
     pub fn new(name: &str, capacity: usize, empty: TransitionBatch) -> Self {
-        Self { name: name.into(), capacity, head: 0, data: empty }
+        Self {
+            name: name.into(),
+            capacity,
+            head: 0,
+            data: empty,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -59,11 +64,26 @@ impl Checkpointable for Replay {
             let t = |v: &[f32], w: usize| Tensor::from_slice(v, (n, w), &Device::Cpu);
             snap.put_tensor(format!("{}/obs", self.name), &t(&d.obs, d.obs_dim)?)?;
             snap.put_tensor(format!("{}/skill", self.name), &t(&d.skill, d.skill_dim)?)?;
-            snap.put_tensor(format!("{}/action", self.name), &t(&d.action, d.action_dim)?)?;
-            snap.put_tensor(format!("{}/next_obs", self.name), &t(&d.next_obs, d.obs_dim)?)?;
-            snap.put_tensor(format!("{}/disc_next", self.name), &t(&d.disc_next, d.disc_dim)?)?;
-            snap.put_tensor(format!("{}/done", self.name), &Tensor::from_slice(&d.done, n, &Device::Cpu)?)?;
-            snap.put_tensor(format!("{}/steps_left", self.name), &Tensor::from_slice(&d.steps_left, n, &Device::Cpu)?)?;
+            snap.put_tensor(
+                format!("{}/action", self.name),
+                &t(&d.action, d.action_dim)?,
+            )?;
+            snap.put_tensor(
+                format!("{}/next_obs", self.name),
+                &t(&d.next_obs, d.obs_dim)?,
+            )?;
+            snap.put_tensor(
+                format!("{}/disc_next", self.name),
+                &t(&d.disc_next, d.disc_dim)?,
+            )?;
+            snap.put_tensor(
+                format!("{}/done", self.name),
+                &Tensor::from_slice(&d.done, n, &Device::Cpu)?,
+            )?;
+            snap.put_tensor(
+                format!("{}/steps_left", self.name),
+                &Tensor::from_slice(&d.steps_left, n, &Device::Cpu)?,
+            )?;
         }
         Ok(())
     }
@@ -72,14 +92,23 @@ impl Checkpointable for Replay {
         let n: usize = snap.get(&format!("{}/len", self.name))?;
         let head: usize = snap.get(&format!("{}/head", self.name))?;
         if n > self.capacity || head >= self.capacity.max(1) {
-            return Err(SnapshotError::Mismatch { name: self.name.clone(), message: format!("{n} transitions (head {head}) do not fit capacity {}", self.capacity) });
+            return Err(SnapshotError::Mismatch {
+                name: self.name.clone(),
+                message: format!(
+                    "{n} transitions (head {head}) do not fit capacity {}",
+                    self.capacity
+                ),
+            });
         }
         let d = &mut self.data;
         let read = |field: &str, w: usize| -> Result<Vec<f32>, SnapshotError> {
             let name = format!("{}/{field}", self.name);
             let t = snap.tensor(&name)?;
             if t.elem_count() != n * w {
-                return Err(SnapshotError::Mismatch { name, message: format!("{} values, expected {}", t.elem_count(), n * w) });
+                return Err(SnapshotError::Mismatch {
+                    name,
+                    message: format!("{} values, expected {}", t.elem_count(), n * w),
+                });
             }
             Ok(t.flatten_all()?.to_vec1()?)
         };
@@ -105,7 +134,14 @@ mod tests {
         let mut b = TransitionBatch::new(1, 1, 1, 2);
         for i in range {
             let v = i as f32;
-            b.push(&[v], &[v], &[v], &[v], &[v, -v], if i % 2 == 0 { 1 } else { 2 });
+            b.push(
+                &[v],
+                &[v],
+                &[v],
+                &[v],
+                &[v, -v],
+                if i % 2 == 0 { 1 } else { 2 },
+            );
         }
         b
     }

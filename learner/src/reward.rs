@@ -21,7 +21,9 @@ pub struct PriorSamples {
 
 impl PriorSamples {
     pub fn draw(count: usize, dim: usize, rng: &mut Rng) -> Self {
-        let zs: Vec<Vec<f32>> = (0..count).map(|_| (0..dim).map(|_| rng.uniform_in(-1.0, 1.0)).collect()).collect();
+        let zs: Vec<Vec<f32>> = (0..count)
+            .map(|_| (0..dim).map(|_| rng.uniform_in(-1.0, 1.0)).collect())
+            .collect();
         Self::from_skills(&zs)
     }
 
@@ -71,17 +73,28 @@ pub fn thesis_reward(mu: &[f32], z: &[f32], sigma: f64, samples: &PriorSamples) 
 /// Exact-denominator reward: `log q(z|x') - log p(z)`, `p(z) = 2^-d`.
 pub fn exact_reward(mu: &[f32], z: &[f32], d: usize, sigma: f64) -> Vec<f32> {
     let log_prior = -(d as f64) * std::f64::consts::LN_2;
-    mu.chunks(d).zip(z.chunks(d)).map(|(m, zr)| (tanh_gaussian_log_density(zr, m, sigma) - log_prior) as f32).collect()
+    mu.chunks(d)
+        .zip(z.chunks(d))
+        .map(|(m, zr)| (tanh_gaussian_log_density(zr, m, sigma) - log_prior) as f32)
+        .collect()
 }
 
 /// The thesis reward with its L-sample sum replaced by the expectation `L p(z)`, `p(z) = 2^-d`.
-pub fn expected_reward(mu: &[f32], z: &[f32], d: usize, sigma: f64, prior_samples: usize) -> Vec<f32> {
+pub fn expected_reward(
+    mu: &[f32],
+    z: &[f32],
+    d: usize,
+    sigma: f64,
+    prior_samples: usize,
+) -> Vec<f32> {
     let log_prior = -(d as f64) * std::f64::consts::LN_2;
     let l = prior_samples as f64;
     mu.chunks(d)
         .zip(z.chunks(d))
         .map(|(m, zr)| {
-            let ratio = (log_prior - tanh_gaussian_log_density(zr, m, sigma)).clamp(-50.0, 50.0).exp();
+            let ratio = (log_prior - tanh_gaussian_log_density(zr, m, sigma))
+                .clamp(-50.0, 50.0)
+                .exp();
             ((l + 1.0).ln() - (1.0 + l * ratio).ln()) as f32
         })
         .collect()
@@ -127,13 +140,24 @@ mod tests {
         // A perfectly predicted skill: q(z|x) = N(0; 0, 0.1^2 I) / prod(1 - z^2) = 25.7, and the
         // L-sample sum estimates L E[q(z_i|x)] / q = 400 * 0.25 / 25.7, so
         // r ~ log(401) - log(1 + 3.89) = 4.41, below the ceiling log(401) = 5.99.
-        let r = thesis_reward(&[0.5, -0.5], &[0.5f32.tanh(), (-0.5f32).tanh()], 0.1, &samples)[0];
+        let r = thesis_reward(
+            &[0.5, -0.5],
+            &[0.5f32.tanh(), (-0.5f32).tanh()],
+            0.1,
+            &samples,
+        )[0];
         let q = 1.0 / (std::f64::consts::TAU * 0.01) / (1.0 - 0.5f64.tanh().powi(2)).powi(2);
         let expected = (401.0 * q / (q + 100.0)).ln();
-        assert!(r <= 401f32.ln() && (r as f64 - expected).abs() < 0.3, "{r} vs {expected}");
+        assert!(
+            r <= 401f32.ln() && (r as f64 - expected).abs() < 0.3,
+            "{r} vs {expected}"
+        );
         // A hopeless one is floored by the clip at -50 per term: r >= log 401 - log(1 + 400 e^50).
         let r = thesis_reward(&[3.0, 3.0], &[-0.99, -0.99], 0.1, &samples)[0];
-        assert!(r >= 401f32.ln() - (1.0 + 400.0 * 50f32.exp()).ln() - 1e-3, "{r}");
+        assert!(
+            r >= 401f32.ln() - (1.0 + 400.0 * 50f32.exp()).ln() - 1e-3,
+            "{r}"
+        );
     }
 
     #[test]
@@ -148,7 +172,10 @@ mod tests {
         let q = (exact - 2.0 * std::f64::consts::LN_2).exp(); // q(z|x)
         let l = 200_000f64;
         let expected = ((l + 1.0) * q / (q + l * 0.25)).ln();
-        assert!((thesis - expected).abs() < 0.05, "thesis {thesis} vs {expected} (exact {exact})");
+        assert!(
+            (thesis - expected).abs() < 0.05,
+            "thesis {thesis} vs {expected} (exact {exact})"
+        );
     }
 
     #[test]
@@ -161,7 +188,9 @@ mod tests {
         let clean = expected_reward(&mu, &z, 2, 0.1, 200_000)[0];
         assert!((noisy - clean).abs() < 0.05, "{noisy} vs {clean}");
         // Bounded above by log(L+1).
-        assert!(expected_reward(&mu, &[0.3f32.tanh(), 0.1f32.tanh()], 2, 0.1, 400)[0] < 401f32.ln());
+        assert!(
+            expected_reward(&mu, &[0.3f32.tanh(), 0.1f32.tanh()], 2, 0.1, 400)[0] < 401f32.ln()
+        );
     }
 
     #[test]

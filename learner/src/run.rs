@@ -26,21 +26,26 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use strata_actor::transport::{TransitionSource, WeightsSink};
 pub use strata_actor::hierarchy::layer_dir;
 use strata_actor::hierarchy::{FrozenDir, FrozenError, FrozenLayer, FrozenMeta};
+use strata_actor::transport::{TransitionSource, WeightsSink};
 use strata_actor::{Collector, FrozenStack, Policy, Rng, RolloutConfig, SkillPrior};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     #[error(transparent)]
     Config(#[from] ConfigError),
-    #[error("{0} already exists and is not empty; pass --resume to continue that run or choose another --out")]
+    #[error(
+        "{0} already exists and is not empty; pass --resume to continue that run or choose another --out"
+    )]
     Exists(PathBuf),
     #[error("{0} is not a strata run directory (no config.toml)")]
     NotARun(PathBuf),
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error(transparent)]
     Env(#[from] strata_actor::EnvError),
     #[error(transparent)]
@@ -64,7 +69,10 @@ pub enum RunError {
 }
 
 pub fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
-    move |source| RunError::Io { path: path.to_path_buf(), source }
+    move |source| RunError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 pub struct RunOptions {
@@ -82,7 +90,13 @@ pub struct RunOptions {
 
 impl RunOptions {
     pub fn new(out: PathBuf) -> Self {
-        Self { out, resume: false, stop_after: None, stop: Arc::default(), layer: None }
+        Self {
+            out,
+            resume: false,
+            stop_after: None,
+            stop: Arc::default(),
+            layer: None,
+        }
     }
 }
 
@@ -184,28 +198,55 @@ impl Actors for LocalActor {
 }
 
 /// Builds a layer's actors from its config (see [`Config::layer`]) and the frozen layers below it.
-pub type ActorsFactory<'a> = &'a dyn Fn(&Config, &Arc<FrozenStack>) -> Result<Box<dyn Actors>, RunError>;
+pub type ActorsFactory<'a> =
+    &'a dyn Fn(&Config, &Arc<FrozenStack>) -> Result<Box<dyn Actors>, RunError>;
 
 /// Seed-stream id of the in-process actor.
 const ACTOR_STREAM: u64 = 2;
 
 /// The in-process actor: the embedded default.
-pub fn local_actors(config: &Config, stack: &Arc<FrozenStack>) -> Result<Box<dyn Actors>, RunError> {
+pub fn local_actors(
+    config: &Config,
+    stack: &Arc<FrozenStack>,
+) -> Result<Box<dyn Actors>, RunError> {
     let prior = config.skills.prior();
-    let collector = Collector::new(&config.env, config.collect.num_envs, stack.clone(), prior, RolloutConfig::new(config)?, Rng::stream(config.seed, ACTOR_STREAM))?;
+    let collector = Collector::new(
+        &config.env,
+        config.collect.num_envs,
+        stack.clone(),
+        prior,
+        RolloutConfig::new(config)?,
+        Rng::stream(config.seed, ACTOR_STREAM),
+    )?;
     // The actor's copy starts with whatever weights; the learner publishes before the first collect.
-    let policy = Policy::new(collector.obs_dim() + prior.input_dim(), collector.action_dim(), &config.sac.hidden, (config.sac.log_std_min, config.sac.log_std_max), 1.0, &mut Rng::new(0))?;
+    let policy = Policy::new(
+        collector.obs_dim() + prior.input_dim(),
+        collector.action_dim(),
+        &config.sac.hidden,
+        (config.sac.log_std_min, config.sac.log_std_max),
+        1.0,
+        &mut Rng::new(0),
+    )?;
     Ok(Box::new(LocalActor::new(collector, policy)))
 }
 
 /// The frozen layers `1..k` of a run, checked against the config that describes them.
-pub fn frozen_stack(config: &Config, run_dir: &Path, k: usize) -> Result<Arc<FrozenStack>, RunError> {
+pub fn frozen_stack(
+    config: &Config,
+    run_dir: &Path,
+    k: usize,
+) -> Result<Arc<FrozenStack>, RunError> {
     let env = config.env.build()?;
     let layers = FrozenDir::new(run_dir).load(k - 1)?;
     for l in &layers {
         l.meta.check_against(config)?;
     }
-    Ok(Arc::new(FrozenStack::new(layers, config.hierarchy.lower_actions, env.obs_dim(), env.action_dim())?))
+    Ok(Arc::new(FrozenStack::new(
+        layers,
+        config.hierarchy.lower_actions,
+        env.obs_dim(),
+        env.action_dim(),
+    )?))
 }
 
 struct Parts {
@@ -216,14 +257,28 @@ struct Parts {
     random_paths: Paths,
 }
 
-fn build(config: &Config, stack: &Arc<FrozenStack>, actors: ActorsFactory) -> Result<Parts, RunError> {
+fn build(
+    config: &Config,
+    stack: &Arc<FrozenStack>,
+    actors: ActorsFactory,
+) -> Result<Parts, RunError> {
     let env = config.env.build()?;
-    let learner = Learner::new(config, env.obs_dim(), stack.action_dim(env.action_dim()), stack.base_steps_per_decision() as u64)?;
+    let learner = Learner::new(
+        config,
+        env.obs_dim(),
+        stack.action_dim(env.action_dim()),
+        stack.base_steps_per_decision() as u64,
+    )?;
     let mut actor = actors(config, stack)?;
     learner.publish(actor.as_mut())?;
     let evaluator = Evaluator::new(config, stack.clone())?;
     let random_paths = evaluator.random_paths()?;
-    Ok(Parts { learner, actor, evaluator, random_paths })
+    Ok(Parts {
+        learner,
+        actor,
+        evaluator,
+        random_paths,
+    })
 }
 
 fn save(parts: &Parts, out: &Path, keep: usize) -> Result<(), RunError> {
@@ -235,7 +290,11 @@ fn save(parts: &Parts, out: &Path, keep: usize) -> Result<(), RunError> {
 }
 
 /// Train (or resume) a run with the in-process actor; `on_epoch` sees every epoch's metrics.
-pub fn train(config: Option<Config>, opts: &RunOptions, on_epoch: &mut dyn FnMut(&EpochMetrics, Progress)) -> Result<RunOutcome, RunError> {
+pub fn train(
+    config: Option<Config>,
+    opts: &RunOptions,
+    on_epoch: &mut dyn FnMut(&EpochMetrics, Progress),
+) -> Result<RunOutcome, RunError> {
     train_with(config, opts, &local_actors, on_epoch)
 }
 
@@ -258,7 +317,12 @@ fn open_run(config: Option<Config>, out: &Path, fresh: bool) -> Result<Config, R
 }
 
 fn create_empty(dir: &Path) -> Result<(), RunError> {
-    if dir.exists() && std::fs::read_dir(dir).map_err(io_err(dir))?.next().is_some() {
+    if dir.exists()
+        && std::fs::read_dir(dir)
+            .map_err(io_err(dir))?
+            .next()
+            .is_some()
+    {
         return Err(RunError::Exists(dir.to_path_buf()));
     }
     std::fs::create_dir_all(dir).map_err(io_err(dir))
@@ -266,13 +330,30 @@ fn create_empty(dir: &Path) -> Result<(), RunError> {
 
 /// Train (or resume) a run with the actors `actors` builds: every layer not frozen yet, bottom
 /// up, or only `opts.layer`. Each finished layer is frozen into `frozen/` before the next starts.
-pub fn train_with(config: Option<Config>, opts: &RunOptions, actors: ActorsFactory, on_epoch: &mut dyn FnMut(&EpochMetrics, Progress)) -> Result<RunOutcome, RunError> {
+pub fn train_with(
+    config: Option<Config>,
+    opts: &RunOptions,
+    actors: ActorsFactory,
+    on_epoch: &mut dyn FnMut(&EpochMetrics, Progress),
+) -> Result<RunOutcome, RunError> {
     let out = &opts.out;
-    let config = open_run(config, out, !opts.resume && opts.layer.is_none_or(|k| k == 1))?;
+    let config = open_run(
+        config,
+        out,
+        !opts.resume && opts.layer.is_none_or(|k| k == 1),
+    )?;
     let count = config.num_layers();
-    let frozen: Vec<usize> = FrozenDir::new(out).entries()?.iter().map(|e| e.layer).collect();
+    let frozen: Vec<usize> = FrozenDir::new(out)
+        .entries()?
+        .iter()
+        .map(|e| e.layer)
+        .collect();
     let todo: Vec<usize> = match opts.layer {
-        Some(k) if k == 0 || k > count => return Err(RunError::Layer(format!("layer {k} does not exist; the run has {count}"))),
+        Some(k) if k == 0 || k > count => {
+            return Err(RunError::Layer(format!(
+                "layer {k} does not exist; the run has {count}"
+            )));
+        }
         Some(k) => vec![k],
         None => (1..=count).filter(|k| !frozen.contains(k)).collect(),
     };
@@ -284,14 +365,22 @@ pub fn train_with(config: Option<Config>, opts: &RunOptions, actors: ActorsFacto
         }
     }
     if opts.layer.is_some_and(|k| k < count) {
-        return last.map(RunOutcome::Finished).ok_or_else(|| RunError::Summary("no layer trained".into()));
+        return last
+            .map(RunOutcome::Finished)
+            .ok_or_else(|| RunError::Summary("no layer trained".into()));
     }
     Ok(RunOutcome::Finished(write_run_summary(out, count)?))
 }
 
 /// Train layer `k`: resume it from its latest checkpoint when `opts.resume` finds one, else
 /// start it fresh on top of the frozen layers below; finish by freezing it.
-fn train_layer(config: &Config, k: usize, opts: &RunOptions, actors: ActorsFactory, on_epoch: &mut dyn FnMut(&EpochMetrics, Progress)) -> Result<RunOutcome, RunError> {
+fn train_layer(
+    config: &Config,
+    k: usize,
+    opts: &RunOptions,
+    actors: ActorsFactory,
+    on_epoch: &mut dyn FnMut(&EpochMetrics, Progress),
+) -> Result<RunOutcome, RunError> {
     let _span = tracing::info_span!("layer", layer = k).entered();
     let count = config.num_layers();
     let layer = config.layer(k);
@@ -320,22 +409,36 @@ fn train_layer(config: &Config, k: usize, opts: &RunOptions, actors: ActorsFacto
     }
 
     let total = layer.train.epochs;
-    let progress = Progress { layer: k, layers: count, epochs: total };
+    let progress = Progress {
+        layer: k,
+        layers: count,
+        epochs: total,
+    };
     let log_q = |rows: &[EpochMetrics]| rows.iter().map(|r| r.log_q).collect::<Vec<_>>();
-    let mut done = parts.learner.epoch() >= total || patience_exhausted(&log_q(metrics.rows()), &layer.train);
+    let mut done =
+        parts.learner.epoch() >= total || patience_exhausted(&log_q(metrics.rows()), &layer.train);
     while !done {
         let mut m = parts.learner.train_epoch(parts.actor.as_mut())?;
         parts.learner.publish(parts.actor.as_mut())?;
-        done = m.epoch >= total || patience_exhausted(&[log_q(metrics.rows()), vec![m.log_q]].concat(), &layer.train);
+        done = m.epoch >= total
+            || patience_exhausted(
+                &[log_q(metrics.rows()), vec![m.log_q]].concat(),
+                &layer.train,
+            );
         if m.epoch % layer.eval.every == 0 || done {
             let t = std::time::Instant::now();
             let _span = tracing::info_span!("eval", epoch = m.epoch).entered();
-            m.coverage = Some(parts.evaluator.coverage(&parts.evaluator.skill_paths(parts.learner.policy())?));
+            m.coverage = Some(
+                parts
+                    .evaluator
+                    .coverage(&parts.evaluator.skill_paths(parts.learner.policy())?),
+            );
             m.time_eval = t.elapsed().as_secs_f64();
         }
         metrics.append(&m)?;
         on_epoch(&m, progress);
-        let stop_now = opts.stop_after.is_some_and(|n| m.epoch >= n) || opts.stop.load(Ordering::SeqCst);
+        let stop_now =
+            opts.stop_after.is_some_and(|n| m.epoch >= n) || opts.stop.load(Ordering::SeqCst);
         if m.epoch % layer.checkpoint.every == 0 || done || stop_now {
             let _span = tracing::info_span!("checkpoint", epoch = m.epoch).entered();
             save(&parts, &out, layer.checkpoint.keep)?;
@@ -349,7 +452,16 @@ fn train_layer(config: &Config, k: usize, opts: &RunOptions, actors: ActorsFacto
     let learned = parts.evaluator.skill_paths(parts.learner.policy())?;
     let summary = summarise(&layer, k, &parts, metrics.rows(), &learned)?;
     write_json(&out.join("summary.json"), &summary)?;
-    figures::write_all(&out.join("figures"), &layer, &parts.learner, &parts.evaluator, &learned, &parts.random_paths, metrics.rows()).map_err(|e| RunError::Figures(e.to_string()))?;
+    figures::write_all(
+        &out.join("figures"),
+        &layer,
+        &parts.learner,
+        &parts.evaluator,
+        &learned,
+        &parts.random_paths,
+        metrics.rows(),
+    )
+    .map_err(|e| RunError::Figures(e.to_string()))?;
     freeze(&layer, k, &opts.out, &parts, metrics.rows())?;
     Ok(RunOutcome::Finished(summary))
 }
@@ -372,7 +484,13 @@ fn patience_exhausted(log_q: &[f64], train: &TrainConfig) -> bool {
 }
 
 /// Write the trained layer's final policy into the run's `frozen/`.
-fn freeze(layer: &Config, k: usize, run_dir: &Path, parts: &Parts, rows: &[EpochMetrics]) -> Result<(), RunError> {
+fn freeze(
+    layer: &Config,
+    k: usize,
+    run_dir: &Path,
+    parts: &Parts,
+    rows: &[EpochMetrics],
+) -> Result<(), RunError> {
     let _span = tracing::info_span!("freeze", layer = k).entered();
     let policy = parts.learner.policy();
     let env = layer.env.build()?;
@@ -389,7 +507,12 @@ fn freeze(layer: &Config, k: usize, run_dir: &Path, parts: &Parts, rows: &[Epoch
         policy_version: rows.last().map_or(0, |r| r.policy_version),
     };
     let entry = FrozenDir::new(run_dir).freeze(&FrozenLayer::new(meta, &policy.weights()?)?)?;
-    tracing::info!(layer = k, checksum = format!("{:016x}", entry.checksum), bytes = entry.bytes, "frozen");
+    tracing::info!(
+        layer = k,
+        checksum = format!("{:016x}", entry.checksum),
+        bytes = entry.bytes,
+        "frozen"
+    );
     Ok(())
 }
 
@@ -405,19 +528,34 @@ pub fn read_summary(path: &Path) -> Result<Summary, RunError> {
 
 /// The run's `summary.json`: its top layer's numbers and one entry per layer.
 pub fn write_run_summary(run_dir: &Path, count: usize) -> Result<Summary, RunError> {
-    let layers = (1..=count).map(|k| read_summary(&layer_dir(run_dir, k, count).join("summary.json"))).collect::<Result<Vec<_>, _>>()?;
-    let mut top = layers.last().cloned().ok_or_else(|| RunError::Summary("the run has no layers".into()))?;
+    let layers = (1..=count)
+        .map(|k| read_summary(&layer_dir(run_dir, k, count).join("summary.json")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut top = layers
+        .last()
+        .cloned()
+        .ok_or_else(|| RunError::Summary("the run has no layers".into()))?;
     top.layers = layers.iter().map(LayerSummary::from).collect();
     write_json(&run_dir.join("summary.json"), &top)?;
     Ok(top)
 }
 
-fn summarise(config: &Config, layer: usize, parts: &Parts, rows: &[EpochMetrics], paths: &Paths) -> Result<Summary, RunError> {
+fn summarise(
+    config: &Config,
+    layer: usize,
+    parts: &Parts,
+    rows: &[EpochMetrics],
+    paths: &Paths,
+) -> Result<Summary, RunError> {
     let last = rows.last().cloned().unwrap_or_default();
     let coverage = last.coverage.unwrap_or(0);
     let mut times: Vec<f64> = rows.iter().map(|r| r.time_epoch).collect();
     times.sort_by(f64::total_cmp);
-    let median = if times.is_empty() { 0.0 } else { times[times.len() / 2] };
+    let median = if times.is_empty() {
+        0.0
+    } else {
+        times[times.len() / 2]
+    };
     let prior = config.skills.prior();
     let random_coverage = parts.evaluator.coverage(&parts.random_paths);
     let (grid, discrete) = match prior {
@@ -425,7 +563,10 @@ fn summarise(config: &Config, layer: usize, parts: &Parts, rows: &[EpochMetrics]
             let n = prior.grid().len().min(paths.len());
             ((n > 1).then(|| final_position_spread(&paths[..n]).0), None)
         }
-        SkillPrior::Discrete { count } => (None, Some(final_position_spread(&paths[..count.min(paths.len())]).1)),
+        SkillPrior::Discrete { count } => (
+            None,
+            Some(final_position_spread(&paths[..count.min(paths.len())]).1),
+        ),
     };
     Ok(Summary {
         layer,
@@ -452,11 +593,28 @@ mod tests {
 
     #[test]
     fn patience_stops_once_log_q_has_not_improved_for_that_many_epochs() {
-        let rule = TrainConfig { stop: StopRule::Patience, patience: 2, min_delta: 0.5, ..Default::default() };
-        assert!(!patience_exhausted(&[-9.0, -8.0, -7.9], &rule), "one epoch without a 0.5 gain");
-        assert!(patience_exhausted(&[-9.0, -8.0, -7.9, -7.8], &rule), "two epochs without a 0.5 gain");
-        assert!(!patience_exhausted(&[-9.0, -8.0, -7.9, -7.4], &rule), "improved by 0.6 on the best");
-        let fixed = TrainConfig { stop: StopRule::Fixed, ..rule };
+        let rule = TrainConfig {
+            stop: StopRule::Patience,
+            patience: 2,
+            min_delta: 0.5,
+            ..Default::default()
+        };
+        assert!(
+            !patience_exhausted(&[-9.0, -8.0, -7.9], &rule),
+            "one epoch without a 0.5 gain"
+        );
+        assert!(
+            patience_exhausted(&[-9.0, -8.0, -7.9, -7.8], &rule),
+            "two epochs without a 0.5 gain"
+        );
+        assert!(
+            !patience_exhausted(&[-9.0, -8.0, -7.9, -7.4], &rule),
+            "improved by 0.6 on the best"
+        );
+        let fixed = TrainConfig {
+            stop: StopRule::Fixed,
+            ..rule
+        };
         assert!(!patience_exhausted(&[-1.0, -1.0, -1.0, -1.0], &fixed));
     }
 }

@@ -44,7 +44,14 @@ pub struct SacMetrics {
 /// The TD target `y = r + gamma (1 - done) (min_j Q'_j(x', a') - alpha log pi(a'|x'))`.
 /// With `done = 1` at skill ends the target never bootstraps into the next skill, whose
 /// states are measured from a different `s0`.
-pub fn td_target(reward: &Tensor, done: &Tensor, next_q_min: &Tensor, next_log_prob: &Tensor, gamma: f64, alpha: f64) -> Result<Tensor> {
+pub fn td_target(
+    reward: &Tensor,
+    done: &Tensor,
+    next_q_min: &Tensor,
+    next_log_prob: &Tensor,
+    gamma: f64,
+    alpha: f64,
+) -> Result<Tensor> {
     let soft_value = (next_q_min - (next_log_prob * alpha)?)?;
     let not_done = done.affine(-1.0, 1.0)?;
     reward + ((not_done * soft_value)? * gamma)?
@@ -68,22 +75,65 @@ pub struct Sac {
 }
 
 impl Sac {
-    pub fn new(input_dim: usize, critic_input_dim: usize, action_dim: usize, config: &SacConfig, schedule: AlphaSchedule, rng: &mut Rng) -> Result<Self> {
-        let actor = Policy::new(input_dim, action_dim, &config.hidden, (config.log_std_min, config.log_std_max), config.actor_init_scale, rng)?;
-        let sizes: Vec<usize> = std::iter::once(critic_input_dim + action_dim).chain(config.hidden.iter().copied()).chain([1]).collect();
+    pub fn new(
+        input_dim: usize,
+        critic_input_dim: usize,
+        action_dim: usize,
+        config: &SacConfig,
+        schedule: AlphaSchedule,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        let actor = Policy::new(
+            input_dim,
+            action_dim,
+            &config.hidden,
+            (config.log_std_min, config.log_std_max),
+            config.actor_init_scale,
+            rng,
+        )?;
+        let sizes: Vec<usize> = std::iter::once(critic_input_dim + action_dim)
+            .chain(config.hidden.iter().copied())
+            .chain([1])
+            .collect();
         let (q1, q2) = (Mlp::new("q1", &sizes, rng)?, Mlp::new("q2", &sizes, rng)?);
-        let (q1_target, q2_target) = (Mlp::new("q1_target", &sizes, rng)?, Mlp::new("q2_target", &sizes, rng)?);
+        let (q1_target, q2_target) = (
+            Mlp::new("q1_target", &sizes, rng)?,
+            Mlp::new("q2_target", &sizes, rng)?,
+        );
         q1_target.copy_from(&q1)?;
         q2_target.copy_from(&q2)?;
         let initial_alpha = match schedule {
             AlphaSchedule::Learned { initial, .. } => initial,
             _ => 1.0,
         };
-        let log_alpha = Var::from_tensor(&Tensor::new(&[initial_alpha.ln() as f32], &Device::Cpu)?)?;
+        let log_alpha =
+            Var::from_tensor(&Tensor::new(&[initial_alpha.ln() as f32], &Device::Cpu)?)?;
         let actor_opt = Adam::new("actor", actor.named_vars(), config.lr)?;
-        let critic_opt = Adam::new("critic", q1.named_vars().into_iter().chain(q2.named_vars()).collect(), config.lr)?;
-        let alpha_opt = Adam::new("alpha", vec![("log_alpha".into(), log_alpha.clone())], config.lr)?;
-        Ok(Self { actor, q1, q2, q1_target, q2_target, log_alpha, actor_opt, critic_opt, alpha_opt, schedule, gamma: config.gamma, tau: config.tau, steps: 0 })
+        let critic_opt = Adam::new(
+            "critic",
+            q1.named_vars().into_iter().chain(q2.named_vars()).collect(),
+            config.lr,
+        )?;
+        let alpha_opt = Adam::new(
+            "alpha",
+            vec![("log_alpha".into(), log_alpha.clone())],
+            config.lr,
+        )?;
+        Ok(Self {
+            actor,
+            q1,
+            q2,
+            q1_target,
+            q2_target,
+            log_alpha,
+            actor_opt,
+            critic_opt,
+            alpha_opt,
+            schedule,
+            gamma: config.gamma,
+            tau: config.tau,
+            steps: 0,
+        })
     }
 
     pub fn actor(&self) -> &Policy {
@@ -108,8 +158,20 @@ impl Sac {
         // 1. TD target from the target critics and a fresh next action, no gradients.
         let next = self.actor.sample(&b.next_input, &b.next_noise)?;
         let next_sa = Tensor::cat(&[&b.next_critic_input, &next.action], 1)?;
-        let next_q_min = self.q1_target.forward(&next_sa)?.minimum(&self.q2_target.forward(&next_sa)?)?.squeeze(1)?;
-        let y = td_target(&b.reward, &b.done, &next_q_min, &next.log_prob, self.gamma, alpha)?.detach();
+        let next_q_min = self
+            .q1_target
+            .forward(&next_sa)?
+            .minimum(&self.q2_target.forward(&next_sa)?)?
+            .squeeze(1)?;
+        let y = td_target(
+            &b.reward,
+            &b.done,
+            &next_q_min,
+            &next.log_prob,
+            self.gamma,
+            alpha,
+        )?
+        .detach();
 
         // 2. Critics regress on the target.
         let sa = Tensor::cat(&[&b.critic_input, &b.action], 1)?;
@@ -121,7 +183,11 @@ impl Sac {
         // 3. Actor maximises min_j Q_j(x, a) - alpha log pi(a|x), a ~ pi(.|x) reparameterised.
         let pi = self.actor.sample(&b.input, &b.noise)?;
         let pi_sa = Tensor::cat(&[&b.critic_input, &pi.action], 1)?;
-        let q_pi = self.q1.forward(&pi_sa)?.minimum(&self.q2.forward(&pi_sa)?)?.squeeze(1)?;
+        let q_pi = self
+            .q1
+            .forward(&pi_sa)?
+            .minimum(&self.q2.forward(&pi_sa)?)?
+            .squeeze(1)?;
         let actor_loss = ((&pi.log_prob * alpha)? - &q_pi)?.mean_all()?;
         self.actor_opt.step(&actor_loss.backward()?)?;
 
@@ -129,7 +195,10 @@ impl Sac {
         let mut alpha_loss = 0.0;
         if let AlphaSchedule::Learned { target_entropy, .. } = self.schedule {
             let gap = (pi.log_prob.detach() + target_entropy)?;
-            let loss = gap.broadcast_mul(self.log_alpha.as_tensor())?.mean_all()?.neg()?;
+            let loss = gap
+                .broadcast_mul(self.log_alpha.as_tensor())?
+                .mean_all()?
+                .neg()?;
             self.alpha_opt.step(&loss.backward()?)?;
             alpha_loss = scalar(&loss)?;
         }
@@ -178,7 +247,11 @@ impl Checkpointable for Sac {
         for (name, var) in self.named_weights() {
             restore_var(snap, &format!("weights/{name}"), &var)?;
         }
-        for opt in [&mut self.actor_opt, &mut self.critic_opt, &mut self.alpha_opt] {
+        for opt in [
+            &mut self.actor_opt,
+            &mut self.critic_opt,
+            &mut self.alpha_opt,
+        ] {
             opt.restore(snap)?;
         }
         self.steps = snap.get("sac/steps")?;
@@ -198,7 +271,15 @@ mod tests {
     #[test]
     fn td_target_stops_at_skill_ends() {
         // y = r + gamma (1 - done) (q' - alpha logp')
-        let y = td_target(&t(&[1.0, 1.0, -0.5]), &t(&[0.0, 1.0, 0.0]), &t(&[2.0, 2.0, 4.0]), &t(&[-1.0, -1.0, 0.5]), 0.9, 0.2).unwrap();
+        let y = td_target(
+            &t(&[1.0, 1.0, -0.5]),
+            &t(&[0.0, 1.0, 0.0]),
+            &t(&[2.0, 2.0, 4.0]),
+            &t(&[-1.0, -1.0, 0.5]),
+            0.9,
+            0.2,
+        )
+        .unwrap();
         let y = y.to_vec1::<f32>().unwrap();
         let expected = [1.0 + 0.9 * (2.0 + 0.2), 1.0, -0.5 + 0.9 * (4.0 - 0.1)];
         for (a, b) in y.iter().zip(expected) {
@@ -211,19 +292,44 @@ mod tests {
     /// tell them apart; with the time feature it fits them.
     fn critic_loss_on_a_standing_skill(critic_time: bool) -> f64 {
         let mut rng = Rng::new(5);
-        let config = SacConfig { hidden: vec![32, 32], lr: 3e-3, tau: 0.05, ..Default::default() };
+        let config = SacConfig {
+            hidden: vec![32, 32],
+            lr: 3e-3,
+            tau: 0.05,
+            ..Default::default()
+        };
         let critic_dim = 1 + usize::from(critic_time);
-        let mut sac = Sac::new(1, critic_dim, 1, &config, AlphaSchedule::Fixed(0.0), &mut rng).unwrap();
+        let mut sac = Sac::new(
+            1,
+            critic_dim,
+            1,
+            &config,
+            AlphaSchedule::Fixed(0.0),
+            &mut rng,
+        )
+        .unwrap();
         let n = 64;
         let critic_input = |left: &[f32]| -> Tensor {
-            let rows: Vec<f32> = left.iter().flat_map(|&l| if critic_time { vec![0.0, l / 4.0] } else { vec![0.0] }).collect();
+            let rows: Vec<f32> = left
+                .iter()
+                .flat_map(|&l| {
+                    if critic_time {
+                        vec![0.0, l / 4.0]
+                    } else {
+                        vec![0.0]
+                    }
+                })
+                .collect();
             matrix(rows, n, critic_dim).unwrap()
         };
         let mut loss = 0.0;
         for _ in 0..600 {
             let left: Vec<f32> = (0..n).map(|_| 1.0 + rng.below(4) as f32).collect();
             let next_left: Vec<f32> = left.iter().map(|l| l - 1.0).collect();
-            let done: Vec<f32> = left.iter().map(|&l| if l == 1.0 { 1.0 } else { 0.0 }).collect();
+            let done: Vec<f32> = left
+                .iter()
+                .map(|&l| if l == 1.0 { 1.0 } else { 0.0 })
+                .collect();
             let input = matrix(vec![0.0; n], n, 1).unwrap();
             let batch = SacBatch {
                 input: input.clone(),
@@ -247,7 +353,10 @@ mod tests {
         // transitions) and 1: squared error 3 per critic, 6 for the two.
         let blind = critic_loss_on_a_standing_skill(false);
         let timed = critic_loss_on_a_standing_skill(true);
-        assert!(blind > 4.0, "a critic without time cannot fit: loss {blind}");
+        assert!(
+            blind > 4.0,
+            "a critic without time cannot fit: loss {blind}"
+        );
         assert!(timed < 0.1, "with time it fits: loss {timed}");
     }
 
@@ -255,14 +364,32 @@ mod tests {
     #[test]
     fn sac_solves_a_one_step_bandit_and_learned_alpha_moves() {
         let mut rng = Rng::new(11);
-        let config = SacConfig { hidden: vec![32, 32], lr: 3e-3, ..Default::default() };
-        let mut sac = Sac::new(1, 1, 1, &config, AlphaSchedule::Learned { initial: 0.1, target_entropy: -1.0 }, &mut rng).unwrap();
+        let config = SacConfig {
+            hidden: vec![32, 32],
+            lr: 3e-3,
+            ..Default::default()
+        };
+        let mut sac = Sac::new(
+            1,
+            1,
+            1,
+            &config,
+            AlphaSchedule::Learned {
+                initial: 0.1,
+                target_entropy: -1.0,
+            },
+            &mut rng,
+        )
+        .unwrap();
         let alpha0 = sac.alpha().unwrap();
         for _ in 0..600 {
             let n = 64;
             let input = matrix(vec![0.0; n], n, 1).unwrap();
             let actions: Vec<f32> = (0..n).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
-            let reward: Vec<f32> = actions.iter().map(|a| -(a - 0.5) * (a - 0.5) * 10.0).collect();
+            let reward: Vec<f32> = actions
+                .iter()
+                .map(|a| -(a - 0.5) * (a - 0.5) * 10.0)
+                .collect();
             let batch = SacBatch {
                 input: input.clone(),
                 critic_input: input.clone(),

@@ -24,7 +24,10 @@ pub enum SnapshotError {
     #[error("checkpoint entry `{name}`: {message}")]
     Mismatch { name: String, message: String },
     #[error("writing checkpoint {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }
@@ -50,18 +53,29 @@ impl Snapshot {
     }
 
     pub fn tensor(&self, name: &str) -> Result<&Tensor, SnapshotError> {
-        self.tensors.get(name).ok_or_else(|| SnapshotError::Missing(name.into()))
+        self.tensors
+            .get(name)
+            .ok_or_else(|| SnapshotError::Missing(name.into()))
     }
 
     pub fn put<T: Serialize>(&mut self, name: &str, value: &T) -> Result<(), SnapshotError> {
-        let v = serde_json::to_value(value).map_err(|e| SnapshotError::Mismatch { name: name.into(), message: e.to_string() })?;
+        let v = serde_json::to_value(value).map_err(|e| SnapshotError::Mismatch {
+            name: name.into(),
+            message: e.to_string(),
+        })?;
         self.state.insert(name.into(), v);
         Ok(())
     }
 
     pub fn get<T: DeserializeOwned>(&self, name: &str) -> Result<T, SnapshotError> {
-        let v = self.state.get(name).ok_or_else(|| SnapshotError::Missing(name.into()))?;
-        serde_json::from_value(v.clone()).map_err(|e| SnapshotError::Mismatch { name: name.into(), message: e.to_string() })
+        let v = self
+            .state
+            .get(name)
+            .ok_or_else(|| SnapshotError::Missing(name.into()))?;
+        serde_json::from_value(v.clone()).map_err(|e| SnapshotError::Mismatch {
+            name: name.into(),
+            message: e.to_string(),
+        })
     }
 
     /// Write into `dir` (which must exist).
@@ -72,27 +86,46 @@ impl Snapshot {
         };
         let tensors_path = dir.join(TENSORS);
         candle_core::safetensors::save(&self.tensors, &tensors_path)?;
-        let state = serde_json::to_string(&self.state).map_err(|e| SnapshotError::Mismatch { name: STATE.into(), message: e.to_string() })?;
+        let state = serde_json::to_string(&self.state).map_err(|e| SnapshotError::Mismatch {
+            name: STATE.into(),
+            message: e.to_string(),
+        })?;
         std::fs::write(dir.join(STATE), state).map_err(io(&dir.join(STATE)))?;
         Ok(())
     }
 
     pub fn read(dir: &Path) -> Result<Self, SnapshotError> {
-        let corrupt = |path: &Path, message: String| SnapshotError::Corrupt { path: path.display().to_string(), message };
+        let corrupt = |path: &Path, message: String| SnapshotError::Corrupt {
+            path: path.display().to_string(),
+            message,
+        };
         let tensors_path = dir.join(TENSORS);
-        let tensors = candle_core::safetensors::load(&tensors_path, &Device::Cpu).map_err(|e| corrupt(&tensors_path, e.to_string()))?;
+        let tensors = candle_core::safetensors::load(&tensors_path, &Device::Cpu)
+            .map_err(|e| corrupt(&tensors_path, e.to_string()))?;
         let state_path = dir.join(STATE);
-        let text = std::fs::read_to_string(&state_path).map_err(|e| corrupt(&state_path, e.to_string()))?;
+        let text = std::fs::read_to_string(&state_path)
+            .map_err(|e| corrupt(&state_path, e.to_string()))?;
         let state = serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e.to_string()))?;
         Ok(Self { tensors, state })
     }
 }
 
 /// Copy a saved tensor into a var after checking its shape.
-pub fn restore_var(snap: &Snapshot, name: &str, var: &candle_core::Var) -> Result<(), SnapshotError> {
+pub fn restore_var(
+    snap: &Snapshot,
+    name: &str,
+    var: &candle_core::Var,
+) -> Result<(), SnapshotError> {
     let t = snap.tensor(name)?;
     if t.dims() != var.as_tensor().dims() {
-        return Err(SnapshotError::Mismatch { name: name.into(), message: format!("shape {:?}, the model has {:?}", t.dims(), var.as_tensor().dims()) });
+        return Err(SnapshotError::Mismatch {
+            name: name.into(),
+            message: format!(
+                "shape {:?}, the model has {:?}",
+                t.dims(),
+                var.as_tensor().dims()
+            ),
+        });
     }
     var.set(t)?;
     Ok(())

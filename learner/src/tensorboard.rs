@@ -17,7 +17,11 @@ fn crc32c(data: &[u8]) -> u32 {
     for &b in data {
         crc ^= b as u32;
         for _ in 0..8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ CASTAGNOLI } else { crc >> 1 };
+            crc = if crc & 1 == 1 {
+                (crc >> 1) ^ CASTAGNOLI
+            } else {
+                crc >> 1
+            };
         }
     }
     !crc
@@ -60,10 +64,20 @@ impl EventWriter {
     /// Create `events.out.tfevents.<time>.strata` in `dir`.
     pub fn create(dir: &Path) -> std::io::Result<Self> {
         std::fs::create_dir_all(dir)?;
-        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-        let path = dir.join(format!("events.out.tfevents.{}.{:09}.strata", now.as_secs(), now.subsec_nanos()));
-        let mut w = Self { out: BufWriter::new(File::create(path)?) };
-        w.record(&event(now.as_secs_f64(), 0, |e| bytes_field(3, b"brain.Event:2", e)))?;
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default();
+        let path = dir.join(format!(
+            "events.out.tfevents.{}.{:09}.strata",
+            now.as_secs(),
+            now.subsec_nanos()
+        ));
+        let mut w = Self {
+            out: BufWriter::new(File::create(path)?),
+        };
+        w.record(&event(now.as_secs_f64(), 0, |e| {
+            bytes_field(3, b"brain.Event:2", e)
+        }))?;
         Ok(w)
     }
 
@@ -76,7 +90,10 @@ impl EventWriter {
     }
 
     pub fn scalars(&mut self, step: i64, values: &[(&str, f64)]) -> std::io::Result<()> {
-        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_secs_f64();
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default()
+            .as_secs_f64();
         let mut summary = Vec::new();
         for (tag, v) in values {
             let mut value = Vec::new();
@@ -108,15 +125,26 @@ mod tests {
         let mut w = EventWriter::create(dir.path()).unwrap();
         w.scalars(3, &[("train/log_q", 1.5)]).unwrap();
         drop(w);
-        let file = std::fs::read_dir(dir.path()).unwrap().next().unwrap().unwrap().path();
+        let file = std::fs::read_dir(dir.path())
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path();
         let bytes = std::fs::read(file).unwrap();
         let mut at = 0;
         let mut records = 0;
         while at < bytes.len() {
             let len = u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap()) as usize;
-            assert_eq!(u32::from_le_bytes(bytes[at + 8..at + 12].try_into().unwrap()), masked_crc(&bytes[at..at + 8]));
+            assert_eq!(
+                u32::from_le_bytes(bytes[at + 8..at + 12].try_into().unwrap()),
+                masked_crc(&bytes[at..at + 8])
+            );
             let data = &bytes[at + 12..at + 12 + len];
-            assert_eq!(u32::from_le_bytes(bytes[at + 12 + len..at + 16 + len].try_into().unwrap()), masked_crc(data));
+            assert_eq!(
+                u32::from_le_bytes(bytes[at + 12 + len..at + 16 + len].try_into().unwrap()),
+                masked_crc(data)
+            );
             at += 16 + len;
             records += 1;
         }

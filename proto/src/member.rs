@@ -14,7 +14,11 @@ const EVERY: Duration = Duration::from_secs(1);
 #[derive(Debug, thiserror::Error)]
 pub enum RegisterError {
     #[error("no coordinator at {url} within {waited:?}: {last}")]
-    Unreachable { url: String, waited: Duration, last: String },
+    Unreachable {
+        url: String,
+        waited: Duration,
+        last: String,
+    },
     #[error("the coordinator at {url} refused the registration: {message}")]
     Refused { url: String, message: String },
     #[error("stopped before the registration was done")]
@@ -25,30 +29,65 @@ pub enum RegisterError {
 
 /// A client of the coordinator at `url`: INVALID_ARGUMENT for a malformed URL, UNAVAILABLE
 /// when it cannot be reached within a second.
-pub(crate) async fn connect(url: &str) -> Result<MembersClient<tonic::transport::Channel>, tonic::Status> {
-    let endpoint = tonic::transport::Endpoint::from_shared(url.to_string()).map_err(|e| tonic::Status::invalid_argument(format!("{url}: {e}")))?;
-    let channel = endpoint.connect_timeout(EVERY).connect().await.map_err(|e| tonic::Status::unavailable(format!("{url}: {e}")))?;
+pub(crate) async fn connect(
+    url: &str,
+) -> Result<MembersClient<tonic::transport::Channel>, tonic::Status> {
+    let endpoint = tonic::transport::Endpoint::from_shared(url.to_string())
+        .map_err(|e| tonic::Status::invalid_argument(format!("{url}: {e}")))?;
+    let channel = endpoint
+        .connect_timeout(EVERY)
+        .connect()
+        .await
+        .map_err(|e| tonic::Status::unavailable(format!("{url}: {e}")))?;
     Ok(MembersClient::new(channel))
 }
 
 /// Register `who` with the coordinator at `url` and return the assignment; retried for up
 /// to `patience` while the coordinator cannot be reached or does not answer within 2 s (it
 /// may be restarting or busy). Gives up as soon as `stop` is set.
-pub fn register(url: &str, who: &HeartbeatRequest, patience: Duration, stop: &AtomicBool) -> Result<Assignment, RegisterError> {
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+pub fn register(
+    url: &str,
+    who: &HeartbeatRequest,
+    patience: Duration,
+    stop: &AtomicBool,
+) -> Result<Assignment, RegisterError> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     runtime.block_on(async {
         let start = Instant::now();
         loop {
             if stop.load(Ordering::SeqCst) {
                 return Err(RegisterError::Stopped);
             }
-            let attempt = async { connect(url).await?.register(who.clone()).await.map(|r| r.into_inner()) };
-            let answer = tokio::time::timeout(EVERY * 2, attempt).await.unwrap_or_else(|_| Err(tonic::Status::unavailable("no answer within 2 s")));
+            let attempt = async {
+                connect(url)
+                    .await?
+                    .register(who.clone())
+                    .await
+                    .map(|r| r.into_inner())
+            };
+            let answer = tokio::time::timeout(EVERY * 2, attempt)
+                .await
+                .unwrap_or_else(|_| Err(tonic::Status::unavailable("no answer within 2 s")));
             match answer {
                 Ok(assignment) => return Ok(assignment),
-                Err(s) if s.code() == tonic::Code::Unavailable && start.elapsed() < patience => tokio::time::sleep(EVERY / 4).await,
-                Err(s) if s.code() == tonic::Code::Unavailable => return Err(RegisterError::Unreachable { url: url.into(), waited: start.elapsed(), last: s.message().into() }),
-                Err(s) => return Err(RegisterError::Refused { url: url.into(), message: s.message().into() }),
+                Err(s) if s.code() == tonic::Code::Unavailable && start.elapsed() < patience => {
+                    tokio::time::sleep(EVERY / 4).await
+                }
+                Err(s) if s.code() == tonic::Code::Unavailable => {
+                    return Err(RegisterError::Unreachable {
+                        url: url.into(),
+                        waited: start.elapsed(),
+                        last: s.message().into(),
+                    });
+                }
+                Err(s) => {
+                    return Err(RegisterError::Refused {
+                        url: url.into(),
+                        message: s.message().into(),
+                    });
+                }
             }
         }
     })
@@ -73,24 +112,41 @@ pub struct Heartbeats {
 
 impl Heartbeats {
     /// Start beating to `url` as `who`; `stop` is set when the coordinator says to stop.
-    pub fn start(url: String, who: HeartbeatRequest, stop: Arc<AtomicBool>) -> std::io::Result<Self> {
+    pub fn start(
+        url: String,
+        who: HeartbeatRequest,
+        stop: Arc<AtomicBool>,
+    ) -> std::io::Result<Self> {
         let shared = Arc::new(Shared::default());
-        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
         let s = shared.clone();
-        std::thread::Builder::new().name("heartbeat".into()).spawn(move || runtime.block_on(beat(url, who, stop, s)))?;
+        std::thread::Builder::new()
+            .name("heartbeat".into())
+            .spawn(move || runtime.block_on(beat(url, who, stop, s)))?;
         Ok(Self { shared })
     }
 
     /// Carry `progress` from now on, and send it at once.
     pub fn report(&self, progress: LearnerProgress) {
-        let mut p = self.shared.progress.lock().unwrap_or_else(|e| e.into_inner());
+        let mut p = self
+            .shared
+            .progress
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
         *p = (Some(progress), p.1 + 1);
         self.shared.wake.notify_one();
     }
 
     /// Wait until the coordinator has acknowledged the last report; false after `limit`.
     pub fn flush(&self, limit: Duration) -> bool {
-        let wanted = self.shared.progress.lock().unwrap_or_else(|e| e.into_inner()).1;
+        let wanted = self
+            .shared
+            .progress
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .1;
         let start = Instant::now();
         while self.shared.acked.load(Ordering::SeqCst) < wanted {
             if start.elapsed() > limit {
@@ -130,7 +186,13 @@ async fn beat(url: String, mut who: HeartbeatRequest, stop: Arc<AtomicBool>, sha
         };
         let sent = match client.as_mut() {
             // A coordinator that does not answer within two beats counts as away.
-            Some(c) => tokio::time::timeout(EVERY * 2, c.heartbeat(who.clone())).await.unwrap_or_else(|_| Err(tonic::Status::unavailable(format!("{url}: no answer within 2 s")))),
+            Some(c) => tokio::time::timeout(EVERY * 2, c.heartbeat(who.clone()))
+                .await
+                .unwrap_or_else(|_| {
+                    Err(tonic::Status::unavailable(format!(
+                        "{url}: no answer within 2 s"
+                    )))
+                }),
             None => Err(tonic::Status::unavailable(format!("cannot reach {url}"))),
         };
         match sent {

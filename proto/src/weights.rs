@@ -30,51 +30,92 @@ pub enum FetchError {
 }
 
 /// One download, verified.
-pub async fn fetch_once(client: &mut MembersClient<Channel>, request: FetchWeightsRequest) -> Result<PolicyBlob, FetchError> {
+pub async fn fetch_once(
+    client: &mut MembersClient<Channel>,
+    request: FetchWeightsRequest,
+) -> Result<PolicyBlob, FetchError> {
     let mut stream = client.fetch_weights(request).await?.into_inner();
     let mut blob: Option<PolicyBlob> = None;
     let mut total = 0u64;
     while let Some(chunk) = stream.message().await? {
         let b = blob.get_or_insert_with(|| {
             total = chunk.total_bytes;
-            PolicyBlob { bytes: Vec::with_capacity(chunk.total_bytes.min(1 << 30) as usize), checksum: chunk.checksum, policy_version: chunk.policy_version, epoch: chunk.epoch }
+            PolicyBlob {
+                bytes: Vec::with_capacity(chunk.total_bytes.min(1 << 30) as usize),
+                checksum: chunk.checksum,
+                policy_version: chunk.policy_version,
+                epoch: chunk.epoch,
+            }
         });
-        if (chunk.total_bytes, chunk.checksum, chunk.policy_version) != (total, b.checksum, b.policy_version) {
-            return Err(FetchError::Malformed("a chunk announces another blob than the first".into()));
+        if (chunk.total_bytes, chunk.checksum, chunk.policy_version)
+            != (total, b.checksum, b.policy_version)
+        {
+            return Err(FetchError::Malformed(
+                "a chunk announces another blob than the first".into(),
+            ));
         }
-        if chunk.offset != b.bytes.len() as u64 || b.bytes.len() as u64 + chunk.data.len() as u64 > total {
-            return Err(FetchError::Malformed(format!("chunk at offset {} of {} bytes after {} of {total} bytes", chunk.offset, chunk.data.len(), b.bytes.len())));
+        if chunk.offset != b.bytes.len() as u64
+            || b.bytes.len() as u64 + chunk.data.len() as u64 > total
+        {
+            return Err(FetchError::Malformed(format!(
+                "chunk at offset {} of {} bytes after {} of {total} bytes",
+                chunk.offset,
+                chunk.data.len(),
+                b.bytes.len()
+            )));
         }
         b.bytes.extend_from_slice(&chunk.data);
     }
     let blob = blob.ok_or_else(|| FetchError::Malformed("no chunks".into()))?;
     if blob.bytes.len() as u64 != total {
-        return Err(FetchError::Malformed(format!("{} of {total} bytes arrived", blob.bytes.len())));
+        return Err(FetchError::Malformed(format!(
+            "{} of {total} bytes arrived",
+            blob.bytes.len()
+        )));
     }
     let found = fnv1a(&blob.bytes);
     if found != blob.checksum {
-        return Err(FetchError::Checksum { announced: blob.checksum, found });
+        return Err(FetchError::Checksum {
+            announced: blob.checksum,
+            found,
+        });
     }
     Ok(blob)
 }
 
 /// Download, fetching again (up to `attempts` times in all) while what arrives is torn or
 /// fails its checksum; other errors (an unknown run, say) are returned at once.
-pub async fn fetch(client: &mut MembersClient<Channel>, request: FetchWeightsRequest, attempts: usize) -> Result<PolicyBlob, FetchError> {
+pub async fn fetch(
+    client: &mut MembersClient<Channel>,
+    request: FetchWeightsRequest,
+    attempts: usize,
+) -> Result<PolicyBlob, FetchError> {
     let mut tries = 0;
     loop {
         tries += 1;
         match fetch_once(client, request).await {
-            Err(e @ (FetchError::Checksum { .. } | FetchError::Malformed(_))) if tries < attempts => tracing::warn!(error = %e, tries, "weights refused; fetching again"),
+            Err(e @ (FetchError::Checksum { .. } | FetchError::Malformed(_)))
+                if tries < attempts =>
+            {
+                tracing::warn!(error = %e, tries, "weights refused; fetching again")
+            }
             other => return other,
         }
     }
 }
 
 /// [`fetch`] from a synchronous caller (an actor process before it starts collecting).
-pub fn fetch_blocking(url: &str, request: FetchWeightsRequest, attempts: usize) -> Result<PolicyBlob, FetchError> {
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| FetchError::Malformed(format!("starting a runtime: {e}")))?;
-    runtime.block_on(async { fetch(&mut crate::member::connect(url).await?, request, attempts).await })
+pub fn fetch_blocking(
+    url: &str,
+    request: FetchWeightsRequest,
+    attempts: usize,
+) -> Result<PolicyBlob, FetchError> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| FetchError::Malformed(format!("starting a runtime: {e}")))?;
+    runtime
+        .block_on(async { fetch(&mut crate::member::connect(url).await?, request, attempts).await })
 }
 
 #[cfg(test)]
@@ -96,17 +137,28 @@ mod tests {
 
     #[tonic::async_trait]
     impl Members for Flaky {
-        async fn register(&self, _: Request<HeartbeatRequest>) -> Result<Response<Assignment>, Status> {
-            Err(Status::unimplemented("this coordinator only serves weights"))
+        async fn register(
+            &self,
+            _: Request<HeartbeatRequest>,
+        ) -> Result<Response<Assignment>, Status> {
+            Err(Status::unimplemented(
+                "this coordinator only serves weights",
+            ))
         }
 
-        async fn heartbeat(&self, _: Request<HeartbeatRequest>) -> Result<Response<HeartbeatResponse>, Status> {
+        async fn heartbeat(
+            &self,
+            _: Request<HeartbeatRequest>,
+        ) -> Result<Response<HeartbeatResponse>, Status> {
             Ok(Response::new(HeartbeatResponse { stop: false }))
         }
 
         type FetchWeightsStream = ReceiverStream<Result<WeightsChunk, Status>>;
 
-        async fn fetch_weights(&self, request: Request<FetchWeightsRequest>) -> Result<Response<Self::FetchWeightsStream>, Status> {
+        async fn fetch_weights(
+            &self,
+            request: Request<FetchWeightsRequest>,
+        ) -> Result<Response<Self::FetchWeightsStream>, Status> {
             if request.into_inner().run_id != 1 {
                 return Err(Status::not_found("run 2 not found"));
             }
@@ -118,8 +170,16 @@ mod tests {
             let (tx, rx) = tokio::sync::mpsc::channel(64);
             let checksum = fnv1a(&self.blob);
             for (i, data) in bytes.chunks(CHUNK_BYTES).enumerate() {
-                let chunk = WeightsChunk { total_bytes: bytes.len() as u64, offset: (i * CHUNK_BYTES) as u64, data: data.to_vec(), checksum, policy_version: 7, epoch: 3 };
-                tx.try_send(Ok(chunk)).map_err(|e| Status::internal(e.to_string()))?;
+                let chunk = WeightsChunk {
+                    total_bytes: bytes.len() as u64,
+                    offset: (i * CHUNK_BYTES) as u64,
+                    data: data.to_vec(),
+                    checksum,
+                    policy_version: 7,
+                    epoch: 3,
+                };
+                tx.try_send(Ok(chunk))
+                    .map_err(|e| Status::internal(e.to_string()))?;
             }
             Ok(Response::new(ReceiverStream::new(rx)))
         }
@@ -130,28 +190,72 @@ mod tests {
         let served = Arc::new(AtomicUsize::new(0));
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
-        let service = MembersServer::new(Flaky { blob: blob.clone(), corrupt, served: served.clone() });
-        tokio::spawn(tonic::transport::Server::builder().add_service(service).serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)));
-        let client = MembersClient::connect(format!("http://{addr}")).await.unwrap();
+        let service = MembersServer::new(Flaky {
+            blob: blob.clone(),
+            corrupt,
+            served: served.clone(),
+        });
+        tokio::spawn(
+            tonic::transport::Server::builder()
+                .add_service(service)
+                .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+        );
+        let client = MembersClient::connect(format!("http://{addr}"))
+            .await
+            .unwrap();
         (client, served, blob)
     }
 
     #[tokio::test]
     async fn a_blob_that_fails_its_checksum_is_refused_and_fetched_again() {
         let (mut client, served, blob) = serve(1).await;
-        let got = fetch(&mut client, FetchWeightsRequest { run_id: 1, layer: 0, frozen: false }, 3).await.unwrap();
+        let got = fetch(
+            &mut client,
+            FetchWeightsRequest {
+                run_id: 1,
+                layer: 0,
+                frozen: false,
+            },
+            3,
+        )
+        .await
+        .unwrap();
         assert_eq!((got.bytes, got.policy_version, got.epoch), (blob, 7, 3));
-        assert_eq!(served.load(Ordering::SeqCst), 2, "one refused transfer, one good");
+        assert_eq!(
+            served.load(Ordering::SeqCst),
+            2,
+            "one refused transfer, one good"
+        );
     }
 
     #[tokio::test]
     async fn a_blob_that_never_adds_up_is_an_error_naming_the_checksums() {
         let (mut client, served, _) = serve(usize::MAX).await;
-        let err = fetch(&mut client, FetchWeightsRequest { run_id: 1, layer: 0, frozen: false }, 3).await.unwrap_err();
+        let err = fetch(
+            &mut client,
+            FetchWeightsRequest {
+                run_id: 1,
+                layer: 0,
+                frozen: false,
+            },
+            3,
+        )
+        .await
+        .unwrap_err();
         assert!(matches!(err, FetchError::Checksum { .. }), "{err}");
         assert!(err.to_string().contains("refused"), "{err}");
         assert_eq!(served.load(Ordering::SeqCst), 3);
-        let err = fetch(&mut client, FetchWeightsRequest { run_id: 2, layer: 0, frozen: false }, 3).await.unwrap_err();
+        let err = fetch(
+            &mut client,
+            FetchWeightsRequest {
+                run_id: 2,
+                layer: 0,
+                frozen: false,
+            },
+            3,
+        )
+        .await
+        .unwrap_err();
         assert_eq!(err.to_string(), "run 2 not found", "not fetched again");
         assert_eq!(served.load(Ordering::SeqCst), 3);
     }

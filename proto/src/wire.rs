@@ -31,7 +31,11 @@ pub struct BatchHeader {
 impl BatchHeader {
     /// Floats per transition on the wire.
     pub fn row_len(&self) -> usize {
-        2 * self.obs_dim as usize + self.skill_dim as usize + self.action_dim as usize + self.disc_dim as usize + 2
+        2 * self.obs_dim as usize
+            + self.skill_dim as usize
+            + self.action_dim as usize
+            + self.disc_dim as usize
+            + 2
     }
 
     /// The payload length this header announces.
@@ -52,7 +56,9 @@ pub struct WeightsHeader {
 
 /// 64-bit FNV-1a.
 pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 #[cfg(test)]
@@ -61,7 +67,14 @@ mod tests {
 
     #[test]
     fn payload_length_counts_every_field() {
-        let h = BatchHeader { count: 10, obs_dim: 3, skill_dim: 2, action_dim: 4, disc_dim: 2, ..Default::default() };
+        let h = BatchHeader {
+            count: 10,
+            obs_dim: 3,
+            skill_dim: 2,
+            action_dim: 4,
+            disc_dim: 2,
+            ..Default::default()
+        };
         assert_eq!(h.row_len(), 3 + 2 + 4 + 3 + 2 + 1 + 1);
         assert_eq!(h.payload_len(), 160);
     }

@@ -28,17 +28,35 @@ impl Coordinator {
         if program.ends_with("/strata") {
             cmd.arg("up");
         }
-        let mut child = cmd.args(["--data-dir", data.to_str().unwrap(), "--listen", listen]).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().unwrap();
+        let mut child = cmd
+            .args(["--data-dir", data.to_str().unwrap(), "--listen", listen])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let addr = line.split("listening on ").nth(1).and_then(|r| r.split_whitespace().next()).unwrap_or_else(|| panic!("no address in `{line}`"));
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .split("listening on ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .unwrap_or_else(|| panic!("no address in `{line}`"));
         assert!(addr.starts_with("127.0.0.1:"), "{line}");
-        Self { child, url: format!("http://{addr}"), data: data.to_path_buf() }
+        Self {
+            child,
+            url: format!("http://{addr}"),
+            data: data.to_path_buf(),
+        }
     }
 
     /// SIGTERM (as Ctrl-C): it stops its runs, then itself. Waits for it.
     pub fn terminate(&mut self) -> std::process::ExitStatus {
-        let _ = Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status();
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(self.child.id().to_string())
+            .status();
         self.child.wait().unwrap()
     }
 
@@ -55,7 +73,10 @@ impl Drop for Coordinator {
             return; // killed by the test
         }
         // SIGTERM: the coordinator stops its runs' processes before it exits.
-        let _ = Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status();
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(self.child.id().to_string())
+            .status();
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(30) {
             if let Ok(Some(_)) = self.child.try_wait() {
@@ -75,12 +96,21 @@ pub fn repo() -> &'static Path {
 
 /// `strata ARGS`, run from the repository root.
 pub fn strata(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_strata")).args(args).current_dir(repo()).output().expect("running strata")
+    Command::new(env!("CARGO_BIN_EXE_strata"))
+        .args(args)
+        .current_dir(repo())
+        .output()
+        .expect("running strata")
 }
 
 /// Asserts that a `strata` command succeeded, showing its output otherwise.
 pub fn ok(out: &Output) {
-    assert!(out.status.success(), "strata failed:\nstdout: {}\nstderr: {}", String::from_utf8_lossy(&out.stdout), stderr(out));
+    assert!(
+        out.status.success(),
+        "strata failed:\nstdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        stderr(out)
+    );
 }
 
 pub fn stderr(out: &Output) -> String {
@@ -91,13 +121,29 @@ pub fn stderr(out: &Output) -> String {
 pub fn deterministic_metrics(dir: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
     let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
-    let keep: Vec<usize> = (0..header.len()).filter(|&i| !header[i].starts_with("time_")).collect();
-    text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap_or("")).collect::<Vec<_>>().join(",")).collect()
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !header[i].starts_with("time_"))
+        .collect();
+    text.lines()
+        .map(|l| {
+            keep.iter()
+                .map(|&i| l.split(',').nth(i).unwrap_or(""))
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
 }
 
 /// `strata run ARGS --coordinator URL`, run from the repository root.
 pub fn strata_run(url: &str, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_strata")).arg("run").args(args).args(["--coordinator", url]).current_dir(repo()).stderr(Stdio::inherit()).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_strata"))
+        .arg("run")
+        .args(args)
+        .args(["--coordinator", url])
+        .current_dir(repo())
+        .stderr(Stdio::inherit())
+        .output()
+        .unwrap()
 }
 
 /// `strata run ARGS --json`, which must succeed and print one JSON value.
@@ -106,5 +152,10 @@ pub fn strata_run_json(url: &str, args: &[&str]) -> serde_json::Value {
     all.push("--json");
     let out = strata_run(url, &all);
     assert!(out.status.success(), "strata run {args:?}: {}", out.status);
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("strata run {args:?} printed no JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "strata run {args:?} printed no JSON ({e}): {}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })
 }

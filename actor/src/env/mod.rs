@@ -14,7 +14,10 @@ mod nav;
 mod select;
 
 pub use maze::{Maze, MazeConfig, MazeLayout, Wall};
-pub use mujoco::{AntConfig, Fetch, FetchConfig, FetchTask, HalfCheetahConfig, HandReach, HandReachConfig, Locomotion};
+pub use mujoco::{
+    AntConfig, Fetch, FetchConfig, FetchTask, HalfCheetahConfig, HandReach, HandReachConfig,
+    Locomotion,
+};
 pub use nav::{Nav, NavConfig};
 pub use select::{Part, PartSpec, Selector};
 
@@ -26,9 +29,16 @@ pub enum EnvError {
     #[error("invalid environment config: {0}")]
     Config(String),
     #[error("maze layout {source_name}, line {line}: {message}")]
-    Layout { source_name: String, line: usize, message: String },
+    Layout {
+        source_name: String,
+        line: usize,
+        message: String,
+    },
     #[error("reading maze layout {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("environment state has {got} numbers, expected {expected}")]
     State { got: usize, expected: usize },
     #[error("`{key}`: {message}")]
@@ -99,7 +109,11 @@ impl EnvConfig {
             EnvConfig::Maze(c) => c.validate().and_then(|_| c.load_layout().map(|_| ())),
             EnvConfig::Ant(c) => mujoco::check_reset_noise(c.reset_noise),
             EnvConfig::HalfCheetah(c) => mujoco::check_reset_noise(c.reset_noise),
-            EnvConfig::FetchReach(_) | EnvConfig::FetchPush(_) | EnvConfig::FetchSlide(_) | EnvConfig::FetchPickAndPlace(_) | EnvConfig::HandReach(_) => Ok(()),
+            EnvConfig::FetchReach(_)
+            | EnvConfig::FetchPush(_)
+            | EnvConfig::FetchSlide(_)
+            | EnvConfig::FetchPickAndPlace(_)
+            | EnvConfig::HandReach(_) => Ok(()),
         }
     }
 
@@ -110,7 +124,10 @@ impl EnvConfig {
             EnvConfig::HandReach(_) => Box::new(HandReach::new()?),
             EnvConfig::Ant(c) => Box::new(Locomotion::ant(c)?),
             EnvConfig::HalfCheetah(c) => Box::new(Locomotion::half_cheetah(c)?),
-            _ => Box::new(Fetch::new(self.fetch_task().ok_or_else(|| EnvError::Config("not a Fetch task".into()))?)?),
+            _ => Box::new(Fetch::new(
+                self.fetch_task()
+                    .ok_or_else(|| EnvError::Config("not a Fetch task".into()))?,
+            )?),
         })
     }
 
@@ -162,14 +179,21 @@ impl EnvConfig {
             EnvConfig::HandReach(_) => vec![part("fingertips", 15)],
             EnvConfig::Ant(_) => vec![part("xy", 2)],
             EnvConfig::HalfCheetah(_) => vec![part("x", 1)],
-            _ => vec![part("achieved_goal", 3), part("gripper_pos", 3), part("object_pos", 3)],
+            _ => vec![
+                part("achieved_goal", 3),
+                part("gripper_pos", 3),
+                part("object_pos", 3),
+            ],
         }
     }
 }
 
 pub(crate) fn check_state(state: &[f64], expected: usize) -> Result<(), EnvError> {
     if state.len() != expected {
-        return Err(EnvError::State { got: state.len(), expected });
+        return Err(EnvError::State {
+            got: state.len(),
+            expected,
+        });
     }
     Ok(())
 }

@@ -27,7 +27,14 @@ pub struct NavConfig {
 
 impl Default for NavConfig {
     fn default() -> Self {
-        Self { dim: 2, delta: 0.1, box_size: 1.0, unbounded: false, start: Vec::new(), start_spread: 0.0 }
+        Self {
+            dim: 2,
+            delta: 0.1,
+            box_size: 1.0,
+            unbounded: false,
+            start: Vec::new(),
+            start_spread: 0.0,
+        }
     }
 }
 
@@ -38,16 +45,29 @@ impl NavConfig {
             return bad("env.dim must be at least 1".into());
         }
         if !(self.delta > 0.0 && self.delta.is_finite()) {
-            return bad(format!("env.delta must be positive and finite, got {}", self.delta));
+            return bad(format!(
+                "env.delta must be positive and finite, got {}",
+                self.delta
+            ));
         }
         if !(self.unbounded || self.box_size > 0.0 && self.box_size.is_finite()) {
-            return bad(format!("env.box must be positive and finite, got {}", self.box_size));
+            return bad(format!(
+                "env.box must be positive and finite, got {}",
+                self.box_size
+            ));
         }
         if !self.start.is_empty() && self.start.len() != self.dim {
-            return bad(format!("env.start has {} coordinates, env.dim is {}", self.start.len(), self.dim));
+            return bad(format!(
+                "env.start has {} coordinates, env.dim is {}",
+                self.start.len(),
+                self.dim
+            ));
         }
         if !(self.start_spread >= 0.0 && self.start_spread.is_finite()) {
-            return bad(format!("env.start_spread must be >= 0, got {}", self.start_spread));
+            return bad(format!(
+                "env.start_spread must be >= 0, got {}",
+                self.start_spread
+            ));
         }
         if !self.unbounded && self.start.iter().any(|s| s.abs() > self.box_size) {
             return bad("env.start lies outside the box".into());
@@ -56,7 +76,11 @@ impl NavConfig {
     }
 
     fn start_point(&self) -> Vec<f32> {
-        if self.start.is_empty() { vec![0.0; self.dim] } else { self.start.clone() }
+        if self.start.is_empty() {
+            vec![0.0; self.dim]
+        } else {
+            self.start.clone()
+        }
     }
 }
 
@@ -73,7 +97,11 @@ impl Nav {
     }
 
     fn clip(&self, x: f32) -> f32 {
-        if self.config.unbounded { x } else { x.clamp(-self.config.box_size, self.config.box_size) }
+        if self.config.unbounded {
+            x
+        } else {
+            x.clamp(-self.config.box_size, self.config.box_size)
+        }
     }
 }
 
@@ -89,7 +117,16 @@ impl Environment for Nav {
     fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
         let spread = self.config.start_spread;
         let start = self.config.start_point();
-        self.pos = start.iter().map(|&s| if spread > 0.0 { self.clip(s + rng.uniform_in(-spread, spread)) } else { s }).collect();
+        self.pos = start
+            .iter()
+            .map(|&s| {
+                if spread > 0.0 {
+                    self.clip(s + rng.uniform_in(-spread, spread))
+                } else {
+                    s
+                }
+            })
+            .collect();
         self.pos.clone()
     }
 
@@ -120,7 +157,8 @@ impl Environment for Nav {
     }
 
     fn bounds(&self) -> Option<Vec<(f32, f32)>> {
-        (!self.config.unbounded).then(|| vec![(-self.config.box_size, self.config.box_size); self.config.dim])
+        (!self.config.unbounded)
+            .then(|| vec![(-self.config.box_size, self.config.box_size); self.config.dim])
     }
 }
 
@@ -146,7 +184,13 @@ mod tests {
 
     #[test]
     fn unbounded_does_not_clip_and_start_spread_is_respected() {
-        let cfg = NavConfig { dim: 3, unbounded: true, start: vec![0.5, 0.0, 0.0], start_spread: 0.2, ..Default::default() };
+        let cfg = NavConfig {
+            dim: 3,
+            unbounded: true,
+            start: vec![0.5, 0.0, 0.0],
+            start_spread: 0.2,
+            ..Default::default()
+        };
         let mut env = Nav::new(cfg).unwrap();
         let mut rng = Rng::new(3);
         for _ in 0..20 {
@@ -161,9 +205,33 @@ mod tests {
 
     #[test]
     fn impossible_values_are_rejected() {
-        assert!(Nav::new(NavConfig { delta: 0.0, ..Default::default() }).is_err());
-        assert!(Nav::new(NavConfig { delta: -1.0, ..Default::default() }).is_err());
-        assert!(Nav::new(NavConfig { dim: 0, ..Default::default() }).is_err());
-        assert!(Nav::new(NavConfig { start: vec![0.0], ..Default::default() }).is_err());
+        assert!(
+            Nav::new(NavConfig {
+                delta: 0.0,
+                ..Default::default()
+            })
+            .is_err()
+        );
+        assert!(
+            Nav::new(NavConfig {
+                delta: -1.0,
+                ..Default::default()
+            })
+            .is_err()
+        );
+        assert!(
+            Nav::new(NavConfig {
+                dim: 0,
+                ..Default::default()
+            })
+            .is_err()
+        );
+        assert!(
+            Nav::new(NavConfig {
+                start: vec![0.0],
+                ..Default::default()
+            })
+            .is_err()
+        );
     }
 }

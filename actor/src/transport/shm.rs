@@ -29,7 +29,9 @@ pub enum ShmError {
     Iceoryx { what: &'static str, message: String },
     #[error("no learner subscribed for {0:?}")]
     NoLearner(Duration),
-    #[error("the learner did not take the batch within {0:?} (it is behind, or died); the batch is lost")]
+    #[error(
+        "the learner did not take the batch within {0:?} (it is behind, or died); the batch is lost"
+    )]
     Undelivered(Duration),
     #[error("no transitions arrived for {0:?}")]
     NoActors(Duration),
@@ -42,13 +44,18 @@ pub enum ShmError {
 }
 
 fn ice<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> ShmError {
-    move |e| ShmError::Iceoryx { what, message: format!("{e:?}") }
+    move |e| ShmError::Iceoryx {
+        what,
+        message: format!("{e:?}"),
+    }
 }
 
 impl From<ShmError> for TransportError {
     fn from(e: ShmError) -> Self {
         match e {
-            ShmError::NoLearner(_) | ShmError::Undelivered(_) | ShmError::NoActors(_) => TransportError::Closed(e.to_string()),
+            ShmError::NoLearner(_) | ShmError::Undelivered(_) | ShmError::NoActors(_) => {
+                TransportError::Closed(e.to_string())
+            }
             _ => TransportError::Collect(e.to_string()),
         }
     }
@@ -74,25 +81,49 @@ pub struct ShmConfig {
 
 impl ShmConfig {
     pub fn new(run: u64, layer: u32) -> Self {
-        Self { run, layer, max_actors: 16, buffer_batches: 16, max_batch: 1024, send_timeout: Duration::from_secs(10), receive_timeout: Duration::from_secs(30) }
+        Self {
+            run,
+            layer,
+            max_actors: 16,
+            buffer_batches: 16,
+            max_batch: 1024,
+            send_timeout: Duration::from_secs(10),
+            receive_timeout: Duration::from_secs(30),
+        }
     }
 
     /// The streams of one layer of a run: batches of `collect.actor_batch`, and room in the
     /// learner's buffer for one epoch's worth, which bounds the policy lag to about an epoch.
     pub fn for_run(config: &crate::Config, run: u64, layer: u32, max_actors: usize) -> Self {
         let batch = config.collect.actor_batch;
-        Self { max_actors, max_batch: batch, buffer_batches: config.collect.steps_per_epoch.div_ceil(batch).max(2), ..Self::new(run, layer) }
+        Self {
+            max_actors,
+            max_batch: batch,
+            buffer_batches: config.collect.steps_per_epoch.div_ceil(batch).max(2),
+            ..Self::new(run, layer)
+        }
     }
 
     fn service_name(&self, stream: &str) -> Result<ServiceName, ShmError> {
-        format!("strata/run-{}/layer-{}/{stream}", self.run, self.layer).as_str().try_into().map_err(ice("service name"))
+        format!("strata/run-{}/layer-{}/{stream}", self.run, self.layer)
+            .as_str()
+            .try_into()
+            .map_err(ice("service name"))
     }
 
     fn node(&self, role: &str) -> Result<Node<Ipc>, ShmError> {
-        let name: NodeName = format!("strata-{role}-{}", std::process::id()).as_str().try_into().map_err(ice("node name"))?;
+        let name: NodeName = format!("strata-{role}-{}", std::process::id())
+            .as_str()
+            .try_into()
+            .map_err(ice("node name"))?;
         // Ctrl-C and SIGTERM belong to the process, not to iceoryx2; and its built-in config
         // (no config file is looked for) is what the sizes above assume.
-        NodeBuilder::new().name(&name).config(&Config::default()).signal_handling_mode(SignalHandlingMode::Disabled).create::<Ipc>().map_err(ice("node"))
+        NodeBuilder::new()
+            .name(&name)
+            .config(&Config::default())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(ice("node"))
     }
 
     fn transitions(&self, node: &Node<Ipc>) -> Result<PubSub<Ipc, [f32], BatchHeader>, ShmError> {
@@ -127,7 +158,11 @@ impl ShmConfig {
 fn clean_up_dead_nodes(node: &Node<Ipc>) {
     let state = node.try_cleanup_dead_nodes();
     if state.cleanups > 0 || state.failed_cleanups > 0 {
-        tracing::info!(cleaned = state.cleanups, failed = state.failed_cleanups, "iceoryx2 dead nodes");
+        tracing::info!(
+            cleaned = state.cleanups,
+            failed = state.failed_cleanups,
+            "iceoryx2 dead nodes"
+        );
     }
 }
 
@@ -146,22 +181,53 @@ impl TransitionPublisher {
     /// `incarnation` must differ between two processes that use the same `actor` id; once
     /// `abort` is set (the process is asked to stop) no send waits any longer.
     /// `dims`: (obs, skill, action, disc) widths.
-    pub fn new(config: &ShmConfig, actor: u32, incarnation: u64, dims: (usize, usize, usize, usize), abort: Arc<AtomicBool>) -> Result<Self, ShmError> {
+    pub fn new(
+        config: &ShmConfig,
+        actor: u32,
+        incarnation: u64,
+        dims: (usize, usize, usize, usize),
+        abort: Arc<AtomicBool>,
+    ) -> Result<Self, ShmError> {
         let node = config.node("actor")?;
         clean_up_dead_nodes(&node);
         let service = config.transitions(&node)?;
-        let (obs_dim, skill_dim, action_dim, disc_dim) = (dims.0 as u32, dims.1 as u32, dims.2 as u32, dims.3 as u32);
-        let header = BatchHeader { run: config.run, layer: config.layer, actor, incarnation, obs_dim, skill_dim, action_dim, disc_dim, ..Default::default() };
+        let (obs_dim, skill_dim, action_dim, disc_dim) =
+            (dims.0 as u32, dims.1 as u32, dims.2 as u32, dims.3 as u32);
+        let header = BatchHeader {
+            run: config.run,
+            layer: config.layer,
+            actor,
+            incarnation,
+            obs_dim,
+            skill_dim,
+            action_dim,
+            disc_dim,
+            ..Default::default()
+        };
         let (timeout, stop) = (config.send_timeout, abort.clone());
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(config.max_batch * header.row_len())
             .max_loaned_samples(1)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(move |info: &BackpressureInfo| if info.elapsed_time < timeout && !stop.load(Ordering::Relaxed) { BackpressureAction::Retry } else { BackpressureAction::DiscardDataAndFail })
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                if info.elapsed_time < timeout && !stop.load(Ordering::Relaxed) {
+                    BackpressureAction::Retry
+                } else {
+                    BackpressureAction::DiscardDataAndFail
+                }
+            })
             .create()
             .map_err(ice("transition publisher"))?;
-        Ok(Self { node, service, publisher, header, max_batch: config.max_batch, send_timeout: config.send_timeout, abort })
+        Ok(Self {
+            node,
+            service,
+            publisher,
+            header,
+            max_batch: config.max_batch,
+            send_timeout: config.send_timeout,
+            abort,
+        })
     }
 
     /// Block until a learner subscribes, up to the send timeout.
@@ -177,21 +243,44 @@ impl TransitionPublisher {
             clean_up_dead_nodes(&self.node);
             std::thread::sleep(Duration::from_millis(1));
         }
-        self.publisher.update_connections().map_err(ice("update connections"))
+        self.publisher
+            .update_connections()
+            .map_err(ice("update connections"))
     }
 
     /// Send one batch; waits while the learner's buffer is full (at most the send timeout).
     /// The sequence number advances even when the send fails, so the learner sees the gap.
     pub fn send(&mut self, batch: &TransitionBatch) -> Result<(), ShmError> {
         if batch.len() > self.max_batch {
-            return Err(ShmError::BatchTooLarge { count: batch.len(), max: self.max_batch });
+            return Err(ShmError::BatchTooLarge {
+                count: batch.len(),
+                max: self.max_batch,
+            });
         }
         self.wait_for_learner()?;
-        let header = BatchHeader { count: batch.len() as u32, policy_version: batch.policy_version, ..self.header };
+        let header = BatchHeader {
+            count: batch.len() as u32,
+            policy_version: batch.policy_version,
+            ..self.header
+        };
         self.header.sequence += 1;
-        let mut sample = self.publisher.loan_slice_uninit(header.payload_len()).map_err(ice("loan"))?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(header.payload_len())
+            .map_err(ice("loan"))?;
         *sample.user_header_mut() = header;
-        let mut values = [&batch.obs, &batch.skill, &batch.action, &batch.next_obs, &batch.disc_next, &batch.done, &batch.steps_left].into_iter().flatten().copied();
+        let mut values = [
+            &batch.obs,
+            &batch.skill,
+            &batch.action,
+            &batch.next_obs,
+            &batch.disc_next,
+            &batch.done,
+            &batch.steps_left,
+        ]
+        .into_iter()
+        .flatten()
+        .copied();
         // write_from_fn visits the elements in order, and there are exactly payload_len values.
         let sample = sample.write_from_fn(|_| values.next().unwrap_or(f32::NAN));
         match sample.send() {
@@ -222,26 +311,46 @@ pub struct StreamStats {
 }
 
 /// Why a batch is refused.
-pub fn validate(header: &BatchHeader, payload: &[f32], expected: &BatchHeader, max_batch: usize) -> Result<(), String> {
+pub fn validate(
+    header: &BatchHeader,
+    payload: &[f32],
+    expected: &BatchHeader,
+    max_batch: usize,
+) -> Result<(), String> {
     if (header.run, header.layer) != (expected.run, expected.layer) {
-        return Err(format!("run {} layer {} on the stream of run {} layer {}", header.run, header.layer, expected.run, expected.layer));
+        return Err(format!(
+            "run {} layer {} on the stream of run {} layer {}",
+            header.run, header.layer, expected.run, expected.layer
+        ));
     }
     let dims = |h: &BatchHeader| (h.obs_dim, h.skill_dim, h.action_dim, h.disc_dim);
     if dims(header) != dims(expected) {
-        return Err(format!("dims (obs, skill, action, disc) {:?}, expected {:?}", dims(header), dims(expected)));
+        return Err(format!(
+            "dims (obs, skill, action, disc) {:?}, expected {:?}",
+            dims(header),
+            dims(expected)
+        ));
     }
     if header.count == 0 || header.count as usize > max_batch {
         return Err(format!("count {} outside 1..={max_batch}", header.count));
     }
     if payload.len() != header.payload_len() {
-        return Err(format!("payload of {} floats, the header announces {}", payload.len(), header.payload_len()));
+        return Err(format!(
+            "payload of {} floats, the header announces {}",
+            payload.len(),
+            header.payload_len()
+        ));
     }
     if let Some(i) = payload.iter().position(|v| !v.is_finite()) {
         return Err(format!("non-finite value {} at float {i}", payload[i]));
     }
     let n = header.count as usize;
     let (done, left) = payload[payload.len() - 2 * n..].split_at(n);
-    if done.iter().zip(left).any(|(&d, &l)| l < 1.0 || l.fract() != 0.0 || d != if l == 1.0 { 1.0 } else { 0.0 }) {
+    if done
+        .iter()
+        .zip(left)
+        .any(|(&d, &l)| l < 1.0 || l.fract() != 0.0 || d != if l == 1.0 { 1.0 } else { 0.0 })
+    {
         return Err("done flags disagree with steps_left".into());
     }
     Ok(())
@@ -249,7 +358,13 @@ pub fn validate(header: &BatchHeader, payload: &[f32], expected: &BatchHeader, m
 
 /// A payload that passed [`validate`], as a batch (whatever carried it).
 pub fn decode(header: &BatchHeader, payload: &[f32]) -> TransitionBatch {
-    let (n, o, z, a, d) = (header.count as usize, header.obs_dim as usize, header.skill_dim as usize, header.action_dim as usize, header.disc_dim as usize);
+    let (n, o, z, a, d) = (
+        header.count as usize,
+        header.obs_dim as usize,
+        header.skill_dim as usize,
+        header.action_dim as usize,
+        header.disc_dim as usize,
+    );
     let mut fields = Vec::with_capacity(7);
     let mut rest = payload;
     for width in [o, z, a, o, d, 1, 1] {
@@ -259,7 +374,20 @@ pub fn decode(header: &BatchHeader, payload: &[f32]) -> TransitionBatch {
     }
     let mut it = fields.into_iter();
     let mut next = || it.next().unwrap_or_default();
-    TransitionBatch { obs_dim: o, skill_dim: z, action_dim: a, disc_dim: d, obs: next(), skill: next(), action: next(), next_obs: next(), disc_next: next(), done: next(), steps_left: next(), policy_version: header.policy_version }
+    TransitionBatch {
+        obs_dim: o,
+        skill_dim: z,
+        action_dim: a,
+        disc_dim: d,
+        obs: next(),
+        skill: next(),
+        action: next(),
+        next_obs: next(),
+        disc_next: next(),
+        done: next(),
+        steps_left: next(),
+        policy_version: header.policy_version,
+    }
 }
 
 /// The learner's end of the transition stream: a [`TransitionSource`] that hands out exactly
@@ -285,8 +413,20 @@ impl TransitionSubscriber {
         let node = config.node("learner")?;
         clean_up_dead_nodes(&node);
         let service = config.transitions(&node)?;
-        let subscriber = service.subscriber_builder().buffer_size(config.buffer_batches).create().map_err(ice("transition subscriber"))?;
-        let expected = BatchHeader { run: config.run, layer: config.layer, obs_dim: dims.0 as u32, skill_dim: dims.1 as u32, action_dim: dims.2 as u32, disc_dim: dims.3 as u32, ..Default::default() };
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(config.buffer_batches)
+            .create()
+            .map_err(ice("transition subscriber"))?;
+        let expected = BatchHeader {
+            run: config.run,
+            layer: config.layer,
+            obs_dim: dims.0 as u32,
+            skill_dim: dims.1 as u32,
+            action_dim: dims.2 as u32,
+            disc_dim: dims.3 as u32,
+            ..Default::default()
+        };
         Ok(Self {
             node,
             _service: service,
@@ -307,7 +447,9 @@ impl TransitionSubscriber {
 
     /// Take one batch from shared memory, if there is one. Returns whether one arrived.
     fn receive_one(&mut self) -> Result<bool, ShmError> {
-        let Some(sample) = self.subscriber.receive().map_err(ice("receive"))? else { return Ok(false) };
+        let Some(sample) = self.subscriber.receive().map_err(ice("receive"))? else {
+            return Ok(false);
+        };
         let header = *sample.user_header();
         if let Err(reason) = validate(&header, sample.payload(), &self.expected, self.max_batch) {
             self.stats.rejected += 1;
@@ -319,23 +461,38 @@ impl TransitionSubscriber {
             // A new actor process, or one that was running before this learner started:
             // its stream is counted from here.
             self.stats.incarnations += 1;
-            tracing::info!(actor = header.actor, incarnation = header.incarnation, sequence = header.sequence, "actor stream starts");
+            tracing::info!(
+                actor = header.actor,
+                incarnation = header.incarnation,
+                sequence = header.sequence,
+                "actor stream starts"
+            );
             *stream = (header.incarnation, header.sequence);
         }
         if header.sequence < stream.1 {
             self.stats.duplicates += 1;
-            tracing::warn!(actor = header.actor, sequence = header.sequence, expected = stream.1, "duplicate transition batch dropped");
+            tracing::warn!(
+                actor = header.actor,
+                sequence = header.sequence,
+                expected = stream.1,
+                "duplicate transition batch dropped"
+            );
             return Ok(true);
         }
         if header.sequence > stream.1 {
             self.stats.gaps += header.sequence - stream.1;
-            tracing::warn!(actor = header.actor, missing = header.sequence - stream.1, "transition batches missing");
+            tracing::warn!(
+                actor = header.actor,
+                missing = header.sequence - stream.1,
+                "transition batches missing"
+            );
         }
         stream.1 = header.sequence + 1;
         let batch = decode(&header, sample.payload());
         self.stats.batches += 1;
         self.stats.transitions += batch.len() as u64;
-        self.pending_versions.push_back((batch.len(), batch.policy_version));
+        self.pending_versions
+            .push_back((batch.len(), batch.policy_version));
         self.pending.append(&batch);
         Ok(true)
     }
@@ -343,7 +500,11 @@ impl TransitionSubscriber {
 
 impl TransitionSubscriber {
     /// [`TransitionSource::next_transitions`], calling `on_idle` whenever nothing is waiting.
-    pub fn next_transitions_with(&mut self, count: usize, on_idle: &mut dyn FnMut()) -> Result<TransitionBatch, ShmError> {
+    pub fn next_transitions_with(
+        &mut self,
+        count: usize,
+        on_idle: &mut dyn FnMut(),
+    ) -> Result<TransitionBatch, ShmError> {
         let mut idle_since = Instant::now();
         while self.pending.len() < count {
             if self.receive_one()? {
@@ -365,7 +526,9 @@ impl TransitionSubscriber {
     fn take_versions(&mut self, mut count: usize) -> u64 {
         let mut oldest = u64::MAX;
         while count > 0 {
-            let Some(front) = self.pending_versions.front_mut() else { break };
+            let Some(front) = self.pending_versions.front_mut() else {
+                break;
+            };
             oldest = oldest.min(front.1);
             let taken = front.0.min(count);
             front.0 -= taken;
@@ -405,29 +568,55 @@ impl WeightsPublisher {
             .max_loaned_samples(1)
             .create()
             .map_err(ice("weights publisher"))?;
-        Ok(Self { _node: node, _service: service, publisher, header: WeightsHeader { run: config.run, layer: config.layer, ..Default::default() } })
+        Ok(Self {
+            _node: node,
+            _service: service,
+            publisher,
+            header: WeightsHeader {
+                run: config.run,
+                layer: config.layer,
+                ..Default::default()
+            },
+        })
     }
 }
 
 /// Policy weights as safetensors bytes.
 pub fn serialise_weights(weights: &[(String, Tensor)]) -> Result<Vec<u8>, ShmError> {
-    safetensors::serialize(weights.iter().map(|(n, t)| (n.as_str(), t)), None).map_err(|e| ShmError::Weights(e.to_string()))
+    safetensors::serialize(weights.iter().map(|(n, t)| (n.as_str(), t)), None)
+        .map_err(|e| ShmError::Weights(e.to_string()))
 }
 
 impl WeightsPublisher {
     /// Connect subscribers that arrived since the last publish and hand them the newest
     /// weights (iceoryx2 delivers history only here or on a send).
     pub fn update_connections(&self) -> Result<(), ShmError> {
-        self.publisher.update_connections().map_err(ice("update connections"))
+        self.publisher
+            .update_connections()
+            .map_err(ice("update connections"))
     }
 }
 
 impl WeightsSink for WeightsPublisher {
-    fn publish(&mut self, version: u64, weights: &[(String, Tensor)]) -> Result<(), TransportError> {
+    fn publish(
+        &mut self,
+        version: u64,
+        weights: &[(String, Tensor)],
+    ) -> Result<(), TransportError> {
         let bytes = serialise_weights(weights)?;
-        let mut sample = self.publisher.loan_slice_uninit(bytes.len()).map_err(ice("loan weights"))?;
-        *sample.user_header_mut() = WeightsHeader { version, checksum: fnv1a(&bytes), ..self.header };
-        sample.write_from_slice(&bytes).send().map_err(ice("send weights"))?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(bytes.len())
+            .map_err(ice("loan weights"))?;
+        *sample.user_header_mut() = WeightsHeader {
+            version,
+            checksum: fnv1a(&bytes),
+            ..self.header
+        };
+        sample
+            .write_from_slice(&bytes)
+            .send()
+            .map_err(ice("send weights"))?;
         Ok(())
     }
 }
@@ -447,8 +636,19 @@ impl WeightsSubscriber {
         let node = config.node("weights-reader")?;
         clean_up_dead_nodes(&node);
         let service = config.weights(&node)?;
-        let subscriber = service.subscriber_builder().buffer_size(1).history_request(1).create().map_err(ice("weights subscriber"))?;
-        Ok(Self { _node: node, _service: service, subscriber, layer: (config.run, config.layer), rejected: 0 })
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(1)
+            .history_request(1)
+            .create()
+            .map_err(ice("weights subscriber"))?;
+        Ok(Self {
+            _node: node,
+            _service: service,
+            subscriber,
+            layer: (config.run, config.layer),
+            rejected: 0,
+        })
     }
 
     /// The newest weights published since the last call, if any.
@@ -458,10 +658,15 @@ impl WeightsSubscriber {
             let h = *sample.user_header();
             if (h.run, h.layer) != self.layer || fnv1a(sample.payload()) != h.checksum {
                 self.rejected += 1;
-                tracing::warn!(version = h.version, "weights sample refused: checksum or run mismatch");
+                tracing::warn!(
+                    version = h.version,
+                    "weights sample refused: checksum or run mismatch"
+                );
                 continue;
             }
-            let tensors = candle_core::safetensors::load_buffer(sample.payload(), &candle_core::Device::Cpu).map_err(|e| ShmError::Weights(e.to_string()))?;
+            let tensors =
+                candle_core::safetensors::load_buffer(sample.payload(), &candle_core::Device::Cpu)
+                    .map_err(|e| ShmError::Weights(e.to_string()))?;
             let mut named: Vec<(String, Tensor)> = tensors.into_iter().collect();
             named.sort_by(|a, b| a.0.cmp(&b.0));
             newest = Some((h.version, named));
@@ -477,14 +682,27 @@ mod tests {
     /// A run id of its own for every test, so parallel tests never share a service.
     fn config(test: u64) -> ShmConfig {
         let run = (std::process::id() as u64) << 16 | test;
-        ShmConfig { buffer_batches: 4, max_batch: 64, send_timeout: Duration::from_millis(300), receive_timeout: Duration::from_millis(300), ..ShmConfig::new(run, 1) }
+        ShmConfig {
+            buffer_batches: 4,
+            max_batch: 64,
+            send_timeout: Duration::from_millis(300),
+            receive_timeout: Duration::from_millis(300),
+            ..ShmConfig::new(run, 1)
+        }
     }
 
     fn batch(n: usize, first: usize, version: u64) -> TransitionBatch {
         let mut b = TransitionBatch::new(2, 1, 1, 1);
         for i in first..first + n {
             let v = i as f32;
-            b.push(&[v, -v], &[0.5], &[0.1], &[v + 1.0, -v - 1.0], &[v + 1.0], 1 + i % 3);
+            b.push(
+                &[v, -v],
+                &[0.5],
+                &[0.1],
+                &[v + 1.0, -v - 1.0],
+                &[v + 1.0],
+                1 + i % 3,
+            );
         }
         b.policy_version = version;
         b
@@ -494,7 +712,8 @@ mod tests {
     fn batches_arrive_whole_in_order_and_the_rest_waits_for_the_next_call() {
         let c = config(1);
         let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
-        let mut actor = TransitionPublisher::new(&c, 7, 1, (2, 1, 1, 1), Default::default()).unwrap();
+        let mut actor =
+            TransitionPublisher::new(&c, 7, 1, (2, 1, 1, 1), Default::default()).unwrap();
         for k in 0..3 {
             actor.send(&batch(10, 10 * k, 5 + k as u64)).unwrap();
         }
@@ -507,22 +726,66 @@ mod tests {
         assert_eq!(first, expected);
         let rest = learner.next_transitions(5).unwrap();
         assert_eq!(rest.obs[..2], [25.0, -25.0]);
-        assert_eq!(rest.policy_version, 7, "the rest came from the third batch only");
-        assert_eq!(learner.stats(), StreamStats { batches: 3, transitions: 30, incarnations: 1, ..Default::default() });
+        assert_eq!(
+            rest.policy_version, 7,
+            "the rest came from the third batch only"
+        );
+        assert_eq!(
+            learner.stats(),
+            StreamStats {
+                batches: 3,
+                transitions: 30,
+                incarnations: 1,
+                ..Default::default()
+            }
+        );
         // Nothing more comes: the learner gives up after its timeout with an error, not a hang.
-        assert!(matches!(learner.next_transitions(1), Err(TransportError::Closed(_))));
+        assert!(matches!(
+            learner.next_transitions(1),
+            Err(TransportError::Closed(_))
+        ));
     }
 
     #[test]
     fn malformed_batches_gaps_and_duplicates_are_counted_not_merged() {
-        let c = ShmConfig { buffer_batches: 8, ..config(2) };
+        let c = ShmConfig {
+            buffer_batches: 8,
+            ..config(2)
+        };
         let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
         let node = c.node("raw").unwrap();
         let service = c.transitions(&node).unwrap();
-        let raw = service.publisher_builder().initial_max_slice_len(1024).create().unwrap();
+        let raw = service
+            .publisher_builder()
+            .initial_max_slice_len(1024)
+            .create()
+            .unwrap();
         let good = batch(4, 0, 0);
-        let good_payload: Vec<f32> = [&good.obs, &good.skill, &good.action, &good.next_obs, &good.disc_next, &good.done, &good.steps_left].into_iter().flatten().copied().collect();
-        let header = BatchHeader { run: c.run, layer: c.layer, actor: 3, incarnation: 9, count: 4, obs_dim: 2, skill_dim: 1, action_dim: 1, disc_dim: 1, ..Default::default() };
+        let good_payload: Vec<f32> = [
+            &good.obs,
+            &good.skill,
+            &good.action,
+            &good.next_obs,
+            &good.disc_next,
+            &good.done,
+            &good.steps_left,
+        ]
+        .into_iter()
+        .flatten()
+        .copied()
+        .collect();
+        let header = BatchHeader {
+            run: c.run,
+            layer: c.layer,
+            actor: 3,
+            incarnation: 9,
+            count: 4,
+            obs_dim: 2,
+            skill_dim: 1,
+            action_dim: 1,
+            disc_dim: 1,
+            ..Default::default()
+        };
         let send = |h: BatchHeader, payload: &[f32]| {
             let mut s = raw.loan_slice_uninit(payload.len()).unwrap();
             *s.user_header_mut() = h;
@@ -534,32 +797,80 @@ mod tests {
         let last = bad_done.len() - 5;
         bad_done[last] = 0.5;
         send(header, &good_payload); // sequence 0
-        send(BatchHeader { sequence: 1, ..header }, &nan);
-        send(BatchHeader { sequence: 2, ..header }, &good_payload[..good_payload.len() - 1]);
-        send(BatchHeader { sequence: 3, obs_dim: 3, ..header }, &good_payload);
-        send(BatchHeader { sequence: 4, ..header }, &bad_done);
+        send(
+            BatchHeader {
+                sequence: 1,
+                ..header
+            },
+            &nan,
+        );
+        send(
+            BatchHeader {
+                sequence: 2,
+                ..header
+            },
+            &good_payload[..good_payload.len() - 1],
+        );
+        send(
+            BatchHeader {
+                sequence: 3,
+                obs_dim: 3,
+                ..header
+            },
+            &good_payload,
+        );
+        send(
+            BatchHeader {
+                sequence: 4,
+                ..header
+            },
+            &bad_done,
+        );
         let got = learner.next_transitions(4).unwrap();
         assert_eq!(got, good);
-        send(BatchHeader { sequence: 0, ..header }, &good_payload); // a duplicate
-        send(BatchHeader { sequence: 7, ..header }, &good_payload); // 1..=6 never arrived whole
+        send(
+            BatchHeader {
+                sequence: 0,
+                ..header
+            },
+            &good_payload,
+        ); // a duplicate
+        send(
+            BatchHeader {
+                sequence: 7,
+                ..header
+            },
+            &good_payload,
+        ); // 1..=6 never arrived whole
         assert_eq!(learner.next_transitions(4).unwrap().len(), 4);
         let s = learner.stats();
-        assert_eq!((s.rejected, s.duplicates, s.gaps, s.batches), (4, 1, 6, 2), "{s:?}");
+        assert_eq!(
+            (s.rejected, s.duplicates, s.gaps, s.batches),
+            (4, 1, 6, 2),
+            "{s:?}"
+        );
     }
 
     #[test]
     fn a_full_or_absent_learner_makes_the_actor_wait_then_fail_instead_of_overwriting() {
         let c = config(3);
-        let mut alone = TransitionPublisher::new(&c, 1, 1, (2, 1, 1, 1), Default::default()).unwrap();
+        let mut alone =
+            TransitionPublisher::new(&c, 1, 1, (2, 1, 1, 1), Default::default()).unwrap();
         let start = Instant::now();
-        assert!(matches!(alone.send(&batch(2, 0, 0)), Err(ShmError::NoLearner(_))));
+        assert!(matches!(
+            alone.send(&batch(2, 0, 0)),
+            Err(ShmError::NoLearner(_))
+        ));
         assert!(start.elapsed() >= c.send_timeout);
         let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
         for k in 0..c.buffer_batches {
             alone.send(&batch(2, 2 * k, 0)).unwrap();
         }
         // The buffer is full and nobody reads: the next send waits its timeout and fails.
-        assert!(matches!(alone.send(&batch(2, 100, 0)), Err(ShmError::Undelivered(_))));
+        assert!(matches!(
+            alone.send(&batch(2, 100, 0)),
+            Err(ShmError::Undelivered(_))
+        ));
         // Nothing was overwritten: the learner gets the first batches, and sees the failed one as a gap.
         let got = learner.next_transitions(2 * c.buffer_batches).unwrap();
         assert_eq!(got.obs[..2], [0.0, 0.0]);
@@ -567,31 +878,52 @@ mod tests {
         learner.next_transitions(2).unwrap();
         // The send that found no learner consumed no sequence number; the one into the full buffer did.
         assert_eq!(learner.stats().gaps, 1);
-        assert!(matches!(alone.send(&batch(65, 0, 0)), Err(ShmError::BatchTooLarge { .. })));
+        assert!(matches!(
+            alone.send(&batch(65, 0, 0)),
+            Err(ShmError::BatchTooLarge { .. })
+        ));
     }
 
     #[test]
     fn late_subscribers_get_the_newest_weights_and_torn_ones_are_refused() {
         let c = config(4);
-        let w = |v: f32| vec![("actor.fc1.weight".to_string(), Tensor::new(&[[v, 2.0 * v]], &candle_core::Device::Cpu).unwrap())];
+        let w = |v: f32| {
+            vec![(
+                "actor.fc1.weight".to_string(),
+                Tensor::new(&[[v, 2.0 * v]], &candle_core::Device::Cpu).unwrap(),
+            )]
+        };
         let mut publisher = WeightsPublisher::new(&c, 64).unwrap();
         publisher.publish(1, &w(1.0)).unwrap();
         publisher.publish(2, &w(3.0)).unwrap();
         let mut actor = WeightsSubscriber::new(&c).unwrap();
-        assert!(actor.latest().unwrap().is_none(), "history is delivered when the publisher updates its connections");
+        assert!(
+            actor.latest().unwrap().is_none(),
+            "history is delivered when the publisher updates its connections"
+        );
         publisher.update_connections().unwrap();
-        let (version, got) = actor.latest().unwrap().expect("history delivers the newest weights");
+        let (version, got) = actor
+            .latest()
+            .unwrap()
+            .expect("history delivers the newest weights");
         assert_eq!(version, 2);
         assert_eq!(got[0].1.to_vec2::<f32>().unwrap(), vec![vec![3.0, 6.0]]);
         assert!(actor.latest().unwrap().is_none());
         // Grows past the initial slice size.
-        let big = vec![("big".to_string(), Tensor::zeros((64, 64), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap())];
+        let big = vec![(
+            "big".to_string(),
+            Tensor::zeros((64, 64), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
+        )];
         publisher.publish(3, &big).unwrap();
         assert_eq!(actor.latest().unwrap().unwrap().0, 3);
         // A sample whose checksum does not match its bytes is refused.
         let bytes = serialise_weights(&w(5.0)).unwrap();
         let mut s = publisher.publisher.loan_slice_uninit(bytes.len()).unwrap();
-        *s.user_header_mut() = WeightsHeader { version: 4, checksum: fnv1a(&bytes) ^ 1, ..publisher.header };
+        *s.user_header_mut() = WeightsHeader {
+            version: 4,
+            checksum: fnv1a(&bytes) ^ 1,
+            ..publisher.header
+        };
         s.write_from_slice(&bytes).send().unwrap();
         assert!(actor.latest().unwrap().is_none());
         assert_eq!(actor.rejected, 1);

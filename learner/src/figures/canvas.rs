@@ -17,7 +17,11 @@ pub struct Canvas {
 
 impl Canvas {
     pub fn new(width: usize, height: usize) -> Self {
-        Self { width, height, pixels: vec![WHITE; width * height] }
+        Self {
+            width,
+            height,
+            pixels: vec![WHITE; width * height],
+        }
     }
 
     fn blend(&mut self, x: i64, y: i64, c: Rgb, alpha: f32) {
@@ -49,7 +53,13 @@ impl Canvas {
         let n = (len * 2.0).ceil().max(1.0) as usize;
         for i in 0..=n {
             let t = i as f64 / n as f64;
-            self.dot(x0 + t * (x1 - x0), y0 + t * (y1 - y0), width / 2.0, c, alpha);
+            self.dot(
+                x0 + t * (x1 - x0),
+                y0 + t * (y1 - y0),
+                width / 2.0,
+                c,
+                alpha,
+            );
         }
     }
 
@@ -71,14 +81,21 @@ impl Canvas {
     /// Text with its top-left corner at (x, y); each glyph is 8x8 pixels times `scale`.
     pub fn text(&mut self, x: f64, y: f64, s: &str, scale: usize, c: Rgb) {
         for (i, ch) in s.chars().enumerate() {
-            let Some(glyph) = font8x8::legacy::BASIC_LEGACY.get(ch as usize) else { continue };
+            let Some(glyph) = font8x8::legacy::BASIC_LEGACY.get(ch as usize) else {
+                continue;
+            };
             let gx = x as i64 + (i * 8 * scale) as i64;
             for (row, bits) in glyph.iter().enumerate() {
                 for col in 0..8 {
                     if bits >> col & 1 == 1 {
                         for dy in 0..scale {
                             for dx in 0..scale {
-                                self.blend(gx + (col * scale + dx) as i64, y as i64 + (row * scale + dy) as i64, c, 1.0);
+                                self.blend(
+                                    gx + (col * scale + dx) as i64,
+                                    y as i64 + (row * scale + dy) as i64,
+                                    c,
+                                    1.0,
+                                );
                             }
                         }
                     }
@@ -93,7 +110,11 @@ impl Canvas {
 
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
+        let mut enc = png::Encoder::new(
+            std::io::BufWriter::new(file),
+            self.width as u32,
+            self.height as u32,
+        );
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
         let mut w = enc.write_header().map_err(|e| e.to_string())?;
@@ -115,26 +136,67 @@ pub struct Panel {
 
 impl Panel {
     /// The largest panel inside the box with equal scales on both axes.
-    pub fn equal(left: f64, top: f64, width: f64, height: f64, x: (f64, f64), y: (f64, f64)) -> Self {
+    pub fn equal(
+        left: f64,
+        top: f64,
+        width: f64,
+        height: f64,
+        x: (f64, f64),
+        y: (f64, f64),
+    ) -> Self {
         let scale = (width / (x.1 - x.0)).min(height / (y.1 - y.0));
         let (w, h) = (scale * (x.1 - x.0), scale * (y.1 - y.0));
-        Self { left: left + (width - w) / 2.0, top: top + (height - h) / 2.0, width: w, height: h, x, y }
+        Self {
+            left: left + (width - w) / 2.0,
+            top: top + (height - h) / 2.0,
+            width: w,
+            height: h,
+            x,
+            y,
+        }
     }
 
     pub fn px(&self, x: f64, y: f64) -> (f64, f64) {
-        (self.left + (x - self.x.0) / (self.x.1 - self.x.0) * self.width, self.top + (self.y.1 - y) / (self.y.1 - self.y.0) * self.height)
+        (
+            self.left + (x - self.x.0) / (self.x.1 - self.x.0) * self.width,
+            self.top + (self.y.1 - y) / (self.y.1 - self.y.0) * self.height,
+        )
     }
 
     /// Frame, a title above and the axis ranges at the corners.
     pub fn axes(&self, c: &mut Canvas, title: &str) {
-        c.frame(self.left, self.top, self.left + self.width, self.top + self.height, BLACK);
+        c.frame(
+            self.left,
+            self.top,
+            self.left + self.width,
+            self.top + self.height,
+            BLACK,
+        );
         c.text(self.left, self.top - 20.0, title, 2, BLACK);
         let (lx, hx, ly, hy) = (fmt(self.x.0), fmt(self.x.1), fmt(self.y.0), fmt(self.y.1));
         let bottom = self.top + self.height + 4.0;
         c.text(self.left, bottom, &lx, 1, BLACK);
-        c.text(self.left + self.width - Canvas::text_width(&hx, 1), bottom, &hx, 1, BLACK);
-        c.text(self.left - Canvas::text_width(&ly, 1) - 4.0, self.top + self.height - 8.0, &ly, 1, BLACK);
-        c.text(self.left - Canvas::text_width(&hy, 1) - 4.0, self.top, &hy, 1, BLACK);
+        c.text(
+            self.left + self.width - Canvas::text_width(&hx, 1),
+            bottom,
+            &hx,
+            1,
+            BLACK,
+        );
+        c.text(
+            self.left - Canvas::text_width(&ly, 1) - 4.0,
+            self.top + self.height - 8.0,
+            &ly,
+            1,
+            BLACK,
+        );
+        c.text(
+            self.left - Canvas::text_width(&hy, 1) - 4.0,
+            self.top,
+            &hy,
+            1,
+            BLACK,
+        );
     }
 }
 
@@ -144,7 +206,10 @@ pub fn fmt(v: f64) -> String {
     } else if v.abs() >= 1000.0 || v.abs() < 0.01 {
         format!("{v:.2e}")
     } else {
-        format!("{:.2}", v).trim_end_matches('0').trim_end_matches('.').to_string()
+        format!("{:.2}", v)
+            .trim_end_matches('0')
+            .trim_end_matches('.')
+            .to_string()
     }
 }
 
@@ -160,7 +225,11 @@ pub fn hue(h: f64, v: f64) -> Rgb {
         4 => (x, 0.0, 1.0),
         _ => (1.0, 0.0, x),
     };
-    [(r * v * 255.0) as u8, (g * v * 255.0) as u8, (b * v * 255.0) as u8]
+    [
+        (r * v * 255.0) as u8,
+        (g * v * 255.0) as u8,
+        (b * v * 255.0) as u8,
+    ]
 }
 
 /// Blue (-1) - white (0) - red (+1).
@@ -168,8 +237,16 @@ pub fn diverging(v: f64) -> Rgb {
     let t = v.clamp(-1.0, 1.0);
     if t < 0.0 {
         let a = -t;
-        [(255.0 * (1.0 - a * 0.8)) as u8, (255.0 * (1.0 - a * 0.6)) as u8, 255]
+        [
+            (255.0 * (1.0 - a * 0.8)) as u8,
+            (255.0 * (1.0 - a * 0.6)) as u8,
+            255,
+        ]
     } else {
-        [255, (255.0 * (1.0 - t * 0.6)) as u8, (255.0 * (1.0 - t * 0.8)) as u8]
+        [
+            255,
+            (255.0 * (1.0 - t * 0.6)) as u8,
+            (255.0 * (1.0 - t * 0.8)) as u8,
+        ]
     }
 }

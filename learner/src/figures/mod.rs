@@ -14,7 +14,15 @@ use strata_actor::{Rng, SkillPrior};
 const FIGURE_STREAM: u64 = 201;
 
 /// `learned` and `random` are the evaluation rollouts of the final skills and of the random policy.
-pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Evaluator, learned: &Paths, random: &Paths, rows: &[EpochMetrics]) -> Result<(), String> {
+pub fn write_all(
+    dir: &Path,
+    config: &Config,
+    learner: &Learner,
+    evaluator: &Evaluator,
+    learned: &Paths,
+    random: &Paths,
+    rows: &[EpochMetrics],
+) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let env = config.env.build().map_err(|e| e.to_string())?;
     let walls = env.walls();
@@ -26,26 +34,68 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
     if skills.is_empty() {
         skills = evaluator.skills().iter().take(16).cloned().collect();
     }
-    let repeated: Vec<Vec<f32>> = skills.iter().flat_map(|z| std::iter::repeat_n(z.clone(), 3)).collect();
+    let repeated: Vec<Vec<f32>> = skills
+        .iter()
+        .flat_map(|z| std::iter::repeat_n(z.clone(), 3))
+        .collect();
     let rollouts = evaluator.rollouts(learner.policy());
     let run = |rollouts: &strata_actor::rollout::SkillRollouts| {
-        let (mut rng, mut action_rng) = (Rng::stream(config.seed, FIGURE_STREAM), Rng::stream(config.seed, FIGURE_STREAM + 1));
-        rollouts.paths(&repeated, Starts::Reset(&mut rng), Some(&mut action_rng), &mut evaluator.lower_rng()).map_err(err)
+        let (mut rng, mut action_rng) = (
+            Rng::stream(config.seed, FIGURE_STREAM),
+            Rng::stream(config.seed, FIGURE_STREAM + 1),
+        );
+        rollouts
+            .paths(
+                &repeated,
+                Starts::Reset(&mut rng),
+                Some(&mut action_rng),
+                &mut evaluator.lower_rng(),
+            )
+            .map_err(err)
     };
     let paths = run(&rollouts)?;
     // Fetch with an object: the object's path beside the gripper's (the same rollouts, replayed).
-    let object = config.env.parts().iter().any(|p| p.name == "object_pos") && config.eval.part.as_ref().is_some_and(|p| p.names() != ["object_pos"]);
+    let object = config.env.parts().iter().any(|p| p.name == "object_pos")
+        && config
+            .eval
+            .part
+            .as_ref()
+            .is_some_and(|p| p.names() != ["object_pos"]);
     let object_paths = match object {
         true => {
-            let part = strata_actor::env::Selector::new("object_pos", &"object_pos".into(), &config.env).map_err(|e| e.to_string())?;
-            Some(run(&strata_actor::rollout::SkillRollouts { part: &part, ..rollouts })?)
+            let part =
+                strata_actor::env::Selector::new("object_pos", &"object_pos".into(), &config.env)
+                    .map_err(|e| e.to_string())?;
+            Some(run(&strata_actor::rollout::SkillRollouts {
+                part: &part,
+                ..rollouts
+            })?)
         }
         false => None,
     };
-    let colours: Vec<canvas::Rgb> = skills.iter().enumerate().map(|(i, z)| skill_colour(prior, z, i, skills.len())).collect();
+    let colours: Vec<canvas::Rgb> = skills
+        .iter()
+        .enumerate()
+        .map(|(i, z)| skill_colour(prior, z, i, skills.len()))
+        .collect();
     // A part of several 3-d points (the hand's fingertips): each point's end position per rollout.
-    let points = paths.first().and_then(|p| p.first()).map_or(1, |s| if s.len() >= 6 && s.len() % 3 == 0 { s.len() / 3 } else { 1 });
-    let extent = extent(env.bounds(), &[&paths, learned, random, object_paths.as_ref().unwrap_or(&Vec::new())], points);
+    let points = paths.first().and_then(|p| p.first()).map_or(1, |s| {
+        if s.len() >= 6 && s.len() % 3 == 0 {
+            s.len() / 3
+        } else {
+            1
+        }
+    });
+    let extent = extent(
+        env.bounds(),
+        &[
+            &paths,
+            learned,
+            random,
+            object_paths.as_ref().unwrap_or(&Vec::new()),
+        ],
+        points,
+    );
 
     let mut c = Canvas::new(720, 760);
     let panel = Panel::equal(70.0, 60.0, 620.0, 640.0, extent.0, extent.1);
@@ -63,29 +113,61 @@ pub fn write_all(dir: &Path, config: &Config, learner: &Learner, evaluator: &Eva
     for (k, path) in object_paths.iter().flatten().enumerate() {
         draw_path(&mut c, &panel, path, colours[k / 3], 0.8);
     }
-    for (x, y) in paths.first().and_then(|p| p.first()).map(|s| xy_points(s, points)).unwrap_or_default() {
+    for (x, y) in paths
+        .first()
+        .and_then(|p| p.first())
+        .map(|s| xy_points(s, points))
+        .unwrap_or_default()
+    {
         let (x, y) = panel.px(x, y);
         c.dot(x, y, 6.0, BLACK, 1.0);
     }
     let base = evaluator.base_steps();
-    let steps = if base == config.skills.length { String::new() } else { format!(" ({base} base steps)") };
+    let steps = if base == config.skills.length {
+        String::new()
+    } else {
+        format!(" ({base} base steps)")
+    };
     let what = match (points > 1, object_paths.is_some()) {
         (true, _) => format!(", ends of {points} points"),
         (false, true) => ", thin: object".to_string(),
         _ => String::new(),
     };
-    panel.axes(&mut c, &format!("skills: {} z x 3, T = {}{steps}{what}", skills.len(), config.skills.length));
+    panel.axes(
+        &mut c,
+        &format!(
+            "skills: {} z x 3, T = {}{steps}{what}",
+            skills.len(),
+            config.skills.length
+        ),
+    );
     c.save(&dir.join("skills.png"))?;
 
     // Coverage: evaluation rollouts of the skills beside a uniformly random policy.
     let mut c = Canvas::new(1300, 700);
-    for (i, (name, ps)) in [("skills", learned), ("random policy", random)].into_iter().enumerate() {
-        let p = Panel::equal(70.0 + i as f64 * 640.0, 60.0, 580.0, 600.0, extent.0, extent.1);
+    for (i, (name, ps)) in [("skills", learned), ("random policy", random)]
+        .into_iter()
+        .enumerate()
+    {
+        let p = Panel::equal(
+            70.0 + i as f64 * 640.0,
+            60.0,
+            580.0,
+            600.0,
+            extent.0,
+            extent.1,
+        );
         draw_walls(&mut c, &p, &walls);
         for path in ps.iter() {
             for s in path {
                 let (x, y) = p.px(s[0] as f64, s.get(1).copied().unwrap_or(0.0) as f64);
-                c.dot(x, y, 2.0, if i == 0 { [20, 110, 60] } else { [40, 70, 200] }, 0.6);
+                c.dot(
+                    x,
+                    y,
+                    2.0,
+                    if i == 0 { [20, 110, 60] } else { [40, 70, 200] },
+                    0.6,
+                );
             }
         }
         p.axes(&mut c, &format!("{name}: {} cells", evaluator.coverage(ps)));
@@ -100,7 +182,10 @@ fn skill_colour(prior: SkillPrior, z: &[f32], i: usize, n: usize) -> canvas::Rgb
     match (prior, z) {
         (SkillPrior::Continuous { dim: 2 }, [a, b]) => {
             let angle = (*b as f64).atan2(*a as f64) / std::f64::consts::TAU;
-            hue(angle, 0.45 + 0.55 * ((a * a + b * b).sqrt() as f64 / 1.07).min(1.0))
+            hue(
+                angle,
+                0.45 + 0.55 * ((a * a + b * b).sqrt() as f64 / 1.07).min(1.0),
+            )
         }
         _ => hue(i as f64 / n as f64, 0.85),
     }
@@ -116,7 +201,11 @@ fn extent(bounds: Option<Vec<(f32, f32)>>, sets: &[&Paths], points: usize) -> Ex
         return ((b[0].0 as f64, b[0].1 as f64), (y.0 as f64, y.1 as f64));
     }
     let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
-    for (x, y) in sets.iter().flat_map(|p| p.iter().flatten()).flat_map(|s| xy_points(s, points)) {
+    for (x, y) in sets
+        .iter()
+        .flat_map(|p| p.iter().flatten())
+        .flat_map(|s| xy_points(s, points))
+    {
         for (k, v) in [x, y].into_iter().enumerate() {
             lo[k] = lo[k].min(v);
             hi[k] = hi[k].max(v);
@@ -130,7 +219,9 @@ fn extent(bounds: Option<Vec<(f32, f32)>>, sets: &[&Paths], points: usize) -> Ex
 fn xy_points(s: &[f32], points: usize) -> Vec<(f64, f64)> {
     match points {
         1 => vec![(s[0] as f64, s.get(1).copied().unwrap_or(0.0) as f64)],
-        _ => (0..points).map(|j| (s[3 * j] as f64, s[3 * j + 1] as f64)).collect(),
+        _ => (0..points)
+            .map(|j| (s[3 * j] as f64, s[3 * j + 1] as f64))
+            .collect(),
     }
 }
 
@@ -160,10 +251,22 @@ fn draw_path(c: &mut Canvas, p: &Panel, path: &[Vec<f32>], colour: canvas::Rgb, 
 /// The map varies the first two numbers the discriminator sees over the figures' x-y extent,
 /// so it is drawn only where those are the coverage coordinates (a nav or maze position, or a
 /// filter equal to `eval.part`); the rest comes from a reset state.
-fn discriminator_map(dir: &Path, config: &Config, learner: &Learner, extent: Extent, walls: &[Wall]) -> Result<(), String> {
+fn discriminator_map(
+    dir: &Path,
+    config: &Config,
+    learner: &Learner,
+    extent: Extent,
+    walls: &[Wall],
+) -> Result<(), String> {
     let disc = learner.discriminator();
-    let (sees, counts) = (config.disc_selector().map_err(|e| e.to_string())?, config.coverage_selector().map_err(|e| e.to_string())?);
-    let point_env = matches!(config.env, strata_actor::EnvConfig::Nav(_) | strata_actor::EnvConfig::Maze(_));
+    let (sees, counts) = (
+        config.disc_selector().map_err(|e| e.to_string())?,
+        config.coverage_selector().map_err(|e| e.to_string())?,
+    );
+    let point_env = matches!(
+        config.env,
+        strata_actor::EnvConfig::Nav(_) | strata_actor::EnvConfig::Maze(_)
+    );
     if sees != counts && !(point_env && config.discriminator.obs.names() == ["obs"]) {
         return Ok(());
     }
@@ -181,10 +284,16 @@ fn discriminator_map(dir: &Path, config: &Config, learner: &Learner, extent: Ext
             if obs_dim > 1 {
                 s[1] = (ys.1 - (iy as f64 + 0.5) / n as f64 * (ys.1 - ys.0)) as f32;
             }
-            states.extend(strata_actor::rollout::normalise(&s, &s0, config.skills.state_norm));
+            states.extend(strata_actor::rollout::normalise(
+                &s,
+                &s0,
+                config.skills.state_norm,
+            ));
         }
     }
-    let out = disc.output_rows(states, n * n, obs_dim).map_err(|e| e.to_string())?;
+    let out = disc
+        .output_rows(states, n * n, obs_dim)
+        .map_err(|e| e.to_string())?;
     let k = disc.prior().input_dim();
     let panels = match disc.prior() {
         SkillPrior::Continuous { dim } => dim.min(4),
@@ -198,8 +307,12 @@ fn discriminator_map(dir: &Path, config: &Config, learner: &Learner, extent: Ext
             for ix in 0..n {
                 let row = &out[(iy * n + ix) * k..(iy * n + ix + 1) * k];
                 let colour = match disc.prior() {
-                    SkillPrior::Continuous { .. } => diverging(tanh_gaussian_mean(row[j] as f64, disc.sigma())),
-                    SkillPrior::Discrete { count } => hue(SkillPrior::index_of(row) as f64 / count as f64, 0.9),
+                    SkillPrior::Continuous { .. } => {
+                        diverging(tanh_gaussian_mean(row[j] as f64, disc.sigma()))
+                    }
+                    SkillPrior::Discrete { count } => {
+                        hue(SkillPrior::index_of(row) as f64 / count as f64, 0.9)
+                    }
                 };
                 let (x, y) = (p.left + ix as f64 * cw, p.top + iy as f64 * ch);
                 c.fill(x, y, x + cw + 1.0, y + ch + 1.0, colour);
@@ -217,8 +330,18 @@ fn discriminator_map(dir: &Path, config: &Config, learner: &Learner, extent: Ext
 
 /// `E[tanh(u)]`, `u ~ N(mu, sigma^2)`, by 5-point Gauss-Hermite quadrature.
 fn tanh_gaussian_mean(mu: f64, sigma: f64) -> f64 {
-    const NODES: [(f64, f64); 5] = [(0.0, 0.945_308_720_482_942), (0.958_572_464_613_819, 0.393_619_323_152_241), (-0.958_572_464_613_819, 0.393_619_323_152_241), (2.020_182_870_456_086, 0.019_953_242_059_046), (-2.020_182_870_456_086, 0.019_953_242_059_046)];
-    NODES.iter().map(|(x, w)| w * (mu + std::f64::consts::SQRT_2 * sigma * x).tanh()).sum::<f64>() / std::f64::consts::PI.sqrt()
+    const NODES: [(f64, f64); 5] = [
+        (0.0, 0.945_308_720_482_942),
+        (0.958_572_464_613_819, 0.393_619_323_152_241),
+        (-0.958_572_464_613_819, 0.393_619_323_152_241),
+        (2.020_182_870_456_086, 0.019_953_242_059_046),
+        (-2.020_182_870_456_086, 0.019_953_242_059_046),
+    ];
+    NODES
+        .iter()
+        .map(|(x, w)| w * (mu + std::f64::consts::SQRT_2 * sigma * x).tanh())
+        .sum::<f64>()
+        / std::f64::consts::PI.sqrt()
 }
 
 fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), String> {
@@ -235,13 +358,41 @@ fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), String> {
     ];
     let mut c = Canvas::new(1400, 680);
     for (i, (name, get)) in series.iter().enumerate() {
-        let pts: Vec<(f64, f64)> = rows.iter().filter_map(|m| get(m).map(|v| (m.epoch as f64, v))).collect();
+        let pts: Vec<(f64, f64)> = rows
+            .iter()
+            .filter_map(|m| get(m).map(|v| (m.epoch as f64, v)))
+            .collect();
         let (col, row) = (i % 4, i / 4);
-        let (left, top, w, h) = (70.0 + col as f64 * 340.0, 50.0 + row as f64 * 320.0, 270.0, 240.0);
-        let x = (pts.first().map_or(0.0, |p| p.0), pts.last().map_or(1.0, |p| p.0).max(pts.first().map_or(0.0, |p| p.0) + 1.0));
-        let (lo, hi) = pts.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
-        let y = if pts.is_empty() { (0.0, 1.0) } else if hi - lo < 1e-9 { (lo - 0.5, hi + 0.5) } else { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) };
-        let p = Panel { left, top, width: w, height: h, x, y };
+        let (left, top, w, h) = (
+            70.0 + col as f64 * 340.0,
+            50.0 + row as f64 * 320.0,
+            270.0,
+            240.0,
+        );
+        let x = (
+            pts.first().map_or(0.0, |p| p.0),
+            pts.last()
+                .map_or(1.0, |p| p.0)
+                .max(pts.first().map_or(0.0, |p| p.0) + 1.0),
+        );
+        let (lo, hi) = pts.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+            (lo.min(p.1), hi.max(p.1))
+        });
+        let y = if pts.is_empty() {
+            (0.0, 1.0)
+        } else if hi - lo < 1e-9 {
+            (lo - 0.5, hi + 0.5)
+        } else {
+            (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+        };
+        let p = Panel {
+            left,
+            top,
+            width: w,
+            height: h,
+            x,
+            y,
+        };
         if y.0 < 0.0 && y.1 > 0.0 {
             let (x0, y0) = p.px(x.0, 0.0);
             c.line(x0, y0, left + w, y0, 1.0, LIGHT, 1.0);
@@ -253,7 +404,13 @@ fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), String> {
         p.axes(&mut c, name);
         c.text(left + w / 2.0 - 20.0, top + h + 16.0, "epoch", 1, GREY);
         if let Some(last) = pts.last() {
-            c.text(left + 4.0, top + 4.0, &format!("last {}", fmt(last.1)), 1, GREY);
+            c.text(
+                left + 4.0,
+                top + 4.0,
+                &format!("last {}", fmt(last.1)),
+                1,
+                GREY,
+            );
         }
     }
     c.save(path)

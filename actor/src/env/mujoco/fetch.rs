@@ -50,10 +50,38 @@ impl FetchTask {
     fn constants(self) -> Task {
         let object = |x, y, z| Some([x, y, z, 1.0, 0.0, 0.0, 0.0]);
         match self {
-            FetchTask::Reach => Task { model: "fetch/reach.xml", slides: [0.4049, 0.48, 0.0], object: None, block_gripper: true, gripper_extra_height: 0.2, obj_range: 0.15 },
-            FetchTask::Push => Task { model: "fetch/push.xml", slides: [0.405, 0.48, 0.0], object: object(1.25, 0.53, 0.4), block_gripper: true, gripper_extra_height: 0.0, obj_range: 0.15 },
-            FetchTask::Slide => Task { model: "fetch/slide.xml", slides: [0.05, 0.48, 0.0], object: object(1.7, 1.1, 0.41), block_gripper: true, gripper_extra_height: -0.02, obj_range: 0.1 },
-            FetchTask::PickAndPlace => Task { model: "fetch/pick_and_place.xml", slides: [0.405, 0.48, 0.0], object: object(1.25, 0.53, 0.4), block_gripper: false, gripper_extra_height: 0.2, obj_range: 0.15 },
+            FetchTask::Reach => Task {
+                model: "fetch/reach.xml",
+                slides: [0.4049, 0.48, 0.0],
+                object: None,
+                block_gripper: true,
+                gripper_extra_height: 0.2,
+                obj_range: 0.15,
+            },
+            FetchTask::Push => Task {
+                model: "fetch/push.xml",
+                slides: [0.405, 0.48, 0.0],
+                object: object(1.25, 0.53, 0.4),
+                block_gripper: true,
+                gripper_extra_height: 0.0,
+                obj_range: 0.15,
+            },
+            FetchTask::Slide => Task {
+                model: "fetch/slide.xml",
+                slides: [0.05, 0.48, 0.0],
+                object: object(1.7, 1.1, 0.41),
+                block_gripper: true,
+                gripper_extra_height: -0.02,
+                obj_range: 0.1,
+            },
+            FetchTask::PickAndPlace => Task {
+                model: "fetch/pick_and_place.xml",
+                slides: [0.405, 0.48, 0.0],
+                object: object(1.25, 0.53, 0.4),
+                block_gripper: false,
+                gripper_extra_height: 0.2,
+                obj_range: 0.15,
+            },
         }
     }
 
@@ -99,7 +127,12 @@ impl Fetch {
         // reset_mocap_welds: the weld pulls the gripper onto the mocap, no offset.
         // SAFETY: writes numbers into the model's own equality array before any data exists.
         unsafe {
-            for (ty, data) in model.eq_type().to_vec().into_iter().zip(model.eq_data_mut().iter_mut()) {
+            for (ty, data) in model
+                .eq_type()
+                .to_vec()
+                .into_iter()
+                .zip(model.eq_data_mut().iter_mut())
+            {
                 if ty == mjtEq::mjEQ_WELD {
                     data[..7].copy_from_slice(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
                 }
@@ -107,7 +140,10 @@ impl Fetch {
         }
         let mut sim = Sim::new(Arc::new(model), SUBSTEPS);
         let ids = Self::ids(&sim, t.object.is_some())?;
-        for (name, value) in ["robot0:slide0", "robot0:slide1", "robot0:slide2"].iter().zip(t.slides) {
+        for (name, value) in ["robot0:slide0", "robot0:slide1", "robot0:slide2"]
+            .iter()
+            .zip(t.slides)
+        {
             let adr = sim.qpos_adr(sim.joint(name)?);
             sim.data.qpos_mut()[adr] = value;
         }
@@ -125,26 +161,63 @@ impl Fetch {
         }
         let initial_gripper_xpos = sim.data.site_xpos()[ids.grip];
         let initial = sim.start_here();
-        let mut env = Self { task, sim, ids, initial, initial_gripper_xpos, obj_range: t.obj_range, block_gripper: t.block_gripper };
+        let mut env = Self {
+            task,
+            sim,
+            ids,
+            initial,
+            initial_gripper_xpos,
+            obj_range: t.obj_range,
+            block_gripper: t.block_gripper,
+        };
         env.reset(&mut Rng::new(0));
         Ok(env)
     }
 
     fn ids(sim: &Sim, has_object: bool) -> Result<Ids, EnvError> {
         let m = sim.model();
-        let robot_joints: Vec<usize> = (0..m.ffi().njnt as usize).filter(|&j| m.id_to_name(MjtObjBase::mjOBJ_JOINT, j).is_some_and(|n| n.starts_with("robot"))).collect();
+        let robot_joints: Vec<usize> = (0..m.ffi().njnt as usize)
+            .filter(|&j| {
+                m.id_to_name(MjtObjBase::mjOBJ_JOINT, j)
+                    .is_some_and(|n| n.starts_with("robot"))
+            })
+            .collect();
         let [.., a, b] = robot_joints[..] else {
-            return Err(EnvError::Model("the Fetch model has fewer than two robot joints".into()));
+            return Err(EnvError::Model(
+                "the Fetch model has fewer than two robot joints".into(),
+            ));
         };
         let mocap_body = sim.body("robot0:mocap")?;
-        let mocap = usize::try_from(m.body_mocapid()[mocap_body]).map_err(|_| EnvError::Model("robot0:mocap is not a mocap body".into()))?;
+        let mocap = usize::try_from(m.body_mocapid()[mocap_body])
+            .map_err(|_| EnvError::Model("robot0:mocap is not a mocap body".into()))?;
         let weld = (0..m.ffi().neq as usize)
-            .find(|&i| m.eq_type()[i] == mjtEq::mjEQ_WELD && (m.eq_obj1id()[i] as usize == mocap_body || m.eq_obj2id()[i] as usize == mocap_body))
+            .find(|&i| {
+                m.eq_type()[i] == mjtEq::mjEQ_WELD
+                    && (m.eq_obj1id()[i] as usize == mocap_body
+                        || m.eq_obj2id()[i] as usize == mocap_body)
+            })
             .ok_or_else(|| EnvError::Model("the Fetch model has no weld on robot0:mocap".into()))?;
         let (o1, o2) = (m.eq_obj1id()[weld] as usize, m.eq_obj2id()[weld] as usize);
         let welded = if o1 == mocap_body { o2 } else { o1 };
-        let (object_site, object_joint_qpos) = if has_object { (Some(sim.site("object0")?), Some(sim.qpos_adr(sim.joint("object0:joint")?))) } else { (None, None) };
-        Ok(Ids { grip: sim.site("robot0:grip")?, object_site, object_joint_qpos, fingers: [(sim.qpos_adr(a), sim.qvel_adr(a)), (sim.qpos_adr(b), sim.qvel_adr(b))], mocap, welded })
+        let (object_site, object_joint_qpos) = if has_object {
+            (
+                Some(sim.site("object0")?),
+                Some(sim.qpos_adr(sim.joint("object0:joint")?)),
+            )
+        } else {
+            (None, None)
+        };
+        Ok(Ids {
+            grip: sim.site("robot0:grip")?,
+            object_site,
+            object_joint_qpos,
+            fingers: [
+                (sim.qpos_adr(a), sim.qvel_adr(a)),
+                (sim.qpos_adr(b), sim.qvel_adr(b)),
+            ],
+            mocap,
+            welded,
+        })
     }
 
     pub fn task(&self) -> FetchTask {
@@ -160,20 +233,33 @@ impl Fetch {
     }
 
     fn set_action(&mut self, action: &[f32]) {
-        let a: Vec<f64> = (0..4).map(|i| action.get(i).map_or(0.0, |&v| (v as f64).clamp(-1.0, 1.0))).collect();
+        let a: Vec<f64> = (0..4)
+            .map(|i| action.get(i).map_or(0.0, |&v| (v as f64).clamp(-1.0, 1.0)))
+            .collect();
         let gripper = if self.block_gripper { 0.0 } else { a[3] };
         // ctrl_set_action: position actuators take a target relative to the current finger position.
         let ctrl: Vec<f64> = {
             let (m, qpos) = (self.sim.model(), self.sim.data.qpos());
             (0..m.ffi().nu as usize)
-                .map(|i| if m.actuator_biastype()[i] == mjtBias::mjBIAS_NONE { gripper } else { qpos[m.jnt_qposadr()[m.actuator_trnid()[i][0] as usize] as usize] + gripper })
+                .map(|i| {
+                    if m.actuator_biastype()[i] == mjtBias::mjBIAS_NONE {
+                        gripper
+                    } else {
+                        qpos[m.jnt_qposadr()[m.actuator_trnid()[i][0] as usize] as usize] + gripper
+                    }
+                })
                 .collect()
         };
         self.sim.data.ctrl_mut().copy_from_slice(&ctrl);
         // mocap_set_action: restart the mocap at the welded body, then displace it.
-        let (pos, quat) = (self.sim.data.xpos()[self.ids.welded], self.sim.data.xquat()[self.ids.welded]);
-        self.sim.data.mocap_pos_mut()[self.ids.mocap] = std::array::from_fn(|i| pos[i] + 0.05 * a[i]);
-        self.sim.data.mocap_quat_mut()[self.ids.mocap] = std::array::from_fn(|i| quat[i] + GRIPPER_QUAT[i]);
+        let (pos, quat) = (
+            self.sim.data.xpos()[self.ids.welded],
+            self.sim.data.xquat()[self.ids.welded],
+        );
+        self.sim.data.mocap_pos_mut()[self.ids.mocap] =
+            std::array::from_fn(|i| pos[i] + 0.05 * a[i]);
+        self.sim.data.mocap_quat_mut()[self.ids.mocap] =
+            std::array::from_fn(|i| quat[i] + GRIPPER_QUAT[i]);
     }
 
     fn block_fingers(&mut self) {
@@ -191,7 +277,11 @@ fn mat2euler(m: &[f64; 9]) -> [f64; 3] {
     let at = |r: usize, c: usize| m[3 * r + c];
     let cy = (at(2, 2) * at(2, 2) + at(1, 2) * at(1, 2)).sqrt();
     if cy > f64::EPSILON * 4.0 {
-        [-at(1, 2).atan2(at(2, 2)), -(-at(0, 2)).atan2(cy), -at(0, 1).atan2(at(0, 0))]
+        [
+            -at(1, 2).atan2(at(2, 2)),
+            -(-at(0, 2)).atan2(cy),
+            -at(0, 1).atan2(at(0, 0)),
+        ]
     } else {
         [0.0, -(-at(0, 2)).atan2(cy), -(-at(1, 0)).atan2(at(1, 1))]
     }
@@ -214,7 +304,10 @@ impl Environment for Fetch {
             let mut xy = [g[0], g[1]];
             while ((xy[0] - g[0]).powi(2) + (xy[1] - g[1]).powi(2)).sqrt() < 0.1 {
                 let r = self.obj_range as f32;
-                xy = [g[0] + rng.uniform_in(-r, r) as f64, g[1] + rng.uniform_in(-r, r) as f64];
+                xy = [
+                    g[0] + rng.uniform_in(-r, r) as f64,
+                    g[1] + rng.uniform_in(-r, r) as f64,
+                ];
             }
             self.sim.data.qpos_mut()[adr..adr + 2].copy_from_slice(&xy);
         }

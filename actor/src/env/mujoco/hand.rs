@@ -19,7 +19,13 @@ pub struct HandReachConfig {}
 pub(super) const SUBSTEPS: usize = 20;
 const ACTION_DIM: usize = 20;
 
-const FINGERTIPS: [&str; 5] = ["robot0:S_fftip", "robot0:S_mftip", "robot0:S_rftip", "robot0:S_lftip", "robot0:S_thtip"];
+const FINGERTIPS: [&str; 5] = [
+    "robot0:S_fftip",
+    "robot0:S_mftip",
+    "robot0:S_rftip",
+    "robot0:S_lftip",
+    "robot0:S_thtip",
+];
 
 const INITIAL_QPOS: [(&str, f64); 24] = [
     ("robot0:WRJ1", -0.16514339750464327),
@@ -60,14 +66,24 @@ impl HandReach {
     pub const OBS_DIM: usize = 63;
 
     pub fn new() -> Result<Self, EnvError> {
-        let mut sim = Sim::new(Arc::new(load_model(Assets::Robotics, "hand/reach.xml")?), SUBSTEPS);
+        let mut sim = Sim::new(
+            Arc::new(load_model(Assets::Robotics, "hand/reach.xml")?),
+            SUBSTEPS,
+        );
         let m = sim.model();
         let joints: Vec<(usize, usize)> = (0..m.ffi().njnt as usize)
-            .filter(|&j| m.id_to_name(MjtObjBase::mjOBJ_JOINT, j).is_some_and(|n| n.starts_with("robot")))
+            .filter(|&j| {
+                m.id_to_name(MjtObjBase::mjOBJ_JOINT, j)
+                    .is_some_and(|n| n.starts_with("robot"))
+            })
             .map(|j| (sim.qpos_adr(j), sim.qvel_adr(j)))
             .collect();
         if joints.len() != 24 || m.ffi().nu as usize != ACTION_DIM {
-            return Err(EnvError::Model(format!("the hand model has {} robot joints and {} actuators, expected 24 and 20", joints.len(), m.ffi().nu)));
+            return Err(EnvError::Model(format!(
+                "the hand model has {} robot joints and {} actuators, expected 24 and 20",
+                joints.len(),
+                m.ffi().nu
+            )));
         }
         let mut tips = [0; 5];
         for (t, name) in tips.iter_mut().zip(FINGERTIPS) {
@@ -79,13 +95,22 @@ impl HandReach {
         }
         sim.data.forward();
         let initial = sim.start_here();
-        let mut env = Self { sim, joints, tips, initial };
+        let mut env = Self {
+            sim,
+            joints,
+            tips,
+            initial,
+        };
         env.reset(&mut Rng::new(0));
         Ok(env)
     }
 
     pub fn fingertips(&self) -> Vec<f32> {
-        self.tips.iter().flat_map(|&s| self.sim.data.site_xpos()[s]).map(|v| v as f32).collect()
+        self.tips
+            .iter()
+            .flat_map(|&s| self.sim.data.site_xpos()[s])
+            .map(|v| v as f32)
+            .collect()
     }
 }
 
@@ -114,7 +139,11 @@ impl Environment for HandReach {
 
     fn observe(&self) -> Vec<f32> {
         let d = &self.sim.data;
-        let mut obs: Vec<f32> = self.joints.iter().map(|&(q, _)| d.qpos()[q] as f32).collect();
+        let mut obs: Vec<f32> = self
+            .joints
+            .iter()
+            .map(|&(q, _)| d.qpos()[q] as f32)
+            .collect();
         obs.extend(self.joints.iter().map(|&(_, v)| d.qvel()[v] as f32));
         obs.extend(self.fingertips());
         obs

@@ -28,7 +28,10 @@ pub struct AntConfig {
 
 impl Default for AntConfig {
     fn default() -> Self {
-        Self { contact_forces: true, reset_noise: 0.1 }
+        Self {
+            contact_forces: true,
+            reset_noise: 0.1,
+        }
     }
 }
 
@@ -45,7 +48,13 @@ impl Default for HalfCheetahConfig {
 }
 
 pub fn check_reset_noise(noise: f64) -> Result<(), EnvError> {
-    if noise >= 0.0 && noise.is_finite() { Ok(()) } else { Err(EnvError::Config(format!("env.reset_noise must be >= 0, got {noise}"))) }
+    if noise >= 0.0 && noise.is_finite() {
+        Ok(())
+    } else {
+        Err(EnvError::Config(format!(
+            "env.reset_noise must be >= 0, got {noise}"
+        )))
+    }
 }
 
 /// Ant or HalfCheetah, with gymnasium's v5 reset and step.
@@ -65,7 +74,13 @@ impl Locomotion {
     pub const HALF_CHEETAH_OBS_DIM: usize = 17;
 
     pub fn ant(config: &AntConfig) -> Result<Self, EnvError> {
-        Self::new("ant.xml", Body::Ant { contact_forces: config.contact_forces }, config.reset_noise)
+        Self::new(
+            "ant.xml",
+            Body::Ant {
+                contact_forces: config.contact_forces,
+            },
+            config.reset_noise,
+        )
     }
 
     pub fn half_cheetah(config: &HalfCheetahConfig) -> Result<Self, EnvError> {
@@ -74,7 +89,11 @@ impl Locomotion {
 
     fn new(file: &str, body: Body, reset_noise: f64) -> Result<Self, EnvError> {
         check_reset_noise(reset_noise)?;
-        let mut env = Self { sim: Sim::new(Arc::new(load_model(Assets::Gymnasium, file)?), SUBSTEPS), body, reset_noise };
+        let mut env = Self {
+            sim: Sim::new(Arc::new(load_model(Assets::Gymnasium, file)?), SUBSTEPS),
+            body,
+            reset_noise,
+        };
         env.reset(&mut Rng::new(0));
         Ok(env)
     }
@@ -128,8 +147,16 @@ impl Environment for Locomotion {
             Body::HalfCheetah => d.qpos()[1..].to_vec(),
         };
         obs.extend_from_slice(d.qvel());
-        if let Body::Ant { contact_forces: true } = self.body {
-            obs.extend(d.cfrc_ext()[1..].iter().flatten().map(|f| f.clamp(-1.0, 1.0)));
+        if let Body::Ant {
+            contact_forces: true,
+        } = self.body
+        {
+            obs.extend(
+                d.cfrc_ext()[1..]
+                    .iter()
+                    .flatten()
+                    .map(|f| f.clamp(-1.0, 1.0)),
+            );
         }
         obs.into_iter().map(|v| v as f32).collect()
     }

@@ -12,8 +12,8 @@ mod locomotion;
 
 pub use fetch::{Fetch, FetchConfig, FetchTask};
 pub use hand::{HandReach, HandReachConfig};
-pub use locomotion::{AntConfig, HalfCheetahConfig, Locomotion};
 pub(crate) use locomotion::check_reset_noise;
+pub use locomotion::{AntConfig, HalfCheetahConfig, Locomotion};
 
 use super::{EnvConfig, EnvError};
 use mujoco_rs::mujoco_c::{mjtState, mjtWarning};
@@ -32,7 +32,9 @@ pub(crate) enum Assets {
 /// Where the fetched dependencies live: `STRATA_DEPS_DIR` at run time, else the folder the
 /// build fetched them into.
 fn deps_dir() -> PathBuf {
-    std::env::var_os("STRATA_DEPS_DIR").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("STRATA_DEPS_DIR")))
+    std::env::var_os("STRATA_DEPS_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("STRATA_DEPS_DIR")))
 }
 
 fn model_path(assets: Assets, file: &str) -> PathBuf {
@@ -72,7 +74,8 @@ pub(crate) fn load_model(assets: Assets, file: &str) -> Result<MjModel, EnvError
             path.display()
         )));
     }
-    MjModel::from_xml(&path).map_err(|e| EnvError::Model(format!("loading MuJoCo model {}: {e:?}", path.display())))
+    MjModel::from_xml(&path)
+        .map_err(|e| EnvError::Model(format!("loading MuJoCo model {}: {e:?}", path.display())))
 }
 
 /// One simulation: a model and its data, plus
@@ -101,7 +104,12 @@ const STATE: u32 = mjtState::mjSTATE_INTEGRATION as u32;
 
 impl Sim {
     pub fn new(model: Arc<MjModel>, substeps: usize) -> Self {
-        Self { data: MjData::new(model), substeps, bad_states: 0, before_last_substep: None }
+        Self {
+            data: MjData::new(model),
+            substeps,
+            bad_states: 0,
+            before_last_substep: None,
+        }
     }
 
     pub fn model(&self) -> &MjModel {
@@ -109,7 +117,11 @@ impl Sim {
     }
 
     pub fn start_here(&self) -> Start {
-        Start { time: self.data.time(), qpos: self.data.qpos().to_vec(), qvel: self.data.qvel().to_vec() }
+        Start {
+            time: self.data.time(),
+            qpos: self.data.qpos().to_vec(),
+            qvel: self.data.qvel().to_vec(),
+        }
     }
 
     /// `mj_resetData`, then `start` (the caller finishes the reset and runs `mj_forward`).
@@ -121,7 +133,9 @@ impl Sim {
     }
 
     fn id(&self, kind: MjtObjBase, what: &str, name: &str) -> Result<usize, EnvError> {
-        self.model().name_to_id(kind, name).ok_or_else(|| EnvError::Model(format!("the MuJoCo model has no {what} named {name:?}")))
+        self.model().name_to_id(kind, name).ok_or_else(|| {
+            EnvError::Model(format!("the MuJoCo model has no {what} named {name:?}"))
+        })
     }
 
     pub fn site(&self, name: &str) -> Result<usize, EnvError> {
@@ -171,7 +185,14 @@ impl Sim {
 
     fn bad_state_warnings(&self) -> i32 {
         let w = &self.data.ffi().warning;
-        [mjtWarning::mjWARN_BADQPOS, mjtWarning::mjWARN_BADQVEL, mjtWarning::mjWARN_BADQACC].iter().map(|&k| w[k as usize].number).sum()
+        [
+            mjtWarning::mjWARN_BADQPOS,
+            mjtWarning::mjWARN_BADQVEL,
+            mjtWarning::mjWARN_BADQACC,
+        ]
+        .iter()
+        .map(|&k| w[k as usize].number)
+        .sum()
     }
 
     /// Start counting divergence afresh (at every reset, after the reset's `mj_forward`).
@@ -192,7 +213,9 @@ impl Sim {
         let (jacp, jacr) = self.data.jac_site(true, true, site);
         let qvel = self.data.qvel();
         let nv = qvel.len();
-        let mul = |j: &[f64]| -> [f64; 3] { std::array::from_fn(|r| (0..nv).map(|c| j[r * nv + c] * qvel[c]).sum()) };
+        let mul = |j: &[f64]| -> [f64; 3] {
+            std::array::from_fn(|r| (0..nv).map(|c| j[r * nv + c] * qvel[c]).sum())
+        };
         (mul(&jacp), mul(&jacr))
     }
 
@@ -200,7 +223,9 @@ impl Sim {
     pub fn state(&self) -> Vec<f64> {
         match &self.before_last_substep {
             Some(before) => std::iter::once(1.0).chain(before.iter().copied()).collect(),
-            None => std::iter::once(0.0).chain(self.data.state(STATE).iter().copied()).collect(),
+            None => std::iter::once(0.0)
+                .chain(self.data.state(STATE).iter().copied())
+                .collect(),
         }
     }
 
@@ -209,7 +234,9 @@ impl Sim {
     pub fn set_state(&mut self, state: &[f64]) -> Result<bool, EnvError> {
         super::check_state(state, 1 + self.model().state_size(STATE))?;
         let (stepped, physics) = (state[0] == 1.0, &state[1..]);
-        self.data.set_state(physics, STATE).map_err(|e| EnvError::Model(format!("restoring a MuJoCo state: {e:?}")))?;
+        self.data
+            .set_state(physics, STATE)
+            .map_err(|e| EnvError::Model(format!("restoring a MuJoCo state: {e:?}")))?;
         self.data.forward();
         self.mark_episode_start();
         if stepped {
@@ -257,7 +284,8 @@ impl PhysicsTimer {
 
     /// `mj_step` calls per second of time spent inside `mj_step`.
     pub fn steps_per_s(&self) -> f64 {
-        PHYSICS_STEPS.load(Ordering::Relaxed) as f64 / (PHYSICS_NANOS.load(Ordering::Relaxed) as f64 * 1e-9)
+        PHYSICS_STEPS.load(Ordering::Relaxed) as f64
+            / (PHYSICS_NANOS.load(Ordering::Relaxed) as f64 * 1e-9)
     }
 }
 

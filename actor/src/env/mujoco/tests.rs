@@ -12,7 +12,10 @@ fn fetch(task: FetchTask) -> Fetch {
 }
 
 fn site_xpos(sim: &Sim, name: &str) -> [f64; 3] {
-    let id = sim.model().name_to_id(MjtObjBase::mjOBJ_SITE, name).unwrap();
+    let id = sim
+        .model()
+        .name_to_id(MjtObjBase::mjOBJ_SITE, name)
+        .unwrap();
     sim.data.site_xpos()[id]
 }
 
@@ -22,7 +25,12 @@ fn close(a: &[f32], b: &[f64], tol: f64) -> bool {
 
 #[test]
 fn fetch_observations_have_gymnasium_roboticss_layout() {
-    for (task, dim) in [(FetchTask::Reach, 10), (FetchTask::Push, 25), (FetchTask::Slide, 25), (FetchTask::PickAndPlace, 25)] {
+    for (task, dim) in [
+        (FetchTask::Reach, 10),
+        (FetchTask::Push, 25),
+        (FetchTask::Slide, 25),
+        (FetchTask::PickAndPlace, 25),
+    ] {
         let mut env = fetch(task);
         assert_eq!((env.obs_dim(), env.action_dim()), (dim, 4), "{task:?}");
         let obs = env.reset(&mut Rng::new(3));
@@ -32,24 +40,45 @@ fn fetch_observations_have_gymnasium_roboticss_layout() {
         }
         let obs = env.observe();
         let grip = site_xpos(&env.sim, "robot0:grip");
-        assert!(close(&obs[0..3], &grip, 1e-6), "{task:?}: grip_pos is obs[0..3]");
+        assert!(
+            close(&obs[0..3], &grip, 1e-6),
+            "{task:?}: grip_pos is obs[0..3]"
+        );
         let f = env.features();
         if task == FetchTask::Reach {
-            assert!(close(&f, &[grip, grip].concat(), 1e-6), "Reach: achieved goal = gripper");
+            assert!(
+                close(&f, &[grip, grip].concat(), 1e-6),
+                "Reach: achieved goal = gripper"
+            );
             continue;
         }
         let object = site_xpos(&env.sim, "object0");
-        assert!(close(&obs[3..6], &object, 1e-6), "{task:?}: object_pos is obs[3..6]");
+        assert!(
+            close(&obs[3..6], &object, 1e-6),
+            "{task:?}: object_pos is obs[3..6]"
+        );
         let rel: Vec<f64> = (0..3).map(|i| object[i] - grip[i]).collect();
         assert!(close(&obs[6..9], &rel, 1e-5), "{task:?}: object_rel_pos");
-        assert!(close(&f, &[object, grip, object].concat(), 1e-6), "{task:?}: features achieved_goal, gripper_pos, object_pos");
+        assert!(
+            close(&f, &[object, grip, object].concat(), 1e-6),
+            "{task:?}: features achieved_goal, gripper_pos, object_pos"
+        );
         // gripper_state: the two finger joints' positions.
-        let fingers: Vec<f64> = ["robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint"].iter().map(|n| env.sim.data.qpos()[env.sim.qpos_adr(env.sim.joint(n).unwrap())]).collect();
+        let fingers: Vec<f64> = [
+            "robot0:r_gripper_finger_joint",
+            "robot0:l_gripper_finger_joint",
+        ]
+        .iter()
+        .map(|n| env.sim.data.qpos()[env.sim.qpos_adr(env.sim.joint(n).unwrap())])
+        .collect();
         let mut got = obs[9..11].to_vec();
         got.sort_by(f32::total_cmp);
         let mut want = fingers.clone();
         want.sort_by(f64::total_cmp);
-        assert!(close(&got, &want, 1e-6), "{task:?}: gripper_state {got:?} vs finger joints {want:?}");
+        assert!(
+            close(&got, &want, 1e-6),
+            "{task:?}: gripper_state {got:?} vs finger joints {want:?}"
+        );
     }
 }
 
@@ -67,12 +96,19 @@ fn fetch_is_deterministic_under_a_seed_and_the_seed_places_the_object() {
     };
     assert_eq!(run(11), run(11));
     let (a, b) = (run(11), run(12));
-    assert_ne!(a[0][3..5], b[0][3..5], "another seed, another object position");
+    assert_ne!(
+        a[0][3..5],
+        b[0][3..5],
+        "another seed, another object position"
+    );
     // The object starts within obj_range of the gripper and at least 0.1 m from it.
     for seed in 0..20 {
         let o = &run(seed)[0];
         let d = ((o[6] as f64).powi(2) + (o[7] as f64).powi(2)).sqrt();
-        assert!((0.1..=0.15 * 2f64.sqrt() + 1e-6).contains(&d), "seed {seed}: object {d} m from the gripper");
+        assert!(
+            (0.1..=0.15 * 2f64.sqrt() + 1e-6).contains(&d),
+            "seed {seed}: object {d} m from the gripper"
+        );
     }
 }
 
@@ -93,7 +129,10 @@ fn a_fetch_action_moves_the_gripper_the_way_it_points() {
                 // 10 steps of 0.05 m asked for; the weld lags a little behind the mocap.
                 assert!(moved * sign > 0.2, "axis {axis}: moved {moved}");
             } else {
-                assert!(moved.abs() < 0.05, "axis {axis} also moved axis {i} by {moved}");
+                assert!(
+                    moved.abs() < 0.05,
+                    "axis {axis} also moved axis {i} by {moved}"
+                );
             }
         }
     }
@@ -107,8 +146,17 @@ fn the_push_object_stays_on_the_table_under_a_no_op() {
         env.step(&[0.0; 4]);
     }
     let end = env.observe();
-    assert!((end[5] - 0.425).abs() < 0.01, "object z {} (the table top is at 0.4, the block's half height 0.025)", end[5]);
-    assert!((end[3] - start[3]).abs() < 1e-3 && (end[4] - start[4]).abs() < 1e-3, "the object slid: {:?} -> {:?}", &start[3..6], &end[3..6]);
+    assert!(
+        (end[5] - 0.425).abs() < 0.01,
+        "object z {} (the table top is at 0.4, the block's half height 0.025)",
+        end[5]
+    );
+    assert!(
+        (end[3] - start[3]).abs() < 1e-3 && (end[4] - start[4]).abs() < 1e-3,
+        "the object slid: {:?} -> {:?}",
+        &start[3..6],
+        &end[3..6]
+    );
     assert!(!env.diverged());
 }
 
@@ -117,13 +165,28 @@ fn hand_reach_observes_joints_velocities_and_fingertips() {
     let mut env = HandReach::new().unwrap();
     assert_eq!((env.obs_dim(), env.action_dim()), (63, 20));
     let first = env.reset(&mut Rng::new(1));
-    assert_eq!(first, env.reset(&mut Rng::new(2)), "HandReach always starts in the same pose");
-    let a: Vec<f32> = (0..20).map(|i| if i % 2 == 0 { 0.8 } else { -0.8 }).collect();
+    assert_eq!(
+        first,
+        env.reset(&mut Rng::new(2)),
+        "HandReach always starts in the same pose"
+    );
+    let a: Vec<f32> = (0..20)
+        .map(|i| if i % 2 == 0 { 0.8 } else { -0.8 })
+        .collect();
     for _ in 0..5 {
         env.step(&a);
     }
     let obs = env.observe();
-    let tips: Vec<f64> = ["robot0:S_fftip", "robot0:S_mftip", "robot0:S_rftip", "robot0:S_lftip", "robot0:S_thtip"].iter().flat_map(|n| site_xpos(&env.sim, n)).collect();
+    let tips: Vec<f64> = [
+        "robot0:S_fftip",
+        "robot0:S_mftip",
+        "robot0:S_rftip",
+        "robot0:S_lftip",
+        "robot0:S_thtip",
+    ]
+    .iter()
+    .flat_map(|n| site_xpos(&env.sim, n))
+    .collect();
     assert!(close(&obs[48..63], &tips, 1e-6));
     assert!(close(&env.features(), &tips, 1e-6));
     assert_ne!(obs[..24], first[..24], "absolute control moved the joints");
@@ -141,15 +204,33 @@ fn ant_reports_its_torso_xy_outside_the_observation() {
     let root = sim.qpos_adr(sim.joint("root").unwrap());
     let qpos = &sim.data.qpos()[root..root + 3];
     let xy = env.features();
-    assert!(close(&xy, &qpos[..2], 1e-6), "xy {xy:?} vs the torso's free joint {qpos:?}");
+    assert!(
+        close(&xy, &qpos[..2], 1e-6),
+        "xy {xy:?} vs the torso's free joint {qpos:?}"
+    );
     // The torso body's frame, computed one substep earlier, agrees to within that substep.
     let xpos = sim.data.xpos()[sim.body("torso").unwrap()];
     assert!(close(&xy, &xpos[..2], 1e-3), "xy {xy:?} vs torso {xpos:?}");
     assert!(xy[0].abs() + xy[1].abs() > 0.01, "the ant moved: {xy:?}");
     let obs = env.observe();
-    assert!(close(&obs[..1], &qpos[2..3], 1e-6), "the observation starts at the torso z");
-    assert!(obs[27..].iter().all(|f| f.abs() <= 1.0), "contact forces are clipped");
-    assert_eq!(Locomotion::ant(&AntConfig { contact_forces: false, ..Default::default() }).unwrap().observe().len(), 27);
+    assert!(
+        close(&obs[..1], &qpos[2..3], 1e-6),
+        "the observation starts at the torso z"
+    );
+    assert!(
+        obs[27..].iter().all(|f| f.abs() <= 1.0),
+        "contact forces are clipped"
+    );
+    assert_eq!(
+        Locomotion::ant(&AntConfig {
+            contact_forces: false,
+            ..Default::default()
+        })
+        .unwrap()
+        .observe()
+        .len(),
+        27
+    );
     let mut cheetah = Locomotion::half_cheetah(&HalfCheetahConfig::default()).unwrap();
     assert_eq!((cheetah.observe().len(), cheetah.action_dim()), (17, 6));
     for _ in 0..20 {
@@ -184,7 +265,10 @@ fn a_saved_state_continues_exactly() {
         let expected: Vec<Vec<f32>> = (0..4).map(|_| ant.step(&[-0.5; 8])).collect();
         let mut other = Locomotion::ant(&AntConfig::default()).unwrap();
         other.set_state(&saved).unwrap();
-        assert_eq!((0..4).map(|_| other.step(&[-0.5; 8])).collect::<Vec<_>>(), expected);
+        assert_eq!(
+            (0..4).map(|_| other.step(&[-0.5; 8])).collect::<Vec<_>>(),
+            expected
+        );
     }
 }
 
@@ -193,9 +277,21 @@ fn diverged_physics_ends_the_episode_and_never_reaches_the_batch() {
     let env_config = EnvConfig::FetchPush(FetchConfig::default());
     let mut envs: Vec<Box<dyn Environment>> = (0..2).map(|_| env_config.build().unwrap()).collect();
     let disc = Selector::new("discriminator.obs", &"gripper_pos".into(), &env_config).unwrap();
-    let rollout = RolloutConfig { skill_length: 5, episode_length: 10, state_norm: true, disc, env_threads: 2 };
+    let rollout = RolloutConfig {
+        skill_length: 5,
+        episode_length: 10,
+        state_norm: true,
+        disc,
+        env_threads: 2,
+    };
     envs[0].reset(&mut Rng::new(0));
-    let mut collector = Collector::from_envs(envs, Default::default(), SkillPrior::Continuous { dim: 2 }, rollout, Rng::new(1));
+    let mut collector = Collector::from_envs(
+        envs,
+        Default::default(),
+        SkillPrior::Continuous { dim: 2 },
+        rollout,
+        Rng::new(1),
+    );
     let mut rng = Rng::new(2);
     let policy = Policy::new(25 + 2, 4, &[16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
     // Poison env 0's first position (after the step flag and the time): MuJoCo meets the
@@ -207,7 +303,14 @@ fn diverged_physics_ends_the_episode_and_never_reaches_the_batch() {
     let batch = collector.collect(&policy, 20, 0).unwrap();
     assert_eq!(batch.len(), 20);
     assert_eq!(batch.disc_dim, 3);
-    assert!(batch.obs.iter().chain(&batch.next_obs).chain(&batch.disc_next).all(|v| v.is_finite()));
+    assert!(
+        batch
+            .obs
+            .iter()
+            .chain(&batch.next_obs)
+            .chain(&batch.disc_next)
+            .all(|v| v.is_finite())
+    );
     assert_eq!(collector.diverged_episodes(), 1);
 }
 
@@ -216,8 +319,22 @@ fn environment_threads_do_not_change_what_is_collected() {
     let env = EnvConfig::FetchPickAndPlace(FetchConfig::default());
     let collect = |threads: usize| {
         let disc = Selector::new("discriminator.obs", &"obs".into(), &env).unwrap();
-        let rollout = RolloutConfig { skill_length: 4, episode_length: 6, state_norm: true, disc, env_threads: threads };
-        let mut c = Collector::new(&env, 5, Default::default(), SkillPrior::Continuous { dim: 2 }, rollout, Rng::new(3)).unwrap();
+        let rollout = RolloutConfig {
+            skill_length: 4,
+            episode_length: 6,
+            state_norm: true,
+            disc,
+            env_threads: threads,
+        };
+        let mut c = Collector::new(
+            &env,
+            5,
+            Default::default(),
+            SkillPrior::Continuous { dim: 2 },
+            rollout,
+            Rng::new(3),
+        )
+        .unwrap();
         let policy = Policy::new(25 + 2, 4, &[16], (-5.0, 2.0), 1.0, &mut Rng::new(4)).unwrap();
         c.collect(&policy, 30, 0).unwrap()
     };
