@@ -9,6 +9,7 @@ cd "$(dirname "$0")/.."
 venv=${VENV:-/tmp/strata-python-bench}
 [ -x "$venv/bin/python" ] || python3 -m venv "$venv"
 "$venv/bin/pip" install -q --disable-pip-version-check mujoco==3.17.0 gymnasium==1.4.0 gymnasium-robotics==1.4.2 numpy
-out=${1:-/tmp/strata-parity.json}
-"$venv/bin/python" scripts/parity.py "$out"
+out=$(realpath -m "${1:-/tmp/strata-parity.json}")
+# Python's MuJoCo writes MUJOCO_LOG.TXT into its working directory: not this repository.
+(cd "$(dirname "$out")" && "$venv/bin/python" "$OLDPWD/scripts/parity.py" "$out")
 cargo run --release -q -j 2 -p strata-actor --example replay -- "$out"

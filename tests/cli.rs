@@ -7,6 +7,8 @@ use common::{Coordinator, strata_run, strata_run_json as json};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
+use strata_core::RunDir;
+use strata_core::run_dir::Figure;
 
 /// One cluster at a time: on 2 cores, parallel runs would slow each other's epochs enough to
 /// blur the timing the tests hold them to (a stop within 5 s).
@@ -130,9 +132,9 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     // The same bar as `strata train`'s 15-epoch test: the algorithm code is the same.
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
     assert!(ratio >= 1.8, "coverage ratio {ratio}: {done}");
-    let out_dir = std::path::Path::new(done["out_dir"].as_str().unwrap());
+    let run_dir = RunDir::new(done["out_dir"].as_str().unwrap());
     assert!(
-        out_dir.join("summary.json").exists() && out_dir.join("figures/skills.png").exists(),
+        run_dir.summary().exists() && run_dir.layer(1, 1).figure(Figure::Skills).exists(),
         "{done}"
     );
     assert!(
@@ -168,7 +170,7 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     );
     let policy = candle_core::safetensors::load(&file, &candle_core::Device::Cpu).unwrap();
     let checkpoint = candle_core::safetensors::load(
-        out_dir.join("checkpoints/epoch-000015/tensors.safetensors"),
+        run_dir.layer(1, 1).checkpoints().epoch(15).tensors(),
         &candle_core::Device::Cpu,
     )
     .unwrap();

@@ -7,6 +7,8 @@ mod common;
 use common::{Coordinator, strata_run, strata_run_json as json};
 use serde_json::Value;
 use std::time::{Duration, Instant};
+use strata_core::RunDir;
+use strata_core::run_dir::Figure;
 
 /// `strata run ARGS`, which must fail; its stderr.
 fn refused(url: &str, args: &[&str]) -> String {
@@ -76,17 +78,12 @@ fn check_layers(url: &str, run: &Value, k: usize, first: usize) {
         Some(k),
         "{run}"
     );
-    let dir = std::path::PathBuf::from(run["out_dir"].as_str().unwrap());
+    let dir = RunDir::new(run["out_dir"].as_str().unwrap());
     for layer in 1..=k {
-        let d = dir.join(format!("layer-{layer}"));
-        for f in [
-            "metrics.csv",
-            "summary.json",
-            "figures/skills.png",
-            "figures/coverage.png",
-            "figures/curves.png",
-        ] {
-            assert!(d.join(f).exists(), "{}", d.join(f).display());
+        let d = dir.layer(layer, k);
+        let figures = [Figure::Skills, Figure::Coverage, Figure::Curves].map(|f| d.figure(f));
+        for f in [d.metrics(), d.summary()].iter().chain(&figures) {
+            assert!(f.exists(), "{}", f.display());
         }
         assert_eq!(
             frozen[layer - 1]["summary"]["layer"].as_u64(),
@@ -239,8 +236,8 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
         e.contains("skill_length 10") && e.contains("has 2, 5, true"),
         "{e}"
     );
-    let blob = std::path::PathBuf::from(run2["out_dir"].as_str().unwrap())
-        .join("frozen/layer-1.safetensors");
+    let frozen = RunDir::new(run2["out_dir"].as_str().unwrap()).frozen();
+    let blob = frozen.path(&frozen.entries().unwrap()[0]);
     let mut bytes = std::fs::read(&blob).unwrap();
     bytes[100] ^= 1;
     std::fs::write(&blob, bytes).unwrap();

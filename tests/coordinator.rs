@@ -7,8 +7,8 @@ use common::Coordinator;
 use strata_proto::v1::members_client::MembersClient;
 use strata_proto::v1::runs_client::RunsClient;
 use strata_proto::v1::{
-    FetchWeightsRequest, GetLogsRequest, HeartbeatRequest, ListRunsRequest, Run, RunId,
-    StartRunRequest, WatchRunRequest,
+    FetchWeightsRequest, GetLogsRequest, GetRunRequest, HeartbeatRequest, ListRunsRequest,
+    RegisterRequest, Role, Run, StartRunRequest, StopRunRequest, WatchRunRequest,
 };
 use tonic::Code;
 
@@ -132,8 +132,8 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
         "{e:?}"
     );
     for e in [
-        err(c.get_run(RunId { id: 42 }).await),
-        err(c.stop_run(RunId { id: 42 }).await),
+        err(c.get_run(GetRunRequest { id: 42 }).await),
+        err(c.stop_run(StopRunRequest { id: 42 }).await),
     ] {
         assert_eq!(
             (e.code(), e.message()),
@@ -141,7 +141,7 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
         );
     }
     assert!(
-        c.get_run(RunId { id: 1 }).await.is_err(),
+        c.get_run(GetRunRequest { id: 1 }).await.is_err(),
         "the server is still up, and registered nothing"
     );
     let e = c
@@ -158,7 +158,7 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
     let e = c
         .get_logs(GetLogsRequest {
             id: 42,
-            role: "driver".into(),
+            role: 77,
             tail_bytes: 0,
         })
         .await
@@ -169,24 +169,31 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
     );
     // A process no live run knows (left over from a deleted run, say) is told to stop.
     let mut members = MembersClient::connect(server.url.clone()).await.unwrap();
-    let reply = members
-        .heartbeat(HeartbeatRequest {
-            run_id: 42,
-            role: "actor".into(),
-            slot: 0,
-            pid: std::process::id(),
-            progress: None,
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    assert!(reply.stop);
-    let who = HeartbeatRequest {
+    let beat = HeartbeatRequest {
         run_id: 42,
-        role: "actor".into(),
+        role: Role::Actor as i32,
         slot: 0,
         pid: std::process::id(),
         progress: None,
+    };
+    let reply = members.heartbeat(beat.clone()).await.unwrap().into_inner();
+    assert!(reply.stop);
+    let e = members
+        .heartbeat(HeartbeatRequest {
+            role: Role::Unspecified as i32,
+            ..beat
+        })
+        .await
+        .unwrap_err();
+    assert!(
+        e.code() == Code::InvalidArgument && e.message().starts_with("role:"),
+        "{e:?}"
+    );
+    let who = RegisterRequest {
+        run_id: 42,
+        role: Role::Actor as i32,
+        slot: 0,
+        pid: std::process::id(),
     };
     let e = members.register(who).await.unwrap_err();
     assert_eq!(

@@ -4,6 +4,7 @@
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use strata_core::RunDir;
 
 fn repo() -> &'static Path {
     Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
@@ -55,7 +56,7 @@ fn wait(p: &mut Process, limit: Duration) -> std::process::ExitStatus {
 
 /// Epochs the learner has written to metrics.csv so far.
 fn epochs_done(out: &Path) -> usize {
-    std::fs::read_to_string(out.join("metrics.csv"))
+    std::fs::read_to_string(RunDir::new(out).layer(1, 1).metrics())
         .map(|t| t.lines().count().saturating_sub(1))
         .unwrap_or(0)
 }
@@ -146,9 +147,10 @@ impl Cluster {
     fn finish(&mut self) -> serde_json::Value {
         let status = wait(&mut self.learner, Duration::from_secs(300));
         assert!(status.success(), "learner: {status}");
-        let summary: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(self.out.join("summary.json")).unwrap())
-                .unwrap();
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(RunDir::new(&self.out).summary()).unwrap(),
+        )
+        .unwrap();
         // The same bar as `strata train`'s 15-epoch test: the algorithm code is the same.
         let ratio = summary["coverage_ratio"].as_f64().unwrap();
         assert!(ratio >= 1.8, "coverage ratio {ratio}: {summary}");

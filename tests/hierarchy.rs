@@ -3,9 +3,11 @@
 
 mod common;
 
-use common::{deterministic_metrics, strata};
+use common::{deterministic_metrics, stopped, strata};
 use std::path::Path;
 use std::process::Output;
+use strata_core::RunDir;
+use strata_core::run_dir::Figure;
 
 fn ok(out: &Output) -> String {
     assert!(
@@ -66,7 +68,7 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
         "--quiet",
     ]));
 
-    let s = json(&run.join("summary.json"));
+    let s = json(&RunDir::new(&run).summary());
     let layers = s["layers"].as_array().expect("layers");
     assert_eq!(layers.len(), 2, "{s}");
     let (c1, c2) = (
@@ -89,25 +91,20 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
         "the top-level keys describe the top layer"
     );
     for k in 1..=2 {
-        let dir = run.join(format!("layer-{k}"));
-        assert_eq!(deterministic_metrics(&dir).len(), 7);
-        assert!(dir.join("checkpoints/latest").exists() && dir.join("config.toml").exists());
-        for f in [
-            "skills.png",
-            "discriminator.png",
-            "coverage.png",
-            "curves.png",
-        ] {
+        let dir = RunDir::new(&run).layer(k as usize, 2);
+        assert_eq!(deterministic_metrics(dir.root()).len(), 7);
+        assert!(dir.checkpoints().latest_file().exists() && dir.config().exists());
+        for f in Figure::ALL {
             assert_eq!(
-                &std::fs::read(dir.join("figures").join(f)).unwrap()[..4],
+                &std::fs::read(dir.figure(f)).unwrap()[..4],
                 b"\x89PNG",
-                "layer {k} {f}"
+                "layer {k} {f:?}"
             );
         }
-        assert_eq!(json(&dir.join("summary.json"))["layer"].as_u64(), Some(k));
+        assert_eq!(json(&dir.summary())["layer"].as_u64(), Some(k));
     }
-    let manifest = json(&run.join("frozen/manifest.json"));
-    assert_eq!(manifest.as_array().map(|m| m.len()), Some(2), "{manifest}");
+    let frozen = RunDir::new(&run).frozen().entries().unwrap();
+    assert_eq!(frozen.len(), 2, "{frozen:?}");
 
     // Stopped in layer 1 and resumed, the run ends exactly as the uninterrupted one.
     let split = tmp.path().join("split");
@@ -121,7 +118,8 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
         "--stop-after",
         "3",
     ]);
-    assert!(ok(&o).is_empty() && !split.join("layer-2").exists());
+    stopped(&o);
+    assert!(o.stdout.is_empty() && !RunDir::new(&split).layer(2, 2).root().exists());
     ok(&strata(&[
         "train",
         "--resume",
@@ -130,14 +128,14 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
     ]));
     for k in 1..=2 {
         assert_eq!(
-            deterministic_metrics(&split.join(format!("layer-{k}"))),
-            deterministic_metrics(&run.join(format!("layer-{k}"))),
+            deterministic_metrics(RunDir::new(&split).layer(k, 2).root()),
+            deterministic_metrics(RunDir::new(&run).layer(k, 2).root()),
             "layer {k}"
         );
     }
 
     // A frozen blob that fails its checksum is refused, never executed.
-    let blob = run.join("frozen/layer-1.safetensors");
+    let blob = RunDir::new(&run).frozen().path(&frozen[0]);
     let mut bytes = std::fs::read(&blob).unwrap();
     let last = bytes.len() - 1;
     bytes[last] ^= 0x20;

@@ -3,9 +3,11 @@
 
 mod common;
 
-use common::{deterministic_metrics, ok, repo, stderr, strata};
+use common::{deterministic_metrics, layer, ok, repo, stderr, stopped, strata};
 use std::path::Path;
 use std::process::Command;
+use strata_core::RunDir;
+use strata_core::run_dir::Figure;
 
 #[test]
 fn fetch_push_skills_reach_more_gripper_positions_than_a_random_policy() {
@@ -19,7 +21,7 @@ fn fetch_push_skills_reach_more_gripper_positions_than_a_random_policy() {
     ];
     ok(&strata(&args));
     let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(layer(&out).summary()).unwrap()).unwrap();
     let (coverage, random) = (
         summary["coverage"].as_u64().unwrap(),
         summary["random_coverage"].as_u64().unwrap(),
@@ -29,15 +31,10 @@ fn fetch_push_skills_reach_more_gripper_positions_than_a_random_policy() {
         coverage >= 2 * random,
         "skills {coverage} cells, random policy {random}"
     );
-    for figure in [
-        "skills.png",
-        "coverage.png",
-        "discriminator.png",
-        "curves.png",
-    ] {
-        assert!(out.join("figures").join(figure).is_file(), "{figure}");
+    for figure in Figure::ALL {
+        assert!(layer(&out).figure(figure).is_file(), "{figure:?}");
     }
-    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    let config = std::fs::read_to_string(RunDir::new(&out).config()).unwrap();
     assert!(
         config.contains("obs = \"gripper_pos\""),
         "the resolved config keeps the filter:\n{config}"
@@ -150,7 +147,12 @@ fn a_stopped_fetch_run_resumes_exactly() {
             "--set", "sac.steps=16", "--set", "discriminator.steps=8", "--set", "eval.rollouts=4",
         ];
         args.extend_from_slice(extra);
-        ok(&strata(&args));
+        let out = strata(&args);
+        if extra.contains(&"--stop-after") {
+            stopped(&out);
+        } else {
+            ok(&out);
+        }
     };
     let (whole, stopped) = (tmp.path().join("whole"), tmp.path().join("stopped"));
     run(&whole, &[]);

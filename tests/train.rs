@@ -3,12 +3,14 @@
 
 mod common;
 
-use common::{deterministic_metrics, ok, repo, stderr, strata};
+use common::{deterministic_metrics, layer, ok, repo, stderr, stopped, strata};
 use std::path::Path;
 use std::process::Command;
+use strata_core::run_dir::Figure;
+use strata_core::{RunDir, exit_code};
 
 fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"))
+    serde_json::from_str(&std::fs::read_to_string(layer(dir).summary()).expect("summary.json"))
         .expect("summary is JSON")
 }
 
@@ -47,19 +49,19 @@ fn default_config_learns_skills_that_cover_more_than_a_random_policy() {
         "{s}"
     );
     assert_eq!(s["env_steps"].as_u64(), Some(15_000));
-    for f in [
-        "skills.png",
-        "discriminator.png",
-        "coverage.png",
-        "curves.png",
-    ] {
-        let png = std::fs::read(out.join("figures").join(f)).unwrap();
-        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{f}");
+    for f in Figure::ALL {
+        let png = std::fs::read(layer(&out).figure(f)).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{f:?}");
     }
     assert_eq!(deterministic_metrics(&out).len(), 16);
-    assert!(std::fs::read_dir(out.join("tensorboard")).unwrap().count() >= 1);
-    assert!(out.join("checkpoints/latest").exists());
-    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(
+        std::fs::read_dir(layer(&out).tensorboard())
+            .unwrap()
+            .count()
+            >= 1
+    );
+    assert!(layer(&out).checkpoints().latest_file().exists());
+    let config = std::fs::read_to_string(RunDir::new(&out).config()).unwrap();
     assert!(
         config.contains("[sac]") && config.contains("seed = 1"),
         "config.toml is fully resolved"
@@ -127,7 +129,12 @@ fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
         ];
         args.extend_from_slice(&SMALL);
         args.extend_from_slice(extra);
-        ok(&strata(&args));
+        let out = strata(&args);
+        if extra.contains(&"--stop-after") {
+            stopped(&out);
+        } else {
+            ok(&out);
+        }
         dir
     };
     let a = run("a", &[]);
@@ -136,7 +143,7 @@ fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
 
     let c = run("c", &["--stop-after", "3"]);
     assert!(
-        !c.join("summary.json").exists(),
+        !layer(&c).summary().exists(),
         "a stopped run has no summary yet"
     );
     assert_eq!(deterministic_metrics(&c).len(), 4);
@@ -188,7 +195,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_and_ends_as_an_uninterrupted_on
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let latest = killed.join("checkpoints/latest");
+    let latest = layer(&killed).checkpoints().latest_file();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
     while !std::fs::read_to_string(&latest).is_ok_and(|l| l.trim() >= "epoch-000003") {
         assert!(
@@ -224,9 +231,30 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(!o.status.success());
+    assert_eq!(o.status.code(), Some(exit_code::FAILED));
     assert!(stderr(&o).contains("learning_rate"), "{}", stderr(&o));
     assert!(!out.exists(), "nothing is created for a bad config");
+    // A usage error is clap's, with its own exit code; --help names the choices, the
+    // environment variables and the exit codes.
+    let o = strata(&["train", "--quiet"]);
+    assert_eq!(o.status.code(), Some(exit_code::USAGE), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--config"), "{}", stderr(&o));
+    let help = String::from_utf8(strata(&["--help"]).stdout).unwrap();
+    for wanted in [
+        "STRATA_LOG",
+        "STRATA_DEPS_DIR",
+        "STRATA_COORDINATOR",
+        "3  stopped",
+    ] {
+        assert!(help.contains(wanted), "no {wanted} in\n{help}");
+    }
+    let help = String::from_utf8(strata(&["run", "list", "--help"]).stdout).unwrap();
+    for wanted in [
+        "[env: STRATA_COORDINATOR",
+        "possible values: pending, running",
+    ] {
+        assert!(help.contains(wanted), "no {wanted} in\n{help}");
+    }
     for (set, key) in [
         ("env.delta=0", "env.delta"),
         ("skills.length=0", "skills.length"),
@@ -267,7 +295,7 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
         "--quiet",
     ];
     args.extend_from_slice(&SMALL);
-    ok(&strata(&args));
+    stopped(&strata(&args));
     // The same --out again is refused.
     let o = strata(&[
         "train",
@@ -284,7 +312,7 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
 
     // An absurd learning rate makes the next epoch's losses non-finite: the run stops with
     // an error naming the epoch and the epoch-2 checkpoint stays the latest, loadable.
-    let cfg = run.join("config.toml");
+    let cfg = RunDir::new(&run).config();
     let text = std::fs::read_to_string(&cfg)
         .unwrap()
         .replace("lr = 0.0003", "lr = 1e30");
@@ -293,13 +321,13 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("at epoch 3"), "{}", stderr(&o));
     assert_eq!(
-        std::fs::read_to_string(run.join("checkpoints/latest")).unwrap(),
+        std::fs::read_to_string(layer(&run).checkpoints().latest_file()).unwrap(),
         "epoch-000002"
     );
 
     // A corrupt checkpoint is named in the error.
     std::fs::write(
-        run.join("checkpoints/epoch-000002/tensors.safetensors"),
+        layer(&run).checkpoints().epoch(2).tensors(),
         b"not safetensors",
     )
     .unwrap();

@@ -7,7 +7,8 @@
 //! cargo run --release -p strata-actor --example replay -- episodes.json [--tolerance 1e-4]
 //! ```
 
-use strata_actor::{EnvConfig, Rng};
+use strata_actor::env;
+use strata_core::{EnvConfig, Rng};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -34,7 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
                 .unwrap_or_default()
         };
-        let mut env = env_config.build()?;
+        let mut env = env::build(&env_config)?;
         // The reset state (when the original's reset is deterministic) and the recorded state.
         let reset = env.reset(&mut Rng::new(0));
         let reset_diff = max_diff(&reset, &floats(&e["obs"][0]));

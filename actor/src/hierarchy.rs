@@ -11,90 +11,35 @@
 //! skill starts with its own `s0` (re-read at each lower skill start); lower layers act
 //! stochastically, as they were trained, unless `hierarchy.lower_actions = "mean"`.
 //!
-//! A frozen layer travels as one safetensors blob (its policy's tensors plus a JSON
-//! description under the metadata key [`META_KEY`]) and an FNV-1a checksum of the blob's
-//! bytes; [`FrozenLayer::from_blob`] refuses a blob whose checksum differs, so corrupted
-//! weights are never executed.
+//! A frozen layer travels as one safetensors blob (the file format is
+//! `strata_core::frozen`'s); [`FrozenLayer::from_blob`] refuses a blob whose checksum differs,
+//! so corrupted weights are never executed.
 
 use crate::env::Environment;
-use crate::policy::Policy;
-use crate::rng::Rng;
-use crate::rollout::normalise;
+use crate::state_norm::normalise;
 use candle_core::{Device, Tensor};
-use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use strata_proto::wire::fnv1a;
-
-pub const META_KEY: &str = "strata.frozen";
+use strata_core::Rng;
+use strata_core::config::LowerActions;
+use strata_core::frozen::{FrozenDir, FrozenError, FrozenMeta, META_KEY};
+use strata_nn::{Policy, WeightsError};
 
 #[derive(Debug, thiserror::Error)]
-pub enum FrozenError {
-    #[error(
-        "frozen layer {layer}: checksum {found:016x} differs from the registered {expected:016x}; the blob is refused"
-    )]
-    Checksum {
+pub enum FrozenLayerError {
+    #[error(transparent)]
+    Format(#[from] FrozenError),
+    #[error("frozen layer {layer}: {source}")]
+    Weights { layer: usize, source: WeightsError },
+    #[error("frozen layer {layer}: {source}")]
+    Tensors {
         layer: usize,
-        expected: u64,
-        found: u64,
+        source: candle_core::Error,
     },
-    #[error("frozen layer {layer}: {message}")]
-    Invalid { layer: usize, message: String },
-    #[error("frozen layers: {0}")]
-    Stack(String),
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
+    #[error("frozen layer {layer}: writing the blob: {source}")]
+    Serialise {
+        layer: usize,
+        source: safetensors::SafeTensorError,
     },
-    #[error("{path}: {message}")]
-    Manifest { path: PathBuf, message: String },
-}
-
-/// What the layers above need to know to execute a frozen layer.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FrozenMeta {
-    /// 1-based position in the hierarchy.
-    pub layer: usize,
-    pub obs_dim: usize,
-    /// Its skill dimension: the action dimension of the layer above.
-    pub skill_dim: usize,
-    /// Its action dimension: the base environment's, or the skill dimension of the layer below.
-    pub action_dim: usize,
-    pub skill_length: usize,
-    pub state_norm: bool,
-    pub hidden: Vec<usize>,
-    pub log_std_min: f64,
-    pub log_std_max: f64,
-    /// The policy version the layer was frozen at.
-    pub policy_version: u64,
-}
-
-impl FrozenMeta {
-    /// Whether this frozen layer is the one `config` describes at its position: the same skill
-    /// dimension, skill length and state normalisation.
-    pub fn check_against(&self, config: &crate::Config) -> Result<(), FrozenError> {
-        let c = config.layer(self.layer);
-        let wanted = (
-            c.skills.prior().input_dim(),
-            c.skills.length,
-            c.skills.state_norm,
-        );
-        if (self.skill_dim, self.skill_length, self.state_norm) != wanted {
-            return Err(FrozenError::Stack(format!(
-                "frozen layer {} has skill_dim {}, skill_length {}, state_norm {}; the config's layer {} has {}, {}, {}",
-                self.layer,
-                self.skill_dim,
-                self.skill_length,
-                self.state_norm,
-                self.layer,
-                wanted.0,
-                wanted.1,
-                wanted.2
-            )));
-        }
-        Ok(())
-    }
 }
 
 /// One frozen layer's policy and how to run it.
@@ -113,11 +58,8 @@ impl std::fmt::Debug for FrozenLayer {
 
 impl FrozenLayer {
     /// Freeze a trained policy.
-    pub fn new(meta: FrozenMeta, weights: &[(String, Tensor)]) -> Result<Self, FrozenError> {
-        let invalid = |e: candle_core::Error| FrozenError::Invalid {
-            layer: meta.layer,
-            message: e.to_string(),
-        };
+    pub fn new(meta: FrozenMeta, weights: &[(String, Tensor)]) -> Result<Self, FrozenLayerError> {
+        let layer = meta.layer;
         let policy = Policy::new(
             meta.obs_dim + meta.skill_dim,
             meta.action_dim,
@@ -126,8 +68,10 @@ impl FrozenLayer {
             1.0,
             &mut Rng::new(0),
         )
-        .map_err(invalid)?;
-        policy.set_weights(weights).map_err(invalid)?;
+        .map_err(|source| FrozenLayerError::Tensors { layer, source })?;
+        policy
+            .set_weights(weights)
+            .map_err(|source| FrozenLayerError::Weights { layer, source })?;
         Ok(Self { meta, policy })
     }
 
@@ -136,18 +80,19 @@ impl FrozenLayer {
     }
 
     /// The blob's bytes: the policy tensors with the description as metadata.
-    pub fn to_blob(&self) -> Result<Vec<u8>, FrozenError> {
-        let invalid = |message: String| FrozenError::Invalid {
-            layer: self.meta.layer,
-            message,
-        };
-        let weights = self.policy.weights().map_err(|e| invalid(e.to_string()))?;
-        let meta = serde_json::to_string(&self.meta).map_err(|e| invalid(e.to_string()))?;
+    pub fn to_blob(&self) -> Result<Vec<u8>, FrozenLayerError> {
+        let layer = self.meta.layer;
+        let weights = self
+            .policy
+            .weights()
+            .map_err(|source| FrozenLayerError::Tensors { layer, source })?;
+        // A struct of numbers and a list: it always serialises.
+        let meta = serde_json::to_string(&self.meta).unwrap_or_default();
         safetensors::serialize(
             weights.iter().map(|(n, t)| (n.as_str(), t)),
             Some(HashMap::from([(META_KEY.to_string(), meta)])),
         )
-        .map_err(|e| invalid(e.to_string()))
+        .map_err(|source| FrozenLayerError::Serialise { layer, source })
     }
 
     /// Read a blob after checking it against the checksum it was registered with.
@@ -155,43 +100,44 @@ impl FrozenLayer {
         layer: usize,
         bytes: &[u8],
         expected_checksum: u64,
-    ) -> Result<Self, FrozenError> {
-        let found = fnv1a(bytes);
-        if found != expected_checksum {
-            return Err(FrozenError::Checksum {
-                layer,
-                expected: expected_checksum,
-                found,
-            });
-        }
-        let invalid = |message: String| FrozenError::Invalid { layer, message };
-        let (_, header) =
-            safetensors::SafeTensors::read_metadata(bytes).map_err(|e| invalid(e.to_string()))?;
-        let meta_json = header
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get(META_KEY))
-            .ok_or_else(|| invalid(format!("the blob has no `{META_KEY}` metadata")))?;
-        let meta: FrozenMeta =
-            serde_json::from_str(meta_json).map_err(|e| invalid(format!("metadata: {e}")))?;
-        if meta.layer != layer {
-            return Err(invalid(format!("the blob describes layer {}", meta.layer)));
-        }
+    ) -> Result<Self, FrozenLayerError> {
+        let meta = FrozenMeta::read(layer, bytes, expected_checksum)?;
         let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
-            .map_err(|e| invalid(e.to_string()))?;
+            .map_err(|source| FrozenLayerError::Tensors { layer, source })?;
         Self::new(meta, &tensors.into_iter().collect::<Vec<_>>())
+    }
+
+    /// Write this layer's blob into a run's `frozen/` and list it there.
+    pub fn freeze_into(
+        &self,
+        dir: &FrozenDir,
+    ) -> Result<strata_core::frozen::FrozenEntry, FrozenLayerError> {
+        Ok(dir.write(self.meta.layer, &self.to_blob()?, self.meta.policy_version)?)
     }
 }
 
-/// How lower layers choose their actions.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LowerActions {
-    /// Sampled from the policy, as during training (the thesis).
-    #[default]
-    Sample,
-    /// The policy's mean action.
-    Mean,
+/// Load and check layers `1..=count` of a run's `frozen/`.
+pub fn load_frozen(dir: &FrozenDir, count: usize) -> Result<Vec<FrozenLayer>, FrozenLayerError> {
+    dir.blobs(count)?
+        .iter()
+        .enumerate()
+        .map(|(i, (bytes, checksum))| FrozenLayer::from_blob(i + 1, bytes, *checksum))
+        .collect()
+}
+
+/// What one decision of the layer above a stack acts on.
+pub struct Stepping<'a> {
+    /// The environments stepped together.
+    pub envs: &'a mut [Box<dyn Environment>],
+    /// Their current observations, updated in place.
+    pub obs: &'a mut [Vec<f32>],
+    /// The lower layers' action noise.
+    pub rng: &'a mut Rng,
+    /// Threads that step the base environments (the policy forwards stay on this one; the
+    /// result does not depend on it).
+    pub threads: usize,
+    /// Sees environment `i` after each of its base steps.
+    pub on_base_step: &'a mut dyn FnMut(usize, &dyn Environment),
 }
 
 /// The frozen layers below the one being trained, bottom first (empty: a flat run).
@@ -202,7 +148,8 @@ pub struct FrozenStack {
 }
 
 impl FrozenStack {
-    /// Check that each layer acts in the skill space of the one below and sees the base observation.
+    /// Check that each layer acts in the skill space of the one below and sees the base
+    /// observation.
     pub fn new(
         layers: Vec<FrozenLayer>,
         lower_actions: LowerActions,
@@ -256,66 +203,42 @@ impl FrozenStack {
         self.layers.iter().map(|l| l.meta.skill_length).product()
     }
 
-    /// One decision of the layer above for the environments `envs[..obs.len()]`, whose current
-    /// observations are `obs` (updated in place); `actions` holds one row per environment.
-    /// `threads` threads step the base environments (the policy forwards stay on this one;
-    /// the result does not depend on it). `on_base_step(i, env)` sees environment `i` after
-    /// each of its base steps.
-    pub fn step(
-        &self,
-        envs: &mut [Box<dyn Environment>],
-        obs: &mut [Vec<f32>],
-        actions: &[f32],
-        rng: &mut Rng,
-        threads: usize,
-        on_base_step: &mut dyn FnMut(usize, &dyn Environment),
-    ) -> candle_core::Result<()> {
-        self.act(
-            self.layers.len(),
-            envs,
-            obs,
-            actions,
-            rng,
-            threads,
-            on_base_step,
-        )
+    /// One decision of the layer above for the environments `at.envs[..at.obs.len()]`;
+    /// `actions` holds one row per environment.
+    pub fn step(&self, at: &mut Stepping, actions: &[f32]) -> candle_core::Result<()> {
+        self.act(self.layers.len(), at, actions)
     }
 
     /// `level` layers remain below the actions given.
-    #[allow(clippy::too_many_arguments)]
-    fn act(
-        &self,
-        level: usize,
-        envs: &mut [Box<dyn Environment>],
-        obs: &mut [Vec<f32>],
-        actions: &[f32],
-        rng: &mut Rng,
-        threads: usize,
-        on_base_step: &mut dyn FnMut(usize, &dyn Environment),
-    ) -> candle_core::Result<()> {
-        let n = obs.len();
+    fn act(&self, level: usize, at: &mut Stepping, actions: &[f32]) -> candle_core::Result<()> {
+        let n = at.obs.len();
         if level == 0 {
-            step_base(&mut envs[..n], obs, actions, threads);
-            for (i, env) in envs[..n].iter().enumerate() {
-                on_base_step(i, env.as_ref());
+            step_base(&mut at.envs[..n], at.obs, actions, at.threads);
+            for (i, env) in at.envs[..n].iter().enumerate() {
+                (at.on_base_step)(i, env.as_ref());
             }
             return Ok(());
         }
         let layer = &self.layers[level - 1];
-        let z = actions;
         let d = layer.meta.skill_dim;
-        let s0 = obs.to_vec();
+        let s0 = at.obs.to_vec();
         let sample = matches!(self.lower_actions, LowerActions::Sample);
         for _ in 0..layer.meta.skill_length {
-            let inputs: Vec<f32> = (0..n)
-                .flat_map(|i| {
-                    normalise(&obs[i], &s0[i], layer.meta.state_norm)
+            let inputs: Vec<f32> = at
+                .obs
+                .iter()
+                .zip(&s0)
+                .zip(actions.chunks_exact(d))
+                .flat_map(|((o, s0), z)| {
+                    normalise(o, s0, layer.meta.state_norm)
                         .into_iter()
-                        .chain(z[i * d..(i + 1) * d].iter().copied())
+                        .chain(z.iter().copied())
                 })
                 .collect();
-            let lower = layer.policy.act(inputs, n, sample.then_some(&mut *rng))?;
-            self.act(level - 1, envs, obs, &lower, rng, threads, on_base_step)?;
+            let lower = layer
+                .policy
+                .act(inputs, n, sample.then_some(&mut *at.rng))?;
+            self.act(level - 1, at, &lower)?;
         }
         Ok(())
     }
@@ -355,205 +278,14 @@ fn step_base(
     });
 }
 
-/// One frozen layer as a run directory lists it in `frozen/manifest.json`.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct FrozenEntry {
-    pub layer: usize,
-    /// The blob's file name inside `frozen/`.
-    pub file: String,
-    /// FNV-1a of the blob's bytes.
-    pub checksum: u64,
-    pub bytes: u64,
-    /// The policy version the layer was frozen at.
-    pub version: u64,
-}
-
-/// The `frozen/` directory of a run: one blob per frozen layer and a manifest written last,
-/// so a layer counts as frozen only once its blob is complete.
-pub struct FrozenDir {
-    dir: PathBuf,
-}
-
-impl FrozenDir {
-    pub fn new(run_dir: &Path) -> Self {
-        Self {
-            dir: run_dir.join("frozen"),
-        }
-    }
-
-    fn manifest_path(&self) -> PathBuf {
-        self.dir.join("manifest.json")
-    }
-
-    pub fn entries(&self) -> Result<Vec<FrozenEntry>, FrozenError> {
-        let path = self.manifest_path();
-        match std::fs::read_to_string(&path) {
-            Ok(text) => serde_json::from_str(&text).map_err(|e| FrozenError::Manifest {
-                path,
-                message: e.to_string(),
-            }),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
-            Err(source) => Err(FrozenError::Io { path, source }),
-        }
-    }
-
-    /// Write layer `layer`'s blob and list it (replacing an earlier freeze of the same layer).
-    pub fn freeze(&self, layer: &FrozenLayer) -> Result<FrozenEntry, FrozenError> {
-        self.write(
-            layer.meta.layer,
-            &layer.to_blob()?,
-            layer.meta.policy_version,
-        )
-    }
-
-    /// List a blob frozen elsewhere (another run's layer), byte for byte, after checking it
-    /// against `checksum`.
-    pub fn add(
-        &self,
-        layer: usize,
-        bytes: &[u8],
-        checksum: u64,
-    ) -> Result<FrozenEntry, FrozenError> {
-        let meta = FrozenLayer::from_blob(layer, bytes, checksum)?.meta;
-        self.write(layer, bytes, meta.policy_version)
-    }
-
-    fn write(&self, layer: usize, blob: &[u8], version: u64) -> Result<FrozenEntry, FrozenError> {
-        std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-        let file = format!("layer-{layer}.safetensors");
-        let entry = FrozenEntry {
-            layer,
-            file: file.clone(),
-            checksum: fnv1a(blob),
-            bytes: blob.len() as u64,
-            version,
-        };
-        write_atomically(&self.dir.join(&file), blob).map_err(io(&self.dir.join(&file)))?;
-        let mut entries: Vec<FrozenEntry> = self
-            .entries()?
-            .into_iter()
-            .filter(|e| e.layer != entry.layer)
-            .collect();
-        entries.push(entry.clone());
-        entries.sort_by_key(|e| e.layer);
-        let text = serde_json::to_string_pretty(&entries).map_err(|e| FrozenError::Manifest {
-            path: self.manifest_path(),
-            message: e.to_string(),
-        })?;
-        write_atomically(&self.manifest_path(), text.as_bytes())
-            .map_err(io(&self.manifest_path()))?;
-        Ok(entry)
-    }
-
-    /// Layer `k`'s entry among `entries` (this directory's manifest).
-    fn entry<'a>(
-        &self,
-        entries: &'a [FrozenEntry],
-        k: usize,
-    ) -> Result<&'a FrozenEntry, FrozenError> {
-        entries.iter().find(|e| e.layer == k).ok_or_else(|| {
-            FrozenError::Stack(format!("{} lists no frozen layer {k}", self.dir.display()))
-        })
-    }
-
-    /// The bytes of a listed layer's blob (unchecked: [`FrozenLayer::from_blob`] checks them).
-    pub fn blob(&self, entry: &FrozenEntry) -> Result<Vec<u8>, FrozenError> {
-        let path = self.dir.join(&entry.file);
-        std::fs::read(&path).map_err(|source| FrozenError::Io { path, source })
-    }
-
-    /// Load and check layers `1..=count`.
-    pub fn load(&self, count: usize) -> Result<Vec<FrozenLayer>, FrozenError> {
-        let entries = self.entries()?;
-        (1..=count)
-            .map(|k| {
-                let entry = self.entry(&entries, k)?;
-                FrozenLayer::from_blob(k, &self.blob(entry)?, entry.checksum)
-            })
-            .collect()
-    }
-}
-
-/// The directory of layer `k`'s metrics, checkpoints, figures and summary: the run directory
-/// itself for a one-layer run, `layer-K/` inside it otherwise.
-pub fn layer_dir(run_dir: &Path, k: usize, layers: usize) -> PathBuf {
-    if layers == 1 {
-        run_dir.to_path_buf()
-    } else {
-        run_dir.join(format!("layer-{k}"))
-    }
-}
-
-/// Start the run in `target` (`target_layers` layers) from the first `checksums.len()` frozen
-/// layers of the run in `source` (`source_layers` layers): each blob is checked against its
-/// checksum and listed in `target`'s `frozen/`, and each layer's summary, metrics and figures
-/// are copied into its layer directory, so the new run's summary lists them too.
-pub fn copy_frozen(
-    source: &Path,
-    source_layers: usize,
-    target: &Path,
-    target_layers: usize,
-    checksums: &[u64],
-) -> Result<Vec<FrozenEntry>, FrozenError> {
-    let from = FrozenDir::new(source);
-    let entries = from.entries()?;
-    let to = FrozenDir::new(target);
-    let mut copied = Vec::new();
-    for (i, &checksum) in checksums.iter().enumerate() {
-        let k = i + 1;
-        let added = to.add(k, &from.blob(from.entry(&entries, k)?)?, checksum)?;
-        let (from_dir, to_dir) = (
-            layer_dir(source, k, source_layers),
-            layer_dir(target, k, target_layers),
-        );
-        for file in [
-            "summary.json",
-            "metrics.csv",
-            "config.toml",
-            "figures/skills.png",
-            "figures/discriminator.png",
-            "figures/coverage.png",
-            "figures/curves.png",
-        ] {
-            let (from_file, to_file) = (from_dir.join(file), to_dir.join(file));
-            // A one-layer source keeps its layer in the run directory, whose config is the run's.
-            if !from_file.exists() || (file == "config.toml" && source_layers == 1) {
-                continue;
-            }
-            if let Some(parent) = to_file.parent() {
-                std::fs::create_dir_all(parent).map_err(io(parent))?;
-            }
-            std::fs::copy(&from_file, &to_file).map_err(io(&from_file))?;
-        }
-        if !to_dir.join("summary.json").exists() {
-            return Err(FrozenError::Stack(format!(
-                "{} has no summary.json for layer {k}",
-                from_dir.display()
-            )));
-        }
-        copied.push(added);
-    }
-    Ok(copied)
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> FrozenError + '_ {
-    move |source| FrozenError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
-fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{EnvError, Nav, NavConfig};
+    use crate::env::{EnvError, Nav};
     use std::sync::Arc;
+    use strata_core::checksum::fnv1a;
+    use strata_core::env::{EnvConfig, NavConfig, Selector};
+    use strata_core::run_dir::RunDir;
 
     fn layer(
         k: usize,
@@ -646,29 +378,27 @@ mod tests {
         let mut obs = vec![vec![0.0, 0.0]; 3];
         let mut seen = vec![0usize; 3];
         let mut rng = Rng::new(3);
+        let mut count_steps = |i: usize, _: &dyn Environment| seen[i] += 1;
+        let mut at = Stepping {
+            envs: &mut envs,
+            obs: &mut obs,
+            rng: &mut rng,
+            threads: 1,
+            on_base_step: &mut count_steps,
+        };
         stack
-            .step(
-                &mut envs,
-                &mut obs,
-                &[0.5, -0.5, 0.9, 0.1, -1.0, 0.0],
-                &mut rng,
-                1,
-                &mut |i, _| seen[i] += 1,
-            )
+            .step(&mut at, &[0.5, -0.5, 0.9, 0.1, -1.0, 0.0])
             .unwrap();
         assert_eq!(count.load(std::sync::atomic::Ordering::SeqCst), 60);
-        assert_eq!(seen, vec![20, 20, 20]);
         // Stepping a prefix leaves the other environments alone.
-        stack
-            .step(
-                &mut envs[..1],
-                &mut obs[..1],
-                &[0.5, -0.5],
-                &mut rng,
-                1,
-                &mut |i, _| seen[i] += 1,
-            )
-            .unwrap();
+        let mut prefix = Stepping {
+            envs: &mut envs[..1],
+            obs: &mut obs[..1],
+            rng: &mut rng,
+            threads: 1,
+            on_base_step: &mut count_steps,
+        };
+        stack.step(&mut prefix, &[0.5, -0.5]).unwrap();
         assert_eq!(seen, vec![40, 20, 20]);
         assert_eq!(obs[0], envs[0].features());
     }
@@ -678,7 +408,7 @@ mod tests {
     #[test]
     fn a_layer_two_transition_costs_exactly_t1_base_steps() {
         use crate::rollout::{Collector, RolloutConfig};
-        use crate::skill::SkillPrior;
+        use strata_core::SkillPrior;
         let stack = Arc::new(
             FrozenStack::new(vec![layer(1, 2, 2, 10, 1)], LowerActions::Sample, 2, 2).unwrap(),
         );
@@ -691,10 +421,10 @@ mod tests {
                 )) as Box<dyn Environment>
             })
             .collect();
-        let disc = crate::env::Selector::new(
+        let disc = Selector::new(
             "discriminator.obs",
             &"obs".into(),
-            &crate::EnvConfig::Nav(NavConfig::default()),
+            &EnvConfig::Nav(NavConfig::default()),
         )
         .unwrap();
         let rollout = RolloutConfig {
@@ -733,16 +463,14 @@ mod tests {
                 .unwrap(),
             )];
             let mut obs = vec![vec![0.0, 0.0]];
-            stack
-                .step(
-                    &mut envs,
-                    &mut obs,
-                    &[0.3, -0.6],
-                    &mut Rng::new(seed),
-                    1,
-                    &mut |_, _| {},
-                )
-                .unwrap();
+            let mut at = Stepping {
+                envs: &mut envs,
+                obs: &mut obs,
+                rng: &mut Rng::new(seed),
+                threads: 1,
+                on_base_step: &mut |_, _| {},
+            };
+            stack.step(&mut at, &[0.3, -0.6]).unwrap();
             obs[0].clone()
         };
         assert_eq!(run(LowerActions::Mean, 1), run(LowerActions::Mean, 2));
@@ -786,40 +514,32 @@ mod tests {
         bad[last] ^= 1;
         assert!(matches!(
             FrozenLayer::from_blob(1, &bad, fnv1a(&blob)),
-            Err(FrozenError::Checksum { layer: 1, .. })
+            Err(FrozenLayerError::Format(FrozenError::Checksum {
+                layer: 1,
+                ..
+            }))
         ));
     }
 
     #[test]
-    fn the_manifest_lists_what_was_frozen() {
-        let dir = std::env::temp_dir().join(format!("strata-frozen-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let frozen = FrozenDir::new(&dir);
-        assert!(frozen.entries().unwrap().is_empty());
-        frozen.freeze(&layer(1, 3, 2, 5, 1)).unwrap();
-        frozen.freeze(&layer(2, 2, 3, 4, 2)).unwrap();
+    fn frozen_layers_load_back_from_a_run_directory_and_a_corrupt_blob_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let frozen = RunDir::new(dir.path()).frozen();
+        layer(1, 3, 2, 5, 1).freeze_into(&frozen).unwrap();
+        layer(2, 2, 3, 4, 2).freeze_into(&frozen).unwrap();
+        let loaded = load_frozen(&frozen, 2).unwrap();
         assert_eq!(
-            frozen
-                .entries()
-                .unwrap()
-                .iter()
-                .map(|e| e.layer)
-                .collect::<Vec<_>>(),
+            loaded.iter().map(|l| l.meta.layer).collect::<Vec<_>>(),
             vec![1, 2]
         );
-        assert_eq!(frozen.load(2).unwrap().len(), 2);
-        assert!(
-            frozen
-                .load(3)
-                .unwrap_err()
-                .to_string()
-                .contains("no frozen layer 3")
-        );
-        std::fs::write(dir.join("frozen/layer-2.safetensors"), b"garbage").unwrap();
+        let entries = frozen.entries().unwrap();
+        std::fs::write(frozen.path(&entries[1]), b"garbage").unwrap();
         assert!(matches!(
-            frozen.load(2),
-            Err(FrozenError::Checksum { layer: 2, .. })
+            load_frozen(&frozen, 2),
+            Err(FrozenLayerError::Format(FrozenError::Checksum {
+                layer: 2,
+                ..
+            }))
         ));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

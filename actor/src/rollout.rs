@@ -2,15 +2,16 @@
 //! and discriminator `x = s - s0` (state normalisation, thesis section 5.2.4) where
 //! `s0` is the state the current skill started in.
 
-use crate::config::{Config, ConfigError};
-use crate::env::{EnvConfig, EnvError, Environment, Selector};
-use crate::hierarchy::FrozenStack;
-use crate::policy::Policy;
-use crate::rng::Rng;
-use crate::skill::SkillPrior;
-use crate::transport::TransitionBatch;
+use crate::env::{self, EnvError, Environment, select};
+use crate::hierarchy::{FrozenStack, Stepping};
+use crate::state_norm::normalise;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
+use strata_core::config::{Config, ConfigError};
+use strata_core::env::{EnvConfig, Selector};
+use strata_core::{Rng, SkillPrior};
+use strata_nn::Policy;
+use strata_transport::TransitionBatch;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct RolloutConfig {
@@ -42,14 +43,6 @@ impl RolloutConfig {
 /// A NaN or infinity that reaches the replay buffer poisons every later update.
 fn finite(values: &[f32]) -> bool {
     values.iter().all(|v| v.is_finite())
-}
-
-pub fn normalise(obs: &[f32], s0: &[f32], state_norm: bool) -> Vec<f32> {
-    if state_norm {
-        obs.iter().zip(s0).map(|(s, s0)| s - s0).collect()
-    } else {
-        obs.to_vec()
-    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -96,7 +89,7 @@ impl Collector {
         rng: Rng,
     ) -> Result<Self, EnvError> {
         let envs = (0..num_envs)
-            .map(|_| env.build())
+            .map(|_| env::build(env))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self::from_envs(envs, stack, prior, config, rng))
     }
@@ -114,7 +107,7 @@ impl Collector {
                 let obs = e.reset(&mut rng);
                 Slot {
                     s0: obs.clone(),
-                    s0_disc: config.disc.read(e.as_ref()),
+                    s0_disc: select(&config.disc, e.as_ref()),
                     obs,
                     z: prior.sample(&mut rng),
                     t_skill: 0,
@@ -147,7 +140,8 @@ impl Collector {
         self.envs[0].obs_dim()
     }
 
-    /// The collected layer's action dimension: the base environment's, or the skill dimension of the frozen layer below.
+    /// The collected layer's action dimension: the base environment's, or the skill dimension
+    /// of the frozen layer below.
     pub fn action_dim(&self) -> usize {
         self.stack.action_dim(self.envs[0].action_dim())
     }
@@ -190,14 +184,14 @@ impl Collector {
                 .collect();
             let actions = policy.act(inputs, k, Some(&mut self.rng))?;
             let mut next: Vec<Vec<f32>> = self.slots[..k].iter().map(|s| s.obs.clone()).collect();
-            self.stack.step(
-                &mut self.envs[..k],
-                &mut next,
-                &actions,
-                &mut self.rng,
-                self.config.env_threads,
-                &mut |_, _| {},
-            )?;
+            let mut at = Stepping {
+                envs: &mut self.envs[..k],
+                obs: &mut next,
+                rng: &mut self.rng,
+                threads: self.config.env_threads,
+                on_base_step: &mut |_, _| {},
+            };
+            self.stack.step(&mut at, &actions)?;
             for (i, (next, slot)) in next.into_iter().zip(self.slots.iter_mut()).enumerate() {
                 let env = &mut self.envs[i];
                 // What the discriminator sees, from the observation in hand plus the named parts.
@@ -235,7 +229,7 @@ impl Collector {
                 if skill_end || episode_end {
                     slot.z = self.prior.sample(&mut self.rng);
                     slot.s0_disc = if episode_end {
-                        self.config.disc.read(env.as_ref())
+                        select(&self.config.disc, env.as_ref())
                     } else {
                         disc
                     };
@@ -283,6 +277,33 @@ impl Collector {
     }
 }
 
+/// A policy of the shape `config`'s layer trains, for an actor to act with. Its weights are
+/// the learner's to give (the actor waits for them, or the in-process learner publishes them
+/// before the first collect), so it starts with arbitrary ones.
+pub fn acting_policy(
+    config: &Config,
+    obs_dim: usize,
+    action_dim: usize,
+) -> candle_core::Result<Policy> {
+    let sac = &config.sac;
+    Policy::new(
+        obs_dim + config.skills.prior().input_dim(),
+        action_dim,
+        &sac.hidden,
+        (sac.log_std_min, sac.log_std_max),
+        1.0,
+        &mut Rng::new(0),
+    )
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Policy(#[from] candle_core::Error),
+}
+
 /// Where evaluation rollouts start.
 pub enum Starts<'a> {
     /// Reset each environment, drawing its start from this stream.
@@ -314,29 +335,29 @@ impl SkillRollouts<'_> {
         starts: Starts,
         mut action_rng: Option<&mut Rng>,
         lower_rng: &mut Rng,
-    ) -> candle_core::Result<Vec<Vec<Vec<f32>>>> {
-        let fail = |e: EnvError| candle_core::Error::Msg(e.to_string());
+    ) -> Result<Vec<Vec<Vec<f32>>>, RolloutError> {
         let mut envs = (0..skills.len())
-            .map(|_| self.env.build())
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(fail)?;
+            .map(|_| env::build(self.env))
+            .collect::<Result<Vec<_>, _>>()?;
         let mut obs: Vec<Vec<f32>> = match starts {
             Starts::Reset(rng) => envs.iter_mut().map(|e| e.reset(rng)).collect(),
             Starts::States(states) => envs
                 .iter_mut()
                 .zip(states)
                 .map(|(e, s)| {
-                    // A fresh episode, then the given state (an environment may keep more than its state vector).
+                    // A fresh episode, then the given state (an environment may keep more than
+                    // its state vector).
                     e.reset(&mut Rng::new(0));
                     e.set_state(s).map(|_| e.observe())
                 })
-                .collect::<Result<_, _>>()
-                .map_err(fail)?,
+                .collect::<Result<_, _>>()?,
         };
         let s0 = obs.clone();
         let part = self.part;
-        let mut paths: Vec<Vec<Vec<f32>>> =
-            envs.iter().map(|e| vec![part.read(e.as_ref())]).collect();
+        let mut paths: Vec<Vec<Vec<f32>>> = envs
+            .iter()
+            .map(|e| vec![select(part, e.as_ref())])
+            .collect();
         for _ in 0..self.decisions {
             let inputs: Vec<f32> = obs
                 .iter()
@@ -351,20 +372,21 @@ impl SkillRollouts<'_> {
             let actions = self
                 .policy
                 .act(inputs, skills.len(), action_rng.as_deref_mut())?;
-            self.stack.step(
-                &mut envs,
-                &mut obs,
-                &actions,
-                lower_rng,
-                1,
-                &mut |i, env| paths[i].push(part.read(env)),
-            )?;
+            let mut at = Stepping {
+                envs: &mut envs,
+                obs: &mut obs,
+                rng: lower_rng,
+                threads: 1,
+                on_base_step: &mut |i, env| paths[i].push(select(part, env)),
+            };
+            self.stack.step(&mut at, &actions)?;
         }
         Ok(paths)
     }
 }
 
-/// The coverage part of every state of `count` rollouts of uniformly random base actions, start included.
+/// The coverage part of every state of `count` rollouts of uniformly random base actions,
+/// start included.
 pub fn random_trajectories(
     env: &EnvConfig,
     part: &Selector,
@@ -374,15 +396,15 @@ pub fn random_trajectories(
 ) -> Result<Vec<Vec<Vec<f32>>>, EnvError> {
     let mut paths = Vec::with_capacity(count);
     for _ in 0..count {
-        let mut e = env.build()?;
+        let mut e = env::build(env)?;
         e.reset(rng);
-        let mut path = vec![part.read(e.as_ref())];
+        let mut path = vec![select(part, e.as_ref())];
         for _ in 0..steps {
             let a: Vec<f32> = (0..e.action_dim())
                 .map(|_| rng.uniform_in(-1.0, 1.0))
                 .collect();
             e.step(&a);
-            path.push(part.read(e.as_ref()));
+            path.push(select(part, e.as_ref()));
         }
         paths.push(path);
     }
@@ -392,7 +414,7 @@ pub fn random_trajectories(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::NavConfig;
+    use strata_core::env::NavConfig;
 
     fn collector(state_norm: bool, t: usize, h: usize, n: usize) -> (Collector, Policy) {
         let mut rng = Rng::new(9);

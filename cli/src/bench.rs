@@ -4,19 +4,44 @@
 //! `strata bench env`: MuJoCo environment steps per second of one actor. All print JSON.
 
 use anyhow::{Context, Result, bail};
+use clap::ValueEnum;
+use clap::builder::PossibleValue;
 use std::path::PathBuf;
+use std::sync::LazyLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Barrier};
 use std::time::Instant;
-use strata_actor::TransitionBatch;
-use strata_actor::transport::TransitionSource;
-use strata_actor::transport::shm::{
-    ShmConfig, TransitionPublisher, TransitionSubscriber, decode, validate,
-};
-use strata_learner::run::{RunOptions, RunOutcome};
-use strata_learner::{Config, train};
+use strata_actor::env::mujoco::{PhysicsTimer, substeps};
+use strata_actor::{Collector, RolloutConfig, acting_policy, load_frozen};
+use strata_core::{Config, EnvKind, EpochMetrics, Rng, RunDir};
+use strata_learner::run::{RunOptions, RunOutcome, frozen_stack};
+use strata_learner::train;
 use strata_proto::v1;
-use strata_proto::wire::BatchHeader;
+use strata_transport::shm::{ShmConfig, TransitionPublisher, TransitionSubscriber};
+use strata_transport::wire::{BatchHeader, block_payload, decode, validate};
+use strata_transport::{TransitionBatch, TransitionSink, TransitionSource};
+
+/// A MuJoCo environment kind, as `--envs` names it.
+#[derive(Clone, Copy)]
+struct MujocoEnv(EnvKind);
+
+static MUJOCO_ENVS: LazyLock<Vec<MujocoEnv>> = LazyLock::new(|| {
+    EnvKind::ALL
+        .into_iter()
+        .filter(|k| k.is_mujoco())
+        .map(MujocoEnv)
+        .collect()
+});
+
+impl ValueEnum for MujocoEnv {
+    fn value_variants<'a>() -> &'a [Self] {
+        &MUJOCO_ENVS
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.0.as_str()))
+    }
+}
 
 #[derive(clap::Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -46,7 +71,7 @@ pub struct EnvArgs {
         value_delimiter = ',',
         default_value = "fetch_push,hand_reach,ant"
     )]
-    envs: Vec<String>,
+    envs: Vec<MujocoEnv>,
     /// Environments per actor, one measurement each.
     #[arg(long, value_delimiter = ',', default_value = "1,8,32")]
     num_envs: Vec<usize>,
@@ -145,7 +170,7 @@ fn epoch(args: EpochArgs) -> Result<()> {
     let RunOutcome::Finished(_) = outcome? else {
         anyhow::bail!("benchmark run stopped early")
     };
-    let col = |f: fn(&strata_learner::EpochMetrics) -> f64| median(rows.iter().map(f).collect());
+    let col = |f: fn(&EpochMetrics) -> f64| median(rows.iter().map(f).collect());
     let report = serde_json::json!({
         "benchmark": "nav2d_epoch",
         "config": args.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "built-in defaults".into()),
@@ -297,25 +322,8 @@ impl v1::transitions_server::Transitions for GrpcLearner {
         let mut blocks = request.into_inner();
         let mut summary = v1::PushSummary::default();
         while let Some(b) = blocks.message().await? {
-            let header = BatchHeader {
-                run: b.run,
-                layer: b.layer,
-                actor: b.actor,
-                incarnation: b.incarnation,
-                sequence: b.sequence,
-                policy_version: b.policy_version,
-                count: b.count,
-                obs_dim: b.obs_dim,
-                skill_dim: b.skill_dim,
-                action_dim: b.action_dim,
-                disc_dim: b.disc_dim,
-            };
-            // A length that is not whole floats fails validate's length check.
-            let payload: Vec<f32> = b
-                .payload
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
+            let header = BatchHeader::from(&b);
+            let payload = block_payload(&b);
             if validate(&header, &payload, &self.expected_header, self.max_batch).is_err() {
                 summary.rejected += 1;
                 continue;
@@ -392,33 +400,13 @@ fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
                         // As an actor would: encode every batch as it goes.
                         let blocks =
                             tokio_stream::iter((0..per_publisher as u64).map(move |sequence| {
-                                let payload: Vec<u8> = [
-                                    &batch.obs,
-                                    &batch.skill,
-                                    &batch.action,
-                                    &batch.next_obs,
-                                    &batch.disc_next,
-                                    &batch.done,
-                                    &batch.steps_left,
-                                ]
-                                .into_iter()
-                                .flatten()
-                                .flat_map(|v| v.to_le_bytes())
-                                .collect();
-                                v1::TransitionBlock {
-                                    run: 1,
-                                    layer: 1,
+                                let header = BatchHeader {
                                     actor: actor as u32,
                                     incarnation: 1,
                                     sequence,
-                                    policy_version: 0,
-                                    count: batch.len() as u32,
-                                    obs_dim: dims.0,
-                                    skill_dim: dims.1,
-                                    action_dim: dims.2,
-                                    disc_dim: dims.0,
-                                    payload,
-                                }
+                                    ..expected_header
+                                };
+                                header.to_block(&batch)
                             }));
                         client.push(blocks).await
                     })
@@ -473,8 +461,8 @@ fn cluster(args: ClusterArgs) -> Result<()> {
     let bins = strata_coordinator::server::Binaries::beside_current_exe()?;
     let tmp = std::env::temp_dir().join(format!("strata-bench-cluster-{}", std::process::id()));
     std::fs::create_dir_all(&tmp)?;
-    let config_path = tmp.join("config.toml");
-    std::fs::write(&config_path, config.to_toml())?;
+    let config_path = tmp.join("cluster.toml");
+    std::fs::write(&config_path, config.to_toml()?)?;
     let mut results = Vec::new();
     for &actors in &args.actors {
         let out = tmp.join(format!("run-{actors}"));
@@ -523,9 +511,7 @@ fn cluster(args: ClusterArgs) -> Result<()> {
             if !status.success() {
                 bail!("the learner of layer {k} with {actors} actors {status}");
             }
-            let text = std::fs::read_to_string(
-                strata_learner::run::layer_dir(&out, k, layers).join("metrics.csv"),
-            )?;
+            let text = std::fs::read_to_string(RunDir::new(&out).layer(k, layers).metrics())?;
             let mut lines = text.lines();
             let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
             let rows: Vec<Vec<f64>> = lines
@@ -577,20 +563,19 @@ fn cluster(args: ClusterArgs) -> Result<()> {
 /// frozen at the end of its training).
 fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<f64> {
     let layer = config.layer(k);
-    let stack = strata_learner::run::frozen_stack(config, run_dir, k)?;
-    let policy = strata_actor::hierarchy::FrozenDir::new(run_dir)
-        .load(k)?
+    let stack = frozen_stack(config, run_dir, k)?;
+    let policy = load_frozen(&RunDir::new(run_dir).frozen(), k)?
         .pop()
         .context("no frozen layer")?;
-    let rollout = strata_actor::RolloutConfig::new(&layer)?;
+    let rollout = RolloutConfig::new(&layer)?;
     let per_decision = stack.base_steps_per_decision();
-    let mut collector = strata_actor::Collector::new(
+    let mut collector = Collector::new(
         &layer.env,
         8,
         stack,
         layer.skills.prior(),
         rollout,
-        strata_actor::Rng::new(7),
+        Rng::new(7),
     )?;
     let decisions = (20_000 / per_decision).max(8).next_multiple_of(8);
     let start = Instant::now();
@@ -598,7 +583,7 @@ fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<
     Ok((decisions * per_decision) as f64 / start.elapsed().as_secs_f64())
 }
 
-/// Per environment and actor size: the env steps/s of one [`strata_actor::Collector`] (one
+/// Per environment and actor size: the env steps/s of one [`Collector`] (one
 /// batched forward of a (256, 256) policy per step, d = 2 skills held 50 steps, episodes of
 /// 50) and the physics steps/s that makes over the raw rate. The raw rate is `mj_step` calls
 /// per second of time spent inside `mj_step` during the one-environment run: the same model,
@@ -606,32 +591,29 @@ fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<
 /// fraction can pass 1.
 fn env_rates(args: EnvArgs) -> Result<()> {
     let mut results = Vec::new();
-    for kind in &args.envs {
-        let toml = format!(
-            "[env]\nkind = \"{kind}\"\n[skills]\nlength = 50\nepisode_length = 50\n[sac]\nhidden = [256, 256]\n[collect]\nenv_threads = {}",
-            args.threads
-        );
-        let config = Config::from_toml(&toml, &[])?;
-        let substeps = strata_actor::env::mujoco::substeps(&config.env)
-            .with_context(|| format!("{kind} is not a MuJoCo environment"))?;
+    for &MujocoEnv(kind) in &args.envs {
+        let mut config = Config {
+            env: kind.default_config(),
+            ..Config::default()
+        };
+        config.skills.length = 50;
+        config.skills.episode_length = 50;
+        config.sac.hidden = vec![256, 256];
+        config.collect.env_threads = args.threads;
+        config.validate()?;
+        let substeps =
+            substeps(&config.env).with_context(|| format!("{kind} is not a MuJoCo environment"))?;
         let rate = |n: usize| -> Result<f64> {
             let prior = config.skills.prior();
-            let mut collector = strata_actor::Collector::new(
+            let mut collector = Collector::new(
                 &config.env,
                 n,
                 Default::default(),
                 prior,
-                strata_actor::RolloutConfig::new(&config)?,
-                strata_actor::Rng::new(7),
+                RolloutConfig::new(&config)?,
+                Rng::new(7),
             )?;
-            let policy = strata_actor::Policy::new(
-                collector.obs_dim() + prior.input_dim(),
-                collector.action_dim(),
-                &config.sac.hidden,
-                (config.sac.log_std_min, config.sac.log_std_max),
-                1.0,
-                &mut strata_actor::Rng::new(0),
-            )?;
+            let policy = acting_policy(&config, collector.obs_dim(), collector.action_dim())?;
             let start = Instant::now();
             let mut steps = 0;
             while start.elapsed().as_secs_f64() < args.seconds {
@@ -639,16 +621,25 @@ fn env_rates(args: EnvArgs) -> Result<()> {
             }
             Ok(steps as f64 / start.elapsed().as_secs_f64())
         };
-        let timer = strata_actor::env::mujoco::PhysicsTimer::start();
+        let timer = PhysicsTimer::start();
         let one = rate(1)?;
         let raw = timer.steps_per_s();
         drop(timer);
         let mut sizes = serde_json::Map::new();
         for &n in &args.num_envs {
             let r = if n == 1 { one } else { rate(n)? };
-            sizes.insert(n.to_string(), serde_json::json!({ "env_steps_per_s": r, "physics_fraction": r * substeps as f64 / raw }));
+            let fraction = r * substeps as f64 / raw;
+            sizes.insert(
+                n.to_string(),
+                serde_json::json!({ "env_steps_per_s": r, "physics_fraction": fraction }),
+            );
         }
-        results.push(serde_json::json!({ "env": kind, "substeps": substeps, "raw_physics_steps_per_s": raw, "num_envs": sizes }));
+        results.push(serde_json::json!({
+            "env": kind.as_str(),
+            "substeps": substeps,
+            "raw_physics_steps_per_s": raw,
+            "num_envs": sizes,
+        }));
     }
     println!(
         "{}",

@@ -1,77 +1,78 @@
-//! `strata up` (a local coordinator in the foreground) and `strata run ...` (its client).
+//! `strata run ...`: the client of a coordinator (`strata up`).
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, Subcommand};
+use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use strata_coordinator::server::{Binaries, ServeOptions, serve};
+use strata_cli::process::Ended;
+use strata_core::{EpochMetrics, LayerSummary, Summary};
+use strata_proto::convert::short_name;
 use strata_proto::v1::members_client::MembersClient;
 use strata_proto::v1::runs_client::RunsClient;
 use strata_proto::v1::{
-    self, FetchWeightsRequest, GetLogsRequest, ListRunsRequest, RunId, RunState, StartRunRequest,
-    WatchRunRequest,
+    self, DeleteRunRequest, FetchWeightsRequest, GetLogsRequest, GetRunRequest, ListRunsRequest,
+    RunState, StartRunRequest, StopRunRequest, WatchRunRequest,
 };
 use strata_proto::weights;
 use tonic::transport::Channel;
 
 #[derive(Args)]
-pub struct UpArgs {
-    /// Actor processes of a run that does not ask for a number.
-    #[arg(long, default_value_t = 2)]
-    actors: u32,
-    /// Registry, run configs, logs and run directories live here.
-    #[arg(long, default_value = "strata-data")]
-    data_dir: PathBuf,
-    /// Address to serve gRPC on (port 0 picks a free one).
-    #[arg(long, default_value = "127.0.0.1:50051")]
-    listen: SocketAddr,
-}
-
-/// Start a coordinator here and serve until Ctrl-C or SIGTERM, which stop every run with a
-/// checkpoint.
-pub fn up(args: UpArgs) -> Result<()> {
-    let bins =
-        Binaries::beside_current_exe().context("locating strata-learner and strata-actor")?;
-    let opts = ServeOptions {
-        data_dir: args.data_dir.clone(),
-        listen: args.listen,
-        bins,
-        default_actors: args.actors,
-    };
-    let data_dir = args.data_dir.display().to_string();
-    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
-    runtime
-        .block_on(serve(
-            opts,
-            |addr| {
-                // Scripts (and the tests) read the address from this first line.
-                println!("strata coordinator listening on {addr} (data dir {data_dir}); Ctrl-C stops it and its runs");
-            },
-            shutdown_signal(),
-        ))
-        .with_context(|| format!("coordinator on {} with data dir {}", args.listen, args.data_dir.display()))?;
-    eprintln!("coordinator stopped");
-    Ok(())
-}
-
-async fn shutdown_signal() {
-    crate::preamble::shutdown_signal().await;
-    eprintln!("stopping every run (each learner checkpoints first)");
-}
-
-#[derive(Args)]
 pub struct RunArgs {
-    /// The coordinator's URL (default: $STRATA_COORDINATOR, else http://127.0.0.1:50051).
-    #[arg(long, global = true)]
-    coordinator: Option<String>,
+    /// The coordinator's URL.
+    #[arg(
+        long,
+        global = true,
+        env = "STRATA_COORDINATOR",
+        default_value = "http://127.0.0.1:50051"
+    )]
+    coordinator: String,
     /// Print JSON (one object; `watch` prints one per event) instead of text.
     #[arg(long, global = true)]
     json: bool,
     #[command(subcommand)]
     command: RunCommand,
+}
+
+/// A run's state, as `--state` names it.
+#[derive(Clone, Copy, ValueEnum)]
+enum State {
+    Pending,
+    Running,
+    Stopping,
+    Stopped,
+    Succeeded,
+    Failed,
+}
+
+impl From<State> for RunState {
+    fn from(s: State) -> Self {
+        match s {
+            State::Pending => RunState::Pending,
+            State::Running => RunState::Running,
+            State::Stopping => RunState::Stopping,
+            State::Stopped => RunState::Stopped,
+            State::Succeeded => RunState::Succeeded,
+            State::Failed => RunState::Failed,
+        }
+    }
+}
+
+/// What a process of a run does, as `--role` names it.
+#[derive(Clone, Copy, ValueEnum)]
+enum Role {
+    Learner,
+    Actor,
+}
+
+impl From<Role> for v1::Role {
+    fn from(r: Role) -> Self {
+        match r {
+            Role::Learner => v1::Role::Learner,
+            Role::Actor => v1::Role::Actor,
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -99,20 +100,21 @@ enum RunCommand {
     Stop { id: i64 },
     /// Every run, or those in the given states.
     List {
-        /// e.g. --state running (repeatable).
-        #[arg(long = "state")]
-        states: Vec<String>,
+        /// Only runs in this state (repeatable).
+        #[arg(long = "state", value_enum)]
+        states: Vec<State>,
     },
     /// A run's state, progress, rates, processes, last metrics and checkpoint.
     Status { id: i64 },
-    /// Follow a run's progress and events until it ends.
+    /// Follow a run's progress and events until it ends; the exit code is the run's (0
+    /// succeeded, 1 failed, 3 stopped).
     Watch { id: i64 },
     /// The tail of a run's process logs.
     Logs {
         id: i64,
         /// Only the learner's or only the actors' logs.
-        #[arg(long)]
-        role: Option<String>,
+        #[arg(long, value_enum)]
+        role: Option<Role>,
         /// Bytes from the end of each log.
         #[arg(long, default_value_t = 64 << 10)]
         tail: u64,
@@ -128,21 +130,12 @@ enum RunCommand {
     },
 }
 
-const DEFAULT_COORDINATOR: &str = "http://127.0.0.1:50051";
-
-fn coordinator_url(flag: Option<String>) -> String {
-    let url = flag
-        .or_else(|| std::env::var("STRATA_COORDINATOR").ok())
-        .unwrap_or_else(|| DEFAULT_COORDINATOR.into());
-    if url.contains("://") {
-        url
+pub fn run(args: RunArgs) -> Result<Ended> {
+    let url = if args.coordinator.contains("://") {
+        args.coordinator
     } else {
-        format!("http://{url}")
-    }
-}
-
-pub fn run(args: RunArgs) -> Result<()> {
-    let url = coordinator_url(args.coordinator);
+        format!("http://{}", args.coordinator)
+    };
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -153,7 +146,12 @@ pub fn run(args: RunArgs) -> Result<()> {
             .connect_timeout(Duration::from_secs(5))
             .connect()
             .await
-            .with_context(|| format!("no coordinator at {url} (start one with `strata up`, or pass --coordinator URL)"))?;
+            .with_context(|| {
+                format!(
+                    "no coordinator at {url} (start one with `strata up`, or pass --coordinator \
+                     URL)"
+                )
+            })?;
         command(channel, args.command, args.json).await
     })
 }
@@ -163,7 +161,7 @@ fn status(e: tonic::Status) -> anyhow::Error {
     anyhow::anyhow!("{} ({:?})", e.message(), e.code())
 }
 
-async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()> {
+async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<Ended> {
     let client = &mut RunsClient::new(channel.clone());
     match command {
         RunCommand::Start {
@@ -205,11 +203,14 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()
             }
         }
         RunCommand::Stop { id } => {
-            client.stop_run(RunId { id }).await.map_err(status)?;
+            client
+                .stop_run(StopRunRequest { id })
+                .await
+                .map_err(status)?;
             let start = Instant::now();
             let run = loop {
                 let run = client
-                    .get_run(RunId { id })
+                    .get_run(GetRunRequest { id })
                     .await
                     .map_err(status)?
                     .into_inner();
@@ -233,9 +234,9 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()
         }
         RunCommand::List { states } => {
             let states = states
-                .iter()
-                .map(|s| parse_state(s))
-                .collect::<Result<Vec<_>>>()?;
+                .into_iter()
+                .map(|s| RunState::from(s) as i32)
+                .collect();
             let runs = client
                 .list_runs(ListRunsRequest { states })
                 .await
@@ -250,7 +251,11 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()
                     "ID", "NAME", "STATE", "EPOCH", "ENV STEPS", "ACTORS"
                 );
                 for r in &runs {
-                    let actors = r.members.iter().filter(|m| m.role == "actor").count();
+                    let actors = r
+                        .members
+                        .iter()
+                        .filter(|m| m.role == v1::Role::Actor as i32)
+                        .count();
                     println!(
                         "{:>4}  {:<24} {:<10} {:>11} {:>10} {:>7}",
                         r.id,
@@ -265,7 +270,7 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()
         }
         RunCommand::Status { id } => {
             let run = client
-                .get_run(RunId { id })
+                .get_run(GetRunRequest { id })
                 .await
                 .map_err(status)?
                 .into_inner();
@@ -274,28 +279,41 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()
                 false => print_status(&run),
             }
         }
-        RunCommand::Watch { id } => watch(client, id, json).await?,
+        RunCommand::Watch { id } => return watch(client, id, json).await,
         RunCommand::Logs { id, role, tail } => {
+            let request = GetLogsRequest {
+                id,
+                role: role.map_or(v1::Role::Unspecified, v1::Role::from) as i32,
+                tail_bytes: tail,
+            };
             let logs = client
-                .get_logs(GetLogsRequest {
-                    id,
-                    role: role.unwrap_or_default(),
-                    tail_bytes: tail,
-                })
+                .get_logs(request)
                 .await
                 .map_err(status)?
                 .into_inner()
                 .logs;
             if json {
-                println!("{}", Value::Array(logs.iter().map(|l| json!({"role": l.role, "slot": l.slot, "path": l.path, "text": l.text})).collect()));
+                let logs = logs.iter().map(|l| {
+                    json!({"role": role_name(l.role), "slot": l.slot, "path": l.path, "text": l.text})
+                });
+                println!("{}", Value::Array(logs.collect()));
             } else {
                 for l in &logs {
-                    println!("==> {} {} ({}) <==\n{}", l.role, l.slot, l.path, l.text);
+                    println!(
+                        "==> {} {} ({}) <==\n{}",
+                        role_name(l.role),
+                        l.slot,
+                        l.path,
+                        l.text
+                    );
                 }
             }
         }
         RunCommand::Delete { id } => {
-            client.delete_run(RunId { id }).await.map_err(status)?;
+            client
+                .delete_run(DeleteRunRequest { id })
+                .await
+                .map_err(status)?;
             match json {
                 true => println!("{}", json!({"id": id, "deleted": true})),
                 false => println!("deleted run {id} (its run directory stays)"),
@@ -303,23 +321,27 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()
         }
         RunCommand::Export { id, out } => {
             let mut members = MembersClient::new(channel);
-            let blob = weights::fetch(
-                &mut members,
-                FetchWeightsRequest {
-                    run_id: id,
-                    layer: 0,
-                    frozen: false,
-                },
-                3,
-            )
-            .await
-            .with_context(|| format!("downloading the weights of run {id}"))?;
+            let request = FetchWeightsRequest {
+                run_id: id,
+                layer: 0,
+                frozen: false,
+            };
+            let blob = weights::fetch(&mut members, request, 3)
+                .await
+                .with_context(|| format!("downloading the weights of run {id}"))?;
             // Whole or not at all: a reader never sees half a file.
             let partial = out.with_extension("partial");
             std::fs::write(&partial, &blob.bytes)
                 .and_then(|()| std::fs::rename(&partial, &out))
                 .with_context(|| format!("writing {}", out.display()))?;
-            let report = json!({"id": id, "path": out.display().to_string(), "bytes": blob.bytes.len(), "checksum": format!("{:016x}", blob.checksum), "policy_version": blob.policy_version, "epoch": blob.epoch});
+            let report = json!({
+                "id": id,
+                "path": out.display().to_string(),
+                "bytes": blob.bytes.len(),
+                "checksum": format!("{:016x}", blob.checksum),
+                "policy_version": blob.policy_version,
+                "epoch": blob.epoch,
+            });
             match json {
                 true => println!("{report}"),
                 false => println!(
@@ -332,12 +354,12 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<()
             }
         }
     }
-    Ok(())
+    Ok(Ended::Finished)
 }
 
-/// Follow the run's events: a progress bar over its epochs, other events as lines.
-/// Exits non-zero when the run fails.
-async fn watch(client: &mut RunsClient<Channel>, id: i64, json: bool) -> Result<()> {
+/// Follow the run's events: a progress bar over its epochs, other events as lines. Ends as
+/// the run did: an error when it failed, `Stopped` when it was stopped.
+async fn watch(client: &mut RunsClient<Channel>, id: i64, json: bool) -> Result<Ended> {
     let mut events = client
         .watch_run(WatchRunRequest { id, after_event: 0 })
         .await
@@ -350,20 +372,24 @@ async fn watch(client: &mut RunsClient<Channel>, id: i64, json: bool) -> Result<
     };
     bar.set_style(
         ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed}]")
-            .map_err(|e| anyhow::anyhow!("{e}"))?,
+            .context("the progress bar's template")?,
     );
     let mut last = None;
     while let Some(event) = events.message().await.map_err(status)? {
+        let kind = v1::run_event::Kind::try_from(event.kind)
+            .map(|k| short_name(k.as_str_name(), "KIND_"))
+            .unwrap_or_else(|_| "unknown".into());
         if json {
             let run = event.run.as_ref().map(run_json).unwrap_or(Value::Null);
+            let at = event.time.map_or(0, |t| t.seconds);
             println!(
                 "{}",
-                json!({"number": event.number, "at": event.at, "kind": event.kind, "detail": event.detail, "run": run})
+                json!({"number": event.number, "at": at, "kind": kind, "detail": event.detail, "run": run})
             );
         } else if bar.is_hidden() {
             // Not a terminal: one plain line per event.
-            println!("{} {}", event.kind, event.detail);
-        } else if event.kind == "epoch" {
+            println!("{kind} {}", event.detail);
+        } else if kind == "epoch" {
             if let Some(r) = &event.run {
                 bar.set_length(r.epochs);
                 bar.set_position(r.epoch);
@@ -374,7 +400,7 @@ async fn watch(client: &mut RunsClient<Channel>, id: i64, json: bool) -> Result<
                 event.run.as_ref().map_or(0.0, |r| r.env_steps_per_s)
             ));
         } else {
-            bar.println(format!("{} {}", event.kind, event.detail));
+            bar.println(format!("{kind} {}", event.detail));
         }
         last = event.run;
     }
@@ -383,23 +409,21 @@ async fn watch(client: &mut RunsClient<Channel>, id: i64, json: bool) -> Result<
         bail!("run {id} has no events")
     };
     if !json {
-        println!(
-            "run {id} {}{}",
-            state_name(run.state),
-            if run.reason.is_empty() {
-                String::new()
-            } else {
-                format!(": {}", run.reason)
-            }
-        );
-        if !run.summary_json.is_empty() {
-            println!("{}", run.summary_json);
+        let reason = if run.reason.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", run.reason)
+        };
+        println!("run {id} {}{reason}", state_name(run.state));
+        if let Some(summary) = &run.summary {
+            println!("{}", Summary::from(summary).to_json()?);
         }
     }
-    if run.state == RunState::Failed as i32 {
-        bail!("run {id} failed");
+    match RunState::try_from(run.state) {
+        Ok(RunState::Failed) => bail!("run {id} failed"),
+        Ok(RunState::Stopped) => Ok(Ended::Stopped),
+        _ => Ok(Ended::Finished),
     }
-    Ok(())
 }
 
 fn is_over(run: &v1::Run) -> bool {
@@ -408,19 +432,17 @@ fn is_over(run: &v1::Run) -> bool {
         .any(|&s| run.state == s as i32)
 }
 
-fn state_name(state: i32) -> &'static str {
+/// `RUNNING`, as listings show states.
+fn state_name(state: i32) -> String {
     RunState::try_from(state)
-        .map(|s| s.as_str_name())
-        .unwrap_or("UNKNOWN")
+        .map(|s| short_name(s.as_str_name(), "RUN_STATE_").to_uppercase())
+        .unwrap_or_else(|_| "UNKNOWN".into())
 }
 
-fn parse_state(s: &str) -> Result<i32> {
-    match RunState::from_str_name(&s.to_uppercase()) {
-        Some(RunState::Unspecified) | None => {
-            bail!("--state {s}: not one of pending, running, stopping, stopped, succeeded, failed")
-        }
-        Some(state) => Ok(state as i32),
-    }
+fn role_name(role: i32) -> String {
+    v1::Role::try_from(role)
+        .map(|r| short_name(r.as_str_name(), "ROLE_"))
+        .unwrap_or_else(|_| "unknown".into())
 }
 
 fn checkpoint_note(run: &v1::Run) -> String {
@@ -431,24 +453,45 @@ fn checkpoint_note(run: &v1::Run) -> String {
     }
 }
 
-fn parse_json(text: &str) -> Value {
-    if text.is_empty() {
-        Value::Null
-    } else {
-        serde_json::from_str(text).unwrap_or_else(|_| Value::String(text.into()))
-    }
+/// A typed message as the JSON its core type serialises to (`null` when absent).
+fn to_json<T: serde::Serialize>(value: Option<T>) -> Value {
+    value
+        .and_then(|v| serde_json::to_value(v).ok())
+        .unwrap_or(Value::Null)
 }
 
 fn run_json(run: &v1::Run) -> Value {
+    let frozen: Vec<Value> = run
+        .frozen
+        .iter()
+        .map(|f| {
+            json!({
+                "layer": f.layer,
+                "checksum": format!("{:016x}", f.checksum),
+                "bytes": f.bytes,
+                "version": f.version,
+                "summary": to_json(f.summary.as_ref().map(LayerSummary::from)),
+            })
+        })
+        .collect();
+    let members: Vec<Value> = run
+        .members
+        .iter()
+        .map(|m| json!({"role": role_name(m.role), "slot": m.slot, "pid": m.pid}))
+        .collect();
+    let environment = v1::EnvironmentKind::try_from(run.environment)
+        .map(|k| short_name(k.as_str_name(), "ENVIRONMENT_KIND_"))
+        .unwrap_or_default();
     json!({
         "id": run.id,
         "name": run.name,
         "state": state_name(run.state),
         "reason": run.reason,
         "out_dir": run.out_dir,
+        "environment": environment,
         "layer": run.layer,
         "layers": run.layers,
-        "frozen": run.frozen.iter().map(|f| json!({"layer": f.layer, "checksum": format!("{:016x}", f.checksum), "bytes": f.bytes, "version": f.version, "summary": parse_json(&f.summary_json)})).collect::<Vec<_>>(),
+        "frozen": frozen,
         "epoch": run.epoch,
         "epochs": run.epochs,
         "env_steps": run.env_steps,
@@ -456,12 +499,12 @@ fn run_json(run: &v1::Run) -> Value {
         "updates_per_s": run.updates_per_s,
         "policy_lag": run.policy_lag,
         "learner_restarts": run.learner_restarts,
-        "members": run.members.iter().map(|m| json!({"role": m.role, "slot": m.slot, "pid": m.pid})).collect::<Vec<_>>(),
+        "members": members,
         "last_checkpoint": run.last_checkpoint,
-        "metrics": parse_json(&run.metrics_json),
-        "summary": parse_json(&run.summary_json),
-        "created_at": run.created_at,
-        "updated_at": run.updated_at,
+        "metrics": to_json(run.metrics.as_ref().map(EpochMetrics::from)),
+        "summary": to_json(run.summary.as_ref().map(Summary::from)),
+        "created_at": run.create_time.map_or(0, |t| t.seconds),
+        "updated_at": run.update_time.map_or(0, |t| t.seconds),
     })
 }
 
@@ -469,30 +512,31 @@ fn print_status(run: &v1::Run) {
     let processes: Vec<String> = run
         .members
         .iter()
-        .map(|m| format!("{} {} (pid {})", m.role, m.slot, m.pid))
+        .map(|m| format!("{} {} (pid {})", role_name(m.role), m.slot, m.pid))
         .collect();
+    let reason = if run.reason.is_empty() {
+        String::new()
+    } else {
+        format!(": {}", run.reason)
+    };
     println!("run {} ({})", run.id, run.name);
-    println!(
-        "  state        {}{}",
-        state_name(run.state),
-        if run.reason.is_empty() {
-            String::new()
-        } else {
-            format!(": {}", run.reason)
-        }
-    );
+    println!("  state        {}{reason}", state_name(run.state));
     println!("  layer        {}/{}", run.layer, run.layers.max(1));
     for f in &run.frozen {
-        let s = parse_json(&f.summary_json);
-        let get = |k: &str| s.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
+        let s = f
+            .summary
+            .as_ref()
+            .map(LayerSummary::from)
+            .unwrap_or_default();
         println!(
-            "    layer {} frozen: coverage {} (random {}), log q {:.3}, reward {:.3}, {} env steps; version {}, checksum {:016x}",
+            "    layer {} frozen: coverage {} (random {}), log q {:.3}, reward {:.3}, {} env \
+             steps; version {}, checksum {:016x}",
             f.layer,
-            get("coverage"),
-            get("random_coverage"),
-            get("final_log_q"),
-            get("final_intrinsic_reward"),
-            get("env_steps"),
+            s.coverage,
+            s.random_coverage,
+            s.final_log_q,
+            s.final_intrinsic_reward,
+            s.env_steps,
             f.version,
             f.checksum
         );
@@ -505,42 +549,32 @@ fn print_status(run: &v1::Run) {
     println!("  updates/s    {:.0}", run.updates_per_s);
     println!("  policy lag   {}", run.policy_lag);
     println!("  restarts     {} (learner)", run.learner_restarts);
-    println!(
-        "  processes    {}",
-        if processes.is_empty() {
-            "none".into()
-        } else {
-            processes.join(", ")
-        }
-    );
-    println!(
-        "  checkpoint   {}",
-        if run.last_checkpoint.is_empty() {
-            "none yet"
-        } else {
-            &run.last_checkpoint
-        }
-    );
+    let processes = if processes.is_empty() {
+        "none".into()
+    } else {
+        processes.join(", ")
+    };
+    println!("  processes    {processes}");
+    let checkpoint = if run.last_checkpoint.is_empty() {
+        "none yet"
+    } else {
+        &run.last_checkpoint
+    };
+    println!("  checkpoint   {checkpoint}");
     println!("  run dir      {}", run.out_dir);
-    if let Value::Object(m) = parse_json(&run.metrics_json) {
-        let shown = [
-            "log_q",
-            "intrinsic_reward",
-            "alpha",
-            "critic_loss",
-            "coverage",
-        ];
-        let line: Vec<String> = shown
-            .iter()
-            .filter_map(|k| {
-                m.get(*k)
-                    .and_then(Value::as_f64)
-                    .map(|v| format!("{k} {v:.4}"))
-            })
-            .collect();
-        println!("  last epoch   {}", line.join(", "));
+    if let Some(m) = &run.metrics {
+        let coverage = m
+            .coverage
+            .map(|c| format!(", coverage {c}"))
+            .unwrap_or_default();
+        println!(
+            "  last epoch   log_q {:.4}, intrinsic_reward {:.4}, alpha {:.4}, critic_loss \
+             {:.4}{coverage}",
+            m.log_q, m.intrinsic_reward, m.alpha, m.critic_loss
+        );
     }
-    if !run.summary_json.is_empty() {
-        println!("  summary      {}", run.summary_json);
+    if let Some(summary) = &run.summary {
+        let text = serde_json::to_string(&Summary::from(summary)).unwrap_or_default();
+        println!("  summary      {text}");
     }
 }

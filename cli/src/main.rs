@@ -6,22 +6,29 @@
 
 mod bench;
 mod cluster;
-mod preamble;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use strata_learner::{Config, RunOptions, RunOutcome};
+use strata_actor::env;
+use strata_cli::process::{self, ENVIRONMENT, EXIT_CODES, Ended};
+use strata_cli::up::{UpArgs, up};
+use strata_core::{Config, EpochMetrics, RunDir};
+use strata_learner::composability;
+use strata_learner::run::Progress;
+use strata_learner::{RunOptions, RunOutcome};
 
 #[derive(Parser)]
 #[command(
     name = "strata",
     version,
-    about = "Unsupervised hierarchical skill discovery (cDIAYN)"
+    about = "Unsupervised hierarchical skill discovery (cDIAYN)",
+    after_help = format!("{ENVIRONMENT}\n  STRATA_COORDINATOR  the coordinator `strata run` talks to\n\n{EXIT_CODES}")
 )]
 struct Cli {
     #[command(subcommand)]
@@ -31,38 +38,42 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train skills in this process (the embedded default; no cluster needed).
-    Train {
-        /// The run's TOML config (omit with --resume).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Override a config key, e.g. --set sac.lr=1e-3 (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// Seed of the run (same as --set seed=N).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Run directory; default runs/<config name>-seed<N>.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Continue the run in this directory from its latest checkpoint.
-        #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "set", "seed", "out"])]
-        resume: Option<PathBuf>,
-        /// Stop, resumably, once this many epochs are done in total.
-        #[arg(long, value_name = "EPOCHS")]
-        stop_after: Option<usize>,
-        /// No progress bar (one log line per epoch instead).
-        #[arg(long)]
-        quiet: bool,
-    },
+    Train(TrainArgs),
     /// Start a local coordinator (gRPC) in the foreground; Ctrl-C stops it and its runs.
-    Up(cluster::UpArgs),
+    Up(UpArgs),
     /// Start, stop, list, inspect and follow runs on a coordinator.
     Run(cluster::RunArgs),
-    /// Time one default epoch's phases, or the transport (`strata bench transport`); print JSON.
+    /// Time one default epoch's phases, or the transport (`strata bench transport`); print
+    /// JSON.
     Bench(bench::BenchArgs),
     /// Evaluate a finished run's frozen skills.
     #[command(subcommand)]
     Eval(EvalCommand),
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// The run's TOML config.
+    #[arg(long, required_unless_present = "resume")]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. --set sac.lr=1e-3 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Seed of the run (same as --set seed=N).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Run directory; default runs/<config name>-seed<N>.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this directory from its latest checkpoint.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "set", "seed", "out"])]
+    resume: Option<PathBuf>,
+    /// Stop, resumably, once this many epochs are done in total (exit code 3).
+    #[arg(long, value_name = "EPOCHS")]
+    stop_after: Option<usize>,
+    /// No progress bar (one log line per epoch instead).
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Subcommand)]
@@ -85,32 +96,24 @@ enum EvalCommand {
     },
 }
 
-fn main() -> Result<()> {
-    preamble::init();
-    match Cli::parse().command {
-        Command::Train {
-            config,
-            set,
-            seed,
-            out,
-            resume,
-            stop_after,
-            quiet,
-        } => train(config, set, seed, out, resume, stop_after, quiet),
-        Command::Up(args) => cluster::up(args),
+fn main() -> ExitCode {
+    process::init();
+    process::exit(match Cli::parse().command {
+        Command::Train(args) => train(args),
+        Command::Up(args) => up(args),
         Command::Run(args) => cluster::run(args),
-        Command::Bench(args) => bench::run(args),
+        Command::Bench(args) => bench::run(args).map(|()| Ended::Finished),
         Command::Eval(EvalCommand::Composability {
             run_dir,
             layer,
             starts,
             json,
-        }) => composability(&run_dir, layer, starts, json),
-    }
+        }) => evaluate_composability(&run_dir, layer, starts, json).map(|()| Ended::Finished),
+    })
 }
 
-fn composability(
-    run_dir: &std::path::Path,
+fn evaluate_composability(
+    run_dir: &Path,
     layer: Option<usize>,
     starts: Option<PathBuf>,
     json: bool,
@@ -119,17 +122,17 @@ fn composability(
         Some(path) => {
             let text = std::fs::read_to_string(&path)
                 .with_context(|| format!("reading {}", path.display()))?;
-            let config = Config::load(&run_dir.join("config.toml"), &[])
+            let config = Config::load(&RunDir::new(run_dir).config(), &[])
                 .with_context(|| format!("{} is not a run directory", run_dir.display()))?;
-            let dim = config.env.build()?.state().len();
+            let dim = env::build(&config.env)?.state().len();
             Some(
-                strata_learner::composability::read_starts(&text, dim)
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+                composability::read_starts(&text, dim)
+                    .with_context(|| path.display().to_string())?,
             )
         }
         None => None,
     };
-    let report = strata_learner::composability::evaluate(run_dir, layer, starts)
+    let report = composability::evaluate(run_dir, layer, starts)
         .with_context(|| format!("composability of {}", run_dir.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -147,7 +150,8 @@ fn composability(
         report.mean_displacement_length
     );
     println!(
-        "spread {:.4}  (mean over skills of the displacements' spread across starts / mean displacement length)",
+        "spread {:.4}  (mean over skills of the displacements' spread across starts / mean \
+         displacement length)",
         report.spread
     );
     for s in &report.skills {
@@ -167,21 +171,19 @@ fn composability(
     Ok(())
 }
 
-fn train(
-    config: Option<PathBuf>,
-    mut set: Vec<String>,
-    seed: Option<u64>,
-    out: Option<PathBuf>,
-    resume: Option<PathBuf>,
-    stop_after: Option<usize>,
-    quiet: bool,
-) -> Result<()> {
-    let (config, out, resuming) = match resume {
-        Some(dir) => (None, dir, true),
-        None => {
-            let Some(path) = config else {
-                bail!("strata train needs --config FILE (or --resume DIR)")
-            };
+fn train(args: TrainArgs) -> Result<Ended> {
+    let TrainArgs {
+        config,
+        mut set,
+        seed,
+        out,
+        resume,
+        stop_after,
+        quiet,
+    } = args;
+    let (config, out, resuming) = match (resume, config) {
+        (Some(dir), _) => (None, dir, true),
+        (None, Some(path)) => {
             if let Some(s) = seed {
                 set.push(format!("seed={s}"));
             }
@@ -196,6 +198,8 @@ fn train(
                 out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{name}-seed{}", c.seed)));
             (Some(c), out, false)
         }
+        // clap requires --config unless --resume.
+        (None, None) => anyhow::bail!("strata train needs --config FILE or --resume DIR"),
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -223,10 +227,10 @@ fn train(
         bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
         bar.set_style(
             ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed} < {eta}]")
-                .map_err(|e| anyhow::anyhow!("{e}"))?,
+                .context("the progress bar's template")?,
         );
     }
-    let mut on_epoch = |m: &strata_learner::EpochMetrics, at: strata_learner::run::Progress| {
+    let mut on_epoch = |m: &EpochMetrics, at: Progress| {
         bar.set_length(at.epochs as u64);
         bar.set_position(m.epoch as u64);
         let cov = m
@@ -258,13 +262,16 @@ fn train(
     bar.finish_and_clear();
     match outcome? {
         RunOutcome::Finished(summary) => {
-            println!("{}", serde_json::to_string_pretty(&summary)?);
+            println!("{}", summary.to_json()?);
             eprintln!("run finished: {}", out.display());
+            Ok(Ended::Finished)
         }
-        RunOutcome::Stopped { epoch } => eprintln!(
-            "stopped after epoch {epoch}; continue with: strata train --resume {}",
-            out.display()
-        ),
+        RunOutcome::Stopped { epoch } => {
+            eprintln!(
+                "stopped after epoch {epoch}; continue with: strata train --resume {}",
+                out.display()
+            );
+            Ok(Ended::Stopped)
+        }
     }
-    Ok(())
 }

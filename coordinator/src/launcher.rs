@@ -4,6 +4,10 @@
 //! children, so their end is seen from their pid disappearing or their heartbeats stopping,
 //! and a pid is only signalled once `/proc` shows it still runs the same command.
 
+use crate::role::Role;
+use nix::errno::Errno;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use std::fs::OpenOptions;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
@@ -29,8 +33,7 @@ pub enum LaunchError {
 /// One process of a run: a learner or an actor in its slot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ProcessSpec {
-    /// "learner" or "actor".
-    pub role: String,
+    pub role: Role,
     pub slot: u32,
     pub program: PathBuf,
     pub args: Vec<String>,
@@ -96,12 +99,17 @@ struct Process {
 }
 
 impl Process {
-    fn signal(&self, sig: libc::c_int) {
+    /// Only ever a pid that is ours (see `ours`): never a recycled one.
+    fn signal(&self, sig: Signal) {
         if self.ours {
-            // SAFETY: kill(2) on a pid that is ours (see `ours`): never a recycled pid.
-            unsafe { libc::kill(self.pid as libc::pid_t, sig) };
+            // It may have ended already; `reap` sees that.
+            let _ = kill(pid(self.pid), sig);
         }
     }
+}
+
+fn pid(pid: u32) -> Pid {
+    Pid::from_raw(pid as i32)
 }
 
 /// Whether `pid` runs the program of `spec` with its arguments, whatever `--coordinator`
@@ -130,12 +138,9 @@ fn without_coordinator<'a>(args: impl Iterator<Item = &'a [u8]>) -> impl Iterato
     })
 }
 
-fn pid_exists(pid: u32) -> bool {
-    // SAFETY: signal 0 only checks that the process exists.
-    unsafe {
-        libc::kill(pid as libc::pid_t, 0) == 0
-            || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
-    }
+fn pid_exists(p: u32) -> bool {
+    // No signal: only whether the process exists (EPERM: it does, as someone else's).
+    matches!(kill(pid(p), None), Ok(()) | Err(Errno::EPERM))
 }
 
 #[derive(Default)]
@@ -199,15 +204,15 @@ impl ProcessLauncher {
     }
 
     /// (role, slot, pid) of every process still running.
-    pub fn running(&self) -> Vec<(String, u32, u32)> {
+    pub fn running(&self) -> Vec<(Role, u32, u32)> {
         self.processes
             .iter()
-            .map(|p| (p.spec.role.clone(), p.spec.slot, p.pid))
+            .map(|p| (p.spec.role, p.spec.slot, p.pid))
             .collect()
     }
 
     /// Record a heartbeat. False when no process of ours has that role, slot and pid.
-    pub fn heartbeat(&mut self, role: &str, slot: u32, pid: u32) -> bool {
+    pub fn heartbeat(&mut self, role: Role, slot: u32, pid: u32) -> bool {
         match self
             .processes
             .iter_mut()
@@ -222,14 +227,14 @@ impl ProcessLauncher {
     }
 
     /// SIGTERM the process in (`role`, `slot`), if it is running. Returns whether it was.
-    pub fn terminate(&self, role: &str, slot: u32) -> bool {
+    pub fn terminate(&self, role: Role, slot: u32) -> bool {
         match self
             .processes
             .iter()
             .find(|p| p.spec.role == role && p.spec.slot == slot)
         {
             Some(p) => {
-                p.signal(libc::SIGTERM);
+                p.signal(Signal::SIGTERM);
                 true
             }
             None => false,
@@ -259,7 +264,7 @@ impl ProcessLauncher {
                 }),
                 None if quiet > silence => {
                     tracing::warn!(role = %p.spec.role, slot = p.spec.slot, pid = p.pid, "no heartbeat for {quiet:?}");
-                    p.signal(libc::SIGKILL);
+                    p.signal(Signal::SIGKILL);
                     match &mut p.child {
                         Some(child) => drop(
                             child
@@ -292,7 +297,7 @@ impl ProcessLauncher {
     /// `grace`, and wait for all of them.
     pub fn stop_all(&mut self, grace: Duration) -> Result<Vec<Ended>, LaunchError> {
         for p in &self.processes {
-            p.signal(libc::SIGTERM);
+            p.signal(Signal::SIGTERM);
         }
         let start = Instant::now();
         let never = Duration::MAX;
@@ -302,7 +307,7 @@ impl ProcessLauncher {
             ended.extend(self.reap(never)?);
         }
         for mut p in self.processes.drain(..) {
-            p.signal(libc::SIGKILL);
+            p.signal(Signal::SIGKILL);
             let exit = match &mut p.child {
                 Some(child) => Exit::from_status(
                     child
@@ -334,7 +339,7 @@ mod tests {
 
     fn spec(dir: &std::path::Path, slot: u32, script: &str) -> ProcessSpec {
         ProcessSpec {
-            role: "actor".into(),
+            role: Role::Actor,
             slot,
             program: "sh".into(),
             args: vec!["-c".into(), script.into()],
@@ -369,7 +374,7 @@ mod tests {
             std::fs::read_to_string(dir.path().join("actor-0.log")).unwrap(),
             "hello\n"
         );
-        assert_eq!(l.running(), vec![("actor".to_string(), 2, sleeper)]);
+        assert_eq!(l.running(), vec![(Role::Actor, 2, sleeper)]);
     }
 
     #[test]
@@ -390,7 +395,10 @@ mod tests {
         ended.sort_by_key(|e| e.spec.slot);
         assert_eq!(
             ended.iter().map(|e| e.exit).collect::<Vec<_>>(),
-            vec![Exit::Signal(libc::SIGTERM), Exit::Signal(libc::SIGKILL)]
+            vec![
+                Exit::Signal(Signal::SIGTERM as i32),
+                Exit::Signal(Signal::SIGKILL as i32)
+            ]
         );
         assert!(
             start.elapsed() >= Duration::from_millis(500)
@@ -408,7 +416,7 @@ mod tests {
         let start = Instant::now();
         let mut ended = Vec::new();
         while ended.is_empty() {
-            assert!(l.heartbeat("actor", 1, beating));
+            assert!(l.heartbeat(Role::Actor, 1, beating));
             ended = l.reap(Duration::from_millis(300)).unwrap();
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -417,9 +425,9 @@ mod tests {
             (ended[0].pid, ended[0].exit),
             (silent, Exit::Silent(Duration::from_millis(300)))
         );
-        assert_eq!(l.running(), vec![("actor".to_string(), 1, beating)]);
+        assert_eq!(l.running(), vec![(Role::Actor, 1, beating)]);
         assert!(
-            !l.heartbeat("actor", 1, beating + 1),
+            !l.heartbeat(Role::Actor, 1, beating + 1),
             "a pid that is not the slot's is not a member"
         );
     }
@@ -488,7 +496,7 @@ mod tests {
             l.reap(Duration::from_secs(60)).unwrap().is_empty(),
             "still running"
         );
-        assert!(l.terminate("actor", 0));
+        assert!(l.terminate(Role::Actor, 0));
         let status = other.wait().unwrap();
         assert!(status.success(), "it got our SIGTERM: {status}");
         assert_eq!(l.reap(Duration::from_secs(60)).unwrap()[0].exit, Exit::Gone);

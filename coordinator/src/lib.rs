@@ -1,8 +1,12 @@
 //! The control plane of strata. [`registry`] keeps every run, its state history, layers,
 //! checkpoints, last metrics and processes in an embedded SQLite database; [`launcher`]
 //! starts a run's learner and actor processes on this host, reaps them and stops them;
-//! [`server`] is the `Runs` gRPC service on top of both.
+//! [`server`] is the `Runs` and `Members` gRPC services on top of both; [`data_dir`] is where
+//! it keeps all that. It reads configs and frozen layers through `strata-core`, and links
+//! no MuJoCo, candle or shared memory.
 
+pub mod data_dir;
 pub mod launcher;
 pub mod registry;
+pub mod role;
 pub mod server;

@@ -3,6 +3,7 @@
 //! processes that serve it. Schema changes are numbered migrations, applied in order when
 //! the file is opened (SQLite's `user_version` counts those already applied).
 
+use crate::role::Role;
 use rusqlite::{Connection, OptionalExtension, params};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -61,6 +62,18 @@ const MIGRATIONS: &[&str] = &[
         at INTEGER NOT NULL,
         PRIMARY KEY (run, layer)
     );",
+    // Metrics are stored as the learner's typed row: whole numbers where they count things
+    // (earlier versions wrote every value as a float).
+    "UPDATE runs SET metrics = json_set(metrics,
+        '$.epoch', CAST(json_extract(metrics, '$.epoch') AS INTEGER),
+        '$.env_steps', CAST(json_extract(metrics, '$.env_steps') AS INTEGER),
+        '$.sac_steps', CAST(json_extract(metrics, '$.sac_steps') AS INTEGER),
+        '$.policy_version', CAST(json_extract(metrics, '$.policy_version') AS INTEGER),
+        '$.policy_lag', CAST(json_extract(metrics, '$.policy_lag') AS INTEGER))
+    WHERE json_valid(metrics);
+    UPDATE runs SET metrics = json_set(metrics,
+        '$.coverage', CAST(json_extract(metrics, '$.coverage') AS INTEGER))
+    WHERE json_valid(metrics) AND json_type(metrics, '$.coverage') = 'real';",
 ];
 
 #[derive(Debug, thiserror::Error)]
@@ -95,8 +108,8 @@ pub enum RegistryError {
     Live { id: i64, state: RunState },
     #[error("run registry: {0}")]
     Sql(#[from] rusqlite::Error),
-    #[error("run registry holds an unknown state `{0}`")]
-    UnknownState(String),
+    #[error("run registry holds an unknown {what} `{value}`")]
+    Unknown { what: &'static str, value: String },
     #[error("run registry: {0}")]
     Corrupt(String),
 }
@@ -179,16 +192,75 @@ pub struct RunRecord {
     pub summary: Option<String>,
 }
 
+/// What an event records.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EventKind {
+    /// The run changed state.
+    State,
+    /// The learner finished an epoch.
+    Epoch,
+    /// The learner wrote a checkpoint.
+    Checkpoint,
+    /// A process joined the run.
+    Joined,
+    /// A process registered with the coordinator.
+    Registered,
+    /// A process left the run.
+    Left,
+    /// The learner was restarted from its checkpoint.
+    Restart,
+    /// A layer was frozen.
+    Frozen,
+    /// The run moved on to another layer.
+    Layer,
+    /// The coordinator restarted and adopted the run's processes.
+    Coordinator,
+}
+
+impl EventKind {
+    pub const ALL: [EventKind; 10] = [
+        Self::State,
+        Self::Epoch,
+        Self::Checkpoint,
+        Self::Joined,
+        Self::Registered,
+        Self::Left,
+        Self::Restart,
+        Self::Frozen,
+        Self::Layer,
+        Self::Coordinator,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::State => "state",
+            Self::Epoch => "epoch",
+            Self::Checkpoint => "checkpoint",
+            Self::Joined => "joined",
+            Self::Registered => "registered",
+            Self::Left => "left",
+            Self::Restart => "restart",
+            Self::Frozen => "frozen",
+            Self::Layer => "layer",
+            Self::Coordinator => "coordinator",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.as_str() == s)
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Event {
     pub at: i64,
-    pub kind: String,
+    pub kind: EventKind,
     pub detail: String,
 }
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Member {
-    pub role: String,
+    pub role: Role,
     pub slot: u32,
     pub pid: u32,
     pub started_at: i64,
@@ -249,8 +321,18 @@ fn run_from_row(row: &rusqlite::Row) -> rusqlite::Result<(RunRecord, String)> {
 }
 
 fn with_state((mut run, state): (RunRecord, String)) -> Result<RunRecord, RegistryError> {
-    run.state = RunState::parse(&state).ok_or(RegistryError::UnknownState(state))?;
+    run.state = RunState::parse(&state).ok_or(RegistryError::Unknown {
+        what: "state",
+        value: state,
+    })?;
     Ok(run)
+}
+
+fn role(value: String) -> Result<Role, RegistryError> {
+    Role::parse(&value).ok_or(RegistryError::Unknown {
+        what: "role",
+        value,
+    })
 }
 
 pub struct Registry {
@@ -306,7 +388,7 @@ impl Registry {
         let t = now();
         self.conn.execute("INSERT INTO runs (name, config, state, out_dir, created_at, updated_at) VALUES (?1, ?2, ?3, ?4, ?5, ?5)", params![name, config, RunState::Pending.as_str(), out_dir, t])?;
         let id = self.conn.last_insert_rowid();
-        self.event(id, "state", RunState::Pending.as_str())?;
+        self.event(id, EventKind::State, RunState::Pending.as_str())?;
         self.get(id)
     }
 
@@ -372,7 +454,7 @@ impl Registry {
             Some(r) => format!("{next}: {r}"),
             None => next.to_string(),
         };
-        self.event(id, "state", &detail)?;
+        self.event(id, EventKind::State, &detail)?;
         self.get(id)
     }
 
@@ -489,50 +571,64 @@ impl Registry {
         }
     }
 
-    /// A process joined the run (`role` "learner" or "actor", `slot` its index), or replaced
-    /// the one in that slot.
-    pub fn join(&self, id: i64, role: &str, slot: u32, pid: u32) -> Result<(), RegistryError> {
+    /// A process joined the run (`slot`: its index among its role's), or replaced the one in
+    /// that slot.
+    pub fn join(&self, id: i64, role: Role, slot: u32, pid: u32) -> Result<(), RegistryError> {
         self.get(id)?;
-        let t = now();
-        self.conn.execute("INSERT OR REPLACE INTO members (run, role, slot, pid, started_at, last_heartbeat) VALUES (?1, ?2, ?3, ?4, ?5, ?5)", params![id, role, slot, pid, t])?;
-        self.event(id, "joined", &format!("{role} {slot} (pid {pid})"))
+        self.conn.execute(
+            "INSERT OR REPLACE INTO members (run, role, slot, pid, started_at, last_heartbeat)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?5)",
+            params![id, role.as_str(), slot, pid, now()],
+        )?;
+        self.event(id, EventKind::Joined, &format!("{role} {slot} (pid {pid})"))
     }
 
-    pub fn heartbeat(&self, id: i64, role: &str, slot: u32) -> Result<(), RegistryError> {
+    pub fn heartbeat(&self, id: i64, role: Role, slot: u32) -> Result<(), RegistryError> {
         self.conn.execute(
             "UPDATE members SET last_heartbeat = ?4 WHERE run = ?1 AND role = ?2 AND slot = ?3",
-            params![id, role, slot, now()],
+            params![id, role.as_str(), slot, now()],
         )?;
         Ok(())
     }
 
-    /// A process left the run; `why` goes into the run's events ("exited 0", "killed by signal 9").
-    pub fn leave(&self, id: i64, role: &str, slot: u32, why: &str) -> Result<(), RegistryError> {
+    /// A process left the run; `why` goes into the run's events ("exited 0", "killed by
+    /// signal 9").
+    pub fn leave(&self, id: i64, role: Role, slot: u32, why: &str) -> Result<(), RegistryError> {
         self.conn.execute(
             "DELETE FROM members WHERE run = ?1 AND role = ?2 AND slot = ?3",
-            params![id, role, slot],
+            params![id, role.as_str(), slot],
         )?;
-        self.event(id, "left", &format!("{role} {slot}: {why}"))
+        self.event(id, EventKind::Left, &format!("{role} {slot}: {why}"))
     }
 
     pub fn members(&self, id: i64) -> Result<Vec<Member>, RegistryError> {
         let mut stmt = self.conn.prepare("SELECT role, slot, pid, started_at, last_heartbeat FROM members WHERE run = ?1 ORDER BY role, slot")?;
         let rows = stmt.query_map([id], |r| {
-            Ok(Member {
-                role: r.get(0)?,
-                slot: r.get(1)?,
-                pid: r.get(2)?,
-                started_at: r.get(3)?,
-                last_heartbeat: r.get(4)?,
-            })
+            Ok((
+                r.get::<_, String>(0)?,
+                r.get(1)?,
+                r.get(2)?,
+                r.get(3)?,
+                r.get(4)?,
+            ))
         })?;
-        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+        rows.map(|row| {
+            let (r, slot, pid, started_at, last_heartbeat) = row?;
+            Ok(Member {
+                role: role(r)?,
+                slot,
+                pid,
+                started_at,
+                last_heartbeat,
+            })
+        })
+        .collect()
     }
 
-    pub fn event(&self, id: i64, kind: &str, detail: &str) -> Result<(), RegistryError> {
+    pub fn event(&self, id: i64, kind: EventKind, detail: &str) -> Result<(), RegistryError> {
         self.conn.execute(
             "INSERT INTO events (run, at, kind, detail) VALUES (?1, ?2, ?3, ?4)",
-            params![id, now(), kind, detail],
+            params![id, now(), kind.as_str(), detail],
         )?;
         Ok(())
     }
@@ -544,20 +640,21 @@ impl Registry {
             "SELECT id, at, kind, detail FROM events WHERE run = ?1 AND id > ?2 ORDER BY id",
         )?;
         let rows = stmt.query_map(params![id, after], |r| {
-            Ok((
-                r.get(0)?,
-                Event {
-                    at: r.get(1)?,
-                    kind: r.get(2)?,
-                    detail: r.get(3)?,
-                },
-            ))
+            Ok((r.get(0)?, r.get(1)?, r.get::<_, String>(2)?, r.get(3)?))
         })?;
-        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+        rows.map(|row| {
+            let (number, at, kind, detail) = row?;
+            let kind = EventKind::parse(&kind).ok_or(RegistryError::Unknown {
+                what: "event kind",
+                value: kind,
+            })?;
+            Ok((number, Event { at, kind, detail }))
+        })
+        .collect()
     }
 
     /// How many processes have joined the run in (`role`, `slot`), the current one included.
-    pub fn times_joined(&self, id: i64, role: &str, slot: u32) -> Result<u64, RegistryError> {
+    pub fn times_joined(&self, id: i64, role: Role, slot: u32) -> Result<u64, RegistryError> {
         let prefix = format!("{role} {slot} (%");
         Ok(self.conn.query_row(
             "SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = 'joined' AND detail LIKE ?2",
@@ -567,10 +664,10 @@ impl Registry {
     }
 
     /// How many of the run's events are of `kind`.
-    pub fn count_events(&self, id: i64, kind: &str) -> Result<u64, RegistryError> {
+    pub fn count_events(&self, id: i64, kind: EventKind) -> Result<u64, RegistryError> {
         Ok(self.conn.query_row(
             "SELECT COUNT(*) FROM events WHERE run = ?1 AND kind = ?2",
-            params![id, kind],
+            params![id, kind.as_str()],
             |r| r.get(0),
         )?)
     }
@@ -698,11 +795,11 @@ mod tests {
             .unwrap();
         r.record_checkpoint(b.id, 1, 6, "/b/checkpoints/epoch-000006")
             .unwrap();
-        r.join(b.id, "learner", 0, 100).unwrap();
-        r.join(b.id, "actor", 0, 101).unwrap();
-        r.join(b.id, "actor", 1, 102).unwrap();
-        r.leave(b.id, "actor", 0, "killed by signal 9").unwrap();
-        r.join(b.id, "actor", 0, 103).unwrap();
+        r.join(b.id, Role::Learner, 0, 100).unwrap();
+        r.join(b.id, Role::Actor, 0, 101).unwrap();
+        r.join(b.id, Role::Actor, 1, 102).unwrap();
+        r.leave(b.id, Role::Actor, 0, "killed by signal 9").unwrap();
+        r.join(b.id, Role::Actor, 0, 103).unwrap();
         drop(r);
 
         let r = Registry::open(&path).unwrap();
@@ -723,7 +820,7 @@ mod tests {
         );
         assert_eq!(r.last_checkpoint(b.id).unwrap().unwrap().epoch, 6);
         assert_eq!(r.last_checkpoint(a.id).unwrap(), None);
-        let pids: Vec<(String, u32, u32)> = r
+        let pids: Vec<(Role, u32, u32)> = r
             .members(b.id)
             .unwrap()
             .into_iter()
@@ -732,9 +829,9 @@ mod tests {
         assert_eq!(
             pids,
             vec![
-                ("actor".into(), 0, 103),
-                ("actor".into(), 1, 102),
-                ("learner".into(), 0, 100)
+                (Role::Actor, 0, 103),
+                (Role::Actor, 1, 102),
+                (Role::Learner, 0, 100)
             ]
         );
         let events = r.events(b.id, 0).unwrap();
@@ -783,6 +880,49 @@ mod tests {
             std::fs::read(&junk).unwrap(),
             vec![0x5a; 4096],
             "a foreign file is left as it was"
+        );
+    }
+
+    #[test]
+    fn metrics_an_older_strata_wrote_as_floats_read_back_as_counts() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v3.db");
+        let m = strata_core::EpochMetrics {
+            epoch: 15,
+            env_steps: 15_000,
+            sac_steps: 1920,
+            policy_version: 15,
+            coverage: Some(42),
+            log_q: -1.5,
+            ..Default::default()
+        };
+        // As that strata stored a row: every number a float.
+        let mut row = serde_json::to_value(&m).unwrap();
+        for v in row.as_object_mut().unwrap().values_mut() {
+            if let Some(x) = v.as_f64() {
+                *v = serde_json::Value::from(x + 0.0);
+            }
+        }
+        let text = row.to_string();
+        assert!(text.contains("\"epoch\":15.0"), "{text}");
+        {
+            let conn = Connection::open(&path).unwrap();
+            for sql in &MIGRATIONS[..3] {
+                conn.execute_batch(sql).unwrap();
+            }
+            conn.pragma_update(None, "user_version", 3).unwrap();
+            conn.execute(
+                "INSERT INTO runs (name, config, state, out_dir, created_at, updated_at, metrics)
+                 VALUES ('old', '', 'SUCCEEDED', '/o', 0, 0, ?1)",
+                [&text],
+            )
+            .unwrap();
+        }
+        let r = Registry::open(&path).unwrap();
+        let stored = r.list(&[]).unwrap()[0].metrics.clone().unwrap();
+        assert_eq!(
+            serde_json::from_str::<strata_core::EpochMetrics>(&stored).unwrap(),
+            m
         );
     }
 }

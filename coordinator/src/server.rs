@@ -3,18 +3,26 @@
 //! this host, follows them ([`Coordinator::tick`]): replaces dead actors, restarts a crashed
 //! learner from its checkpoint, finishes the run when the learner is done. A coordinator
 //! that restarts adopts the processes its predecessor left running.
+//!
+//! The domain code ([`Inner`]) returns [`CoordinatorError`]s; they become `tonic::Status`
+//! in one place, at the service impls.
 
+use crate::data_dir::DataDir;
 use crate::launcher::{Exit, LaunchError, ProcessLauncher, ProcessSpec};
-use crate::registry::{Frozen, Registry, RegistryError, RunRecord, RunState};
+use crate::registry::{EventKind, Frozen, Registry, RegistryError, RunRecord, RunState};
+use crate::role::Role;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
-use strata_actor::Config;
-use strata_actor::hierarchy::{FrozenDir, FrozenLayer, copy_frozen, layer_dir};
+use strata_core::checksum::fnv1a;
+use strata_core::frozen::{FrozenError, FrozenMeta};
+use strata_core::run_dir::{CheckpointDir, checkpoint_names, copy_frozen};
+use strata_core::{
+    Config, ConfigError, EpochMetrics, LayerSummary, Rng, RunDir, Summary, exit_code,
+};
 use strata_proto::v1;
-use strata_proto::wire::fnv1a;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
@@ -25,6 +33,86 @@ pub const HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(10);
 /// Restarts of a crashed learner before the run is failed.
 pub const MAX_LEARNER_RESTARTS: u64 = 3;
 const LOG_TAIL: u64 = 64 << 10;
+
+/// Why a request cannot be done, or what went wrong doing it.
+#[derive(Debug, thiserror::Error)]
+pub enum CoordinatorError {
+    /// A request field that is wrong, named.
+    #[error("{field}: {message}")]
+    Invalid {
+        field: &'static str,
+        message: String,
+    },
+    /// The request's config (as `StartRun` names it).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{role} {slot} (pid {pid}) is not a process of live run {run}")]
+    NotAMember {
+        run: i64,
+        role: Role,
+        slot: u32,
+        pid: u32,
+    },
+    #[error("from_layers: run {run} has {have} frozen layers; {asked} were asked for")]
+    TooFewFrozen { run: i64, have: usize, asked: u32 },
+    #[error("run {run} has no frozen layer {layer}")]
+    NoFrozenLayer { run: i64, layer: u32 },
+    #[error("run {run} has no layer {layer}")]
+    NoLayer { run: i64, layer: u32 },
+    #[error("run {0} has no checkpoint yet")]
+    NoCheckpoint(i64),
+    /// Saved weights that are gone, unreadable, or fail their checksum: never served.
+    #[error("{what}: {source}")]
+    Corrupt {
+        what: String,
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// A run the registry holds whose stored config no longer reads.
+    #[error("run {run}'s stored config: {source}")]
+    StoredConfig { run: i64, source: ConfigError },
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Registry(#[from] RegistryError),
+    #[error(transparent)]
+    Launch(#[from] LaunchError),
+}
+
+impl CoordinatorError {
+    fn corrupt(what: String, source: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Corrupt {
+            what,
+            source: Box::new(source),
+        }
+    }
+}
+
+impl From<CoordinatorError> for Status {
+    fn from(e: CoordinatorError) -> Self {
+        use CoordinatorError as E;
+        let message = e.to_string();
+        match e {
+            E::Invalid { .. } | E::Config(_) => Status::invalid_argument(message),
+            E::NotAMember { .. } | E::TooFewFrozen { .. } | E::NoCheckpoint(_) => {
+                Status::failed_precondition(message)
+            }
+            E::NoFrozenLayer { .. } | E::NoLayer { .. } => Status::not_found(message),
+            E::Corrupt { .. } => Status::data_loss(message),
+            E::Registry(RegistryError::NotFound(_)) => Status::not_found(message),
+            E::Registry(RegistryError::Transition { .. } | RegistryError::Live { .. }) => {
+                Status::failed_precondition(message)
+            }
+            E::StoredConfig { .. } | E::Io { .. } | E::Registry(_) | E::Launch(_) => {
+                Status::internal(message)
+            }
+        }
+    }
+}
+
+type Result<T, E = CoordinatorError> = std::result::Result<T, E>;
 
 /// Where the process binaries are.
 #[derive(Clone, Debug)]
@@ -50,30 +138,12 @@ impl Binaries {
 #[derive(Clone, Debug)]
 pub struct Settings {
     /// Registry, run configs, logs and run directories.
-    pub data_dir: PathBuf,
+    pub data_dir: DataDir,
     pub bins: Binaries,
     /// The URL the run processes reach this coordinator at.
     pub url: String,
     /// Actors of a run that does not ask for a number.
     pub default_actors: u32,
-}
-
-impl From<RegistryError> for Status {
-    fn from(e: RegistryError) -> Self {
-        match e {
-            RegistryError::NotFound(_) => Status::not_found(e.to_string()),
-            RegistryError::Transition { .. } | RegistryError::Live { .. } => {
-                Status::failed_precondition(e.to_string())
-            }
-            _ => Status::internal(e.to_string()),
-        }
-    }
-}
-
-impl From<LaunchError> for Status {
-    fn from(e: LaunchError) -> Self {
-        Status::internal(e.to_string())
-    }
 }
 
 struct Inner {
@@ -88,25 +158,88 @@ pub struct Coordinator {
     inner: Arc<Mutex<Inner>>,
 }
 
-fn proto_state(s: RunState) -> v1::RunState {
-    match s {
-        RunState::Pending => v1::RunState::Pending,
-        RunState::Running => v1::RunState::Running,
-        RunState::Stopping => v1::RunState::Stopping,
-        RunState::Stopped => v1::RunState::Stopped,
-        RunState::Succeeded => v1::RunState::Succeeded,
-        RunState::Failed => v1::RunState::Failed,
+impl From<RunState> for v1::RunState {
+    fn from(s: RunState) -> Self {
+        match s {
+            RunState::Pending => v1::RunState::Pending,
+            RunState::Running => v1::RunState::Running,
+            RunState::Stopping => v1::RunState::Stopping,
+            RunState::Stopped => v1::RunState::Stopped,
+            RunState::Succeeded => v1::RunState::Succeeded,
+            RunState::Failed => v1::RunState::Failed,
+        }
     }
+}
+
+impl From<EventKind> for v1::run_event::Kind {
+    fn from(kind: EventKind) -> Self {
+        use v1::run_event::Kind;
+        match kind {
+            EventKind::State => Kind::State,
+            EventKind::Epoch => Kind::Epoch,
+            EventKind::Checkpoint => Kind::Checkpoint,
+            EventKind::Joined => Kind::Joined,
+            EventKind::Registered => Kind::Registered,
+            EventKind::Left => Kind::Left,
+            EventKind::Restart => Kind::Restart,
+            EventKind::Frozen => Kind::Frozen,
+            EventKind::Layer => Kind::Layer,
+            EventKind::Coordinator => Kind::Coordinator,
+        }
+    }
+}
+
+fn run_state(s: i32) -> Result<RunState> {
+    let state = match v1::RunState::try_from(s) {
+        Ok(v1::RunState::Pending) => RunState::Pending,
+        Ok(v1::RunState::Running) => RunState::Running,
+        Ok(v1::RunState::Stopping) => RunState::Stopping,
+        Ok(v1::RunState::Stopped) => RunState::Stopped,
+        Ok(v1::RunState::Succeeded) => RunState::Succeeded,
+        Ok(v1::RunState::Failed) => RunState::Failed,
+        _ => {
+            return Err(CoordinatorError::Invalid {
+                field: "states",
+                message: format!("{s} is not a run state"),
+            });
+        }
+    };
+    Ok(state)
+}
+
+/// The role a request names (`UNSPECIFIED` is not one).
+fn role(r: i32) -> Result<Role> {
+    v1::Role::try_from(r)
+        .ok()
+        .and_then(|r| Role::try_from(r).ok())
+        .ok_or_else(|| CoordinatorError::Invalid {
+            field: "role",
+            message: format!("{r} is neither ROLE_LEARNER nor ROLE_ACTOR"),
+        })
+}
+
+fn timestamp(unix_seconds: i64) -> prost_types::Timestamp {
+    prost_types::Timestamp {
+        seconds: unix_seconds,
+        nanos: 0,
+    }
+}
+
+/// A stored summary.json, if it still reads (a layer that never finished has none).
+fn stored_summary(run: i64, text: &str) -> Option<Summary> {
+    Summary::from_json(text)
+        .inspect_err(|e| tracing::warn!(run, error = %e, "stored summary"))
+        .ok()
 }
 
 impl Coordinator {
     /// Open the registry under the data dir and adopt the processes of every run that a
     /// previous coordinator left live.
-    pub fn new(settings: Settings) -> Result<Self, RegistryError> {
-        let runs = settings.data_dir.join("runs");
+    pub fn new(settings: Settings) -> Result<Self> {
+        let runs = settings.data_dir.runs();
         std::fs::create_dir_all(&runs)
-            .map_err(|source| RegistryError::Io { path: runs, source })?;
-        let registry = Registry::open(&settings.data_dir.join("registry.db"))?;
+            .map_err(|source| CoordinatorError::Io { path: runs, source })?;
+        let registry = Registry::open(&settings.data_dir.registry())?;
         let mut inner = Inner {
             registry,
             settings,
@@ -119,16 +252,11 @@ impl Coordinator {
             let mut launcher = ProcessLauncher::default();
             let members = inner.registry.members(run.id)?;
             for m in &members {
-                let spec = if m.role == "learner" {
-                    inner.learner_spec(run.id)
-                } else {
-                    inner.actor_spec(run.id, m.slot)
-                };
-                launcher.adopt(spec, m.pid);
+                launcher.adopt(inner.spec(run.id, m.role, m.slot), m.pid);
             }
             inner.registry.event(
                 run.id,
-                "coordinator",
+                EventKind::Coordinator,
                 &format!("restarted; adopting {} processes", members.len()),
             )?;
             inner.live.insert(run.id, launcher);
@@ -171,7 +299,7 @@ impl Coordinator {
                 {
                     let _ = inner.registry.set_state(*id, RunState::Stopping, Some(WHY));
                 }
-                processes.terminate("learner", 0);
+                processes.terminate(Role::Learner, 0);
             }
         }
         let start = std::time::Instant::now();
@@ -189,13 +317,13 @@ impl Coordinator {
 }
 
 impl Inner {
-    fn run_message(&self, run: RunRecord) -> Result<v1::Run, RegistryError> {
+    fn run_message(&self, run: RunRecord) -> Result<v1::Run> {
         let members = self
             .registry
             .members(run.id)?
             .into_iter()
             .map(|m| v1::Member {
-                role: m.role,
+                role: v1::Role::from(m.role) as i32,
                 slot: m.slot,
                 pid: m.pid,
             })
@@ -205,139 +333,129 @@ impl Inner {
             .last_checkpoint(run.id)?
             .map(|c| c.path)
             .unwrap_or_default();
-        let metrics: serde_json::Value = run
-            .metrics
-            .as_deref()
-            .and_then(|m| serde_json::from_str(m).ok())
-            .unwrap_or_default();
-        let number = |k: &str| metrics.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
-        // Per epoch: the counters are cumulative and every epoch is the same size.
-        let per_second = |k: &str| {
-            if number("epoch") > 0.0 && number("time_epoch_s") > 0.0 {
-                number(k) / number("epoch") / number("time_epoch_s")
-            } else {
-                0.0
-            }
-        };
+        let metrics: Option<EpochMetrics> = run.metrics.as_deref().and_then(|m| {
+            serde_json::from_str(m)
+                .inspect_err(|e| tracing::warn!(run = run.id, error = %e, "stored metrics"))
+                .ok()
+        });
+        let (env_steps_per_s, updates_per_s) = metrics.as_ref().map_or((0.0, 0.0), |m| m.rates());
         let config = Config::from_toml(&run.config, &[]).ok();
         let epochs = config
             .as_ref()
             .map_or(0, |c| c.layer(run.layer as usize).train.epochs as u64);
         let layers = config.as_ref().map_or(1, |c| c.num_layers() as u32);
+        let environment = config
+            .as_ref()
+            .map_or(v1::EnvironmentKind::Unspecified, |c| c.env.kind().into());
         let frozen = self
             .registry
             .frozen(run.id)?
             .into_iter()
-            .map(frozen_message)
+            .map(|f| frozen_message(run.id, f))
             .collect();
         Ok(v1::Run {
             id: run.id,
             name: run.name,
-            state: proto_state(run.state) as i32,
+            state: v1::RunState::from(run.state) as i32,
             reason: run.reason.unwrap_or_default(),
             out_dir: run.out_dir,
             layer: run.layer,
             epoch: run.epoch,
             env_steps: run.env_steps,
-            metrics_json: run.metrics.unwrap_or_default(),
-            summary_json: run.summary.unwrap_or_default(),
+            policy_lag: metrics.as_ref().map_or(0, |m| m.policy_lag),
+            metrics: metrics.as_ref().map(v1::EpochMetrics::from),
+            summary: run
+                .summary
+                .as_deref()
+                .and_then(|s| stored_summary(run.id, s))
+                .as_ref()
+                .map(v1::Summary::from),
             members,
             last_checkpoint,
-            created_at: run.created_at,
-            updated_at: run.updated_at,
+            create_time: Some(timestamp(run.created_at)),
+            update_time: Some(timestamp(run.updated_at)),
             epochs,
-            env_steps_per_s: per_second("env_steps"),
-            updates_per_s: per_second("sac_steps"),
-            policy_lag: number("policy_lag") as u64,
-            learner_restarts: self.registry.count_events(run.id, "restart")? as u32,
+            env_steps_per_s,
+            updates_per_s,
+            learner_restarts: self.registry.count_events(run.id, EventKind::Restart)? as u32,
             layers,
             frozen,
+            environment: environment as i32,
         })
     }
 
-    fn runs_dir(&self) -> PathBuf {
-        self.settings.data_dir.join("runs")
-    }
-
-    fn out_dir(&self, id: i64) -> PathBuf {
-        self.runs_dir().join(id.to_string())
-    }
-
-    fn log_path(&self, id: i64, role: &str, slot: u32) -> PathBuf {
-        self.runs_dir().join(format!("{id}-{role}-{slot}.log"))
+    fn out_dir(&self, id: i64) -> RunDir {
+        self.settings.data_dir.run(id)
     }
 
     /// The shared-memory namespace of a run: distinct for every data dir and run.
     fn stream_id(&self, id: i64) -> u64 {
-        fnv1a(format!("{}/{id}", self.settings.data_dir.display()).as_bytes()) >> 1
+        let data = self.settings.data_dir.root().display();
+        fnv1a(format!("{data}/{id}").as_bytes()) >> 1
     }
 
-    /// Where the run process's coordinator is; it registers there for the rest.
-    fn member_args(&self, id: i64) -> Vec<String> {
-        vec![
+    /// How to launch the process in (`role`, `slot`) of run `id`: only where its coordinator
+    /// is and who it is; it registers there for the rest.
+    fn spec(&self, id: i64, role: Role, slot: u32) -> ProcessSpec {
+        let mut args = vec![
             "--coordinator".into(),
             self.settings.url.clone(),
             "--run-id".into(),
             id.to_string(),
-        ]
-    }
-
-    fn actor_spec(&self, id: i64, slot: u32) -> ProcessSpec {
-        let mut args = self.member_args(id);
-        args.extend([
-            "--actor".into(),
-            slot.to_string(),
-            "--learner-timeout".into(),
-            "60".into(),
-        ]);
+        ];
+        let program = match role {
+            Role::Learner => {
+                args.extend(["--receive-timeout".into(), "60".into()]);
+                self.settings.bins.learner.clone()
+            }
+            Role::Actor => {
+                args.extend([
+                    "--actor".into(),
+                    slot.to_string(),
+                    "--learner-timeout".into(),
+                    "60".into(),
+                ]);
+                self.settings.bins.actor.clone()
+            }
+        };
         ProcessSpec {
-            role: "actor".into(),
+            role,
             slot,
-            program: self.settings.bins.actor.clone(),
+            program,
             args,
-            log: self.log_path(id, "actor", slot),
-        }
-    }
-
-    fn learner_spec(&self, id: i64) -> ProcessSpec {
-        let mut args = self.member_args(id);
-        args.extend(["--receive-timeout".into(), "60".into()]);
-        ProcessSpec {
-            role: "learner".into(),
-            slot: 0,
-            program: self.settings.bins.learner.clone(),
-            args,
-            log: self.log_path(id, "learner", 0),
+            log: self.settings.data_dir.log(id, role, slot),
         }
     }
 
     /// What a registering member is to do. The learner continues the run directory when it
     /// holds a checkpoint (a restart), and starts it otherwise.
-    fn assignment(&self, who: &v1::HeartbeatRequest) -> Result<v1::Assignment, Status> {
+    fn assignment(&self, who: &v1::RegisterRequest) -> Result<v1::Assignment> {
         let run = self.registry.get(who.run_id)?;
-        let member = (who.role.clone(), who.slot, who.pid);
+        let r = role(who.role)?;
         if !self
             .live
             .get(&who.run_id)
-            .is_some_and(|p| p.running().contains(&member))
+            .is_some_and(|p| p.running().contains(&(r, who.slot, who.pid)))
         {
-            return Err(Status::failed_precondition(format!(
-                "{} {} (pid {}) is not a process of live run {}",
-                who.role, who.slot, who.pid, who.run_id
-            )));
+            return Err(CoordinatorError::NotAMember {
+                run: who.run_id,
+                role: r,
+                slot: who.slot,
+                pid: who.pid,
+            });
         }
         let launch = self
             .registry
-            .times_joined(run.id, &who.role, who.slot)?
+            .times_joined(run.id, r, who.slot)?
             .saturating_sub(1);
         Ok(v1::Assignment {
             config_toml: run.config,
             stream_id: self.stream_id(run.id),
             layer: run.layer,
             max_actors: MAX_ACTORS,
-            seed_stream: strata_actor::Rng::actor_stream(who.slot, launch, MAX_ACTORS as u64),
+            seed_stream: Rng::actor_stream(who.slot, launch, MAX_ACTORS as u64),
             out_dir: run.out_dir,
-            resume: who.role == "learner"
+            resume: r == Role::Learner
                 && self
                     .registry
                     .last_checkpoint_of(run.id, run.layer)?
@@ -347,15 +465,15 @@ impl Inner {
                 .frozen(run.id)?
                 .into_iter()
                 .filter(|f| f.layer < run.layer)
-                .map(frozen_message)
+                .map(|f| frozen_message(run.id, f))
                 .collect(),
         })
     }
 
-    fn launch(&mut self, id: i64, spec: ProcessSpec) -> Result<(), Status> {
-        let (role, slot) = (spec.role.clone(), spec.slot);
+    fn launch(&mut self, id: i64, role: Role, slot: u32) -> Result<()> {
+        let spec = self.spec(id, role, slot);
         let pid = self.live.entry(id).or_default().launch(spec)?;
-        self.registry.join(id, &role, slot, pid)?;
+        self.registry.join(id, role, slot, pid)?;
         Ok(())
     }
 
@@ -365,93 +483,101 @@ impl Inner {
         config: &Config,
         actors: u32,
         from: Option<FromRun>,
-    ) -> Result<RunRecord, Status> {
-        let run = self.registry.create_run(name, &config.to_toml(), "")?;
+    ) -> Result<RunRecord> {
+        let run = self.registry.create_run(name, &config.to_toml()?, "")?;
         let id = run.id;
         self.registry
-            .set_out_dir(id, &self.out_dir(id).display().to_string())?;
+            .set_out_dir(id, &self.out_dir(id).root().display().to_string())?;
         let launched = match from {
             Some(from) => self.copy_frozen(id, config, &from),
             None => Ok(()),
         };
         let launched = launched.and_then(|()| self.launch_layer(id, actors));
-        if let Err(status) = launched {
-            self.finish(id, RunState::Failed, Some(status.message()))?;
-            return Err(status);
+        if let Err(e) = launched {
+            self.finish(id, RunState::Failed, Some(&e.to_string()))?;
+            return Err(e);
         }
         Ok(self.registry.set_state(id, RunState::Running, None)?)
     }
 
-    fn launch_layer(&mut self, id: i64, actors: u32) -> Result<(), Status> {
-        self.launch(id, self.learner_spec(id))?;
-        (0..actors).try_for_each(|slot| self.launch(id, self.actor_spec(id, slot)))
+    fn launch_layer(&mut self, id: i64, actors: u32) -> Result<()> {
+        self.launch(id, Role::Learner, 0)?;
+        (0..actors).try_for_each(|slot| self.launch(id, Role::Actor, slot))
     }
 
     /// Check that run `from_run`'s first `layers` frozen layers can carry `config`'s upper
     /// layers, before anything starts.
-    fn check_from_run(
-        &self,
-        config: &Config,
-        from_run: i64,
-        layers: u32,
-    ) -> Result<FromRun, Status> {
+    fn check_from_run(&self, config: &Config, from_run: i64, layers: u32) -> Result<FromRun> {
         if from_run == 0 || layers == 0 {
-            return Err(Status::invalid_argument(
-                "from_run and from_layers: give both (a run id and at least 1 layer) or neither",
-            ));
+            return Err(CoordinatorError::Invalid {
+                field: "from_run and from_layers",
+                message: "give both (a run id and at least 1 layer) or neither".into(),
+            });
         }
         let source = self.registry.get(from_run)?;
         let frozen = self.registry.frozen(from_run)?;
         if frozen.len() < layers as usize {
-            return Err(Status::failed_precondition(format!(
-                "from_layers: run {from_run} has {} frozen layers; {layers} were asked for",
-                frozen.len()
-            )));
+            return Err(CoordinatorError::TooFewFrozen {
+                run: from_run,
+                have: frozen.len(),
+                asked: layers,
+            });
         }
         if config.num_layers() <= layers as usize {
-            return Err(Status::invalid_argument(format!(
-                "layers: the config has {} layers, so with {layers} frozen none is left to train",
-                config.num_layers()
-            )));
+            return Err(CoordinatorError::Invalid {
+                field: "layers",
+                message: format!(
+                    "the config has {} layers, so with {layers} frozen none is left to train",
+                    config.num_layers()
+                ),
+            });
         }
-        let source_config = Config::from_toml(&source.config, &[])
-            .map_err(|e| Status::internal(format!("run {from_run}'s config: {e}")))?;
+        let source_config = Config::from_toml(&source.config, &[]).map_err(|source| {
+            CoordinatorError::StoredConfig {
+                run: from_run,
+                source,
+            }
+        })?;
         if source_config.env != config.env {
-            return Err(Status::invalid_argument(format!(
-                "env: differs from run {from_run}'s, whose frozen layers act in that environment"
-            )));
+            return Err(CoordinatorError::Invalid {
+                field: "env",
+                message: format!(
+                    "differs from run {from_run}'s, whose frozen layers act in that environment"
+                ),
+            });
         }
         let mut checksums = Vec::new();
         for f in &frozen[..layers as usize] {
-            let bytes = std::fs::read(&f.path).map_err(|e| {
-                Status::data_loss(format!(
-                    "frozen layer {} of run {from_run}: {}: {e}",
-                    f.layer, f.path
-                ))
-            })?;
-            let meta = FrozenLayer::from_blob(f.layer as usize, &bytes, f.checksum)
-                .map_err(|e| Status::data_loss(format!("run {from_run}: {e}")))?
-                .meta;
+            let what = || format!("frozen layer {} of run {from_run}: {}", f.layer, f.path);
+            let bytes = std::fs::read(&f.path).map_err(|e| CoordinatorError::corrupt(what(), e))?;
+            let meta = FrozenMeta::read(f.layer as usize, &bytes, f.checksum)
+                .map_err(|e| CoordinatorError::corrupt(format!("run {from_run}"), e))?;
             meta.check_against(config)
-                .map_err(|e| Status::invalid_argument(format!("layers: run {from_run}'s {e}")))?;
+                .map_err(|e| CoordinatorError::Invalid {
+                    field: "layers",
+                    message: format!("run {from_run}'s {e}"),
+                })?;
             checksums.push(f.checksum);
         }
         Ok(FromRun {
             run: from_run,
-            out_dir: PathBuf::from(&source.out_dir),
+            out_dir: RunDir::new(&source.out_dir),
             layers: source_config.num_layers(),
             checksums,
         })
     }
 
-    /// Give run `id` the frozen layers of `from` (copied and checked) and move it to the layer above them.
-    fn copy_frozen(&mut self, id: i64, config: &Config, from: &FromRun) -> Result<(), Status> {
+    /// Give run `id` the frozen layers of `from` (copied and checked) and move it to the layer
+    /// above them.
+    fn copy_frozen(&mut self, id: i64, config: &Config, from: &FromRun) -> Result<()> {
         let out = self.out_dir(id);
-        std::fs::create_dir_all(&out)
-            .map_err(|e| Status::internal(format!("{}: {e}", out.display())))?;
-        let path = out.join("config.toml");
-        std::fs::write(&path, config.to_toml())
-            .map_err(|e| Status::internal(format!("{}: {e}", path.display())))?;
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| CoordinatorError::Io { path, source }
+        };
+        std::fs::create_dir_all(out.root()).map_err(io(out.root()))?;
+        let path = out.config();
+        std::fs::write(&path, config.to_toml()?).map_err(io(&path))?;
         let copied = copy_frozen(
             &from.out_dir,
             from.layers,
@@ -459,15 +585,13 @@ impl Inner {
             config.num_layers(),
             &from.checksums,
         )
-        .map_err(|e| Status::data_loss(format!("run {}: {e}", from.run)))?;
+        .map_err(|e| CoordinatorError::corrupt(format!("run {}", from.run), e))?;
         for entry in &copied {
-            let summary = std::fs::read_to_string(
-                layer_dir(&out, entry.layer, config.num_layers()).join("summary.json"),
-            )
-            .unwrap_or_default();
+            let summary_path = out.layer(entry.layer, config.num_layers()).summary();
+            let summary = std::fs::read_to_string(&summary_path).map_err(io(&summary_path))?;
             let f = Frozen {
                 layer: entry.layer as u32,
-                path: out.join("frozen").join(&entry.file).display().to_string(),
+                path: out.frozen().path(entry).display().to_string(),
                 checksum: entry.checksum,
                 bytes: entry.bytes,
                 version: entry.version,
@@ -479,7 +603,7 @@ impl Inner {
         self.registry.set_layer(id, n + 1)?;
         self.registry.event(
             id,
-            "layer",
+            EventKind::Layer,
             &format!(
                 "layers 1-{n} frozen from run {} (checksums checked); layer {} of {} starts",
                 from.run,
@@ -492,106 +616,124 @@ impl Inner {
 
     /// Register the frozen weights the learner of layer `k` left in the run directory, after
     /// checking the blob against the checksum its manifest lists.
-    fn register_frozen_layer(
-        &self,
-        run: &RunRecord,
-        k: u32,
-        layers: usize,
-    ) -> Result<Frozen, String> {
-        let out = Path::new(&run.out_dir);
-        let dir = FrozenDir::new(out);
-        let entry = dir
+    fn register_frozen_layer(&self, run: &RunRecord, k: u32, layers: usize) -> Result<Frozen> {
+        let out = RunDir::new(&run.out_dir);
+        let dir = out.frozen();
+        let what = || format!("frozen layer {k} of run {}", run.id);
+        let entries = dir
             .entries()
-            .map_err(|e| e.to_string())?
+            .map_err(|e| CoordinatorError::corrupt(what(), e))?;
+        let entry = entries
             .into_iter()
             .find(|e| e.layer == k as usize)
-            .ok_or_else(|| format!("the learner of layer {k} ended without freezing it"))?;
-        let bytes = dir.blob(&entry).map_err(|e| e.to_string())?;
+            .ok_or_else(|| {
+                CoordinatorError::corrupt(
+                    what(),
+                    FrozenError::Stack(format!(
+                        "the learner of layer {k} ended without freezing it"
+                    )),
+                )
+            })?;
+        let bytes = dir
+            .blob(&entry)
+            .map_err(|e| CoordinatorError::corrupt(what(), e))?;
         let found = fnv1a(&bytes);
         if found != entry.checksum {
-            return Err(format!(
-                "frozen layer {k}: the blob's checksum {found:016x} is not the {:016x} it was written with; refused",
-                entry.checksum
-            ));
+            let mismatch = FrozenError::Checksum {
+                layer: k as usize,
+                expected: entry.checksum,
+                found,
+            };
+            return Err(CoordinatorError::corrupt(what(), mismatch));
         }
+        let summary_path = out.layer(k as usize, layers).summary();
         let summary =
-            std::fs::read_to_string(layer_dir(out, k as usize, layers).join("summary.json"))
-                .map_err(|e| format!("layer {k}'s summary: {e}"))?;
+            std::fs::read_to_string(&summary_path).map_err(|source| CoordinatorError::Io {
+                path: summary_path,
+                source,
+            })?;
         let f = Frozen {
             layer: k,
-            path: out.join("frozen").join(&entry.file).display().to_string(),
+            path: dir.path(&entry).display().to_string(),
             checksum: entry.checksum,
             bytes: entry.bytes,
             version: entry.version,
             summary: summary.trim().to_string(),
         };
-        self.registry
-            .register_frozen(run.id, &f)
-            .map_err(|e| e.to_string())?;
-        self.registry
-            .event(
-                run.id,
-                "frozen",
-                &format!(
-                    "layer {k}: {} bytes, checksum {:016x}, policy version {}",
-                    f.bytes, f.checksum, f.version
-                ),
-            )
-            .map_err(|e| e.to_string())?;
+        self.registry.register_frozen(run.id, &f)?;
+        self.registry.event(
+            run.id,
+            EventKind::Frozen,
+            &format!(
+                "layer {k}: {} bytes, checksum {:016x}, policy version {}",
+                f.bytes, f.checksum, f.version
+            ),
+        )?;
         Ok(f)
     }
 
     /// Layer `run.layer` finished below the top: freeze it, stop its actors, and start the
     /// next layer's learner and actors (which download the frozen stack).
-    fn advance_layer(&mut self, run: &RunRecord, layers: usize) -> Result<(), Status> {
+    fn advance_layer(&mut self, run: &RunRecord, layers: usize) -> Result<()> {
         let (id, k) = (run.id, run.layer);
         let frozen = match self.register_frozen_layer(run, k, layers) {
             Ok(f) => f,
-            Err(why) => return self.finish(id, RunState::Failed, Some(&why)),
+            Err(why) => return self.finish(id, RunState::Failed, Some(&why.to_string())),
         };
         let mut actors = self.settings.default_actors;
         if let Some(processes) = self.live.get_mut(&id) {
             let running = processes
                 .running()
                 .iter()
-                .filter(|(role, _, _)| role == "actor")
+                .filter(|(role, _, _)| *role == Role::Actor)
                 .count() as u32;
             actors = if running > 0 { running } else { actors };
             for e in processes.stop_all(Duration::from_secs(10))? {
                 self.registry
-                    .leave(id, &e.spec.role, e.spec.slot, &e.exit.to_string())?;
+                    .leave(id, e.spec.role, e.spec.slot, &e.exit.to_string())?;
             }
         }
         self.registry.set_layer(id, k + 1)?;
-        let s: serde_json::Value = serde_json::from_str(&frozen.summary).unwrap_or_default();
-        let get = |key: &str| s.get(key).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
-        self.registry.event(id, "layer", &format!("layer {k} of {layers} finished (coverage {}, log q {:.3}, reward {:.3}) and frozen; layer {} starts", get("coverage"), get("final_log_q"), get("final_intrinsic_reward"), k + 1))?;
-        if let Err(status) = self.launch_layer(id, actors) {
-            return self.finish(id, RunState::Failed, Some(status.message()));
+        let s = stored_summary(id, &frozen.summary).unwrap_or_default();
+        self.registry.event(
+            id,
+            EventKind::Layer,
+            &format!(
+                "layer {k} of {layers} finished (coverage {}, log q {:.3}, reward {:.3}) and \
+                 frozen; layer {} starts",
+                s.coverage,
+                s.final_log_q,
+                s.final_intrinsic_reward,
+                k + 1
+            ),
+        )?;
+        if let Err(e) = self.launch_layer(id, actors) {
+            return self.finish(id, RunState::Failed, Some(&e.to_string()));
         }
         Ok(())
     }
 
     /// Record what a learner reports: a new epoch (with an "epoch" event), a new checkpoint
     /// (a "checkpoint" event), the summary once finished.
-    fn record_report(&self, id: i64, p: &v1::LearnerProgress) -> Result<(), RegistryError> {
+    fn record_report(&self, id: i64, p: &v1::LearnerProgress) -> Result<()> {
         let run = self.registry.get(id)?;
-        if p.epoch != run.epoch && !p.metrics_json.is_empty() {
+        if let Some(metrics) = p.metrics.as_ref().filter(|_| p.epoch != run.epoch) {
+            let m = EpochMetrics::from(metrics);
+            let row = serde_json::to_string(&m).map_err(|e| {
+                CoordinatorError::corrupt(format!("run {id}'s epoch {} metrics", p.epoch), e)
+            })?;
             self.registry
-                .record_progress(id, run.layer, p.epoch, p.env_steps, &p.metrics_json)?;
-            let row: serde_json::Value = serde_json::from_str(&p.metrics_json).unwrap_or_default();
-            let get = |k: &str| row.get(k).and_then(|v| v.as_f64());
-            let coverage = get("coverage")
+                .record_progress(id, run.layer, p.epoch, p.env_steps, &row)?;
+            let coverage = m
+                .coverage
                 .map(|c| format!(", coverage {c}"))
                 .unwrap_or_default();
             self.registry.event(
                 id,
-                "epoch",
+                EventKind::Epoch,
                 &format!(
                     "epoch {}: log q {:.3}, reward {:.3}{coverage}",
-                    p.epoch,
-                    get("log_q").unwrap_or(f64::NAN),
-                    get("intrinsic_reward").unwrap_or(f64::NAN)
+                    p.epoch, m.log_q, m.intrinsic_reward
                 ),
             )?;
         }
@@ -603,19 +745,24 @@ impl Inner {
         {
             self.registry
                 .record_checkpoint(id, run.layer, p.checkpoint_epoch, &p.checkpoint)?;
-            self.registry.event(id, "checkpoint", &p.checkpoint)?;
+            self.registry
+                .event(id, EventKind::Checkpoint, &p.checkpoint)?;
         }
-        // A lower layer's summary is registered with its frozen weights; the top layer's is the run's.
-        if !p.summary_json.is_empty()
+        // A lower layer's summary is registered with its frozen weights; the top layer's is
+        // the run's.
+        if let Some(summary) = &p.summary
             && run.summary.is_none()
             && run.layer as usize == layer_count(&run)
         {
-            self.registry.set_summary(id, p.summary_json.trim())?;
+            let text = Summary::from(summary)
+                .to_json()
+                .map_err(|e| CoordinatorError::corrupt(format!("run {id}'s summary"), e))?;
+            self.registry.set_summary(id, &text)?;
         }
         Ok(())
     }
 
-    fn follow(&mut self, id: i64) -> Result<(), Status> {
+    fn follow(&mut self, id: i64) -> Result<()> {
         let run = self.registry.get(id)?;
         let ended = match self.live.get_mut(&id) {
             Some(processes) => processes.reap(HEARTBEAT_TIMEOUT)?,
@@ -624,20 +771,21 @@ impl Inner {
         let mut learner_exit = None;
         for e in ended {
             self.registry
-                .leave(id, &e.spec.role, e.spec.slot, &e.exit.to_string())?;
-            if e.spec.role == "learner" {
+                .leave(id, e.spec.role, e.spec.slot, &e.exit.to_string())?;
+            if e.spec.role == Role::Learner {
                 learner_exit = Some(e.exit);
             } else if run.state == RunState::Running {
                 tracing::info!(run = id, slot = e.spec.slot, exit = %e.exit, "replacing actor");
-                self.launch(id, self.actor_spec(id, e.spec.slot))?;
+                self.launch(id, Role::Actor, e.spec.slot)?;
             }
         }
         // A live run whose learner is nowhere (say the coordinator died while restarting
         // it) is treated as one whose learner just vanished.
-        let has_learner = self
-            .live
-            .get(&id)
-            .is_some_and(|p| p.running().iter().any(|(role, _, _)| role == "learner"));
+        let has_learner = self.live.get(&id).is_some_and(|p| {
+            p.running()
+                .iter()
+                .any(|(role, _, _)| *role == Role::Learner)
+        });
         match learner_exit {
             Some(exit) => self.learner_ended(&run, exit),
             None if !has_learner => self.learner_ended(&run, Exit::Gone),
@@ -647,7 +795,7 @@ impl Inner {
 
     /// The learner has ended: the run has succeeded or stopped, or the learner crashed and
     /// is restarted from its latest checkpoint, or the run has failed.
-    fn learner_ended(&mut self, run: &RunRecord, exit: Exit) -> Result<(), Status> {
+    fn learner_ended(&mut self, run: &RunRecord, exit: Exit) -> Result<()> {
         let id = run.id;
         let layers = layer_count(run);
         if run.state == RunState::Running && exit.success() && (run.layer as usize) < layers {
@@ -655,17 +803,19 @@ impl Inner {
         }
         // The learner's final report carries the summary; from a learner that could not
         // deliver it, summary.json in its run directory (on this host) tells the same.
-        let summary =
-            self.registry.get(id)?.summary.or_else(|| {
-                std::fs::read_to_string(Path::new(&run.out_dir).join("summary.json")).ok()
-            });
-        let log = self.log_path(id, "learner", 0);
+        let summary = self
+            .registry
+            .get(id)?
+            .summary
+            .or_else(|| std::fs::read_to_string(RunDir::new(&run.out_dir).summary()).ok());
+        let log = self.settings.data_dir.log(id, Role::Learner, 0);
+        let stopped = exit == Exit::Code(exit_code::STOPPED);
         let (next, reason) = match (run.state, summary) {
-            (RunState::Running, Some(s)) => {
+            (RunState::Running, Some(s)) if !stopped => {
                 self.registry.set_summary(id, s.trim())?;
                 match self.register_frozen_layer(run, run.layer, layers) {
                     Ok(_) => (RunState::Succeeded, None),
-                    Err(why) => (RunState::Failed, Some(why)),
+                    Err(why) => (RunState::Failed, Some(why.to_string())),
                 }
             }
             (RunState::Stopping, _) => {
@@ -673,24 +823,38 @@ impl Inner {
                     .reason
                     .clone()
                     .unwrap_or_else(|| "stopped on request".into());
+                let clean = exit.success() || stopped;
                 (
                     RunState::Stopped,
-                    Some(if exit.success() {
+                    Some(if clean {
                         why
                     } else {
                         format!("{why}; learner {exit}")
                     }),
                 )
             }
+            // Stopped from outside the coordinator (a SIGTERM of its own): resumable.
+            (RunState::Running, _) if stopped => (
+                RunState::Stopped,
+                Some("the learner was stopped (checkpoint kept)".into()),
+            ),
             // Killed from outside (the learner's own errors are exit codes): carry on from the
             // checkpoint, which holds everything down to the replay buffer and the RNGs.
             (RunState::Running, None) if !matches!(exit, Exit::Code(_)) => {
-                let restarts = self.registry.count_events(id, "restart")?;
+                let restarts = self.registry.count_events(id, EventKind::Restart)?;
                 let checkpoint = self.registry.last_checkpoint(id)?;
                 match checkpoint {
                     Some(c) if restarts < MAX_LEARNER_RESTARTS => {
-                        self.registry.event(id, "restart", &format!("learner {exit}; restarting from its latest checkpoint (last reported: {})", c.path))?;
-                        return self.launch(id, self.learner_spec(id));
+                        self.registry.event(
+                            id,
+                            EventKind::Restart,
+                            &format!(
+                                "learner {exit}; restarting from its latest checkpoint (last \
+                                 reported: {})",
+                                c.path
+                            ),
+                        )?;
+                        return self.launch(id, Role::Learner, 0);
                     }
                     Some(_) => (
                         RunState::Failed,
@@ -717,7 +881,7 @@ impl Inner {
     }
 
     /// Stop what is left of the run's processes and move the run to `next`.
-    fn finish(&mut self, id: i64, next: RunState, reason: Option<&str>) -> Result<(), Status> {
+    fn finish(&mut self, id: i64, next: RunState, reason: Option<&str>) -> Result<()> {
         let run = self.registry.get(id)?;
         if next == RunState::Stopped && run.state == RunState::Running {
             self.registry.set_state(id, RunState::Stopping, None)?;
@@ -725,69 +889,46 @@ impl Inner {
         if let Some(mut processes) = self.live.remove(&id) {
             for e in processes.stop_all(Duration::from_secs(10))? {
                 self.registry
-                    .leave(id, &e.spec.role, e.spec.slot, &e.exit.to_string())?;
+                    .leave(id, e.spec.role, e.spec.slot, &e.exit.to_string())?;
             }
         }
         self.registry.set_state(id, next, reason)?;
         Ok(())
     }
 
-    /// The tails of the run's process logs, learner first.
-    fn logs(&self, id: i64, role: &str, tail: u64) -> Result<Vec<v1::LogFile>, Status> {
+    /// The tails of the run's process logs (only `role`'s, when given), learner first.
+    fn logs(&self, id: i64, role: Option<Role>, tail: u64) -> Result<Vec<v1::LogFile>> {
         self.registry.get(id)?;
-        let prefix = format!("{id}-");
-        let entries = std::fs::read_dir(self.runs_dir())
-            .map_err(|e| Status::internal(format!("{}: {e}", self.runs_dir().display())))?;
+        let runs = self.settings.data_dir.runs();
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| CoordinatorError::Io { path, source }
+        };
         let mut logs = Vec::new();
-        for entry in entries.flatten() {
+        for entry in std::fs::read_dir(&runs).map_err(io(&runs))?.flatten() {
             let name = entry.file_name().to_string_lossy().into_owned();
-            let Some(rest) = name
-                .strip_prefix(&prefix)
-                .and_then(|r| r.strip_suffix(".log"))
-            else {
+            let Some((r, slot)) = DataDir::log_of(id, &name) else {
                 continue;
             };
-            let Some((r, slot)) = rest.split_once('-') else {
-                continue;
-            };
-            let Ok(slot) = slot.parse::<u32>() else {
-                continue;
-            };
-            if !role.is_empty() && r != role {
+            if role.is_some_and(|wanted| wanted != r) {
                 continue;
             }
-            let bytes = std::fs::read(entry.path())
-                .map_err(|e| Status::internal(format!("{}: {e}", entry.path().display())))?;
+            let path = entry.path();
+            let bytes = std::fs::read(&path).map_err(io(&path))?;
             let from = bytes.len().saturating_sub(tail as usize);
-            logs.push(v1::LogFile {
-                role: r.to_string(),
-                slot,
-                path: entry.path().display().to_string(),
-                text: String::from_utf8_lossy(&bytes[from..]).into_owned(),
-            });
+            logs.push((
+                r,
+                v1::LogFile {
+                    role: v1::Role::from(r) as i32,
+                    slot,
+                    path: path.display().to_string(),
+                    text: String::from_utf8_lossy(&bytes[from..]).into_owned(),
+                },
+            ));
         }
-        logs.sort_by(|a, b| {
-            (a.role != "learner", &a.role, a.slot).cmp(&(b.role != "learner", &b.role, b.slot))
-        });
-        Ok(logs)
+        logs.sort_by_key(|(r, l)| (*r, l.slot));
+        Ok(logs.into_iter().map(|(_, l)| l).collect())
     }
-}
-
-fn parse_states(states: &[i32]) -> Result<Vec<RunState>, Status> {
-    states
-        .iter()
-        .map(|&s| match v1::RunState::try_from(s) {
-            Ok(v1::RunState::Pending) => Ok(RunState::Pending),
-            Ok(v1::RunState::Running) => Ok(RunState::Running),
-            Ok(v1::RunState::Stopping) => Ok(RunState::Stopping),
-            Ok(v1::RunState::Stopped) => Ok(RunState::Stopped),
-            Ok(v1::RunState::Succeeded) => Ok(RunState::Succeeded),
-            Ok(v1::RunState::Failed) => Ok(RunState::Failed),
-            _ => Err(Status::invalid_argument(format!(
-                "states: {s} is not a run state"
-            ))),
-        })
-        .collect()
 }
 
 #[tonic::async_trait]
@@ -798,7 +939,11 @@ impl v1::runs_server::Runs for Coordinator {
     ) -> Result<Response<v1::Run>, Status> {
         let req = request.into_inner();
         if req.name.trim().is_empty() {
-            return Err(Status::invalid_argument("name: must not be empty"));
+            return Err(CoordinatorError::Invalid {
+                field: "name",
+                message: "must not be empty".into(),
+            }
+            .into());
         }
         let mut inner = self.lock();
         let actors = if req.actors == 0 {
@@ -807,15 +952,14 @@ impl v1::runs_server::Runs for Coordinator {
             req.actors
         };
         if actors > MAX_ACTORS {
-            return Err(Status::invalid_argument(format!(
-                "actors: {actors} is more than {MAX_ACTORS}"
-            )));
+            return Err(CoordinatorError::Invalid {
+                field: "actors",
+                message: format!("{actors} is more than {MAX_ACTORS}"),
+            }
+            .into());
         }
-        let config = Config::from_toml(&req.config_toml, &req.overrides)
-            .map_err(|e| Status::invalid_argument(e.to_string()))?;
-        config
-            .validate()
-            .map_err(|e| Status::invalid_argument(e.to_string()))?;
+        let config =
+            Config::from_toml(&req.config_toml, &req.overrides).map_err(CoordinatorError::from)?;
         let from = if req.from_run != 0 || req.from_layers != 0 {
             Some(inner.check_from_run(&config, req.from_run, req.from_layers)?)
         } else {
@@ -825,28 +969,40 @@ impl v1::runs_server::Runs for Coordinator {
         Ok(Response::new(inner.run_message(run)?))
     }
 
-    async fn stop_run(&self, request: Request<v1::RunId>) -> Result<Response<v1::Run>, Status> {
+    async fn stop_run(
+        &self,
+        request: Request<v1::StopRunRequest>,
+    ) -> Result<Response<v1::Run>, Status> {
         let id = request.into_inner().id;
         let inner = self.lock();
-        let run = inner.registry.get(id)?;
+        let run = inner.registry.get(id).map_err(CoordinatorError::from)?;
         let run = match run.state {
             RunState::Running => {
-                inner.live.get(&id).map(|p| p.terminate("learner", 0));
-                inner.registry.set_state(id, RunState::Stopping, None)?
+                if let Some(p) = inner.live.get(&id) {
+                    p.terminate(Role::Learner, 0);
+                }
+                inner.registry.set_state(id, RunState::Stopping, None)
             }
-            RunState::Pending => inner.registry.set_state(
-                id,
-                RunState::Stopped,
-                Some("stopped before it started"),
-            )?,
-            _ => run,
-        };
+            RunState::Pending => {
+                inner
+                    .registry
+                    .set_state(id, RunState::Stopped, Some("stopped before it started"))
+            }
+            _ => Ok(run),
+        }
+        .map_err(CoordinatorError::from)?;
         Ok(Response::new(inner.run_message(run)?))
     }
 
-    async fn get_run(&self, request: Request<v1::RunId>) -> Result<Response<v1::Run>, Status> {
+    async fn get_run(
+        &self,
+        request: Request<v1::GetRunRequest>,
+    ) -> Result<Response<v1::Run>, Status> {
         let inner = self.lock();
-        let run = inner.registry.get(request.into_inner().id)?;
+        let run = inner
+            .registry
+            .get(request.into_inner().id)
+            .map_err(CoordinatorError::from)?;
         Ok(Response::new(inner.run_message(run)?))
     }
 
@@ -854,23 +1010,32 @@ impl v1::runs_server::Runs for Coordinator {
         &self,
         request: Request<v1::ListRunsRequest>,
     ) -> Result<Response<v1::ListRunsResponse>, Status> {
-        let states = parse_states(&request.into_inner().states)?;
+        let states = request
+            .into_inner()
+            .states
+            .into_iter()
+            .map(run_state)
+            .collect::<Result<Vec<_>>>()?;
         let inner = self.lock();
         let runs = inner
             .registry
-            .list(&states)?
+            .list(&states)
+            .map_err(CoordinatorError::from)?
             .into_iter()
             .map(|r| inner.run_message(r))
-            .collect::<Result<Vec<_>, _>>()?;
+            .collect::<Result<Vec<_>>>()?;
         Ok(Response::new(v1::ListRunsResponse { runs }))
     }
 
     async fn delete_run(
         &self,
-        request: Request<v1::RunId>,
-    ) -> Result<Response<v1::DeleteRunResponse>, Status> {
-        self.lock().registry.delete(request.into_inner().id)?;
-        Ok(Response::new(v1::DeleteRunResponse {}))
+        request: Request<v1::DeleteRunRequest>,
+    ) -> Result<Response<()>, Status> {
+        self.lock()
+            .registry
+            .delete(request.into_inner().id)
+            .map_err(CoordinatorError::from)?;
+        Ok(Response::new(()))
     }
 
     type WatchRunStream = ReceiverStream<Result<v1::RunEvent, Status>>;
@@ -881,17 +1046,24 @@ impl v1::runs_server::Runs for Coordinator {
     ) -> Result<Response<Self::WatchRunStream>, Status> {
         let req = request.into_inner();
         let (id, mut after) = (req.id, req.after_event);
-        self.lock().registry.get(id)?;
+        self.lock()
+            .registry
+            .get(id)
+            .map_err(CoordinatorError::from)?;
         let (tx, rx) = tokio::sync::mpsc::channel(64);
         let me = self.clone();
         tokio::spawn(async move {
             loop {
                 let batch = {
                     let inner = me.lock();
-                    inner.registry.events(id, after).and_then(|events| {
-                        let record = inner.registry.get(id)?;
-                        Ok((events, record.state.is_final(), inner.run_message(record)?))
-                    })
+                    inner
+                        .registry
+                        .events(id, after)
+                        .map_err(CoordinatorError::from)
+                        .and_then(|events| {
+                            let record = inner.registry.get(id)?;
+                            Ok((events, record.state.is_final(), inner.run_message(record)?))
+                        })
                 };
                 let (events, over, run) = match batch {
                     Ok(b) => b,
@@ -905,8 +1077,8 @@ impl v1::runs_server::Runs for Coordinator {
                     after = number;
                     let event = v1::RunEvent {
                         number,
-                        at: e.at,
-                        kind: e.kind,
+                        time: Some(timestamp(e.at)),
+                        kind: v1::run_event::Kind::from(e.kind) as i32,
                         detail: e.detail,
                         run: Some(run.clone()),
                     };
@@ -928,69 +1100,73 @@ impl v1::runs_server::Runs for Coordinator {
         request: Request<v1::GetLogsRequest>,
     ) -> Result<Response<v1::GetLogsResponse>, Status> {
         let req = request.into_inner();
-        if !matches!(req.role.as_str(), "" | "learner" | "actor") {
-            return Err(Status::invalid_argument(format!(
-                "role: `{}` is neither learner nor actor",
-                req.role
-            )));
-        }
+        let which = match req.role {
+            r if r == v1::Role::Unspecified as i32 => None,
+            r => Some(role(r)?),
+        };
         let tail = if req.tail_bytes == 0 {
             LOG_TAIL
         } else {
             req.tail_bytes
         };
         Ok(Response::new(v1::GetLogsResponse {
-            logs: self.lock().logs(req.id, &req.role, tail)?,
+            logs: self.lock().logs(req.id, which, tail)?,
         }))
     }
 }
 
 /// The policy tensors (`weights/actor.*`, without the `weights/` prefix: the names the
 /// actors' policy has) of a checkpoint as safetensors bytes, and its policy version.
-fn checkpoint_policy(dir: &Path) -> Result<(Vec<u8>, u64), String> {
-    let tensors_path = dir.join("tensors.safetensors");
-    let bytes =
-        std::fs::read(&tensors_path).map_err(|e| format!("{}: {e}", tensors_path.display()))?;
+fn checkpoint_policy(dir: &CheckpointDir) -> Result<(Vec<u8>, u64)> {
+    use checkpoint_names::{POLICY, POLICY_VERSION, WEIGHTS};
+    let path = dir.tensors();
+    let what = || path.display().to_string();
+    let bytes = std::fs::read(&path).map_err(|e| CoordinatorError::corrupt(what(), e))?;
     let all = safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| format!("{}: {e}", tensors_path.display()))?;
+        .map_err(|e| CoordinatorError::corrupt(what(), e))?;
     let policy: Vec<(String, safetensors::tensor::TensorView)> = all
         .tensors()
         .into_iter()
         .filter_map(|(name, view)| {
-            name.strip_prefix("weights/")
-                .filter(|n| n.starts_with("actor."))
+            name.strip_prefix(WEIGHTS)
+                .filter(|n| n.starts_with(POLICY))
                 .map(|n| (n.to_string(), view))
         })
         .collect();
     if policy.is_empty() {
-        return Err(format!(
-            "{} holds no policy weights",
-            tensors_path.display()
+        return Err(CoordinatorError::corrupt(
+            what(),
+            FrozenError::Stack("the checkpoint holds no policy weights".into()),
         ));
     }
-    let blob = safetensors::serialize(policy, None).map_err(|e| e.to_string())?;
-    let state_path = dir.join("state.json");
-    let state: serde_json::Value = std::fs::read(&state_path)
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .ok_or_else(|| format!("{}: missing or not JSON", state_path.display()))?;
-    Ok((blob, state["learner/version"].as_u64().unwrap_or(0)))
+    let blob =
+        safetensors::serialize(policy, None).map_err(|e| CoordinatorError::corrupt(what(), e))?;
+    let state_path = dir.state();
+    let text = std::fs::read(&state_path)
+        .map_err(|e| CoordinatorError::corrupt(state_path.display().to_string(), e))?;
+    let state: serde_json::Value = serde_json::from_slice(&text)
+        .map_err(|e| CoordinatorError::corrupt(state_path.display().to_string(), e))?;
+    Ok((blob, state[POLICY_VERSION].as_u64().unwrap_or(0)))
 }
 
 #[tonic::async_trait]
 impl v1::members_server::Members for Coordinator {
     async fn register(
         &self,
-        request: Request<v1::HeartbeatRequest>,
+        request: Request<v1::RegisterRequest>,
     ) -> Result<Response<v1::Assignment>, Status> {
         let who = request.into_inner();
         let inner = self.lock();
         let assignment = inner.assignment(&who)?;
-        inner.registry.event(
-            who.run_id,
-            "registered",
-            &format!("{} {} (pid {})", who.role, who.slot, who.pid),
-        )?;
+        let r = role(who.role)?;
+        inner
+            .registry
+            .event(
+                who.run_id,
+                EventKind::Registered,
+                &format!("{r} {} (pid {})", who.slot, who.pid),
+            )
+            .map_err(CoordinatorError::from)?;
         Ok(Response::new(assignment))
     }
 
@@ -999,18 +1175,28 @@ impl v1::members_server::Members for Coordinator {
         request: Request<v1::HeartbeatRequest>,
     ) -> Result<Response<v1::HeartbeatResponse>, Status> {
         let hb = request.into_inner();
+        let r = role(hb.role)?;
         let mut inner = self.lock();
         let known = inner
             .live
             .get_mut(&hb.run_id)
-            .is_some_and(|p| p.heartbeat(&hb.role, hb.slot, hb.pid));
+            .is_some_and(|p| p.heartbeat(r, hb.slot, hb.pid));
         if known {
-            inner.registry.heartbeat(hb.run_id, &hb.role, hb.slot)?;
-            if let (Some(progress), "learner") = (&hb.progress, hb.role.as_str()) {
+            inner
+                .registry
+                .heartbeat(hb.run_id, r, hb.slot)
+                .map_err(CoordinatorError::from)?;
+            if let (Some(progress), Role::Learner) = (&hb.progress, r) {
                 inner.record_report(hb.run_id, progress)?;
             }
         } else {
-            tracing::warn!(run = hb.run_id, role = %hb.role, slot = hb.slot, pid = hb.pid, "heartbeat from a process no live run has; telling it to stop");
+            tracing::warn!(
+                run = hb.run_id,
+                role = %r,
+                slot = hb.slot,
+                pid = hb.pid,
+                "heartbeat from a process no live run has; telling it to stop"
+            );
         }
         Ok(Response::new(v1::HeartbeatResponse { stop: !known }))
     }
@@ -1026,55 +1212,60 @@ impl v1::members_server::Members for Coordinator {
             let frozen = self
                 .lock()
                 .registry
-                .frozen(req.run_id)?
+                .frozen(req.run_id)
+                .map_err(CoordinatorError::from)?
                 .into_iter()
                 .find(|f| f.layer == req.layer)
-                .ok_or_else(|| {
-                    Status::not_found(format!(
-                        "run {} has no frozen layer {}",
-                        req.run_id, req.layer
-                    ))
+                .ok_or(CoordinatorError::NoFrozenLayer {
+                    run: req.run_id,
+                    layer: req.layer,
                 })?;
-            let bytes = tokio::task::spawn_blocking({
-                let path = frozen.path.clone();
-                move || std::fs::read(&path)
-            })
-            .await
-            .map_err(|e| Status::internal(e.to_string()))?
-            .map_err(|e| {
-                Status::data_loss(format!(
-                    "frozen layer {} of run {}: {}: {e}",
+            let path = frozen.path.clone();
+            let bytes = tokio::task::spawn_blocking(move || std::fs::read(&path))
+                .await
+                .map_err(|e| Status::internal(e.to_string()))?;
+            let what = || {
+                format!(
+                    "frozen layer {} of run {}: {}",
                     frozen.layer, req.run_id, frozen.path
-                ))
-            })?;
+                )
+            };
+            let bytes = bytes.map_err(|e| CoordinatorError::corrupt(what(), e))?;
             let found = fnv1a(&bytes);
             if found != frozen.checksum {
-                return Err(Status::data_loss(format!(
-                    "frozen layer {} of run {}: {} has checksum {found:016x}, registered {:016x}; not served",
-                    frozen.layer, req.run_id, frozen.path, frozen.checksum
-                )));
+                let mismatch = FrozenError::Checksum {
+                    layer: frozen.layer as usize,
+                    expected: frozen.checksum,
+                    found,
+                };
+                return Err(CoordinatorError::corrupt(what(), mismatch).into());
             }
             return Ok(Response::new(stream_blob(bytes, frozen.version, 0)));
         }
         let checkpoint = {
             let inner = self.lock();
-            let run = inner.registry.get(req.run_id)?;
+            let run = inner
+                .registry
+                .get(req.run_id)
+                .map_err(CoordinatorError::from)?;
             let layer = if req.layer == 0 { run.layer } else { req.layer };
             if layer != run.layer {
-                return Err(Status::not_found(format!(
-                    "run {} has no layer {layer}",
-                    req.run_id
-                )));
+                return Err(CoordinatorError::NoLayer {
+                    run: req.run_id,
+                    layer,
+                }
+                .into());
             }
-            inner.registry.last_checkpoint(req.run_id)?.ok_or_else(|| {
-                Status::failed_precondition(format!("run {} has no checkpoint yet", req.run_id))
-            })?
+            inner
+                .registry
+                .last_checkpoint(req.run_id)
+                .map_err(CoordinatorError::from)?
+                .ok_or(CoordinatorError::NoCheckpoint(req.run_id))?
         };
-        let (blob, policy_version) =
-            tokio::task::spawn_blocking(move || checkpoint_policy(Path::new(&checkpoint.path)))
-                .await
-                .map_err(|e| Status::internal(e.to_string()))?
-                .map_err(Status::data_loss)?;
+        let dir = CheckpointDir::at(&checkpoint.path);
+        let (blob, policy_version) = tokio::task::spawn_blocking(move || checkpoint_policy(&dir))
+            .await
+            .map_err(|e| Status::internal(e.to_string()))??;
         Ok(Response::new(stream_blob(
             blob,
             policy_version,
@@ -1089,13 +1280,14 @@ fn stream_blob(
     policy_version: u64,
     epoch: u64,
 ) -> ReceiverStream<Result<v1::WeightsChunk, Status>> {
+    use strata_proto::weights::CHUNK_BYTES;
     let checksum = fnv1a(&blob);
     let (tx, rx) = tokio::sync::mpsc::channel(4);
     tokio::spawn(async move {
-        for (i, data) in blob.chunks(strata_proto::weights::CHUNK_BYTES).enumerate() {
+        for (i, data) in blob.chunks(CHUNK_BYTES).enumerate() {
             let chunk = v1::WeightsChunk {
                 total_bytes: blob.len() as u64,
-                offset: (i * strata_proto::weights::CHUNK_BYTES) as u64,
+                offset: (i * CHUNK_BYTES) as u64,
                 data: data.to_vec(),
                 checksum,
                 policy_version,
@@ -1114,20 +1306,22 @@ fn layer_count(run: &RunRecord) -> usize {
     Config::from_toml(&run.config, &[]).map_or(1, |c| c.num_layers())
 }
 
-fn frozen_message(f: Frozen) -> v1::FrozenLayer {
+fn frozen_message(run: i64, f: Frozen) -> v1::FrozenLayer {
     v1::FrozenLayer {
         layer: f.layer,
         checksum: f.checksum,
         bytes: f.bytes,
         version: f.version,
-        summary_json: f.summary,
+        summary: stored_summary(run, &f.summary)
+            .as_ref()
+            .map(|s| v1::LayerSummary::from(&LayerSummary::from(s))),
     }
 }
 
 /// Where a run started with `from_run` takes its frozen layers.
 struct FromRun {
     run: i64,
-    out_dir: PathBuf,
+    out_dir: RunDir,
     /// The source run's layer count (where its layer directories are).
     layers: usize,
     /// The registered checksums of the layers to copy, bottom first.
@@ -1142,7 +1336,7 @@ pub enum ServeError {
         source: std::io::Error,
     },
     #[error(transparent)]
-    Registry(#[from] RegistryError),
+    Coordinator(#[from] CoordinatorError),
     #[error("gRPC reflection: {0}")]
     Reflection(#[from] tonic_reflection::server::Error),
     #[error("serving gRPC: {0}")]
@@ -1164,7 +1358,7 @@ pub async fn serve(
     opts: ServeOptions,
     on_listening: impl FnOnce(SocketAddr),
     shutdown: impl Future<Output = ()>,
-) -> Result<(), ServeError> {
+) -> std::result::Result<(), ServeError> {
     let listener = tokio::net::TcpListener::bind(opts.listen)
         .await
         .map_err(|source| ServeError::Bind {
@@ -1182,7 +1376,7 @@ pub async fn serve(
         addr
     };
     let settings = Settings {
-        data_dir: opts.data_dir,
+        data_dir: DataDir::new(opts.data_dir),
         bins: opts.bins,
         url: format!("http://{dial}"),
         default_actors: opts.default_actors,

@@ -1,5 +1,6 @@
 //! Adam (Kingma & Ba) without weight decay, with its moments in the open so they can be
-//! checkpointed (candle-nn's `AdamW` keeps them private and decays weights by default).
+//! checkpointed: candle-nn's `AdamW` keeps its moments private, so a resumed run could not
+//! continue it exactly.
 //!
 //! `m <- b1 m + (1-b1) g`, `v <- b2 v + (1-b2) g^2`,
 //! `w <- w - lr (m / (1-b1^t)) / (sqrt(v / (1-b2^t)) + eps)`.

@@ -4,7 +4,7 @@
 //! - cyclical: linear with `t := t mod period`
 //! - learned: SAC's automatic entropy tuning (the value lives in the SAC state)
 
-use crate::config::{AlphaConfig, AlphaScheduleKind};
+use strata_core::config::{AlphaConfig, AlphaScheduleKind};
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum AlphaSchedule {

@@ -4,6 +4,7 @@
 
 use crate::snapshot::{Snapshot, SnapshotError};
 use std::path::{Path, PathBuf};
+use strata_core::run_dir::{CheckpointDir, CheckpointsDir};
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -27,60 +28,55 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     }
 }
 
-fn name(epoch: usize) -> String {
-    format!("epoch-{epoch:06}")
-}
-
+/// Write `snap` as the checkpoint of `epoch`, make it `latest`, and keep the newest `keep`.
 pub fn save(
-    dir: &Path,
+    dir: &CheckpointsDir,
     epoch: usize,
     snap: &Snapshot,
     keep: usize,
-) -> Result<PathBuf, CheckpointError> {
-    std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let tmp = dir.join(format!(".tmp-{}", name(epoch)));
+) -> Result<CheckpointDir, CheckpointError> {
+    let root = dir.root();
+    std::fs::create_dir_all(root).map_err(io(root))?;
+    let tmp = dir.staging(epoch);
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
     std::fs::create_dir(&tmp).map_err(io(&tmp))?;
-    snap.write(&tmp)?;
-    let final_dir = dir.join(name(epoch));
-    if final_dir.exists() {
-        std::fs::remove_dir_all(&final_dir).map_err(io(&final_dir))?;
+    snap.write(&CheckpointDir::at(&tmp))?;
+    let done = dir.epoch(epoch);
+    if done.root().exists() {
+        std::fs::remove_dir_all(done.root()).map_err(io(done.root()))?;
     }
-    std::fs::rename(&tmp, &final_dir).map_err(io(&final_dir))?;
-    let latest_tmp = dir.join(".latest.tmp");
-    std::fs::write(&latest_tmp, name(epoch)).map_err(io(&latest_tmp))?;
-    std::fs::rename(&latest_tmp, dir.join("latest")).map_err(io(dir))?;
+    std::fs::rename(&tmp, done.root()).map_err(io(done.root()))?;
+    let latest_tmp = dir.latest_staging();
+    std::fs::write(&latest_tmp, CheckpointsDir::name(epoch)).map_err(io(&latest_tmp))?;
+    std::fs::rename(&latest_tmp, dir.latest_file()).map_err(io(root))?;
     prune(dir, keep)?;
-    Ok(final_dir)
+    Ok(done)
 }
 
-fn epochs(dir: &Path) -> Result<Vec<usize>, CheckpointError> {
-    let mut found: Vec<usize> = std::fs::read_dir(dir)
-        .map_err(io(dir))?
+fn epochs(dir: &CheckpointsDir) -> Result<Vec<usize>, CheckpointError> {
+    let root = dir.root();
+    let mut found: Vec<usize> = std::fs::read_dir(root)
+        .map_err(io(root))?
         .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            e.file_name()
-                .to_str()
-                .and_then(|n| n.strip_prefix("epoch-"))
-                .and_then(|n| n.parse().ok())
-        })
+        .filter_map(|e| e.file_name().to_str().and_then(CheckpointsDir::epoch_of))
         .collect();
     found.sort_unstable();
     Ok(found)
 }
 
 /// Drop old checkpoints, and half-written ones a killed process left behind.
-fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
-    for entry in std::fs::read_dir(dir)
-        .map_err(io(dir))?
+fn prune(dir: &CheckpointsDir, keep: usize) -> Result<(), CheckpointError> {
+    let root = dir.root();
+    for entry in std::fs::read_dir(root)
+        .map_err(io(root))?
         .filter_map(|e| e.ok())
     {
         if entry
             .file_name()
             .to_str()
-            .is_some_and(|n| n.starts_with(".tmp-"))
+            .is_some_and(CheckpointsDir::is_staging)
         {
             let p = entry.path();
             std::fs::remove_dir_all(&p).map_err(io(&p))?;
@@ -88,25 +84,23 @@ fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
     }
     let all = epochs(dir)?;
     for &e in all.iter().take(all.len().saturating_sub(keep)) {
-        let p = dir.join(name(e));
-        std::fs::remove_dir_all(&p).map_err(io(&p))?;
+        let old = dir.epoch(e);
+        std::fs::remove_dir_all(old.root()).map_err(io(old.root()))?;
     }
     Ok(())
 }
 
 /// The checkpoint `latest` names, with its epoch.
-pub fn load_latest(dir: &Path) -> Result<(usize, Snapshot), CheckpointError> {
-    let latest = dir.join("latest");
+pub fn load_latest(dir: &CheckpointsDir) -> Result<(usize, Snapshot), CheckpointError> {
+    let latest = dir.latest_file();
     if !latest.exists() {
-        return Err(CheckpointError::None(dir.to_path_buf()));
+        return Err(CheckpointError::None(dir.root().to_path_buf()));
     }
-    let text = std::fs::read_to_string(&latest).map_err(io(&latest))?;
-    let epoch: usize = text
-        .trim()
-        .strip_prefix("epoch-")
-        .and_then(|n| n.parse().ok())
-        .ok_or_else(|| CheckpointError::BadLatest(dir.to_path_buf()))?;
-    let snap = Snapshot::read(&dir.join(name(epoch)))?;
+    let epoch = dir
+        .latest_epoch()
+        .map_err(io(&latest))?
+        .ok_or_else(|| CheckpointError::BadLatest(dir.root().to_path_buf()))?;
+    let snap = Snapshot::read(&dir.epoch(epoch))?;
     Ok((epoch, snap))
 }
 
@@ -114,47 +108,43 @@ pub fn load_latest(dir: &Path) -> Result<(usize, Snapshot), CheckpointError> {
 mod tests {
     use super::*;
     use candle_core::{Device, Tensor};
+    use strata_core::RunDir;
 
     #[test]
     fn keeps_the_newest_and_rejects_corruption_by_name() {
-        let dir = tempfile::tempdir().unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = RunDir::new(tmp.path()).layer(1, 1).checkpoints();
         for epoch in [10, 20, 30, 40] {
             let mut snap = Snapshot::default();
             snap.put_tensor("w", &Tensor::new(&[epoch as f32], &Device::Cpu).unwrap())
                 .unwrap();
             snap.put("epoch", &epoch).unwrap();
-            save(dir.path(), epoch, &snap, 2).unwrap();
+            save(&dir, epoch, &snap, 2).unwrap();
         }
-        assert_eq!(epochs(dir.path()).unwrap(), vec![30, 40]);
-        std::fs::create_dir(dir.path().join(".tmp-epoch-000050")).unwrap();
-        save(dir.path(), 45, &Snapshot::default(), 2).unwrap();
+        assert_eq!(epochs(&dir).unwrap(), vec![30, 40]);
+        std::fs::create_dir(dir.staging(50)).unwrap();
+        save(&dir, 45, &Snapshot::default(), 2).unwrap();
         assert!(
-            !dir.path().join(".tmp-epoch-000050").exists(),
+            !dir.staging(50).exists(),
             "half-written checkpoints are removed"
         );
-        assert_eq!(epochs(dir.path()).unwrap(), vec![40, 45]);
-        std::fs::remove_dir_all(dir.path().join("epoch-000045")).unwrap();
-        std::fs::write(dir.path().join("latest"), "epoch-000040").unwrap();
-        let (epoch, snap) = load_latest(dir.path()).unwrap();
+        assert_eq!(epochs(&dir).unwrap(), vec![40, 45]);
+        std::fs::remove_dir_all(dir.epoch(45).root()).unwrap();
+        std::fs::write(dir.latest_file(), "epoch-000040").unwrap();
+        let (epoch, snap) = load_latest(&dir).unwrap();
         assert_eq!(epoch, 40);
         assert_eq!(
             snap.tensor("w").unwrap().to_vec1::<f32>().unwrap(),
             vec![40.0]
         );
-        std::fs::write(
-            dir.path().join("epoch-000040/tensors.safetensors"),
-            b"garbage",
-        )
-        .unwrap();
-        let e = load_latest(dir.path()).err().unwrap().to_string();
+        std::fs::write(dir.epoch(40).tensors(), b"garbage").unwrap();
+        let e = load_latest(&dir).err().unwrap().to_string();
         assert!(
             e.contains("epoch-000040") && e.contains("tensors.safetensors"),
             "{e}"
         );
         let empty = tempfile::tempdir().unwrap();
-        assert!(matches!(
-            load_latest(empty.path()),
-            Err(CheckpointError::None(_))
-        ));
+        let none = RunDir::new(empty.path()).layer(1, 1).checkpoints();
+        assert!(matches!(load_latest(&none), Err(CheckpointError::None(_))));
     }
 }

@@ -6,13 +6,29 @@
 //! `sqrt(mean_s |d_s - mean d|^2)`. The score is the mean of that over skills divided by
 //! the mean displacement length: 0 when every start gives the same displacement.
 
-use crate::config::Config;
 use crate::run::{RunError, frozen_stack};
 use serde::Serialize;
 use std::path::Path;
-use strata_actor::hierarchy::FrozenDir;
 use strata_actor::rollout::{SkillRollouts, Starts};
-use strata_actor::{EnvConfig, Environment, Rng};
+use strata_actor::{Environment, env, load_frozen};
+use strata_core::{Config, EnvConfig, Rng, RunDir};
+
+/// A start-states file that cannot be read as one.
+#[derive(Debug, PartialEq, thiserror::Error)]
+pub enum StartsError {
+    #[error("line {line}: `{token}` is not a number")]
+    NotANumber { line: usize, token: String },
+    #[error("line {line}: {found} numbers, the environment's state has {dim}")]
+    Length {
+        line: usize,
+        found: usize,
+        dim: usize,
+    },
+    #[error("line {line}: not finite")]
+    NotFinite { line: usize },
+    #[error("no start states")]
+    Empty,
+}
 
 const COMPOSABILITY_STREAM: u64 = 301;
 
@@ -72,9 +88,10 @@ pub fn default_starts(env: &mut dyn Environment, seed: u64) -> Vec<Vec<f64>> {
 }
 
 /// Read start states, one per line, whitespace-separated numbers; `#` starts a comment.
-pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, String> {
+pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, StartsError> {
     let mut starts = Vec::new();
     for (i, line) in text.lines().enumerate() {
+        let line_no = i + 1;
         let line = line.split('#').next().unwrap_or("").trim();
         if line.is_empty() {
             continue;
@@ -82,24 +99,26 @@ pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, String> {
         let s = line
             .split_whitespace()
             .map(|t| {
-                t.parse::<f64>()
-                    .map_err(|e| format!("line {}: `{t}`: {e}", i + 1))
+                t.parse::<f64>().map_err(|_| StartsError::NotANumber {
+                    line: line_no,
+                    token: t.into(),
+                })
             })
             .collect::<Result<Vec<_>, _>>()?;
         if s.len() != dim {
-            return Err(format!(
-                "line {}: {} numbers, the environment's state has {dim}",
-                i + 1,
-                s.len()
-            ));
+            return Err(StartsError::Length {
+                line: line_no,
+                found: s.len(),
+                dim,
+            });
         }
         if s.iter().any(|v| !v.is_finite()) {
-            return Err(format!("line {}: not finite", i + 1));
+            return Err(StartsError::NotFinite { line: line_no });
         }
         starts.push(s);
     }
     if starts.is_empty() {
-        return Err("no start states".into());
+        return Err(StartsError::Empty);
     }
     Ok(starts)
 }
@@ -110,7 +129,8 @@ pub fn evaluate(
     layer: Option<usize>,
     starts: Option<Vec<Vec<f64>>>,
 ) -> Result<Composability, RunError> {
-    let config_path = run_dir.join("config.toml");
+    let run = RunDir::new(run_dir);
+    let config_path = run.config();
     if !config_path.exists() {
         return Err(RunError::NotARun(run_dir.to_path_buf()));
     }
@@ -122,20 +142,19 @@ pub fn evaluate(
             config.num_layers()
         )));
     }
-    let frozen = FrozenDir::new(run_dir);
+    let frozen = run.frozen();
     if !frozen.entries()?.iter().any(|e| e.layer == k) {
         return Err(RunError::Layer(format!(
             "layer {k} of {} is not frozen yet (finish training it first)",
             run_dir.display()
         )));
     }
-    let top = frozen
-        .load(k)?
+    let top = load_frozen(&frozen, k)?
         .pop()
         .ok_or_else(|| RunError::Layer(format!("layer {k} did not load")))?;
     let stack = frozen_stack(&config, run_dir, k)?;
     let layer_config = config.layer(k);
-    let mut env = config.env.build()?;
+    let mut env = env::build(&config.env)?;
     let starts = match starts {
         Some(s) => s,
         None if matches!(config.env, EnvConfig::Nav(_) | EnvConfig::Maze(_)) => {
@@ -234,7 +253,8 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use strata_actor::env::{Nav, NavConfig};
+    use strata_actor::env::Nav;
+    use strata_core::env::NavConfig;
 
     #[test]
     fn default_starts_span_the_box_and_files_are_checked() {
@@ -246,12 +266,10 @@ mod tests {
             read_starts("0 0\n# far away\n0.9 -0.9  \n\n", 2).unwrap(),
             vec![vec![0.0, 0.0], vec![0.9, -0.9]]
         );
-        assert!(
-            read_starts("0 0 0\n", 2)
-                .unwrap_err()
-                .contains("line 1: 3 numbers")
-        );
-        assert!(read_starts("0 x\n", 2).unwrap_err().contains("`x`"));
-        assert!(read_starts("", 2).unwrap_err().contains("no start"));
+        let e = read_starts("0 0 0\n", 2).unwrap_err().to_string();
+        assert!(e.contains("line 1: 3 numbers"), "{e}");
+        let e = read_starts("0 x\n", 2).unwrap_err().to_string();
+        assert!(e.contains("`x`"), "{e}");
+        assert_eq!(read_starts("", 2), Err(StartsError::Empty));
     }
 }

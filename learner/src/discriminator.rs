@@ -9,9 +9,11 @@
 
 use crate::adam::{Adam, scalar};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError, restore_var};
-use candle_core::{D, Result, Tensor};
-use strata_actor::nn::{Mlp, matrix};
-use strata_actor::{Rng, SkillPrior, TransitionBatch};
+use candle_core::{D, Module, Result, Tensor};
+use strata_core::run_dir::checkpoint_names;
+use strata_core::{Rng, SkillPrior};
+use strata_nn::{Mlp, matrix};
+use strata_transport::TransitionBatch;
 
 pub const Z_CLIP: f32 = 1.0 - 1e-6;
 const HALF_LN_TAU: f64 = 0.918_938_533_204_672_8; // 0.5 ln(2 pi)
@@ -134,14 +136,17 @@ impl Discriminator {
 impl Checkpointable for Discriminator {
     fn save(&self, snap: &mut Snapshot) -> std::result::Result<(), SnapshotError> {
         for (name, var) in self.net.named_vars() {
-            snap.put_tensor(format!("weights/{name}"), var.as_tensor())?;
+            snap.put_tensor(
+                format!("{}{name}", checkpoint_names::WEIGHTS),
+                var.as_tensor(),
+            )?;
         }
         self.opt.save(snap)
     }
 
     fn restore(&mut self, snap: &Snapshot) -> std::result::Result<(), SnapshotError> {
         for (name, var) in self.net.named_vars() {
-            restore_var(snap, &format!("weights/{name}"), &var)?;
+            restore_var(snap, &format!("{}{name}", checkpoint_names::WEIGHTS), &var)?;
         }
         self.opt.restore(snap)
     }

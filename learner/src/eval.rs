@@ -7,12 +7,14 @@
 //! step of the frozen layers below counted). The baseline is the same number of rollouts
 //! of uniformly random base actions, as many base steps long.
 
-use crate::config::{Config, ConfigError};
 use std::collections::HashSet;
 use std::sync::Arc;
-use strata_actor::env::Selector;
-use strata_actor::rollout::{SkillRollouts, Starts, random_trajectories};
-use strata_actor::{EnvConfig, FrozenStack, Policy, Rng};
+use strata_actor::rollout::{RolloutError, SkillRollouts, Starts, random_trajectories};
+use strata_actor::{EnvError, FrozenStack};
+use strata_core::Rng;
+use strata_core::config::{Config, ConfigError};
+use strata_core::env::{EnvConfig, Selector};
+use strata_nn::Policy;
 
 /// Seed-stream ids, so evaluation never disturbs training randomness.
 const EVAL_SKILLS: u64 = 101;
@@ -96,7 +98,7 @@ impl Evaluator {
     }
 
     /// Deterministic rollouts of the evaluation skills, from the same start states every time.
-    pub fn skill_paths(&self, policy: &Policy) -> candle_core::Result<Paths> {
+    pub fn skill_paths(&self, policy: &Policy) -> Result<Paths, RolloutError> {
         self.rollouts(policy).paths(
             &self.skills,
             Starts::Reset(&mut Rng::stream(self.seed, EVAL_STARTS)),
@@ -106,7 +108,7 @@ impl Evaluator {
     }
 
     /// Uniformly random base actions for as many base steps as a skill takes.
-    pub fn random_paths(&self) -> Result<Paths, strata_actor::EnvError> {
+    pub fn random_paths(&self) -> Result<Paths, EnvError> {
         random_trajectories(
             &self.env,
             &self.part,

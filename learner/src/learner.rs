@@ -3,7 +3,6 @@
 //! current discriminator's intrinsic reward. The caller publishes the new policy.
 
 use crate::alpha::AlphaSchedule;
-use crate::config::{Config, RewardKind};
 use crate::discriminator::{Discriminator, DiscriminatorMetrics};
 use crate::replay::Replay;
 use crate::reward::{PriorSamples, discrete_reward, exact_reward, expected_reward, thesis_reward};
@@ -11,9 +10,13 @@ use crate::sac::{Sac, SacBatch, SacMetrics};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
 use candle_core::{Device, Tensor};
 use std::time::Instant;
-use strata_actor::nn::matrix;
-use strata_actor::transport::{TransitionSource, TransportError, WeightsSink};
-use strata_actor::{Rng, SkillPrior, TransitionBatch};
+use strata_core::EpochMetrics;
+use strata_core::config::{Config, ConfigError, RewardKind};
+use strata_core::run_dir::checkpoint_names;
+use strata_core::{Rng, SkillPrior};
+use strata_nn::matrix;
+use strata_transport::TransitionBatch;
+use strata_transport::{TransitionSource, TransportError, WeightsSink};
 
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
@@ -27,38 +30,11 @@ pub enum LearnerError {
         step: usize,
     },
     #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
     Transport(#[from] TransportError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
-}
-
-/// Per-epoch scalars; averaged over the epoch's minibatches.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct EpochMetrics {
-    pub epoch: usize,
-    pub env_steps: u64,
-    pub sac_steps: u64,
-    pub disc_loss: f64,
-    pub log_q: f64,
-    pub intrinsic_reward: f64,
-    pub alpha: f64,
-    pub alpha_loss: f64,
-    pub critic_loss: f64,
-    pub actor_loss: f64,
-    pub entropy: f64,
-    pub q: f64,
-    pub policy_version: u64,
-    /// The learner's policy version minus the oldest version that produced this epoch's
-    /// transitions (0 in-process; actor processes run ahead by up to their buffer).
-    pub policy_lag: u64,
-    /// Filled by the run when it evaluates.
-    pub coverage: Option<usize>,
-    pub time_collect: f64,
-    pub time_disc: f64,
-    pub time_reward: f64,
-    pub time_sac: f64,
-    pub time_eval: f64,
-    pub time_epoch: f64,
 }
 
 /// Seed-stream id of the learner's own randomness (minibatches, SAC noise, prior samples).
@@ -88,7 +64,7 @@ impl Learner {
         obs_dim: usize,
         action_dim: usize,
         base_steps_per_transition: u64,
-    ) -> candle_core::Result<Self> {
+    ) -> Result<Self, LearnerError> {
         let prior = config.skills.prior();
         let skill_dim = prior.input_dim();
         let mut rng = Rng::stream(config.seed, LEARNER_STREAM);
@@ -103,10 +79,7 @@ impl Learner {
             &mut rng,
         )?;
         let d = &config.discriminator;
-        let disc_dim = config
-            .disc_selector()
-            .map_err(|e| candle_core::Error::Msg(e.to_string()))?
-            .dim();
+        let disc_dim = config.disc_selector()?.dim();
         let disc = Discriminator::new(prior, disc_dim, &d.hidden, d.sigma, d.lr, &mut rng)?;
         let empty = TransitionBatch::new(obs_dim, skill_dim, action_dim, disc_dim);
         Ok(Self {
@@ -128,7 +101,7 @@ impl Learner {
         self.epoch
     }
 
-    pub fn policy(&self) -> &strata_actor::Policy {
+    pub fn policy(&self) -> &strata_nn::Policy {
         self.sac.actor()
     }
 
@@ -274,20 +247,17 @@ impl Learner {
     ) -> candle_core::Result<SacBatch> {
         let (n, o, z, a) = (mb.len(), mb.obs_dim, mb.skill_dim, mb.action_dim);
         let with_skill = |obs: &[f32]| -> Vec<f32> {
-            (0..n)
-                .flat_map(|i| {
-                    obs[i * o..(i + 1) * o]
-                        .iter()
-                        .chain(&mb.skill[i * z..(i + 1) * z])
-                        .copied()
-                })
+            obs.chunks_exact(o)
+                .zip(mb.skill.chunks_exact(z))
+                .flat_map(|(x, z)| x.iter().chain(z).copied())
                 .collect()
         };
         let (input, next_input) = (
             matrix(with_skill(&mb.obs), n, o + z)?,
             matrix(with_skill(&mb.next_obs), n, o + z)?,
         );
-        // The critics' time feature: the fraction of the skill left before (x) and after (x') the step.
+        // The critics' time feature: the fraction of the skill left before (x) and after (x')
+        // the step.
         let (critic_input, next_critic_input) = if self.config.sac.critic_time {
             let t = self.config.skills.length as f32;
             let left = Tensor::from_vec(
@@ -343,7 +313,7 @@ impl Checkpointable for Learner {
         snap.put("learner/rng", &self.rng)?;
         snap.put("learner/epoch", &self.epoch)?;
         snap.put("learner/env_steps", &self.env_steps)?;
-        snap.put("learner/version", &self.version)
+        snap.put(checkpoint_names::POLICY_VERSION, &self.version)
     }
 
     fn restore(&mut self, snap: &Snapshot) -> Result<(), SnapshotError> {
@@ -354,7 +324,7 @@ impl Checkpointable for Learner {
         self.rng = snap.get("learner/rng")?;
         self.epoch = snap.get("learner/epoch")?;
         self.env_steps = snap.get("learner/env_steps")?;
-        self.version = snap.get("learner/version")?;
+        self.version = snap.get(checkpoint_names::POLICY_VERSION)?;
         Ok(())
     }
 }
@@ -374,8 +344,7 @@ mod tests {
         fn next_transitions(
             &mut self,
             count: usize,
-        ) -> Result<strata_actor::TransitionBatch, strata_actor::transport::TransportError>
-        {
+        ) -> Result<strata_transport::TransitionBatch, strata_transport::TransportError> {
             self.actors.next_transitions(count)
         }
     }
@@ -385,7 +354,7 @@ mod tests {
             &mut self,
             version: u64,
             weights: &[(String, candle_core::Tensor)],
-        ) -> Result<(), strata_actor::transport::TransportError> {
+        ) -> Result<(), strata_transport::TransportError> {
             self.versions.push(version);
             self.actors.publish(version, weights)
         }

@@ -3,14 +3,14 @@
 //!
 //! Where to look: [`sac`] (the whole SAC update), [`discriminator`] (q(z|x)),
 //! [`reward`] (the intrinsic reward), [`learner`] (one cDIAYN epoch), [`run`] (the
-//! single-machine loop behind `strata train`).
+//! layers of a run, each layer's epoch loop, checkpoints and freezing), [`local`] and
+//! [`remote`] (the in-process actor of `strata train`, and actor processes over shared
+//! memory).
 
 pub mod adam;
 pub mod alpha;
 pub mod checkpoint;
 pub mod composability;
-/// The run configuration lives beside the actors, which read it too.
-pub use strata_actor::config;
 pub mod discriminator;
 pub mod eval;
 pub mod figures;
@@ -25,6 +25,5 @@ pub mod sac;
 pub mod snapshot;
 pub mod tensorboard;
 
-pub use config::Config;
-pub use learner::{EpochMetrics, Learner};
-pub use run::{RunOptions, RunOutcome, Summary, train};
+pub use learner::Learner;
+pub use run::{RunOptions, RunOutcome, train};

@@ -3,8 +3,9 @@
 
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
 use candle_core::Tensor;
-use strata_actor::transport::{TransitionSource, TransportError, WeightsSink};
-use strata_actor::{Collector, Policy, TransitionBatch};
+use strata_actor::Collector;
+use strata_nn::Policy;
+use strata_transport::{TransitionBatch, TransitionSource, TransportError, WeightsSink};
 
 pub struct LocalActor {
     collector: Collector,
@@ -26,7 +27,7 @@ impl TransitionSource for LocalActor {
     fn next_transitions(&mut self, count: usize) -> Result<TransitionBatch, TransportError> {
         self.collector
             .collect(&self.policy, count, self.version)
-            .map_err(|e| TransportError::Collect(e.to_string()))
+            .map_err(|e| TransportError::Collect(Box::new(e)))
     }
 }
 
@@ -38,7 +39,7 @@ impl WeightsSink for LocalActor {
     ) -> Result<(), TransportError> {
         self.policy
             .set_weights(weights)
-            .map_err(|e| TransportError::Closed(e.to_string()))?;
+            .map_err(|e| TransportError::Weights(Box::new(e)))?;
         self.version = version;
         Ok(())
     }
@@ -54,9 +55,9 @@ impl Checkpointable for LocalActor {
         let state = snap.get("actor/collector")?;
         self.collector
             .restore(state)
-            .map_err(|e| SnapshotError::Mismatch {
+            .map_err(|e| SnapshotError::Restore {
                 name: "actor/collector".into(),
-                message: e.to_string(),
+                source: Box::new(e),
             })?;
         self.version = snap.get("actor/version")?;
         Ok(())

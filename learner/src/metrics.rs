@@ -1,133 +1,51 @@
-//! Per-epoch metrics: `metrics.csv` (one row per epoch) and TensorBoard scalars.
-//! Everything but the `time_*` columns is a deterministic function of config and seed.
+//! The layer's metrics log: `metrics.csv` (one row per epoch, the format is
+//! `strata_core::metrics`'s) and the same scalars as TensorBoard events.
 
-use crate::learner::EpochMetrics;
-use crate::run::{RunError, io_err};
 use crate::tensorboard::EventWriter;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use strata_core::{EpochMetrics, LayerDir};
 
-pub const COLUMNS: [&str; 21] = [
-    "epoch",
-    "env_steps",
-    "sac_steps",
-    "policy_version",
-    "policy_lag",
-    "disc_loss",
-    "log_q",
-    "intrinsic_reward",
-    "alpha",
-    "alpha_loss",
-    "critic_loss",
-    "actor_loss",
-    "entropy",
-    "q",
-    "coverage",
-    "time_collect_s",
-    "time_disc_s",
-    "time_reward_s",
-    "time_sac_s",
-    "time_eval_s",
-    "time_epoch_s",
-];
-
-fn to_row(m: &EpochMetrics) -> String {
-    let cov = m.coverage.map(|c| c.to_string()).unwrap_or_default();
-    let fields = [
-        m.epoch.to_string(),
-        m.env_steps.to_string(),
-        m.sac_steps.to_string(),
-        m.policy_version.to_string(),
-        m.policy_lag.to_string(),
-        m.disc_loss.to_string(),
-        m.log_q.to_string(),
-        m.intrinsic_reward.to_string(),
-        m.alpha.to_string(),
-        m.alpha_loss.to_string(),
-        m.critic_loss.to_string(),
-        m.actor_loss.to_string(),
-        m.entropy.to_string(),
-        m.q.to_string(),
-        cov,
-        format!("{:.6}", m.time_collect),
-        format!("{:.6}", m.time_disc),
-        format!("{:.6}", m.time_reward),
-        format!("{:.6}", m.time_sac),
-        format!("{:.6}", m.time_eval),
-        format!("{:.6}", m.time_epoch),
-    ];
-    fields.join(",")
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {source}", path.display())]
+pub struct MetricsError {
+    path: PathBuf,
+    source: std::io::Error,
 }
 
-/// An epoch's `metrics.csv` row as a JSON object (an empty field is null).
-pub fn to_json(m: &EpochMetrics) -> serde_json::Value {
-    let row = to_row(m);
-    let fields = COLUMNS.iter().zip(row.split(',')).map(|(k, v)| {
-        (
-            k.to_string(),
-            v.parse::<f64>()
-                .map(serde_json::Value::from)
-                .unwrap_or(serde_json::Value::Null),
-        )
-    });
-    serde_json::Value::Object(fields.collect())
-}
-
-fn from_row(line: &str) -> Option<EpochMetrics> {
-    let f: Vec<&str> = line.split(',').collect();
-    if f.len() != COLUMNS.len() {
-        return None;
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> MetricsError + '_ {
+    move |source| MetricsError {
+        path: path.to_path_buf(),
+        source,
     }
-    let n = |i: usize| f[i].parse::<f64>().ok();
-    Some(EpochMetrics {
-        epoch: f[0].parse().ok()?,
-        env_steps: f[1].parse().ok()?,
-        sac_steps: f[2].parse().ok()?,
-        policy_version: f[3].parse().ok()?,
-        policy_lag: f[4].parse().ok()?,
-        disc_loss: n(5)?,
-        log_q: n(6)?,
-        intrinsic_reward: n(7)?,
-        alpha: n(8)?,
-        alpha_loss: n(9)?,
-        critic_loss: n(10)?,
-        actor_loss: n(11)?,
-        entropy: n(12)?,
-        q: n(13)?,
-        coverage: f[14].parse().ok(),
-        time_collect: n(15)?,
-        time_disc: n(16)?,
-        time_reward: n(17)?,
-        time_sac: n(18)?,
-        time_eval: n(19)?,
-        time_epoch: n(20)?,
-    })
 }
 
 pub struct MetricsLog {
     csv: PathBuf,
+    tensorboard_dir: PathBuf,
     tensorboard: EventWriter,
     rows: Vec<EpochMetrics>,
 }
 
 impl MetricsLog {
     /// Start `metrics.csv` afresh, or read back an existing one when resuming.
-    pub fn open(out: &Path, resume: bool) -> Result<Self, RunError> {
-        let csv = out.join("metrics.csv");
+    pub fn open(layer: &LayerDir, resume: bool) -> Result<Self, MetricsError> {
+        let csv = layer.metrics();
         let rows = if resume && csv.exists() {
             std::fs::read_to_string(&csv)
                 .map_err(io_err(&csv))?
                 .lines()
                 .skip(1)
-                .filter_map(from_row)
+                .filter_map(EpochMetrics::from_csv_row)
                 .collect()
         } else {
             Vec::new()
         };
-        let tb_dir = out.join("tensorboard");
+        let tb_dir = layer.tensorboard();
         let tensorboard = EventWriter::create(&tb_dir).map_err(io_err(&tb_dir))?;
         let log = Self {
             csv,
+            tensorboard_dir: tb_dir,
             tensorboard,
             rows,
         };
@@ -140,25 +58,25 @@ impl MetricsLog {
     }
 
     /// Forget epochs after a checkpoint (they will be trained again).
-    pub fn truncate_after(&mut self, epoch: usize) -> Result<(), RunError> {
+    pub fn truncate_after(&mut self, epoch: usize) -> Result<(), MetricsError> {
         self.rows.retain(|r| r.epoch <= epoch);
         self.rewrite()
     }
 
-    fn rewrite(&self) -> Result<(), RunError> {
-        let mut text = COLUMNS.join(",") + "\n";
+    fn rewrite(&self) -> Result<(), MetricsError> {
+        let mut text = EpochMetrics::csv_header() + "\n";
         for r in &self.rows {
-            text += &(to_row(r) + "\n");
+            text += &(r.to_csv_row() + "\n");
         }
         std::fs::write(&self.csv, text).map_err(io_err(&self.csv))
     }
 
-    pub fn append(&mut self, m: &EpochMetrics) -> Result<(), RunError> {
+    pub fn append(&mut self, m: &EpochMetrics) -> Result<(), MetricsError> {
         let mut f = std::fs::OpenOptions::new()
             .append(true)
             .open(&self.csv)
             .map_err(io_err(&self.csv))?;
-        writeln!(f, "{}", to_row(m)).map_err(io_err(&self.csv))?;
+        writeln!(f, "{}", m.to_csv_row()).map_err(io_err(&self.csv))?;
         let mut scalars = vec![
             ("discriminator/loss", m.disc_loss),
             ("discriminator/log_q", m.log_q),
@@ -181,35 +99,10 @@ impl MetricsLog {
         if let Some(c) = m.coverage {
             scalars.push(("eval/coverage", c as f64));
         }
-        let tb = self.csv.with_file_name("tensorboard");
         self.tensorboard
             .scalars(m.epoch as i64, &scalars)
-            .map_err(io_err(&tb))?;
+            .map_err(io_err(&self.tensorboard_dir))?;
         self.rows.push(m.clone());
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn rows_round_trip() {
-        let m = EpochMetrics {
-            epoch: 3,
-            env_steps: 3000,
-            policy_lag: 2,
-            log_q: -1.25,
-            coverage: Some(17),
-            time_epoch: 0.5,
-            ..Default::default()
-        };
-        assert_eq!(from_row(&to_row(&m)).unwrap(), m);
-        let none = EpochMetrics {
-            coverage: None,
-            ..m
-        };
-        assert_eq!(from_row(&to_row(&none)).unwrap().coverage, None);
     }
 }

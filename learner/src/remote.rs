@@ -3,11 +3,8 @@
 
 use crate::run::Actors;
 use candle_core::Tensor;
-use strata_actor::TransitionBatch;
-use strata_actor::transport::shm::{
-    ShmConfig, ShmError, StreamStats, TransitionSubscriber, WeightsPublisher,
-};
-use strata_actor::transport::{TransitionSource, TransportError, WeightsSink};
+use strata_transport::shm::{ShmConfig, StreamStats, TransitionSubscriber, WeightsPublisher};
+use strata_transport::{TransitionBatch, TransitionSource, TransportError, WeightsSink};
 
 pub struct ShmActors {
     transitions: TransitionSubscriber,
@@ -20,7 +17,7 @@ impl ShmActors {
         config: &ShmConfig,
         dims: (usize, usize, usize, usize),
         policy_bytes: usize,
-    ) -> Result<Self, ShmError> {
+    ) -> Result<Self, TransportError> {
         Ok(Self {
             transitions: TransitionSubscriber::new(config, dims)?,
             weights: WeightsPublisher::new(config, policy_bytes)?,

@@ -3,7 +3,8 @@
 
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
 use candle_core::{Device, Tensor};
-use strata_actor::{Rng, TransitionBatch};
+use strata_core::Rng;
+use strata_transport::TransitionBatch;
 
 pub struct Replay {
     name: String,

@@ -9,7 +9,7 @@
 //! Discrete DIAYN: `r = log softmax(logits(x'))[z] - log(1/K)`.
 
 use crate::discriminator::{squash_terms, tanh_gaussian_log_density};
-use strata_actor::{Rng, SkillPrior};
+use strata_core::{Rng, SkillPrior};
 
 /// `L` prior samples, kept as `atanh(z_i)` and `sum log(1 - z_i^2)`: all a ratio of
 /// densities needs (the Gaussian's normalising constant cancels).

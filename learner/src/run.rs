@@ -1,42 +1,35 @@
-//! A training run: the run directory, the layers trained bottom up, each layer's epoch
-//! loop, evaluation, checkpoints, metrics, summary and freezing.
-//!
-//! ```text
-//! out/
-//!   config.toml        fully resolved config (a resume reads it back)
-//!   metrics.csv        one row per epoch
-//!   tensorboard/       the same scalars as TensorBoard events
-//!   checkpoints/       epoch-NNNNNN/{tensors.safetensors,state.json}, `latest`
-//!   figures/           skills.png discriminator.png coverage.png curves.png
-//!   summary.json       final numbers (with `layers: [...]`)
-//!   frozen/            layer-K.safetensors per finished layer, manifest.json
-//! ```
-//! With several layers, each layer's metrics, tensorboard, checkpoints, figures, summary
-//! and resolved one-layer config are in `out/layer-K/` instead.
+//! A training run: the layers trained bottom up, each layer's epoch loop, evaluation,
+//! checkpoints, metrics, summary and freezing, in the run directory
+//! (`strata_core::run_dir` is its layout).
 
 use crate::checkpoint::{self, CheckpointError};
-use crate::config::{Config, ConfigError, StopRule, TrainConfig};
 use crate::eval::{Evaluator, Paths, final_position_spread};
-use crate::figures;
-use crate::learner::{EpochMetrics, Learner, LearnerError};
+use crate::figures::{self, FigureError};
+use crate::learner::{Learner, LearnerError};
 use crate::local::LocalActor;
-use crate::metrics::MetricsLog;
+use crate::metrics::{MetricsError, MetricsLog};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
-use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-pub use strata_actor::hierarchy::layer_dir;
-use strata_actor::hierarchy::{FrozenDir, FrozenError, FrozenLayer, FrozenMeta};
-use strata_actor::transport::{TransitionSource, WeightsSink};
-use strata_actor::{Collector, FrozenStack, Policy, Rng, RolloutConfig, SkillPrior};
+use strata_actor::rollout::RolloutError;
+use strata_actor::{
+    Collector, EnvError, FrozenLayer, FrozenLayerError, FrozenStack, RolloutConfig, acting_policy,
+    env, load_frozen,
+};
+use strata_core::config::{Config, ConfigError, StopRule, TrainConfig};
+use strata_core::frozen::{FrozenError, FrozenMeta};
+use strata_core::summary::SummaryError;
+use strata_core::{EpochMetrics, LayerDir, LayerSummary, Rng, RunDir, SkillPrior, Summary};
+use strata_transport::{TransitionSource, TransportError, WeightsSink};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     #[error(transparent)]
     Config(#[from] ConfigError),
     #[error(
-        "{0} already exists and is not empty; pass --resume to continue that run or choose another --out"
+        "{0} already exists and is not empty; pass --resume to continue that run or choose \
+         another --out"
     )]
     Exists(PathBuf),
     #[error("{0} is not a strata run directory (no config.toml)")]
@@ -47,28 +40,53 @@ pub enum RunError {
         source: std::io::Error,
     },
     #[error(transparent)]
-    Env(#[from] strata_actor::EnvError),
+    Env(#[from] EnvError),
     #[error(transparent)]
-    Learner(#[from] LearnerError),
+    Learner(Box<LearnerError>),
     #[error(transparent)]
-    Shm(#[from] strata_actor::transport::shm::ShmError),
+    Transport(#[from] TransportError),
     #[error(transparent)]
-    Snapshot(#[from] SnapshotError),
+    Rollout(#[from] RolloutError),
     #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
+    Metrics(#[from] MetricsError),
+    #[error(transparent)]
+    Snapshot(Box<SnapshotError>),
+    #[error(transparent)]
+    Checkpoint(Box<CheckpointError>),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
     #[error("figures: {0}")]
-    Figures(String),
+    Figures(Box<FigureError>),
     #[error("summary: {0}")]
-    Summary(String),
+    Summary(#[from] SummaryError),
     #[error(transparent)]
     Frozen(#[from] FrozenError),
+    #[error(transparent)]
+    FrozenLayer(Box<FrozenLayerError>),
     #[error("{0}")]
     Layer(String),
 }
 
-pub fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
+/// The larger errors travel boxed, so that a `Result<_, RunError>` stays small.
+macro_rules! boxed_from {
+    ($($variant:ident($error:ty)),* $(,)?) => {
+        $(impl From<$error> for RunError {
+            fn from(e: $error) -> Self {
+                RunError::$variant(Box::new(e))
+            }
+        })*
+    };
+}
+
+boxed_from!(
+    Learner(LearnerError),
+    Snapshot(SnapshotError),
+    Checkpoint(CheckpointError),
+    Figures(FigureError),
+    FrozenLayer(FrozenLayerError),
+);
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
     move |source| RunError::Io {
         path: path.to_path_buf(),
         source,
@@ -96,67 +114,6 @@ impl RunOptions {
             stop_after: None,
             stop: Arc::default(),
             layer: None,
-        }
-    }
-}
-
-/// The final numbers of a run (top-level keys: its top layer) or of one layer.
-#[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
-pub struct Summary {
-    #[serde(default = "first_layer")]
-    pub layer: usize,
-    /// The layer's skill length T, in its own decisions.
-    #[serde(default)]
-    pub skill_length: usize,
-    pub coverage: usize,
-    pub random_coverage: usize,
-    pub coverage_ratio: f64,
-    pub final_log_q: f64,
-    pub final_intrinsic_reward: f64,
-    /// Base-environment steps the layer collected.
-    pub env_steps: u64,
-    pub sac_steps: u64,
-    pub epochs: usize,
-    pub epoch_seconds_median: f64,
-    pub seed: u64,
-    /// Mean pairwise distance of the final positions of the skill grid's rollouts (continuous, d <= 2).
-    pub grid_final_mean_distance: Option<f64>,
-    /// Minimum pairwise distance of the final positions of every discrete skill.
-    pub skills_final_min_distance: Option<f64>,
-    /// Every layer of the run, bottom first (only in the run's own summary).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub layers: Vec<LayerSummary>,
-}
-
-fn first_layer() -> usize {
-    1
-}
-
-#[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
-pub struct LayerSummary {
-    pub layer: usize,
-    pub skill_length: usize,
-    pub coverage: usize,
-    pub random_coverage: usize,
-    pub coverage_ratio: f64,
-    pub final_log_q: f64,
-    pub final_intrinsic_reward: f64,
-    pub env_steps: u64,
-    pub epochs: usize,
-}
-
-impl From<&Summary> for LayerSummary {
-    fn from(s: &Summary) -> Self {
-        Self {
-            layer: s.layer,
-            skill_length: s.skill_length,
-            coverage: s.coverage,
-            random_coverage: s.random_coverage,
-            coverage_ratio: s.coverage_ratio,
-            final_log_q: s.final_log_q,
-            final_intrinsic_reward: s.final_intrinsic_reward,
-            env_steps: s.env_steps,
-            epochs: s.epochs,
         }
     }
 }
@@ -197,7 +154,8 @@ impl Actors for LocalActor {
     }
 }
 
-/// Builds a layer's actors from its config (see [`Config::layer`]) and the frozen layers below it.
+/// Builds a layer's actors from its config (see [`Config::layer`]) and the frozen layers
+/// below it.
 pub type ActorsFactory<'a> =
     &'a dyn Fn(&Config, &Arc<FrozenStack>) -> Result<Box<dyn Actors>, RunError>;
 
@@ -218,15 +176,7 @@ pub fn local_actors(
         RolloutConfig::new(config)?,
         Rng::stream(config.seed, ACTOR_STREAM),
     )?;
-    // The actor's copy starts with whatever weights; the learner publishes before the first collect.
-    let policy = Policy::new(
-        collector.obs_dim() + prior.input_dim(),
-        collector.action_dim(),
-        &config.sac.hidden,
-        (config.sac.log_std_min, config.sac.log_std_max),
-        1.0,
-        &mut Rng::new(0),
-    )?;
+    let policy = acting_policy(config, collector.obs_dim(), collector.action_dim())?;
     Ok(Box::new(LocalActor::new(collector, policy)))
 }
 
@@ -236,16 +186,15 @@ pub fn frozen_stack(
     run_dir: &Path,
     k: usize,
 ) -> Result<Arc<FrozenStack>, RunError> {
-    let env = config.env.build()?;
-    let layers = FrozenDir::new(run_dir).load(k - 1)?;
+    let layers = load_frozen(&RunDir::new(run_dir).frozen(), k - 1)?;
     for l in &layers {
         l.meta.check_against(config)?;
     }
     Ok(Arc::new(FrozenStack::new(
         layers,
         config.hierarchy.lower_actions,
-        env.obs_dim(),
-        env.action_dim(),
+        config.env.obs_dim(),
+        config.env.action_dim(),
     )?))
 }
 
@@ -262,11 +211,10 @@ fn build(
     stack: &Arc<FrozenStack>,
     actors: ActorsFactory,
 ) -> Result<Parts, RunError> {
-    let env = config.env.build()?;
     let learner = Learner::new(
         config,
-        env.obs_dim(),
-        stack.action_dim(env.action_dim()),
+        config.env.obs_dim(),
+        stack.action_dim(config.env.action_dim()),
         stack.base_steps_per_decision() as u64,
     )?;
     let mut actor = actors(config, stack)?;
@@ -281,11 +229,11 @@ fn build(
     })
 }
 
-fn save(parts: &Parts, out: &Path, keep: usize) -> Result<(), RunError> {
+fn save(parts: &Parts, out: &LayerDir, keep: usize) -> Result<(), RunError> {
     let mut snap = Snapshot::default();
     parts.learner.save(&mut snap)?;
     parts.actor.save(&mut snap)?;
-    checkpoint::save(&out.join("checkpoints"), parts.learner.epoch(), &snap, keep)?;
+    checkpoint::save(&out.checkpoints(), parts.learner.epoch(), &snap, keep)?;
     Ok(())
 }
 
@@ -299,20 +247,20 @@ pub fn train(
 }
 
 /// A new run writes its config into an empty directory; any other reads it back.
-fn open_run(config: Option<Config>, out: &Path, fresh: bool) -> Result<Config, RunError> {
-    let config_path = out.join("config.toml");
+fn open_run(config: Option<Config>, run: &RunDir, fresh: bool) -> Result<Config, RunError> {
+    let config_path = run.config();
     if !fresh {
         if !config_path.exists() {
-            return Err(RunError::NotARun(out.to_path_buf()));
+            return Err(RunError::NotARun(run.root().to_path_buf()));
         }
         return Ok(Config::load(&config_path, &[])?);
     }
-    let config = config.ok_or_else(|| RunError::NotARun(out.to_path_buf()))?;
+    let config = config.ok_or_else(|| RunError::NotARun(run.root().to_path_buf()))?;
     config.validate()?;
     // The environment must build (its model files load) before a run directory exists.
-    config.env.build()?;
-    create_empty(out)?;
-    std::fs::write(&config_path, config.to_toml()).map_err(io_err(&config_path))?;
+    env::build(&config.env)?;
+    create_empty(run.root())?;
+    std::fs::write(&config_path, config.to_toml()?).map_err(io_err(&config_path))?;
     Ok(config)
 }
 
@@ -329,25 +277,22 @@ fn create_empty(dir: &Path) -> Result<(), RunError> {
 }
 
 /// Train (or resume) a run with the actors `actors` builds: every layer not frozen yet, bottom
-/// up, or only `opts.layer`. Each finished layer is frozen into `frozen/` before the next starts.
+/// up, or only `opts.layer`. Each finished layer is frozen into `frozen/` before the next
+/// starts.
 pub fn train_with(
     config: Option<Config>,
     opts: &RunOptions,
     actors: ActorsFactory,
     on_epoch: &mut dyn FnMut(&EpochMetrics, Progress),
 ) -> Result<RunOutcome, RunError> {
-    let out = &opts.out;
+    let run = RunDir::new(&opts.out);
     let config = open_run(
         config,
-        out,
+        &run,
         !opts.resume && opts.layer.is_none_or(|k| k == 1),
     )?;
     let count = config.num_layers();
-    let frozen: Vec<usize> = FrozenDir::new(out)
-        .entries()?
-        .iter()
-        .map(|e| e.layer)
-        .collect();
+    let frozen: Vec<usize> = run.frozen().entries()?.iter().map(|e| e.layer).collect();
     let todo: Vec<usize> = match opts.layer {
         Some(k) if k == 0 || k > count => {
             return Err(RunError::Layer(format!(
@@ -367,9 +312,9 @@ pub fn train_with(
     if opts.layer.is_some_and(|k| k < count) {
         return last
             .map(RunOutcome::Finished)
-            .ok_or_else(|| RunError::Summary("no layer trained".into()));
+            .ok_or_else(|| RunError::Layer("no layer trained".into()));
     }
-    Ok(RunOutcome::Finished(write_run_summary(out, count)?))
+    Ok(RunOutcome::Finished(write_run_summary(&run, count)?))
 }
 
 /// Train layer `k`: resume it from its latest checkpoint when `opts.resume` finds one, else
@@ -384,23 +329,25 @@ fn train_layer(
     let _span = tracing::info_span!("layer", layer = k).entered();
     let count = config.num_layers();
     let layer = config.layer(k);
-    let out = layer_dir(&opts.out, k, count);
+    let out = RunDir::new(&opts.out).layer(k, count);
+    let checkpoints = out.checkpoints();
     // One layer lives in the run directory (a resume there needs its checkpoint); a layer of
     // several resumes only what it checkpointed and otherwise starts again.
-    let resume = opts.resume && (count == 1 || out.join("checkpoints").join("latest").exists());
+    let resume = opts.resume && (count == 1 || checkpoints.latest_file().exists());
     if count > 1 && !resume {
-        if out.exists() && !out.join("checkpoints").exists() {
-            std::fs::remove_dir_all(&out).map_err(io_err(&out))?;
+        let root = out.root();
+        if root.exists() && !checkpoints.root().exists() {
+            std::fs::remove_dir_all(root).map_err(io_err(root))?;
         }
-        create_empty(&out)?;
-        let path = out.join("config.toml");
-        std::fs::write(&path, layer.to_toml()).map_err(io_err(&path))?;
+        create_empty(root)?;
+        let path = out.config();
+        std::fs::write(&path, layer.to_toml()?).map_err(io_err(&path))?;
     }
     let stack = frozen_stack(config, &opts.out, k)?;
     let mut parts = build(&layer, &stack, actors)?;
     let mut metrics = MetricsLog::open(&out, resume)?;
     if resume {
-        let (epoch, snap) = checkpoint::load_latest(&out.join("checkpoints"))?;
+        let (epoch, snap) = checkpoint::load_latest(&checkpoints)?;
         parts.learner.restore(&snap)?;
         parts.actor.restore(&snap)?;
         parts.learner.publish(parts.actor.as_mut())?;
@@ -451,17 +398,16 @@ fn train_layer(
     // The final policy's evaluation rollouts serve the summary and the figures.
     let learned = parts.evaluator.skill_paths(parts.learner.policy())?;
     let summary = summarise(&layer, k, &parts, metrics.rows(), &learned)?;
-    write_json(&out.join("summary.json"), &summary)?;
+    summary.write(&out.summary())?;
     figures::write_all(
-        &out.join("figures"),
+        &out,
         &layer,
         &parts.learner,
         &parts.evaluator,
         &learned,
         &parts.random_paths,
         metrics.rows(),
-    )
-    .map_err(|e| RunError::Figures(e.to_string()))?;
+    )?;
     freeze(&layer, k, &opts.out, &parts, metrics.rows())?;
     Ok(RunOutcome::Finished(summary))
 }
@@ -493,10 +439,9 @@ fn freeze(
 ) -> Result<(), RunError> {
     let _span = tracing::info_span!("freeze", layer = k).entered();
     let policy = parts.learner.policy();
-    let env = layer.env.build()?;
     let meta = FrozenMeta {
         layer: k,
-        obs_dim: env.obs_dim(),
+        obs_dim: layer.env.obs_dim(),
         skill_dim: layer.skills.prior().input_dim(),
         action_dim: policy.action_dim(),
         skill_length: layer.skills.length,
@@ -506,7 +451,8 @@ fn freeze(
         log_std_max: layer.sac.log_std_max,
         policy_version: rows.last().map_or(0, |r| r.policy_version),
     };
-    let entry = FrozenDir::new(run_dir).freeze(&FrozenLayer::new(meta, &policy.weights()?)?)?;
+    let entry =
+        FrozenLayer::new(meta, &policy.weights()?)?.freeze_into(&RunDir::new(run_dir).frozen())?;
     tracing::info!(
         layer = k,
         checksum = format!("{:016x}", entry.checksum),
@@ -516,27 +462,17 @@ fn freeze(
     Ok(())
 }
 
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), RunError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| RunError::Summary(e.to_string()))?;
-    std::fs::write(path, text + "\n").map_err(io_err(path))
-}
-
-pub fn read_summary(path: &Path) -> Result<Summary, RunError> {
-    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
-    serde_json::from_str(&text).map_err(|e| RunError::Summary(format!("{}: {e}", path.display())))
-}
-
 /// The run's `summary.json`: its top layer's numbers and one entry per layer.
-pub fn write_run_summary(run_dir: &Path, count: usize) -> Result<Summary, RunError> {
+pub fn write_run_summary(run: &RunDir, count: usize) -> Result<Summary, RunError> {
     let layers = (1..=count)
-        .map(|k| read_summary(&layer_dir(run_dir, k, count).join("summary.json")))
+        .map(|k| Summary::read(&run.layer(k, count).summary()))
         .collect::<Result<Vec<_>, _>>()?;
     let mut top = layers
         .last()
         .cloned()
-        .ok_or_else(|| RunError::Summary("the run has no layers".into()))?;
+        .ok_or_else(|| RunError::Layer("the run has no layers".into()))?;
     top.layers = layers.iter().map(LayerSummary::from).collect();
-    write_json(&run_dir.join("summary.json"), &top)?;
+    top.write(&run.summary())?;
     Ok(top)
 }
 

@@ -4,11 +4,13 @@
 
 use crate::adam::{Adam, scalar};
 use crate::alpha::AlphaSchedule;
-use crate::config::SacConfig;
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError, restore_var};
-use candle_core::{Device, Result, Tensor, Var};
-use strata_actor::nn::Mlp;
-use strata_actor::{Policy, Rng};
+use candle_core::{Device, Module, Result, Tensor, Var};
+use strata_core::Rng;
+use strata_core::config::SacConfig;
+use strata_core::run_dir::checkpoint_names;
+use strata_nn::Mlp;
+use strata_nn::Policy;
 
 /// One minibatch, already relabelled with intrinsic rewards.
 pub struct SacBatch {
@@ -191,7 +193,10 @@ impl Sac {
         let actor_loss = ((&pi.log_prob * alpha)? - &q_pi)?.mean_all()?;
         self.actor_opt.step(&actor_loss.backward()?)?;
 
-        // 4. Temperature, when learned: J(alpha) = E[-alpha (log pi(a|x) + target_entropy)].
+        // 4. Temperature, when learned: minimise
+        //    J(log alpha) = E[-log(alpha) (log pi(a|x) + target_entropy)]
+        //    in log alpha (as SAC's authors' code does); its gradient moves alpha the same way
+        //    as that of E[-alpha (...)] and keeps alpha positive.
         let mut alpha_loss = 0.0;
         if let AlphaSchedule::Learned { target_entropy, .. } = self.schedule {
             let gap = (pi.log_prob.detach() + target_entropy)?;
@@ -235,7 +240,10 @@ impl Sac {
 impl Checkpointable for Sac {
     fn save(&self, snap: &mut Snapshot) -> std::result::Result<(), SnapshotError> {
         for (name, var) in self.named_weights() {
-            snap.put_tensor(format!("weights/{name}"), var.as_tensor())?;
+            snap.put_tensor(
+                format!("{}{name}", checkpoint_names::WEIGHTS),
+                var.as_tensor(),
+            )?;
         }
         for opt in [&self.actor_opt, &self.critic_opt, &self.alpha_opt] {
             opt.save(snap)?;
@@ -245,7 +253,7 @@ impl Checkpointable for Sac {
 
     fn restore(&mut self, snap: &Snapshot) -> std::result::Result<(), SnapshotError> {
         for (name, var) in self.named_weights() {
-            restore_var(snap, &format!("weights/{name}"), &var)?;
+            restore_var(snap, &format!("{}{name}", checkpoint_names::WEIGHTS), &var)?;
         }
         for opt in [
             &mut self.actor_opt,
@@ -262,7 +270,7 @@ impl Checkpointable for Sac {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use strata_actor::nn::matrix;
+    use strata_nn::matrix;
 
     fn t(v: &[f32]) -> Tensor {
         Tensor::new(v, &Device::Cpu).unwrap()

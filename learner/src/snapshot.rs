@@ -5,7 +5,7 @@
 //! ```text
 //! let mut snap = Snapshot::default();
 //! learner.save(&mut snap);            // tensors under names, small state as JSON
-//! snap.write(dir)?;                   // tensors.safetensors + state.json
+//! snap.write(dir)?;                   // a CheckpointDir: its tensors file and JSON state
 //! learner.restore(&Snapshot::read(dir)?)?;
 //! ```
 
@@ -13,20 +13,41 @@ use candle_core::{Device, Tensor};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::PathBuf;
+use strata_core::run_dir::CheckpointDir;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
-    #[error("checkpoint {path}: {message}")]
-    Corrupt { path: String, message: String },
+    #[error("checkpoint {}: {source}", path.display())]
+    Tensors {
+        path: PathBuf,
+        source: candle_core::Error,
+    },
+    #[error("checkpoint {}: {source}", path.display())]
+    State {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("checkpoint {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("checkpoint is missing `{0}`")]
     Missing(String),
+    #[error("checkpoint entry `{name}`: {source}")]
+    Entry {
+        name: String,
+        source: serde_json::Error,
+    },
+    /// An entry that does not fit what restores it (a shape, a capacity, an environment).
     #[error("checkpoint entry `{name}`: {message}")]
     Mismatch { name: String, message: String },
-    #[error("writing checkpoint {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
+    /// An entry its part refused (the in-process actor's environments, say).
+    #[error("checkpoint entry `{name}`: {source}")]
+    Restore {
+        name: String,
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
@@ -43,9 +64,6 @@ pub struct Snapshot {
     pub state: serde_json::Map<String, serde_json::Value>,
 }
 
-const TENSORS: &str = "tensors.safetensors";
-const STATE: &str = "state.json";
-
 impl Snapshot {
     pub fn put_tensor(&mut self, name: impl Into<String>, t: &Tensor) -> Result<(), SnapshotError> {
         self.tensors.insert(name.into(), t.copy()?);
@@ -59,9 +77,9 @@ impl Snapshot {
     }
 
     pub fn put<T: Serialize>(&mut self, name: &str, value: &T) -> Result<(), SnapshotError> {
-        let v = serde_json::to_value(value).map_err(|e| SnapshotError::Mismatch {
+        let v = serde_json::to_value(value).map_err(|source| SnapshotError::Entry {
             name: name.into(),
-            message: e.to_string(),
+            source,
         })?;
         self.state.insert(name.into(), v);
         Ok(())
@@ -72,40 +90,36 @@ impl Snapshot {
             .state
             .get(name)
             .ok_or_else(|| SnapshotError::Missing(name.into()))?;
-        serde_json::from_value(v.clone()).map_err(|e| SnapshotError::Mismatch {
+        serde_json::from_value(v.clone()).map_err(|source| SnapshotError::Entry {
             name: name.into(),
-            message: e.to_string(),
+            source,
         })
     }
 
     /// Write into `dir` (which must exist).
-    pub fn write(&self, dir: &Path) -> Result<(), SnapshotError> {
-        let io = |path: &Path| {
-            let path = path.display().to_string();
-            move |source| SnapshotError::Io { path, source }
-        };
-        let tensors_path = dir.join(TENSORS);
-        candle_core::safetensors::save(&self.tensors, &tensors_path)?;
-        let state = serde_json::to_string(&self.state).map_err(|e| SnapshotError::Mismatch {
-            name: STATE.into(),
-            message: e.to_string(),
+    pub fn write(&self, dir: &CheckpointDir) -> Result<(), SnapshotError> {
+        let path = dir.tensors();
+        candle_core::safetensors::save(&self.tensors, &path)
+            .map_err(|source| SnapshotError::Tensors { path, source })?;
+        let path = dir.state();
+        let state = serde_json::to_string(&self.state).map_err(|source| SnapshotError::State {
+            path: path.clone(),
+            source,
         })?;
-        std::fs::write(dir.join(STATE), state).map_err(io(&dir.join(STATE)))?;
-        Ok(())
+        std::fs::write(&path, state).map_err(|source| SnapshotError::Io { path, source })
     }
 
-    pub fn read(dir: &Path) -> Result<Self, SnapshotError> {
-        let corrupt = |path: &Path, message: String| SnapshotError::Corrupt {
-            path: path.display().to_string(),
-            message,
-        };
-        let tensors_path = dir.join(TENSORS);
-        let tensors = candle_core::safetensors::load(&tensors_path, &Device::Cpu)
-            .map_err(|e| corrupt(&tensors_path, e.to_string()))?;
-        let state_path = dir.join(STATE);
-        let text = std::fs::read_to_string(&state_path)
-            .map_err(|e| corrupt(&state_path, e.to_string()))?;
-        let state = serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e.to_string()))?;
+    pub fn read(dir: &CheckpointDir) -> Result<Self, SnapshotError> {
+        let path = dir.tensors();
+        let tensors = candle_core::safetensors::load(&path, &Device::Cpu)
+            .map_err(|source| SnapshotError::Tensors { path, source })?;
+        let path = dir.state();
+        let text = std::fs::read_to_string(&path).map_err(|source| SnapshotError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let state =
+            serde_json::from_str(&text).map_err(|source| SnapshotError::State { path, source })?;
         Ok(Self { tensors, state })
     }
 }

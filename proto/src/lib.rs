@@ -1,14 +1,14 @@
-//! What strata's processes say to each other: the gRPC API ([`v1`], from
-//! `proto/strata/v1/strata.proto`), the registration and heartbeats of the run processes
-//! ([`member`]), the verified weights download ([`weights`]) and the shared-memory wire
-//! types ([`wire`]; iceoryx2 needs the types it places in shared memory to come from one
-//! crate every side links).
+//! strata's gRPC API: the `Runs` service users call and the `Members` service the run
+//! processes call ([`v1`], from `proto/strata/v1/strata.proto`), the registration and
+//! heartbeats of the run processes ([`member`]), the verified weights download ([`weights`]),
+//! and conversions between the API's messages and `strata-core`'s types ([`convert`]).
+//! A client links this and `strata-core`: no shared memory, candle or MuJoCo.
 
+pub mod convert;
 pub mod member;
 pub mod weights;
-pub mod wire;
 
-/// The gRPC API, generated from `proto/strata/v1/strata.proto`.
+/// The gRPC API, generated from `proto/strata/v1/strata.proto` (and `transitions.proto`).
 pub mod v1 {
     tonic::include_proto!("strata.v1");
 

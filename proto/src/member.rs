@@ -4,7 +4,7 @@
 //! coordinator's "stop" for a process no live run knows any more.
 
 use crate::v1::members_client::MembersClient;
-use crate::v1::{Assignment, HeartbeatRequest, LearnerProgress};
+use crate::v1::{Assignment, HeartbeatRequest, LearnerProgress, RegisterRequest};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -47,7 +47,7 @@ pub(crate) async fn connect(
 /// may be restarting or busy). Gives up as soon as `stop` is set.
 pub fn register(
     url: &str,
-    who: &HeartbeatRequest,
+    who: &RegisterRequest,
     patience: Duration,
     stop: &AtomicBool,
 ) -> Result<Assignment, RegisterError> {
@@ -63,7 +63,7 @@ pub fn register(
             let attempt = async {
                 connect(url)
                     .await?
-                    .register(who.clone())
+                    .register(*who)
                     .await
                     .map(|r| r.into_inner())
             };

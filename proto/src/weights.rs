@@ -4,7 +4,7 @@
 
 use crate::v1::FetchWeightsRequest;
 use crate::v1::members_client::MembersClient;
-use crate::wire::fnv1a;
+use strata_core::checksum::fnv1a;
 use tonic::transport::Channel;
 
 /// Chunks the coordinator sends are at most this long.
@@ -122,7 +122,9 @@ pub fn fetch_blocking(
 mod tests {
     use super::*;
     use crate::v1::members_server::{Members, MembersServer};
-    use crate::v1::{Assignment, HeartbeatRequest, HeartbeatResponse, WeightsChunk};
+    use crate::v1::{
+        Assignment, HeartbeatRequest, HeartbeatResponse, RegisterRequest, WeightsChunk,
+    };
     use std::sync::Arc;
     use std::sync::atomic::{AtomicUsize, Ordering};
     use tokio_stream::wrappers::ReceiverStream;
@@ -139,7 +141,7 @@ mod tests {
     impl Members for Flaky {
         async fn register(
             &self,
-            _: Request<HeartbeatRequest>,
+            _: Request<RegisterRequest>,
         ) -> Result<Response<Assignment>, Status> {
             Err(Status::unimplemented(
                 "this coordinator only serves weights",

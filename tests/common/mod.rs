@@ -8,6 +8,7 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
+use strata_core::{LayerDir, RunDir};
 
 pub struct Coordinator {
     child: Child,
@@ -113,13 +114,29 @@ pub fn ok(out: &Output) {
     );
 }
 
+/// Asserts that a `strata` command stopped on request, resumably (exit code 3).
+pub fn stopped(out: &Output) {
+    assert_eq!(
+        out.status.code(),
+        Some(strata_core::exit_code::STOPPED),
+        "strata did not stop resumably:\nstdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        stderr(out)
+    );
+}
+
 pub fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
+/// The files of a one-layer run in `dir`, or of one layer whose directory `dir` is.
+pub fn layer(dir: &Path) -> LayerDir {
+    RunDir::new(dir).layer(1, 1)
+}
+
 /// metrics.csv without the wall-clock columns.
 pub fn deterministic_metrics(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let text = std::fs::read_to_string(layer(dir).metrics()).expect("metrics.csv");
     let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
     let keep: Vec<usize> = (0..header.len())
         .filter(|&i| !header[i].starts_with("time_"))

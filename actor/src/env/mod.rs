@@ -1,51 +1,50 @@
 //! Environments: the reward-free MDPs skills are discovered in.
 //!
 //! ```text
+//! let mut env = env::build(&config.env)?;
 //! let mut obs = env.reset(&mut rng);
 //! loop { obs = env.step(&action); }   // action in [-1, 1]^action_dim
 //! ```
 //! Actions are always normalised to `[-1, 1]`; each environment scales them to its
 //! own range (a nav step is `delta * a`). That makes a layer-`k` policy, whose action
-//! is a lower layer's skill in `[-1, 1]^d`, just another user of the same trait.
+//! is a lower layer's skill in `[-1, 1]^d`, just another user of the same trait. What each
+//! environment is (its settings, shapes and parts) is described in `strata_core::env`.
 
 mod maze;
 pub mod mujoco;
 mod nav;
-mod select;
 
-pub use maze::{Maze, MazeConfig, MazeLayout, Wall};
-pub use mujoco::{
-    AntConfig, Fetch, FetchConfig, FetchTask, HalfCheetahConfig, HandReach, HandReachConfig,
-    Locomotion,
-};
-pub use nav::{Nav, NavConfig};
-pub use select::{Part, PartSpec, Selector};
+pub use maze::Maze;
+pub use mujoco::{Fetch, HandReach, Locomotion};
+pub use nav::Nav;
 
-use crate::rng::Rng;
-use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use strata_core::Rng;
+use strata_core::env::{EnvConfig, EnvConfigError, Selector, Wall};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error("invalid environment config: {0}")]
-    Config(String),
-    #[error("maze layout {source_name}, line {line}: {message}")]
-    Layout {
-        source_name: String,
-        line: usize,
-        message: String,
-    },
-    #[error("reading maze layout {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Config(#[from] EnvConfigError),
     #[error("environment state has {got} numbers, expected {expected}")]
     State { got: usize, expected: usize },
-    #[error("`{key}`: {message}")]
-    Select { key: String, message: String },
-    /// A MuJoCo model that is missing, does not load, or lacks what the environment needs.
+    #[error(
+        "MuJoCo model {} not found. The build of the strata-actor crate fetches the models from \
+         PyPI into .deps (delete .deps/*/.complete and run `cargo build` again to re-fetch), or \
+         set STRATA_DEPS_DIR to a folder laid out the same way",
+        path.display()
+    )]
+    ModelMissing { path: PathBuf },
+    #[error("loading MuJoCo model {}: {source}", path.display())]
+    ModelLoad {
+        path: PathBuf,
+        source: ::mujoco_rs::error::MjModelError,
+    },
+    /// A model that loads but lacks what the environment needs.
     #[error("{0}")]
-    Model(String),
+    ModelMismatch(String),
+    #[error("restoring a MuJoCo state: {0}")]
+    Restore(#[source] ::mujoco_rs::error::MjDataError),
 }
 
 /// A reward-free, seedable environment. Randomness (start states) comes from the
@@ -55,7 +54,8 @@ pub trait Environment: Send {
     fn action_dim(&self) -> usize;
     /// Start a new episode and return its first observation.
     fn reset(&mut self, rng: &mut Rng) -> Vec<f32>;
-    /// Apply a normalised action (`[-1, 1]^action_dim`, clipped if outside) and return the next observation.
+    /// Apply a normalised action (`[-1, 1]^action_dim`, clipped if outside) and return the
+    /// next observation.
     fn step(&mut self, action: &[f32]) -> Vec<f32>;
     /// The current observation (what `reset` and `step` return).
     fn observe(&self) -> Vec<f32>;
@@ -80,112 +80,29 @@ pub trait Environment: Send {
     }
 }
 
-/// Which environment to build, as written in a config's `[env]` table.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum EnvConfig {
-    Nav(NavConfig),
-    Maze(MazeConfig),
-    FetchReach(FetchConfig),
-    FetchPush(FetchConfig),
-    FetchSlide(FetchConfig),
-    FetchPickAndPlace(FetchConfig),
-    HandReach(HandReachConfig),
-    Ant(AntConfig),
-    HalfCheetah(HalfCheetahConfig),
+/// The environment `config` describes.
+pub fn build(config: &EnvConfig) -> Result<Box<dyn Environment>, EnvError> {
+    Ok(match config {
+        EnvConfig::Nav(c) => Box::new(Nav::new(c.clone())?),
+        EnvConfig::Maze(c) => Box::new(Maze::new(c.clone())?),
+        EnvConfig::FetchReach(_)
+        | EnvConfig::FetchPush(_)
+        | EnvConfig::FetchSlide(_)
+        | EnvConfig::FetchPickAndPlace(_) => {
+            let task = config.fetch_task().ok_or_else(|| {
+                EnvError::ModelMismatch(format!("{} is not a Fetch task", config.kind()))
+            })?;
+            Box::new(Fetch::new(task)?)
+        }
+        EnvConfig::HandReach(_) => Box::new(HandReach::new()?),
+        EnvConfig::Ant(c) => Box::new(Locomotion::ant(c)?),
+        EnvConfig::HalfCheetah(c) => Box::new(Locomotion::half_cheetah(c)?),
+    })
 }
 
-impl Default for EnvConfig {
-    fn default() -> Self {
-        EnvConfig::Nav(NavConfig::default())
-    }
-}
-
-impl EnvConfig {
-    /// Check the values before anything is built; the error names the offending key.
-    pub fn validate(&self) -> Result<(), EnvError> {
-        match self {
-            EnvConfig::Nav(c) => c.validate(),
-            EnvConfig::Maze(c) => c.validate().and_then(|_| c.load_layout().map(|_| ())),
-            EnvConfig::Ant(c) => mujoco::check_reset_noise(c.reset_noise),
-            EnvConfig::HalfCheetah(c) => mujoco::check_reset_noise(c.reset_noise),
-            EnvConfig::FetchReach(_)
-            | EnvConfig::FetchPush(_)
-            | EnvConfig::FetchSlide(_)
-            | EnvConfig::FetchPickAndPlace(_)
-            | EnvConfig::HandReach(_) => Ok(()),
-        }
-    }
-
-    pub fn build(&self) -> Result<Box<dyn Environment>, EnvError> {
-        Ok(match self {
-            EnvConfig::Nav(c) => Box::new(Nav::new(c.clone())?),
-            EnvConfig::Maze(c) => Box::new(Maze::new(c.clone())?),
-            EnvConfig::HandReach(_) => Box::new(HandReach::new()?),
-            EnvConfig::Ant(c) => Box::new(Locomotion::ant(c)?),
-            EnvConfig::HalfCheetah(c) => Box::new(Locomotion::half_cheetah(c)?),
-            _ => Box::new(Fetch::new(
-                self.fetch_task()
-                    .ok_or_else(|| EnvError::Config("not a Fetch task".into()))?,
-            )?),
-        })
-    }
-
-    pub(crate) fn fetch_task(&self) -> Option<FetchTask> {
-        match self {
-            EnvConfig::FetchReach(_) => Some(FetchTask::Reach),
-            EnvConfig::FetchPush(_) => Some(FetchTask::Push),
-            EnvConfig::FetchSlide(_) => Some(FetchTask::Slide),
-            EnvConfig::FetchPickAndPlace(_) => Some(FetchTask::PickAndPlace),
-            _ => None,
-        }
-    }
-
-    /// The `kind` as written in the config.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            EnvConfig::Nav(_) => "nav",
-            EnvConfig::Maze(_) => "maze",
-            EnvConfig::FetchReach(_) => "fetch_reach",
-            EnvConfig::FetchPush(_) => "fetch_push",
-            EnvConfig::FetchSlide(_) => "fetch_slide",
-            EnvConfig::FetchPickAndPlace(_) => "fetch_pick_and_place",
-            EnvConfig::HandReach(_) => "hand_reach",
-            EnvConfig::Ant(_) => "ant",
-            EnvConfig::HalfCheetah(_) => "half_cheetah",
-        }
-    }
-
-    /// The observation's length, known without building the environment (or loading a model).
-    pub fn obs_dim(&self) -> usize {
-        match self {
-            EnvConfig::Nav(c) => c.dim,
-            EnvConfig::Maze(_) => 2,
-            EnvConfig::HandReach(_) => HandReach::OBS_DIM,
-            EnvConfig::Ant(c) => Locomotion::ant_obs_dim(c.contact_forces),
-            EnvConfig::HalfCheetah(_) => Locomotion::HALF_CHEETAH_OBS_DIM,
-            _ => self.fetch_task().map_or(0, FetchTask::obs_dim),
-        }
-    }
-
-    /// The named parts of [`Environment::features`], in order. The first is what coverage
-    /// counts cells of unless `eval.part` says otherwise.
-    pub fn parts(&self) -> Vec<Part> {
-        let part = |name, dim| Part { name, dim };
-        match self {
-            EnvConfig::Nav(c) => vec![part("position", c.dim)],
-            EnvConfig::Maze(_) => vec![part("position", 2)],
-            EnvConfig::FetchReach(_) => vec![part("achieved_goal", 3), part("gripper_pos", 3)],
-            EnvConfig::HandReach(_) => vec![part("fingertips", 15)],
-            EnvConfig::Ant(_) => vec![part("xy", 2)],
-            EnvConfig::HalfCheetah(_) => vec![part("x", 1)],
-            _ => vec![
-                part("achieved_goal", 3),
-                part("gripper_pos", 3),
-                part("object_pos", 3),
-            ],
-        }
-    }
+/// What `selector` sees of `env`'s current state.
+pub fn select(selector: &Selector, env: &dyn Environment) -> Vec<f32> {
+    selector.apply(&env.observe(), &env.features())
 }
 
 pub(crate) fn check_state(state: &[f64], expected: usize) -> Result<(), EnvError> {
@@ -196,4 +113,28 @@ pub(crate) fn check_state(state: &[f64], expected: usize) -> Result<(), EnvError
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use strata_core::EnvKind;
+
+    /// The coordinator checks configs against these descriptions without building anything.
+    #[test]
+    fn every_environment_matches_its_description() {
+        for kind in EnvKind::ALL {
+            let config = kind.default_config();
+            let mut env = build(&config).unwrap();
+            assert_eq!(env.obs_dim(), config.obs_dim(), "{kind}");
+            assert_eq!(env.action_dim(), config.action_dim(), "{kind}");
+            assert_eq!(
+                env.reset(&mut Rng::new(1)).len(),
+                config.obs_dim(),
+                "{kind}"
+            );
+            let parts: usize = config.parts().iter().map(|p| p.dim).sum();
+            assert_eq!(env.features().len(), parts, "{kind}");
+        }
+    }
 }

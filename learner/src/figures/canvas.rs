@@ -1,13 +1,29 @@
 //! A tiny raster canvas: lines, dots, rectangles and 8x8 bitmap text, saved as PNG.
 //! Enough for strata's figures without a font stack or a plotting framework.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 pub type Rgb = [u8; 3];
+/// Canvas coordinates, in pixels.
+pub type Point = (f64, f64);
 pub const BLACK: Rgb = [0, 0, 0];
 pub const WHITE: Rgb = [255, 255, 255];
 pub const GREY: Rgb = [170, 170, 170];
 pub const LIGHT: Rgb = [235, 235, 235];
+
+#[derive(Debug, thiserror::Error)]
+pub enum CanvasError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", path.display())]
+    Png {
+        path: PathBuf,
+        source: png::EncodingError,
+    },
+}
 
 pub struct Canvas {
     width: usize,
@@ -48,7 +64,8 @@ impl Canvas {
         }
     }
 
-    pub fn line(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, width: f64, c: Rgb, alpha: f32) {
+    /// A line from `(x0, y0)` to `(x1, y1)`, `width` pixels wide.
+    pub fn line(&mut self, (x0, y0): Point, (x1, y1): Point, width: f64, c: Rgb, alpha: f32) {
         let len = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt();
         let n = (len * 2.0).ceil().max(1.0) as usize;
         for i in 0..=n {
@@ -72,10 +89,10 @@ impl Canvas {
     }
 
     pub fn frame(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, c: Rgb) {
-        self.line(x0, y0, x1, y0, 1.0, c, 1.0);
-        self.line(x1, y0, x1, y1, 1.0, c, 1.0);
-        self.line(x1, y1, x0, y1, 1.0, c, 1.0);
-        self.line(x0, y1, x0, y0, 1.0, c, 1.0);
+        self.line((x0, y0), (x1, y0), 1.0, c, 1.0);
+        self.line((x1, y0), (x1, y1), 1.0, c, 1.0);
+        self.line((x1, y1), (x0, y1), 1.0, c, 1.0);
+        self.line((x0, y1), (x0, y0), 1.0, c, 1.0);
     }
 
     /// Text with its top-left corner at (x, y); each glyph is 8x8 pixels times `scale`.
@@ -108,8 +125,10 @@ impl Canvas {
         (s.chars().count() * 8 * scale) as f64
     }
 
-    pub fn save(&self, path: &Path) -> Result<(), String> {
-        let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    pub fn save(&self, path: &Path) -> Result<(), CanvasError> {
+        let at = || path.to_path_buf();
+        let file =
+            std::fs::File::create(path).map_err(|source| CanvasError::Io { path: at(), source })?;
         let mut enc = png::Encoder::new(
             std::io::BufWriter::new(file),
             self.width as u32,
@@ -117,9 +136,10 @@ impl Canvas {
         );
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().map_err(|e| e.to_string())?;
+        let png = |source| CanvasError::Png { path: at(), source };
+        let mut w = enc.write_header().map_err(png)?;
         let data: Vec<u8> = self.pixels.iter().flatten().copied().collect();
-        w.write_image_data(&data).map_err(|e| e.to_string())
+        w.write_image_data(&data).map_err(png)
     }
 }
 

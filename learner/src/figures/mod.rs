@@ -1,33 +1,60 @@
-//! The run's figures (PNG): `skills.png`, `discriminator.png`, `coverage.png`, `curves.png`.
+//! A layer's figures (PNG, see `strata_core::run_dir::Figure`): its skills, its
+//! discriminator's map, its coverage against a random policy, its curves.
 
 mod canvas;
 
-use crate::config::Config;
 use crate::eval::{Evaluator, Paths};
-use crate::learner::{EpochMetrics, Learner};
+use crate::learner::Learner;
 use canvas::{BLACK, Canvas, GREY, LIGHT, Panel, diverging, fmt, hue};
-use std::path::Path;
-use strata_actor::env::Wall;
-use strata_actor::rollout::Starts;
-use strata_actor::{Rng, SkillPrior};
+use std::path::{Path, PathBuf};
+use strata_actor::rollout::{RolloutError, SkillRollouts, Starts};
+use strata_actor::state_norm::normalise;
+use strata_actor::{EnvError, env};
+use strata_core::config::{Config, ConfigError};
+use strata_core::env::{EnvConfig, Selector, Wall};
+use strata_core::run_dir::{Figure, LayerDir};
+use strata_core::{EpochMetrics, Rng, SkillPrior};
+
+#[derive(Debug, thiserror::Error)]
+pub enum FigureError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Save(#[from] canvas::CanvasError),
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Rollout(#[from] RolloutError),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
 
 const FIGURE_STREAM: u64 = 201;
 
-/// `learned` and `random` are the evaluation rollouts of the final skills and of the random policy.
+/// `learned` and `random` are the evaluation rollouts of the final skills and of the random
+/// policy.
 pub fn write_all(
-    dir: &Path,
+    layer: &LayerDir,
     config: &Config,
     learner: &Learner,
     evaluator: &Evaluator,
     learned: &Paths,
     random: &Paths,
     rows: &[EpochMetrics],
-) -> Result<(), String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let env = config.env.build().map_err(|e| e.to_string())?;
+) -> Result<(), FigureError> {
+    let dir = layer.figures();
+    std::fs::create_dir_all(&dir).map_err(|source| FigureError::Io {
+        path: dir.clone(),
+        source,
+    })?;
+    let env = env::build(&config.env)?;
     let walls = env.walls();
     let prior = config.skills.prior();
-    let err = |e: candle_core::Error| e.to_string();
 
     // Skills: the grid (or the first 16 evaluation skills), 3 stochastic rollouts each.
     let mut skills = prior.grid();
@@ -39,19 +66,17 @@ pub fn write_all(
         .flat_map(|z| std::iter::repeat_n(z.clone(), 3))
         .collect();
     let rollouts = evaluator.rollouts(learner.policy());
-    let run = |rollouts: &strata_actor::rollout::SkillRollouts| {
+    let run = |rollouts: &SkillRollouts| {
         let (mut rng, mut action_rng) = (
             Rng::stream(config.seed, FIGURE_STREAM),
             Rng::stream(config.seed, FIGURE_STREAM + 1),
         );
-        rollouts
-            .paths(
-                &repeated,
-                Starts::Reset(&mut rng),
-                Some(&mut action_rng),
-                &mut evaluator.lower_rng(),
-            )
-            .map_err(err)
+        rollouts.paths(
+            &repeated,
+            Starts::Reset(&mut rng),
+            Some(&mut action_rng),
+            &mut evaluator.lower_rng(),
+        )
     };
     let paths = run(&rollouts)?;
     // Fetch with an object: the object's path beside the gripper's (the same rollouts, replayed).
@@ -63,10 +88,9 @@ pub fn write_all(
             .is_some_and(|p| p.names() != ["object_pos"]);
     let object_paths = match object {
         true => {
-            let part =
-                strata_actor::env::Selector::new("object_pos", &"object_pos".into(), &config.env)
-                    .map_err(|e| e.to_string())?;
-            Some(run(&strata_actor::rollout::SkillRollouts {
+            let part = Selector::new("object_pos", &"object_pos".into(), &config.env)
+                .map_err(ConfigError::from)?;
+            Some(run(&SkillRollouts {
                 part: &part,
                 ..rollouts
             })?)
@@ -141,7 +165,7 @@ pub fn write_all(
             config.skills.length
         ),
     );
-    c.save(&dir.join("skills.png"))?;
+    c.save(&layer.figure(Figure::Skills))?;
 
     // Coverage: evaluation rollouts of the skills beside a uniformly random policy.
     let mut c = Canvas::new(1300, 700);
@@ -172,10 +196,10 @@ pub fn write_all(
         }
         p.axes(&mut c, &format!("{name}: {} cells", evaluator.coverage(ps)));
     }
-    c.save(&dir.join("coverage.png"))?;
+    c.save(&layer.figure(Figure::Coverage))?;
 
-    discriminator_map(dir, config, learner, extent, &walls)?;
-    curves(&dir.join("curves.png"), rows)
+    discriminator_map(layer, config, learner, extent, &walls)?;
+    curves(&layer.figure(Figure::Curves), rows)
 }
 
 fn skill_colour(prior: SkillPrior, z: &[f32], i: usize, n: usize) -> canvas::Rgb {
@@ -229,7 +253,7 @@ fn draw_walls(c: &mut Canvas, p: &Panel, walls: &[Wall]) {
     for w in walls {
         let (x0, y0) = p.px(w.x0 as f64, w.y0 as f64);
         let (x1, y1) = p.px(w.x1 as f64, w.y1 as f64);
-        c.line(x0, y0, x1, y1, 4.0, BLACK, 1.0);
+        c.line((x0, y0), (x1, y1), 4.0, BLACK, 1.0);
     }
 }
 
@@ -237,7 +261,7 @@ fn draw_path(c: &mut Canvas, p: &Panel, path: &[Vec<f32>], colour: canvas::Rgb, 
     let pt = |s: &Vec<f32>| p.px(s[0] as f64, s.get(1).copied().unwrap_or(0.0) as f64);
     for w in path.windows(2) {
         let ((x0, y0), (x1, y1)) = (pt(&w[0]), pt(&w[1]));
-        c.line(x0, y0, x1, y1, width, colour, 0.8);
+        c.line((x0, y0), (x1, y1), width, colour, 0.8);
     }
     if let Some(end) = path.last() {
         let (x, y) = pt(end);
@@ -252,28 +276,22 @@ fn draw_path(c: &mut Canvas, p: &Panel, path: &[Vec<f32>], colour: canvas::Rgb, 
 /// so it is drawn only where those are the coverage coordinates (a nav or maze position, or a
 /// filter equal to `eval.part`); the rest comes from a reset state.
 fn discriminator_map(
-    dir: &Path,
+    layer: &LayerDir,
     config: &Config,
     learner: &Learner,
     extent: Extent,
     walls: &[Wall],
-) -> Result<(), String> {
+) -> Result<(), FigureError> {
     let disc = learner.discriminator();
-    let (sees, counts) = (
-        config.disc_selector().map_err(|e| e.to_string())?,
-        config.coverage_selector().map_err(|e| e.to_string())?,
-    );
-    let point_env = matches!(
-        config.env,
-        strata_actor::EnvConfig::Nav(_) | strata_actor::EnvConfig::Maze(_)
-    );
+    let (sees, counts) = (config.disc_selector()?, config.coverage_selector()?);
+    let point_env = matches!(config.env, EnvConfig::Nav(_) | EnvConfig::Maze(_));
     if sees != counts && !(point_env && config.discriminator.obs.names() == ["obs"]) {
         return Ok(());
     }
     let obs_dim = sees.dim();
-    let mut start_env = config.env.build().map_err(|e| e.to_string())?;
+    let mut start_env = env::build(&config.env)?;
     start_env.reset(&mut Rng::stream(config.seed, FIGURE_STREAM + 2));
-    let s0 = sees.read(start_env.as_ref());
+    let s0 = env::select(&sees, start_env.as_ref());
     let n = 80;
     let (xs, ys) = extent;
     let mut states = Vec::with_capacity(n * n * obs_dim);
@@ -284,16 +302,10 @@ fn discriminator_map(
             if obs_dim > 1 {
                 s[1] = (ys.1 - (iy as f64 + 0.5) / n as f64 * (ys.1 - ys.0)) as f32;
             }
-            states.extend(strata_actor::rollout::normalise(
-                &s,
-                &s0,
-                config.skills.state_norm,
-            ));
+            states.extend(normalise(&s, &s0, config.skills.state_norm));
         }
     }
-    let out = disc
-        .output_rows(states, n * n, obs_dim)
-        .map_err(|e| e.to_string())?;
+    let out = disc.output_rows(states, n * n, obs_dim)?;
     let k = disc.prior().input_dim();
     let panels = match disc.prior() {
         SkillPrior::Continuous { dim } => dim.min(4),
@@ -325,7 +337,7 @@ fn discriminator_map(
         };
         p.axes(&mut c, &title);
     }
-    c.save(&dir.join("discriminator.png"))
+    Ok(c.save(&layer.figure(Figure::Discriminator))?)
 }
 
 /// `E[tanh(u)]`, `u ~ N(mu, sigma^2)`, by 5-point Gauss-Hermite quadrature.
@@ -344,7 +356,7 @@ fn tanh_gaussian_mean(mu: f64, sigma: f64) -> f64 {
         / std::f64::consts::PI.sqrt()
 }
 
-fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), String> {
+fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), FigureError> {
     type Get = fn(&EpochMetrics) -> Option<f64>;
     let series: [(&str, Get); 8] = [
         ("log q", |m| Some(m.log_q)),
@@ -395,11 +407,11 @@ fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), String> {
         };
         if y.0 < 0.0 && y.1 > 0.0 {
             let (x0, y0) = p.px(x.0, 0.0);
-            c.line(x0, y0, left + w, y0, 1.0, LIGHT, 1.0);
+            c.line((x0, y0), (left + w, y0), 1.0, LIGHT, 1.0);
         }
         for pair in pts.windows(2) {
             let ((x0, y0), (x1, y1)) = (p.px(pair[0].0, pair[0].1), p.px(pair[1].0, pair[1].1));
-            c.line(x0, y0, x1, y1, 2.0, [30, 90, 180], 1.0);
+            c.line((x0, y0), (x1, y1), 2.0, [30, 90, 180], 1.0);
         }
         p.axes(&mut c, name);
         c.text(left + w / 2.0 - 20.0, top + h + 16.0, "epoch", 1, GREY);
@@ -413,7 +425,7 @@ fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), String> {
             );
         }
     }
-    c.save(path)
+    Ok(c.save(path)?)
 }
 
 #[cfg(test)]

@@ -16,24 +16,11 @@
 
 use super::{Assets, Sim, Start, load_model};
 use crate::env::{EnvError, Environment};
-use crate::rng::Rng;
 use mujoco_rs::mujoco_c::{mjtBias, mjtEq};
 use mujoco_rs::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-
-/// Fetch's settings have no knobs yet: the four tasks are as gymnasium-robotics defines them.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct FetchConfig {}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FetchTask {
-    Reach,
-    Push,
-    Slide,
-    PickAndPlace,
-}
+use strata_core::Rng;
+use strata_core::env::FetchTask;
 
 /// One task's constants, copied from its gymnasium-robotics class.
 struct Task {
@@ -46,56 +33,48 @@ struct Task {
     obj_range: f64,
 }
 
-impl FetchTask {
-    fn constants(self) -> Task {
-        let object = |x, y, z| Some([x, y, z, 1.0, 0.0, 0.0, 0.0]);
-        match self {
-            FetchTask::Reach => Task {
-                model: "fetch/reach.xml",
-                slides: [0.4049, 0.48, 0.0],
-                object: None,
-                block_gripper: true,
-                gripper_extra_height: 0.2,
-                obj_range: 0.15,
-            },
-            FetchTask::Push => Task {
-                model: "fetch/push.xml",
-                slides: [0.405, 0.48, 0.0],
-                object: object(1.25, 0.53, 0.4),
-                block_gripper: true,
-                gripper_extra_height: 0.0,
-                obj_range: 0.15,
-            },
-            FetchTask::Slide => Task {
-                model: "fetch/slide.xml",
-                slides: [0.05, 0.48, 0.0],
-                object: object(1.7, 1.1, 0.41),
-                block_gripper: true,
-                gripper_extra_height: -0.02,
-                obj_range: 0.1,
-            },
-            FetchTask::PickAndPlace => Task {
-                model: "fetch/pick_and_place.xml",
-                slides: [0.405, 0.48, 0.0],
-                object: object(1.25, 0.53, 0.4),
-                block_gripper: false,
-                gripper_extra_height: 0.2,
-                obj_range: 0.15,
-            },
-        }
-    }
-
-    pub fn has_object(self) -> bool {
-        self.constants().object.is_some()
-    }
-
-    pub fn obs_dim(self) -> usize {
-        if self.has_object() { 25 } else { 10 }
+/// The constants of `task`.
+fn constants(task: FetchTask) -> Task {
+    let object = |x, y, z| Some([x, y, z, 1.0, 0.0, 0.0, 0.0]);
+    match task {
+        FetchTask::Reach => Task {
+            model: "fetch/reach.xml",
+            slides: [0.4049, 0.48, 0.0],
+            object: None,
+            block_gripper: true,
+            gripper_extra_height: 0.2,
+            obj_range: 0.15,
+        },
+        FetchTask::Push => Task {
+            model: "fetch/push.xml",
+            slides: [0.405, 0.48, 0.0],
+            object: object(1.25, 0.53, 0.4),
+            block_gripper: true,
+            gripper_extra_height: 0.0,
+            obj_range: 0.15,
+        },
+        FetchTask::Slide => Task {
+            model: "fetch/slide.xml",
+            slides: [0.05, 0.48, 0.0],
+            object: object(1.7, 1.1, 0.41),
+            block_gripper: true,
+            gripper_extra_height: -0.02,
+            obj_range: 0.1,
+        },
+        FetchTask::PickAndPlace => Task {
+            model: "fetch/pick_and_place.xml",
+            slides: [0.405, 0.48, 0.0],
+            object: object(1.25, 0.53, 0.4),
+            block_gripper: false,
+            gripper_extra_height: 0.2,
+            obj_range: 0.15,
+        },
     }
 }
 
 pub(super) const SUBSTEPS: usize = 20;
-/// The end effector's fixed orientation, added to the gripper's quaternion every step (as the original does).
+/// The end effector's fixed orientation, added to the gripper's quaternion every step (as the
+/// original does).
 const GRIPPER_QUAT: [f64; 4] = [1.0, 0.0, 1.0, 0.0];
 
 /// The ids a step needs, looked up once.
@@ -122,7 +101,7 @@ pub struct Fetch {
 
 impl Fetch {
     pub fn new(task: FetchTask) -> Result<Self, EnvError> {
-        let t = task.constants();
+        let t = constants(task);
         let mut model = load_model(Assets::Robotics, t.model)?;
         // reset_mocap_welds: the weld pulls the gripper onto the mocap, no offset.
         // SAFETY: writes numbers into the model's own equality array before any data exists.
@@ -183,20 +162,22 @@ impl Fetch {
             })
             .collect();
         let [.., a, b] = robot_joints[..] else {
-            return Err(EnvError::Model(
+            return Err(EnvError::ModelMismatch(
                 "the Fetch model has fewer than two robot joints".into(),
             ));
         };
         let mocap_body = sim.body("robot0:mocap")?;
         let mocap = usize::try_from(m.body_mocapid()[mocap_body])
-            .map_err(|_| EnvError::Model("robot0:mocap is not a mocap body".into()))?;
+            .map_err(|_| EnvError::ModelMismatch("robot0:mocap is not a mocap body".into()))?;
         let weld = (0..m.ffi().neq as usize)
             .find(|&i| {
                 m.eq_type()[i] == mjtEq::mjEQ_WELD
                     && (m.eq_obj1id()[i] as usize == mocap_body
                         || m.eq_obj2id()[i] as usize == mocap_body)
             })
-            .ok_or_else(|| EnvError::Model("the Fetch model has no weld on robot0:mocap".into()))?;
+            .ok_or_else(|| {
+                EnvError::ModelMismatch("the Fetch model has no weld on robot0:mocap".into())
+            })?;
         let (o1, o2) = (m.eq_obj1id()[weld] as usize, m.eq_obj2id()[weld] as usize);
         let welded = if o1 == mocap_body { o2 } else { o1 };
         let (object_site, object_joint_qpos) = if has_object {

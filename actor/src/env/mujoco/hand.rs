@@ -7,14 +7,9 @@
 
 use super::{Assets, Sim, Start, load_model};
 use crate::env::{EnvError, Environment};
-use crate::rng::Rng;
 use mujoco_rs::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct HandReachConfig {}
+use strata_core::Rng;
 
 pub(super) const SUBSTEPS: usize = 20;
 const ACTION_DIM: usize = 20;
@@ -79,7 +74,7 @@ impl HandReach {
             .map(|j| (sim.qpos_adr(j), sim.qvel_adr(j)))
             .collect();
         if joints.len() != 24 || m.ffi().nu as usize != ACTION_DIM {
-            return Err(EnvError::Model(format!(
+            return Err(EnvError::ModelMismatch(format!(
                 "the hand model has {} robot joints and {} actuators, expected 24 and 20",
                 joints.len(),
                 m.ffi().nu

@@ -11,51 +11,11 @@
 
 use super::{Assets, Sim, load_model};
 use crate::env::{EnvError, Environment};
-use crate::rng::Rng;
-use serde::{Deserialize, Serialize};
 use std::sync::Arc;
+use strata_core::Rng;
+use strata_core::env::{AntConfig, HalfCheetahConfig};
 
 pub(super) const SUBSTEPS: usize = 5;
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct AntConfig {
-    /// Include the clipped contact forces in the observation (v5 default).
-    pub contact_forces: bool,
-    /// Scale of the reset noise on positions (uniform) and velocities (normal).
-    pub reset_noise: f64,
-}
-
-impl Default for AntConfig {
-    fn default() -> Self {
-        Self {
-            contact_forces: true,
-            reset_noise: 0.1,
-        }
-    }
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct HalfCheetahConfig {
-    pub reset_noise: f64,
-}
-
-impl Default for HalfCheetahConfig {
-    fn default() -> Self {
-        Self { reset_noise: 0.1 }
-    }
-}
-
-pub fn check_reset_noise(noise: f64) -> Result<(), EnvError> {
-    if noise >= 0.0 && noise.is_finite() {
-        Ok(())
-    } else {
-        Err(EnvError::Config(format!(
-            "env.reset_noise must be >= 0, got {noise}"
-        )))
-    }
-}
 
 /// Ant or HalfCheetah, with gymnasium's v5 reset and step.
 pub struct Locomotion {
@@ -71,9 +31,10 @@ enum Body {
 }
 
 impl Locomotion {
-    pub const HALF_CHEETAH_OBS_DIM: usize = 17;
+    const HALF_CHEETAH_OBS_DIM: usize = 17;
 
     pub fn ant(config: &AntConfig) -> Result<Self, EnvError> {
+        config.validate()?;
         Self::new(
             "ant.xml",
             Body::Ant {
@@ -84,11 +45,11 @@ impl Locomotion {
     }
 
     pub fn half_cheetah(config: &HalfCheetahConfig) -> Result<Self, EnvError> {
+        config.validate()?;
         Self::new("half_cheetah.xml", Body::HalfCheetah, config.reset_noise)
     }
 
     fn new(file: &str, body: Body, reset_noise: f64) -> Result<Self, EnvError> {
-        check_reset_noise(reset_noise)?;
         let mut env = Self {
             sim: Sim::new(Arc::new(load_model(Assets::Gymnasium, file)?), SUBSTEPS),
             body,
@@ -98,7 +59,7 @@ impl Locomotion {
         Ok(env)
     }
 
-    pub fn ant_obs_dim(contact_forces: bool) -> usize {
+    fn ant_obs_dim(contact_forces: bool) -> usize {
         13 + 14 + if contact_forces { 78 } else { 0 }
     }
 }

@@ -10,17 +10,17 @@ mod fetch;
 mod hand;
 mod locomotion;
 
-pub use fetch::{Fetch, FetchConfig, FetchTask};
-pub use hand::{HandReach, HandReachConfig};
-pub(crate) use locomotion::check_reset_noise;
-pub use locomotion::{AntConfig, HalfCheetahConfig, Locomotion};
+pub use fetch::Fetch;
+pub use hand::HandReach;
+pub use locomotion::Locomotion;
 
-use super::{EnvConfig, EnvError};
+use super::EnvError;
 use mujoco_rs::mujoco_c::{mjtState, mjtWarning};
 use mujoco_rs::prelude::*;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Once};
+use strata_core::env::EnvConfig;
 
 /// Which models folder a model lives in.
 #[derive(Clone, Copy, Debug)]
@@ -67,15 +67,9 @@ pub(crate) fn load_model(assets: Assets, file: &str) -> Result<MjModel, EnvError
     route_mujoco_log();
     let path = model_path(assets, file);
     if !path.is_file() {
-        return Err(EnvError::Model(format!(
-            "MuJoCo model {} not found. The build of the strata-actor crate fetches the models from PyPI into \
-             .deps (delete .deps/*/.complete and run `cargo build` again to re-fetch), or set STRATA_DEPS_DIR to a \
-             folder laid out the same way",
-            path.display()
-        )));
+        return Err(EnvError::ModelMissing { path });
     }
-    MjModel::from_xml(&path)
-        .map_err(|e| EnvError::Model(format!("loading MuJoCo model {}: {e:?}", path.display())))
+    MjModel::from_xml(&path).map_err(|source| EnvError::ModelLoad { path, source })
 }
 
 /// One simulation: a model and its data, plus
@@ -134,7 +128,7 @@ impl Sim {
 
     fn id(&self, kind: MjtObjBase, what: &str, name: &str) -> Result<usize, EnvError> {
         self.model().name_to_id(kind, name).ok_or_else(|| {
-            EnvError::Model(format!("the MuJoCo model has no {what} named {name:?}"))
+            EnvError::ModelMismatch(format!("the MuJoCo model has no {what} named {name:?}"))
         })
     }
 
@@ -236,7 +230,7 @@ impl Sim {
         let (stepped, physics) = (state[0] == 1.0, &state[1..]);
         self.data
             .set_state(physics, STATE)
-            .map_err(|e| EnvError::Model(format!("restoring a MuJoCo state: {e:?}")))?;
+            .map_err(EnvError::Restore)?;
         self.data.forward();
         self.mark_episode_start();
         if stepped {

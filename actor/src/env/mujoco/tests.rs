@@ -2,10 +2,11 @@
 //! doing what the actions ask.
 
 use super::*;
-use crate::env::{EnvConfig, Environment, FetchConfig, Selector};
-use crate::rng::Rng;
+use crate::env::Environment;
 use crate::rollout::{Collector, RolloutConfig};
-use crate::{Policy, SkillPrior};
+use strata_core::env::{AntConfig, EnvConfig, FetchConfig, FetchTask, HalfCheetahConfig, Selector};
+use strata_core::{Rng, SkillPrior};
+use strata_nn::Policy;
 
 fn fetch(task: FetchTask) -> Fetch {
     Fetch::new(task).unwrap()
@@ -275,7 +276,9 @@ fn a_saved_state_continues_exactly() {
 #[test]
 fn diverged_physics_ends_the_episode_and_never_reaches_the_batch() {
     let env_config = EnvConfig::FetchPush(FetchConfig::default());
-    let mut envs: Vec<Box<dyn Environment>> = (0..2).map(|_| env_config.build().unwrap()).collect();
+    let mut envs: Vec<Box<dyn Environment>> = (0..2)
+        .map(|_| crate::env::build(&env_config).unwrap())
+        .collect();
     let disc = Selector::new("discriminator.obs", &"gripper_pos".into(), &env_config).unwrap();
     let rollout = RolloutConfig {
         skill_length: 5,

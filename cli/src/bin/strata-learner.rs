@@ -4,26 +4,27 @@
 //! coordinator (`--coordinator URL --run-id ID`) it gets config, streams and run directory
 //! from it; started by hand it takes them as arguments.
 
-#[path = "../../cli/src/preamble.rs"]
-mod preamble;
-
 use anyhow::{Context, Result};
 use clap::Parser;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
+use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::Duration;
 use strata_actor::FrozenStack;
-use strata_actor::transport::shm::ShmConfig;
+use strata_cli::process::{self, ENVIRONMENT, EXIT_CODES};
+use strata_core::{Config, EpochMetrics, LayerDir, RunDir, Summary};
 use strata_learner::remote::ShmActors;
-use strata_learner::run::{Actors, Progress, RunError, layer_dir, train_with};
-use strata_learner::{Config, EpochMetrics, RunOptions, RunOutcome};
-use strata_proto::v1::LearnerProgress;
+use strata_learner::run::{Actors, Progress, RunError, train_with};
+use strata_learner::{RunOptions, RunOutcome};
+use strata_proto::v1::{self, LearnerProgress};
+use strata_transport::shm::ShmConfig;
 
 #[derive(Parser)]
 #[command(
     name = "strata-learner",
     version,
-    about = "The learner process of a distributed strata run"
+    about = "The learner process of a distributed strata run",
+    after_help = format!("{ENVIRONMENT}\n\n{EXIT_CODES}")
 )]
 struct Args {
     /// The run's TOML config (omit with --resume).
@@ -51,20 +52,27 @@ struct Args {
     #[arg(long, default_value_t = 30)]
     receive_timeout: u64,
     /// The coordinator that launched this learner: it assigns the rest; heartbeats go there.
-    #[arg(long, requires = "run_id", conflicts_with_all = ["config", "set", "out", "resume", "run", "layer", "max_actors"])]
+    #[arg(
+        long,
+        requires = "run_id",
+        conflicts_with_all = ["config", "set", "out", "resume", "run", "layer", "max_actors"]
+    )]
     coordinator: Option<String>,
     /// The coordinator's id of the run.
     #[arg(long, requires = "coordinator")]
     run_id: Option<i64>,
 }
 
-fn main() -> Result<()> {
-    preamble::init();
-    let args = Args::parse();
+fn main() -> ExitCode {
+    process::init();
+    process::exit(learner(Args::parse()))
+}
+
+fn learner(args: Args) -> Result<process::Ended> {
     // SIGTERM and Ctrl-C: finish the epoch, checkpoint, stop.
-    let stop = preamble::stop_on_signal()?;
+    let stop = process::stop_on_signal()?;
     let member = match (&args.coordinator, args.run_id) {
-        (Some(url), Some(id)) => Some(preamble::join(url, id, "learner", 0, &stop)?),
+        (Some(url), Some(id)) => Some(process::join(url, id, v1::Role::Learner, 0, &stop)?),
         _ => None,
     };
     let (config, out, resume, run, layer, max_actors) = match &member {
@@ -103,14 +111,15 @@ fn main() -> Result<()> {
             )
         }
     };
+    let run_dir = RunDir::new(&out);
     let layers = match &config {
         Some(c) => c.num_layers(),
-        None => Config::load(&out.join("config.toml"), &[])
+        None => Config::load(&run_dir.config(), &[])
             .with_context(|| format!("resuming {}", out.display()))?
             .num_layers(),
     };
     // Where this layer's checkpoints go (the progress reports name them).
-    let layer_out = layer_dir(&out, layer as usize, layers);
+    let layer_out = run_dir.layer(layer as usize, layers);
     let opts = RunOptions {
         out: out.clone(),
         resume,
@@ -122,11 +131,10 @@ fn main() -> Result<()> {
     let timeout = Duration::from_secs(args.receive_timeout);
     let actors =
         move |config: &Config, stack: &Arc<FrozenStack>| -> Result<Box<dyn Actors>, RunError> {
-            let env = config.env.build()?;
             let dims = (
-                env.obs_dim(),
+                config.env.obs_dim(),
                 config.skills.prior().input_dim(),
-                stack.action_dim(env.action_dim()),
+                stack.action_dim(config.env.action_dim()),
                 config.disc_selector()?.dim(),
             );
             let shm = ShmConfig {
@@ -146,56 +154,54 @@ fn main() -> Result<()> {
             at.layer, at.layers, m.epoch, at.epochs, m.log_q, m.intrinsic_reward, m.time_epoch
         );
         if let Some(member) = &member {
-            member.heartbeats.report(progress(&layer_out, Some(m), ""));
+            member
+                .heartbeats
+                .report(progress(&layer_out, Some(m), None));
         }
         last = Some(m.clone());
     };
     let outcome = train_with(config, &opts, &actors, &mut on_epoch)
         .with_context(|| format!("run {}", out.display()))?;
-    let summary = match &outcome {
-        RunOutcome::Finished(summary) => serde_json::to_string_pretty(summary)?,
+    let (summary, ended) = match &outcome {
+        RunOutcome::Finished(summary) => (Some(summary), process::Ended::Finished),
         RunOutcome::Stopped { epoch } => {
             eprintln!("stopped after epoch {epoch}; continue with --resume");
-            String::new()
+            (None, process::Ended::Stopped)
         }
     };
     if let Some(member) = &member {
         // The final checkpoint and the summary reach the coordinator before this process ends.
         member
             .heartbeats
-            .report(progress(&layer_out, last.as_ref(), &summary));
+            .report(progress(&layer_out, last.as_ref(), summary));
         if !member.heartbeats.flush(Duration::from_secs(30)) {
             eprintln!("the coordinator did not acknowledge the final report within 30 s");
         }
     }
-    if !summary.is_empty() {
-        println!("{summary}");
+    if let Some(summary) = summary {
+        println!("{}", summary.to_json()?);
     }
-    Ok(())
+    Ok(ended)
 }
 
 /// What the coordinator hears of this learner: the epoch's metrics, the latest checkpoint,
 /// the summary once finished.
-fn progress(out: &Path, m: Option<&EpochMetrics>, summary: &str) -> LearnerProgress {
-    let checkpoints = out.join("checkpoints");
-    let latest = std::fs::read_to_string(checkpoints.join("latest")).unwrap_or_default();
-    let name = latest.trim();
-    let checkpoint_epoch = name
-        .strip_prefix("epoch-")
-        .and_then(|e| e.parse().ok())
-        .unwrap_or(0);
+fn progress(
+    out: &LayerDir,
+    m: Option<&EpochMetrics>,
+    summary: Option<&Summary>,
+) -> LearnerProgress {
+    let checkpoints = out.checkpoints();
+    // Before the first checkpoint there is none to name.
+    let latest = checkpoints.latest_epoch().ok().flatten();
     LearnerProgress {
         epoch: m.map_or(0, |m| m.epoch as u64),
         env_steps: m.map_or(0, |m| m.env_steps),
-        metrics_json: m
-            .map(|m| strata_learner::metrics::to_json(m).to_string())
+        metrics: m.map(v1::EpochMetrics::from),
+        checkpoint: latest
+            .map(|e| checkpoints.epoch(e).root().display().to_string())
             .unwrap_or_default(),
-        checkpoint: if name.is_empty() {
-            String::new()
-        } else {
-            checkpoints.join(name).display().to_string()
-        },
-        checkpoint_epoch,
-        summary_json: summary.to_string(),
+        checkpoint_epoch: latest.unwrap_or(0) as u64,
+        summary: summary.map(v1::Summary::from),
     }
 }

@@ -5,8 +5,8 @@
 //! are checked exactly like the file. [`Config::validate`] rejects impossible values
 //! before any work starts; its errors name the key.
 
-use crate::env::{PartSpec, Selector};
-use crate::{EnvConfig, LowerActions, SkillPrior};
+use crate::env::{EnvConfig, EnvConfigError, PartSpec, Selector};
+use crate::skill::SkillPrior;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, thiserror::Error)]
@@ -17,7 +17,9 @@ pub enum ConfigError {
         source: std::io::Error,
     },
     #[error("config: {0}")]
-    Parse(String),
+    Parse(#[from] toml::de::Error),
+    #[error("config: cannot be written as TOML: {0}")]
+    Serialise(#[from] toml::ser::Error),
     #[error("config key `{key}`: {message}")]
     Invalid { key: String, message: String },
     #[error("--set {0}: expected key=value")]
@@ -37,14 +39,14 @@ fn invalid(key: &str, message: impl Into<String>) -> ConfigError {
     }
 }
 
-fn env_error(e: crate::EnvError) -> ConfigError {
-    match e {
-        crate::EnvError::Config(m) => {
-            let key = m.split_whitespace().next().unwrap_or("env").to_string();
-            invalid(&key, m)
+impl From<EnvConfigError> for ConfigError {
+    fn from(e: EnvConfigError) -> Self {
+        match e {
+            EnvConfigError::Invalid { key, message } => ConfigError::Invalid { key, message },
+            layout @ (EnvConfigError::Layout { .. } | EnvConfigError::LayoutIo { .. }) => {
+                invalid("env.layout", layout.to_string())
+            }
         }
-        crate::EnvError::Select { key, message } => invalid(&key, message),
-        other => invalid("env", other.to_string()),
     }
 }
 
@@ -191,6 +193,17 @@ impl Default for TrainConfig {
 pub enum StopRule {
     Fixed,
     Patience,
+}
+
+/// How frozen lower layers choose their actions.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LowerActions {
+    /// Sampled from the policy, as during training (the thesis).
+    #[default]
+    Sample,
+    /// The policy's mean action.
+    Mean,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -464,8 +477,7 @@ pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<
 impl Config {
     /// Parse TOML text with overrides, then validate.
     pub fn from_toml(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
-        let mut table: toml::Table =
-            toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let mut table: toml::Table = toml::from_str(text)?;
         apply_overrides(&mut table, overrides)?;
         // `env.kind` defaults to nav, like every other key defaults (serde cannot default a tag).
         if let Some(env) = table.get_mut("env").and_then(|e| e.as_table_mut()) {
@@ -474,7 +486,7 @@ impl Config {
         }
         let config: Config = toml::Value::Table(table)
             .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
+            .map_err(ConfigError::Parse)?;
         config.validate()?;
         Ok(config)
     }
@@ -487,8 +499,8 @@ impl Config {
         Self::from_toml(&text, overrides)
     }
 
-    pub fn to_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_else(|e| format!("# could not serialise config: {e}\n"))
+    pub fn to_toml(&self) -> Result<String, ConfigError> {
+        Ok(toml::to_string(self)?)
     }
 
     /// Number of layers K (1 without `[[layers]]`).
@@ -559,12 +571,7 @@ impl Config {
                 "the list is empty; leave `layers` out to train one layer",
             ));
         }
-        let base_action_dim = self
-            .env
-            .build()
-            .map_err(|e| invalid("env", e.to_string()))?
-            .action_dim();
-        let mut below_dim = base_action_dim;
+        let mut below_dim = self.env.action_dim();
         for (i, l) in layers.iter().enumerate() {
             let k = i + 1;
             let err = |key: &str, message: String| ConfigError::Layer {
@@ -631,19 +638,23 @@ impl Config {
 
     /// What the discriminator sees (`discriminator.obs` resolved against the environment).
     pub fn disc_selector(&self) -> Result<Selector, ConfigError> {
-        Selector::new("discriminator.obs", &self.discriminator.obs, &self.env).map_err(env_error)
+        Ok(Selector::new(
+            "discriminator.obs",
+            &self.discriminator.obs,
+            &self.env,
+        )?)
     }
 
     /// What coverage counts cells of (`eval.part`).
     pub fn coverage_selector(&self) -> Result<Selector, ConfigError> {
         match &self.eval.part {
-            Some(spec) => Selector::new("eval.part", spec, &self.env).map_err(env_error),
+            Some(spec) => Ok(Selector::new("eval.part", spec, &self.env)?),
             None => Ok(Selector::first_part(&self.env)),
         }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        self.env.validate().map_err(env_error)?;
+        self.env.validate()?;
         self.disc_selector()?;
         self.coverage_selector()?;
         let s = &self.skills;
@@ -824,7 +835,7 @@ mod tests {
     fn defaults_are_valid_and_round_trip() {
         let c = Config::from_toml("", &[]).unwrap();
         assert_eq!(c, Config::default());
-        assert_eq!(Config::from_toml(&c.to_toml(), &[]).unwrap(), c);
+        assert_eq!(Config::from_toml(&c.to_toml().unwrap(), &[]).unwrap(), c);
     }
 
     #[test]
@@ -867,7 +878,7 @@ mod tests {
         assert_eq!(c.layer(1), c);
         let c = Config::from_toml(TWO_LAYERS, &[]).unwrap();
         assert_eq!(c.num_layers(), 2);
-        assert_eq!(Config::from_toml(&c.to_toml(), &[]).unwrap(), c);
+        assert_eq!(Config::from_toml(&c.to_toml().unwrap(), &[]).unwrap(), c);
         let (l1, l2) = (c.layer(1), c.layer(2));
         assert_eq!(
             (

@@ -2,26 +2,28 @@
 //! environments with batched policy inference, sends transition batches to the learner
 //! over shared memory, and applies the newest policy weights between batches.
 
-#[path = "../../cli/src/preamble.rs"]
-mod preamble;
-
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
-use strata_actor::hierarchy::{FrozenDir, FrozenLayer};
-use strata_actor::transport::shm::{ShmConfig, ShmError, TransitionPublisher, WeightsSubscriber};
-use strata_actor::{Collector, Config, FrozenStack, Policy, Rng, RolloutConfig};
-use strata_proto::v1::{FetchWeightsRequest, FrozenLayer as FrozenLayerInfo};
+use std::time::Duration;
+use strata_actor::worker::{self, Ended};
+use strata_actor::{
+    Collector, FrozenLayer, FrozenStack, RolloutConfig, acting_policy, load_frozen,
+};
+use strata_cli::process::{self, ENVIRONMENT, EXIT_CODES};
+use strata_core::{Config, Rng, RunDir};
+use strata_proto::v1::{self, FetchWeightsRequest};
 use strata_proto::weights::fetch_blocking;
+use strata_transport::shm::{ShmConfig, TransitionPublisher, WeightsSubscriber};
 
 #[derive(Parser)]
 #[command(
     name = "strata-actor",
     version,
-    about = "A rollout process of a distributed strata run"
+    about = "A rollout process of a distributed strata run",
+    after_help = format!("{ENVIRONMENT}\n\n{EXIT_CODES}")
 )]
 struct Args {
     /// The run's TOML config (the same file the learner reads).
@@ -49,7 +51,11 @@ struct Args {
     learner_timeout: u64,
     /// The coordinator that launched this actor: it assigns config and streams; heartbeats
     /// go there.
-    #[arg(long, requires = "run_id", conflicts_with_all = ["config", "set", "run", "layer", "max_actors"])]
+    #[arg(
+        long,
+        requires = "run_id",
+        conflicts_with_all = ["config", "set", "run", "layer", "max_actors"]
+    )]
     coordinator: Option<String>,
     /// The coordinator's id of the run.
     #[arg(long, requires = "coordinator")]
@@ -59,39 +65,56 @@ struct Args {
     frozen: Option<PathBuf>,
 }
 
-fn main() -> Result<()> {
-    preamble::init();
-    let args = Args::parse();
-    let stop = preamble::stop_on_signal()?;
+/// What the actor acts for: the run's config, its streams and the layer.
+struct Layer {
+    config: Config,
+    run: u64,
+    layer: u32,
+    max_actors: usize,
+    seed_stream: u64,
+}
+
+fn main() -> ExitCode {
+    process::init();
+    process::exit(actor(Args::parse()))
+}
+
+fn actor(args: Args) -> Result<process::Ended> {
+    let stop = process::stop_on_signal()?;
     let member = match (&args.coordinator, args.run_id) {
-        (Some(url), Some(id)) => Some(preamble::join(url, id, "actor", args.actor, &stop)?),
+        (Some(url), Some(id)) => Some(process::join(url, id, v1::Role::Actor, args.actor, &stop)?),
         _ => None,
     };
-    let (config, run, layer, max_actors, seed_stream) = match &member {
+    let Layer {
+        config,
+        run,
+        layer,
+        max_actors,
+        seed_stream,
+    } = match &member {
         Some(m) => {
             let a = &m.assignment;
-            (
-                Config::from_toml(&a.config_toml, &[]).context("the coordinator's config")?,
-                a.stream_id,
-                a.layer,
-                a.max_actors as usize,
-                a.seed_stream,
-            )
+            Layer {
+                config: Config::from_toml(&a.config_toml, &[])
+                    .context("the coordinator's config")?,
+                run: a.stream_id,
+                layer: a.layer,
+                max_actors: a.max_actors as usize,
+                seed_stream: a.seed_stream,
+            }
         }
         None => {
             let path = args.config.as_ref().context("--config is required")?;
-            let config = Config::load(path, &args.set)
-                .with_context(|| format!("loading {}", path.display()))?;
-            (
-                config,
-                args.run.context("--run is required")?,
-                args.layer,
-                args.max_actors,
-                Rng::actor_stream(args.actor, 0, args.max_actors as u64),
-            )
+            Layer {
+                config: Config::load(path, &args.set)
+                    .with_context(|| format!("loading {}", path.display()))?,
+                run: args.run.context("--run is required")?,
+                layer: args.layer,
+                max_actors: args.max_actors,
+                seed_stream: Rng::actor_stream(args.actor, 0, args.max_actors as u64),
+            }
         }
     };
-    config.validate()?;
     if layer == 0 || layer as usize > config.num_layers() {
         bail!(
             "layer {layer} does not exist; the config has {} layers",
@@ -113,7 +136,7 @@ fn main() -> Result<()> {
                 )
             })
             .collect::<Result<Vec<_>>>()?,
-        (None, Some(dir)) => FrozenDir::new(dir).load(below)?,
+        (None, Some(dir)) => load_frozen(&RunDir::new(dir).frozen(), below)?,
         (None, None) => Vec::new(),
     };
     if frozen.len() != below {
@@ -138,12 +161,11 @@ fn main() -> Result<()> {
             listed.join(", ")
         );
     }
-    let env = config.env.build()?;
     let stack = Arc::new(FrozenStack::new(
         frozen,
         config.hierarchy.lower_actions,
-        env.obs_dim(),
-        env.action_dim(),
+        config.env.obs_dim(),
+        config.env.action_dim(),
     )?);
     let config = config.layer(layer as usize);
     // As many environments as divide the layer's batch, up to --envs.
@@ -175,14 +197,7 @@ fn main() -> Result<()> {
         collector.action_dim(),
         config.disc_selector()?.dim(),
     );
-    let policy = Policy::new(
-        dims.0 + dims.1,
-        dims.2,
-        &config.sac.hidden,
-        (config.sac.log_std_min, config.sac.log_std_max),
-        1.0,
-        &mut Rng::new(0),
-    )?;
+    let policy = acting_policy(&config, dims.0, dims.2)?;
     let mut weights = WeightsSubscriber::new(&shm)?;
     // A restarted actor is a new stream for the learner, whatever its id.
     let incarnation = (std::process::id() as u64) << 32
@@ -191,65 +206,42 @@ fn main() -> Result<()> {
             .map(|d| d.subsec_nanos() as u64)
             .unwrap_or(0);
     let mut out = TransitionPublisher::new(&shm, args.actor, incarnation, dims, stop.clone())?;
-
-    // Act only with the learner's policy: wait for its first weights.
-    let start = Instant::now();
-    let mut version = loop {
-        if let Some((v, w)) = weights.latest()? {
-            policy.set_weights(&w)?;
-            break v;
+    let report = worker::run(
+        &mut collector,
+        &policy,
+        &mut weights,
+        &mut out,
+        batch,
+        timeout,
+        &stop,
+    )
+    .with_context(|| format!("actor {} of run {run} layer {layer}", args.actor))?;
+    let batches = format!("{} batches ({} lost)", report.sent, report.lost);
+    match report.ended {
+        Ended::LearnerGone => {
+            eprintln!(
+                "actor {}: no learner for {timeout:?}; exiting after {batches}",
+                args.actor
+            );
+            Ok(process::Ended::Finished)
         }
-        if stop.load(Ordering::SeqCst) {
-            return Ok(());
-        }
-        if start.elapsed() > timeout {
-            bail!("no policy weights from a learner of run {run} layer {layer} within {timeout:?}");
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    };
-    let (mut sent, mut lost, mut learner_seen) = (0u64, 0u64, Instant::now());
-    while !stop.load(Ordering::SeqCst) {
-        if let Some((v, w)) = weights.latest()? {
-            policy.set_weights(&w)?;
-            version = v;
-        }
-        let batch = tracing::info_span!("collect")
-            .in_scope(|| collector.collect(&policy, config.collect.actor_batch, version))?;
-        match out.send(&batch) {
-            Ok(()) => (sent, learner_seen) = (sent + 1, Instant::now()),
-            Err(ShmError::Undelivered(_)) => (lost, learner_seen) = (lost + 1, Instant::now()),
-            Err(ShmError::NoLearner(_)) if learner_seen.elapsed() < timeout => lost += 1,
-            Err(ShmError::NoLearner(_)) => {
-                eprintln!(
-                    "actor {}: no learner for {timeout:?}; exiting after {sent} batches ({lost} lost)",
-                    args.actor
-                );
-                return Ok(());
-            }
-            Err(ShmError::Aborted) => break,
-            Err(e) => return Err(e.into()),
+        Ended::Stopped => {
+            eprintln!("actor {}: stopped after {batches}", args.actor);
+            Ok(process::Ended::Stopped)
         }
     }
-    eprintln!(
-        "actor {}: stopped after {sent} batches ({lost} lost)",
-        args.actor
-    );
-    Ok(())
 }
 
 /// A frozen layer from the coordinator, refused unless its bytes carry the registered checksum.
-fn download_frozen(url: &str, run_id: i64, f: &FrozenLayerInfo) -> Result<FrozenLayer> {
+fn download_frozen(url: &str, run_id: i64, f: &v1::FrozenLayer) -> Result<FrozenLayer> {
     let _span = tracing::info_span!("download_frozen", layer = f.layer).entered();
-    let blob = fetch_blocking(
-        url,
-        FetchWeightsRequest {
-            run_id,
-            layer: f.layer,
-            frozen: true,
-        },
-        3,
-    )
-    .with_context(|| format!("downloading frozen layer {}", f.layer))?;
+    let request = FetchWeightsRequest {
+        run_id,
+        layer: f.layer,
+        frozen: true,
+    };
+    let blob = fetch_blocking(url, request, 3)
+        .with_context(|| format!("downloading frozen layer {}", f.layer))?;
     Ok(FrozenLayer::from_blob(
         f.layer as usize,
         &blob.bytes,

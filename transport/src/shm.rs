@@ -9,7 +9,11 @@
 //! them. Weights are the opposite: only the newest matters, so that service overwrites and
 //! keeps a history of one for actors that join late.
 
-use crate::transport::{TransitionBatch, TransitionSource, TransportError, WeightsSink};
+use crate::wire::{BatchHeader, WeightsHeader, decode, validate};
+use crate::{
+    Peer, TransitionBatch, TransitionSink, TransitionSource, TransportError, Weights, WeightsSink,
+    WeightsSource,
+};
 use candle_core::Tensor;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
@@ -19,45 +23,19 @@ use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-use strata_proto::wire::{BatchHeader, WeightsHeader, fnv1a};
+use strata_core::checksum::fnv1a;
 
 type Ipc = ipc::Service;
 
+/// An iceoryx2 error, as iceoryx2 describes it.
 #[derive(Debug, thiserror::Error)]
-pub enum ShmError {
-    #[error("iceoryx2 {what}: {message}")]
-    Iceoryx { what: &'static str, message: String },
-    #[error("no learner subscribed for {0:?}")]
-    NoLearner(Duration),
-    #[error(
-        "the learner did not take the batch within {0:?} (it is behind, or died); the batch is lost"
-    )]
-    Undelivered(Duration),
-    #[error("no transitions arrived for {0:?}")]
-    NoActors(Duration),
-    #[error("asked to stop while waiting for the learner")]
-    Aborted,
-    #[error("a batch of {count} transitions is larger than the configured max_batch {max}")]
-    BatchTooLarge { count: usize, max: usize },
-    #[error("weights: {0}")]
-    Weights(String),
-}
+#[error("iceoryx2: {0}")]
+struct Iceoryx(String);
 
-fn ice<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> ShmError {
-    move |e| ShmError::Iceoryx {
+fn ice<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> TransportError {
+    move |e| TransportError::Channel {
         what,
-        message: format!("{e:?}"),
-    }
-}
-
-impl From<ShmError> for TransportError {
-    fn from(e: ShmError) -> Self {
-        match e {
-            ShmError::NoLearner(_) | ShmError::Undelivered(_) | ShmError::NoActors(_) => {
-                TransportError::Closed(e.to_string())
-            }
-            _ => TransportError::Collect(e.to_string()),
-        }
+        cause: Box::new(Iceoryx(format!("{e:?}"))),
     }
 }
 
@@ -94,7 +72,7 @@ impl ShmConfig {
 
     /// The streams of one layer of a run: batches of `collect.actor_batch`, and room in the
     /// learner's buffer for one epoch's worth, which bounds the policy lag to about an epoch.
-    pub fn for_run(config: &crate::Config, run: u64, layer: u32, max_actors: usize) -> Self {
+    pub fn for_run(config: &strata_core::Config, run: u64, layer: u32, max_actors: usize) -> Self {
         let batch = config.collect.actor_batch;
         Self {
             max_actors,
@@ -104,14 +82,14 @@ impl ShmConfig {
         }
     }
 
-    fn service_name(&self, stream: &str) -> Result<ServiceName, ShmError> {
+    fn service_name(&self, stream: &str) -> Result<ServiceName, TransportError> {
         format!("strata/run-{}/layer-{}/{stream}", self.run, self.layer)
             .as_str()
             .try_into()
             .map_err(ice("service name"))
     }
 
-    fn node(&self, role: &str) -> Result<Node<Ipc>, ShmError> {
+    fn node(&self, role: &str) -> Result<Node<Ipc>, TransportError> {
         let name: NodeName = format!("strata-{role}-{}", std::process::id())
             .as_str()
             .try_into()
@@ -126,7 +104,10 @@ impl ShmConfig {
             .map_err(ice("node"))
     }
 
-    fn transitions(&self, node: &Node<Ipc>) -> Result<PubSub<Ipc, [f32], BatchHeader>, ShmError> {
+    fn transitions(
+        &self,
+        node: &Node<Ipc>,
+    ) -> Result<PubSub<Ipc, [f32], BatchHeader>, TransportError> {
         node.service_builder(&self.service_name("transitions")?)
             .publish_subscribe::<[f32]>()
             .user_header::<BatchHeader>()
@@ -139,7 +120,10 @@ impl ShmConfig {
             .map_err(ice("transition service"))
     }
 
-    fn weights(&self, node: &Node<Ipc>) -> Result<PubSub<Ipc, [u8], WeightsHeader>, ShmError> {
+    fn weights(
+        &self,
+        node: &Node<Ipc>,
+    ) -> Result<PubSub<Ipc, [u8], WeightsHeader>, TransportError> {
         node.service_builder(&self.service_name("weights")?)
             .publish_subscribe::<[u8]>()
             .user_header::<WeightsHeader>()
@@ -187,7 +171,7 @@ impl TransitionPublisher {
         incarnation: u64,
         dims: (usize, usize, usize, usize),
         abort: Arc<AtomicBool>,
-    ) -> Result<Self, ShmError> {
+    ) -> Result<Self, TransportError> {
         let node = config.node("actor")?;
         clean_up_dead_nodes(&node);
         let service = config.transitions(&node)?;
@@ -231,14 +215,17 @@ impl TransitionPublisher {
     }
 
     /// Block until a learner subscribes, up to the send timeout.
-    fn wait_for_learner(&self) -> Result<(), ShmError> {
+    fn wait_for_learner(&self) -> Result<(), TransportError> {
         let start = Instant::now();
         while self.service.dynamic_config().number_of_subscribers() == 0 {
             if self.abort.load(Ordering::Relaxed) {
-                return Err(ShmError::Aborted);
+                return Err(TransportError::Aborted(Peer::Learner));
             }
             if start.elapsed() > self.send_timeout {
-                return Err(ShmError::NoLearner(self.send_timeout));
+                return Err(TransportError::NoPeer {
+                    peer: Peer::Learner,
+                    waited: self.send_timeout,
+                });
             }
             clean_up_dead_nodes(&self.node);
             std::thread::sleep(Duration::from_millis(1));
@@ -247,12 +234,14 @@ impl TransitionPublisher {
             .update_connections()
             .map_err(ice("update connections"))
     }
+}
 
+impl TransitionSink for TransitionPublisher {
     /// Send one batch; waits while the learner's buffer is full (at most the send timeout).
     /// The sequence number advances even when the send fails, so the learner sees the gap.
-    pub fn send(&mut self, batch: &TransitionBatch) -> Result<(), ShmError> {
+    fn send(&mut self, batch: &TransitionBatch) -> Result<(), TransportError> {
         if batch.len() > self.max_batch {
-            return Err(ShmError::BatchTooLarge {
+            return Err(TransportError::TooLarge {
                 count: batch.len(),
                 max: self.max_batch,
             });
@@ -269,27 +258,22 @@ impl TransitionPublisher {
             .loan_slice_uninit(header.payload_len())
             .map_err(ice("loan"))?;
         *sample.user_header_mut() = header;
-        let mut values = [
-            &batch.obs,
-            &batch.skill,
-            &batch.action,
-            &batch.next_obs,
-            &batch.disc_next,
-            &batch.done,
-            &batch.steps_left,
-        ]
-        .into_iter()
-        .flatten()
-        .copied();
+        let mut values = batch.values();
         // write_from_fn visits the elements in order, and there are exactly payload_len values.
         let sample = sample.write_from_fn(|_| values.next().unwrap_or(f32::NAN));
         match sample.send() {
-            Ok(0) => Err(ShmError::NoLearner(self.send_timeout)),
+            Ok(0) => Err(TransportError::NoPeer {
+                peer: Peer::Learner,
+                waited: self.send_timeout,
+            }),
             Ok(_) => Ok(()),
             Err(_) => {
                 // A SIGKILLed learner's port stays until someone removes it.
                 clean_up_dead_nodes(&self.node);
-                Err(ShmError::Undelivered(self.send_timeout))
+                Err(TransportError::Undelivered {
+                    peer: Peer::Learner,
+                    waited: self.send_timeout,
+                })
             }
         }
     }
@@ -308,86 +292,6 @@ pub struct StreamStats {
     pub rejected: u64,
     /// Actor processes seen (a restarted actor is a new incarnation).
     pub incarnations: u64,
-}
-
-/// Why a batch is refused.
-pub fn validate(
-    header: &BatchHeader,
-    payload: &[f32],
-    expected: &BatchHeader,
-    max_batch: usize,
-) -> Result<(), String> {
-    if (header.run, header.layer) != (expected.run, expected.layer) {
-        return Err(format!(
-            "run {} layer {} on the stream of run {} layer {}",
-            header.run, header.layer, expected.run, expected.layer
-        ));
-    }
-    let dims = |h: &BatchHeader| (h.obs_dim, h.skill_dim, h.action_dim, h.disc_dim);
-    if dims(header) != dims(expected) {
-        return Err(format!(
-            "dims (obs, skill, action, disc) {:?}, expected {:?}",
-            dims(header),
-            dims(expected)
-        ));
-    }
-    if header.count == 0 || header.count as usize > max_batch {
-        return Err(format!("count {} outside 1..={max_batch}", header.count));
-    }
-    if payload.len() != header.payload_len() {
-        return Err(format!(
-            "payload of {} floats, the header announces {}",
-            payload.len(),
-            header.payload_len()
-        ));
-    }
-    if let Some(i) = payload.iter().position(|v| !v.is_finite()) {
-        return Err(format!("non-finite value {} at float {i}", payload[i]));
-    }
-    let n = header.count as usize;
-    let (done, left) = payload[payload.len() - 2 * n..].split_at(n);
-    if done
-        .iter()
-        .zip(left)
-        .any(|(&d, &l)| l < 1.0 || l.fract() != 0.0 || d != if l == 1.0 { 1.0 } else { 0.0 })
-    {
-        return Err("done flags disagree with steps_left".into());
-    }
-    Ok(())
-}
-
-/// A payload that passed [`validate`], as a batch (whatever carried it).
-pub fn decode(header: &BatchHeader, payload: &[f32]) -> TransitionBatch {
-    let (n, o, z, a, d) = (
-        header.count as usize,
-        header.obs_dim as usize,
-        header.skill_dim as usize,
-        header.action_dim as usize,
-        header.disc_dim as usize,
-    );
-    let mut fields = Vec::with_capacity(7);
-    let mut rest = payload;
-    for width in [o, z, a, o, d, 1, 1] {
-        let (field, tail) = rest.split_at(n * width);
-        fields.push(field.to_vec());
-        rest = tail;
-    }
-    let mut it = fields.into_iter();
-    let mut next = || it.next().unwrap_or_default();
-    TransitionBatch {
-        obs_dim: o,
-        skill_dim: z,
-        action_dim: a,
-        disc_dim: d,
-        obs: next(),
-        skill: next(),
-        action: next(),
-        next_obs: next(),
-        disc_next: next(),
-        done: next(),
-        steps_left: next(),
-        policy_version: header.policy_version,
-    }
 }
 
 /// The learner's end of the transition stream: a [`TransitionSource`] that hands out exactly
@@ -409,7 +313,10 @@ pub struct TransitionSubscriber {
 
 impl TransitionSubscriber {
     /// `dims`: (obs, skill, action, disc) widths.
-    pub fn new(config: &ShmConfig, dims: (usize, usize, usize, usize)) -> Result<Self, ShmError> {
+    pub fn new(
+        config: &ShmConfig,
+        dims: (usize, usize, usize, usize),
+    ) -> Result<Self, TransportError> {
         let node = config.node("learner")?;
         clean_up_dead_nodes(&node);
         let service = config.transitions(&node)?;
@@ -446,7 +353,7 @@ impl TransitionSubscriber {
     }
 
     /// Take one batch from shared memory, if there is one. Returns whether one arrived.
-    fn receive_one(&mut self) -> Result<bool, ShmError> {
+    fn receive_one(&mut self) -> Result<bool, TransportError> {
         let Some(sample) = self.subscriber.receive().map_err(ice("receive"))? else {
             return Ok(false);
         };
@@ -504,13 +411,16 @@ impl TransitionSubscriber {
         &mut self,
         count: usize,
         on_idle: &mut dyn FnMut(),
-    ) -> Result<TransitionBatch, ShmError> {
+    ) -> Result<TransitionBatch, TransportError> {
         let mut idle_since = Instant::now();
         while self.pending.len() < count {
             if self.receive_one()? {
                 idle_since = Instant::now();
             } else if idle_since.elapsed() > self.receive_timeout {
-                return Err(ShmError::NoActors(self.receive_timeout));
+                return Err(TransportError::NoPeer {
+                    peer: Peer::Actors,
+                    waited: self.receive_timeout,
+                });
             } else {
                 on_idle();
                 clean_up_dead_nodes(&self.node);
@@ -543,7 +453,7 @@ impl TransitionSubscriber {
 
 impl TransitionSource for TransitionSubscriber {
     fn next_transitions(&mut self, count: usize) -> Result<TransitionBatch, TransportError> {
-        Ok(self.next_transitions_with(count, &mut || {})?)
+        self.next_transitions_with(count, &mut || {})
     }
 }
 
@@ -557,7 +467,7 @@ pub struct WeightsPublisher {
 
 impl WeightsPublisher {
     /// `max_bytes`: the size of one serialised policy (the slice grows if it is exceeded).
-    pub fn new(config: &ShmConfig, max_bytes: usize) -> Result<Self, ShmError> {
+    pub fn new(config: &ShmConfig, max_bytes: usize) -> Result<Self, TransportError> {
         let node = config.node("weights")?;
         clean_up_dead_nodes(&node);
         let service = config.weights(&node)?;
@@ -582,15 +492,15 @@ impl WeightsPublisher {
 }
 
 /// Policy weights as safetensors bytes.
-pub fn serialise_weights(weights: &[(String, Tensor)]) -> Result<Vec<u8>, ShmError> {
+pub fn serialise_weights(weights: &[(String, Tensor)]) -> Result<Vec<u8>, TransportError> {
     safetensors::serialize(weights.iter().map(|(n, t)| (n.as_str(), t)), None)
-        .map_err(|e| ShmError::Weights(e.to_string()))
+        .map_err(|e| TransportError::Weights(Box::new(e)))
 }
 
 impl WeightsPublisher {
     /// Connect subscribers that arrived since the last publish and hand them the newest
     /// weights (iceoryx2 delivers history only here or on a send).
-    pub fn update_connections(&self) -> Result<(), ShmError> {
+    pub fn update_connections(&self) -> Result<(), TransportError> {
         self.publisher
             .update_connections()
             .map_err(ice("update connections"))
@@ -632,7 +542,7 @@ pub struct WeightsSubscriber {
 }
 
 impl WeightsSubscriber {
-    pub fn new(config: &ShmConfig) -> Result<Self, ShmError> {
+    pub fn new(config: &ShmConfig) -> Result<Self, TransportError> {
         let node = config.node("weights-reader")?;
         clean_up_dead_nodes(&node);
         let service = config.weights(&node)?;
@@ -650,9 +560,10 @@ impl WeightsSubscriber {
             rejected: 0,
         })
     }
+}
 
-    /// The newest weights published since the last call, if any.
-    pub fn latest(&mut self) -> Result<Option<(u64, Vec<(String, Tensor)>)>, ShmError> {
+impl WeightsSource for WeightsSubscriber {
+    fn latest(&mut self) -> Result<Option<(u64, Weights)>, TransportError> {
         let mut newest = None;
         while let Some(sample) = self.subscriber.receive().map_err(ice("receive weights"))? {
             let h = *sample.user_header();
@@ -666,7 +577,7 @@ impl WeightsSubscriber {
             }
             let tensors =
                 candle_core::safetensors::load_buffer(sample.payload(), &candle_core::Device::Cpu)
-                    .map_err(|e| ShmError::Weights(e.to_string()))?;
+                    .map_err(|e| TransportError::Weights(Box::new(e)))?;
             let mut named: Vec<(String, Tensor)> = tensors.into_iter().collect();
             named.sort_by(|a, b| a.0.cmp(&b.0));
             newest = Some((h.version, named));
@@ -742,7 +653,7 @@ mod tests {
         // Nothing more comes: the learner gives up after its timeout with an error, not a hang.
         assert!(matches!(
             learner.next_transitions(1),
-            Err(TransportError::Closed(_))
+            Err(TransportError::NoPeer { .. })
         ));
     }
 
@@ -761,19 +672,7 @@ mod tests {
             .create()
             .unwrap();
         let good = batch(4, 0, 0);
-        let good_payload: Vec<f32> = [
-            &good.obs,
-            &good.skill,
-            &good.action,
-            &good.next_obs,
-            &good.disc_next,
-            &good.done,
-            &good.steps_left,
-        ]
-        .into_iter()
-        .flatten()
-        .copied()
-        .collect();
+        let good_payload: Vec<f32> = good.values().collect();
         let header = BatchHeader {
             run: c.run,
             layer: c.layer,
@@ -859,7 +758,7 @@ mod tests {
         let start = Instant::now();
         assert!(matches!(
             alone.send(&batch(2, 0, 0)),
-            Err(ShmError::NoLearner(_))
+            Err(TransportError::NoPeer { .. })
         ));
         assert!(start.elapsed() >= c.send_timeout);
         let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
@@ -869,7 +768,7 @@ mod tests {
         // The buffer is full and nobody reads: the next send waits its timeout and fails.
         assert!(matches!(
             alone.send(&batch(2, 100, 0)),
-            Err(ShmError::Undelivered(_))
+            Err(TransportError::Undelivered { .. })
         ));
         // Nothing was overwritten: the learner gets the first batches, and sees the failed one as a gap.
         let got = learner.next_transitions(2 * c.buffer_batches).unwrap();
@@ -880,7 +779,7 @@ mod tests {
         assert_eq!(learner.stats().gaps, 1);
         assert!(matches!(
             alone.send(&batch(65, 0, 0)),
-            Err(ShmError::BatchTooLarge { .. })
+            Err(TransportError::TooLarge { .. })
         ));
     }
 

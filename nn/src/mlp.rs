@@ -5,8 +5,8 @@
 //! from a strata [`Rng`], not candle's unseedable CPU generator, so a seed fixes the run.
 //! Tensors are named `{prefix}.fc{i}.weight` / `.bias`, which is how checkpoints read.
 
-use crate::rng::Rng;
-use candle_core::{Device, Result, Tensor, Var};
+use candle_core::{Device, Module, Result, Tensor, Var};
+use strata_core::Rng;
 
 pub struct Linear {
     weight: Var,
@@ -29,7 +29,9 @@ impl Linear {
         let bias = Var::from_tensor(&Tensor::from_vec(draw(outputs), outputs, &Device::Cpu)?)?;
         Ok(Self { weight, bias })
     }
+}
 
+impl Module for Linear {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         x.matmul(&self.weight.as_tensor().t()?)?
             .broadcast_add(self.bias.as_tensor())
@@ -52,17 +54,6 @@ impl Mlp {
             prefix: prefix.to_string(),
             layers,
         })
-    }
-
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut h = x.clone();
-        for (i, layer) in self.layers.iter().enumerate() {
-            h = layer.forward(&h)?;
-            if i + 1 < self.layers.len() {
-                h = h.relu()?;
-            }
-        }
-        Ok(h)
     }
 
     /// Multiply the last layer's weights and bias by `factor` (small-output initialisation).
@@ -112,6 +103,19 @@ impl Mlp {
             dst.set(&mixed)?;
         }
         Ok(())
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            h = layer.forward(&h)?;
+            if i + 1 < self.layers.len() {
+                h = h.relu()?;
+            }
+        }
+        Ok(h)
     }
 }
 

@@ -2,11 +2,11 @@
 //! e.g. only the gripper position) and the part coverage counts cells of (`eval.part`). The
 //! policy always sees the whole observation.
 
-use super::{EnvConfig, EnvError, Environment};
+use super::{EnvConfig, EnvConfigError};
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
-/// A named slice of [`Environment::features`].
+/// A named slice of an environment's features (its named parts, observed or not).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Part {
     pub name: &'static str,
@@ -53,11 +53,8 @@ pub struct Selector {
 impl Selector {
     /// Resolves `spec` against `env`'s observation and parts; the error names `key`, the part
     /// that does not exist and the ones that do.
-    pub fn new(key: &str, spec: &PartSpec, env: &EnvConfig) -> Result<Self, EnvError> {
-        let fail = |message: String| EnvError::Select {
-            key: key.into(),
-            message,
-        };
+    pub fn new(key: &str, spec: &PartSpec, env: &EnvConfig) -> Result<Self, EnvConfigError> {
+        let fail = |message: String| EnvConfigError::invalid(key, message);
         let obs_dim = env.obs_dim();
         let parts = env.parts();
         if spec.names().is_empty() {
@@ -141,10 +138,6 @@ impl Selector {
         }
         out
     }
-
-    pub fn read(&self, env: &dyn Environment) -> Vec<f32> {
-        self.apply(&env.observe(), &env.features())
-    }
 }
 
 #[cfg(test)]
@@ -152,7 +145,7 @@ mod tests {
     use super::*;
     use crate::env::{FetchConfig, NavConfig};
 
-    fn select(spec: PartSpec, env: &EnvConfig) -> Result<Selector, EnvError> {
+    fn select(spec: PartSpec, env: &EnvConfig) -> Result<Selector, EnvConfigError> {
         Selector::new("discriminator.obs", &spec, env)
     }
 

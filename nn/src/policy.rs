@@ -7,9 +7,24 @@
 //! correction uses the stable `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`.
 //! Actions live in `[-1, 1]`; environments scale them.
 
-use crate::nn::{Mlp, matrix};
-use crate::rng::Rng;
-use candle_core::{D, Result, Tensor, Var};
+use crate::mlp::{Mlp, matrix};
+use candle_core::{D, Module, Result, Tensor, Var};
+use strata_core::Rng;
+
+/// Weights that do not fit a policy.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    #[error("policy weights lack `{0}`")]
+    Missing(String),
+    #[error("policy weight `{name}` has shape {found:?}, expected {expected:?}")]
+    Shape {
+        name: String,
+        found: Vec<usize>,
+        expected: Vec<usize>,
+    },
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
 
 pub struct Policy {
     net: Mlp,
@@ -112,20 +127,24 @@ impl Policy {
         self.net.named_vars()
     }
 
-    /// Load published weights by name; every tensor of this policy must be present with its shape.
-    pub fn set_weights(&self, weights: &[(String, Tensor)]) -> Result<()> {
+    /// Load published weights by name; every tensor of this policy must be present with its
+    /// shape.
+    pub fn set_weights(
+        &self,
+        weights: &[(String, Tensor)],
+    ) -> std::result::Result<(), WeightsError> {
         for (name, var) in self.named_vars() {
             let t = weights
                 .iter()
                 .find(|(n, _)| *n == name)
                 .map(|(_, t)| t)
-                .ok_or_else(|| candle_core::Error::Msg(format!("policy weights lack `{name}`")))?;
+                .ok_or_else(|| WeightsError::Missing(name.clone()))?;
             if t.dims() != var.as_tensor().dims() {
-                return Err(candle_core::Error::Msg(format!(
-                    "policy weight `{name}` has shape {:?}, expected {:?}",
-                    t.dims(),
-                    var.as_tensor().dims()
-                )));
+                return Err(WeightsError::Shape {
+                    name,
+                    found: t.dims().to_vec(),
+                    expected: var.as_tensor().dims().to_vec(),
+                });
             }
             var.set(t)?;
         }

@@ -1,0 +1,56 @@
+//! A coordinator in the foreground: `strata up` and `strata-coordinator` are the same.
+
+use crate::process;
+use anyhow::{Context, Result};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use strata_coordinator::server::{Binaries, ServeOptions, serve};
+
+#[derive(clap::Args)]
+pub struct UpArgs {
+    /// Actor processes of a run that does not ask for a number.
+    #[arg(long, default_value_t = 2)]
+    actors: u32,
+    /// Registry, run configs, logs and run directories live here.
+    #[arg(long, default_value = "strata-data")]
+    data_dir: PathBuf,
+    /// Address to serve gRPC on (port 0 picks a free one; the first line on stdout names it).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    listen: SocketAddr,
+}
+
+/// Serve until Ctrl-C or SIGTERM, which stop every run with a checkpoint.
+pub fn up(args: UpArgs) -> Result<process::Ended> {
+    let bins =
+        Binaries::beside_current_exe().context("locating strata-learner and strata-actor")?;
+    let opts = ServeOptions {
+        data_dir: args.data_dir.clone(),
+        listen: args.listen,
+        bins,
+        default_actors: args.actors,
+    };
+    let data_dir = args.data_dir.display().to_string();
+    let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+    let listening = |addr| {
+        // Scripts (and the tests) read the address from this first line.
+        println!(
+            "strata coordinator listening on {addr} (data dir {data_dir}); Ctrl-C stops it \
+             and its runs"
+        );
+    };
+    let stopping = async {
+        process::shutdown_signal().await;
+        eprintln!("stopping every run (each learner checkpoints first)");
+    };
+    runtime
+        .block_on(serve(opts, listening, stopping))
+        .with_context(|| {
+            format!(
+                "coordinator on {} with data dir {}",
+                args.listen,
+                args.data_dir.display()
+            )
+        })?;
+    eprintln!("coordinator stopped");
+    Ok(process::Ended::Finished)
+}
