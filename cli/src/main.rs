@@ -38,6 +38,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train skills in this process (the embedded default; no cluster needed).
+    #[command(after_help = format!("{ENVIRONMENT}\n\n{EXIT_CODES}"))]
     Train(TrainArgs),
     /// Start a local coordinator (gRPC) in the foreground; Ctrl-C stops it and its runs.
     Up(UpArgs),
