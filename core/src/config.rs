@@ -55,7 +55,8 @@ impl From<EnvConfigError> for ConfigError {
 pub struct Config {
     /// Seed of every random stream in the run.
     pub seed: u64,
-    /// The environment (`kind = "nav"` or `"maze"`).
+    /// The environment: `kind =` one of `EnvKind`'s names (`nav`, `maze`, `fetch_push`, ...)
+    /// and its settings.
     pub env: EnvConfig,
     pub skills: SkillsConfig,
     pub collect: CollectConfig,
