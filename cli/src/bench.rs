@@ -12,9 +12,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Barrier};
 use std::time::Instant;
 use strata_actor::env::mujoco::{PhysicsTimer, substeps};
-use strata_actor::{Collector, RolloutConfig, acting_policy, load_frozen};
+use strata_actor::{Collector, RolloutConfig, acting_policy};
 use strata_core::{Config, EnvKind, EpochMetrics, Rng, RunDir};
-use strata_learner::run::{RunOptions, RunOutcome, frozen_stack};
+use strata_learner::run::{RunOptions, RunOutcome, frozen_layer};
 use strata_learner::train;
 use strata_proto::v1;
 use strata_transport::shm::{ShmConfig, TransitionPublisher, TransitionSubscriber};
@@ -563,10 +563,7 @@ fn cluster(args: ClusterArgs) -> Result<()> {
 /// frozen at the end of its training).
 fn collect_rate(config: &Config, k: usize, run_dir: &std::path::Path) -> Result<f64> {
     let layer = config.layer(k);
-    let stack = frozen_stack(config, run_dir, k)?;
-    let policy = load_frozen(&RunDir::new(run_dir).frozen(), k)?
-        .pop()
-        .context("no frozen layer")?;
+    let (policy, stack) = frozen_layer(config, run_dir, k)?;
     let rollout = RolloutConfig::new(&layer)?;
     let per_decision = stack.base_steps_per_decision();
     let mut collector = Collector::new(

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use strata_core::checksum::fnv1a;
-use strata_core::frozen::{FrozenError, FrozenMeta};
+use strata_core::frozen::{FrozenError, FrozenMeta, check_checksum};
 use strata_core::run_dir::{CheckpointDir, checkpoint_names, copy_frozen};
 use strata_core::{
     Config, ConfigError, EpochMetrics, LayerSummary, Rng, RunDir, Summary, exit_code,
@@ -113,6 +113,14 @@ impl From<CoordinatorError> for Status {
 }
 
 type Result<T, E = CoordinatorError> = std::result::Result<T, E>;
+
+/// An I/O error on `path`.
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CoordinatorError + '_ {
+    move |source| CoordinatorError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
 
 /// Where the process binaries are.
 #[derive(Clone, Debug)]
@@ -237,8 +245,7 @@ impl Coordinator {
     /// previous coordinator left live.
     pub fn new(settings: Settings) -> Result<Self> {
         let runs = settings.data_dir.runs();
-        std::fs::create_dir_all(&runs)
-            .map_err(|source| CoordinatorError::Io { path: runs, source })?;
+        std::fs::create_dir_all(&runs).map_err(io(&runs))?;
         let registry = Registry::open(&settings.data_dir.registry())?;
         let mut inner = Inner {
             registry,
@@ -571,10 +578,6 @@ impl Inner {
     /// above them.
     fn copy_frozen(&mut self, id: i64, config: &Config, from: &FromRun) -> Result<()> {
         let out = self.out_dir(id);
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| CoordinatorError::Io { path, source }
-        };
         std::fs::create_dir_all(out.root()).map_err(io(out.root()))?;
         let path = out.config();
         std::fs::write(&path, config.to_toml()?).map_err(io(&path))?;
@@ -637,21 +640,10 @@ impl Inner {
         let bytes = dir
             .blob(&entry)
             .map_err(|e| CoordinatorError::corrupt(what(), e))?;
-        let found = fnv1a(&bytes);
-        if found != entry.checksum {
-            let mismatch = FrozenError::Checksum {
-                layer: k as usize,
-                expected: entry.checksum,
-                found,
-            };
-            return Err(CoordinatorError::corrupt(what(), mismatch));
-        }
+        check_checksum(k as usize, &bytes, entry.checksum)
+            .map_err(|e| CoordinatorError::corrupt(what(), e))?;
         let summary_path = out.layer(k as usize, layers).summary();
-        let summary =
-            std::fs::read_to_string(&summary_path).map_err(|source| CoordinatorError::Io {
-                path: summary_path,
-                source,
-            })?;
+        let summary = std::fs::read_to_string(&summary_path).map_err(io(&summary_path))?;
         let f = Frozen {
             layer: k,
             path: dir.path(&entry).display().to_string(),
@@ -900,10 +892,6 @@ impl Inner {
     fn logs(&self, id: i64, role: Option<Role>, tail: u64) -> Result<Vec<v1::LogFile>> {
         self.registry.get(id)?;
         let runs = self.settings.data_dir.runs();
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| CoordinatorError::Io { path, source }
-        };
         let mut logs = Vec::new();
         for entry in std::fs::read_dir(&runs).map_err(io(&runs))?.flatten() {
             let name = entry.file_name().to_string_lossy().into_owned();
@@ -1231,15 +1219,8 @@ impl v1::members_server::Members for Coordinator {
                 )
             };
             let bytes = bytes.map_err(|e| CoordinatorError::corrupt(what(), e))?;
-            let found = fnv1a(&bytes);
-            if found != frozen.checksum {
-                let mismatch = FrozenError::Checksum {
-                    layer: frozen.layer as usize,
-                    expected: frozen.checksum,
-                    found,
-                };
-                return Err(CoordinatorError::corrupt(what(), mismatch).into());
-            }
+            check_checksum(frozen.layer as usize, &bytes, frozen.checksum)
+                .map_err(|e| CoordinatorError::corrupt(what(), e))?;
             return Ok(Response::new(stream_blob(bytes, frozen.version, 0)));
         }
         let checkpoint = {

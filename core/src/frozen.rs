@@ -97,14 +97,7 @@ impl FrozenMeta {
     /// The description of layer `layer` in `bytes`, after checking the bytes against the
     /// checksum they were registered with and the tensors against the description.
     pub fn read(layer: usize, bytes: &[u8], expected_checksum: u64) -> Result<Self, FrozenError> {
-        let found = fnv1a(bytes);
-        if found != expected_checksum {
-            return Err(FrozenError::Checksum {
-                layer,
-                expected: expected_checksum,
-                found,
-            });
-        }
+        check_checksum(layer, bytes, expected_checksum)?;
         let invalid = |message: String| FrozenError::Invalid { layer, message };
         let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
             .map_err(|e| invalid(format!("not safetensors: {e}")))?;
@@ -132,6 +125,20 @@ impl FrozenMeta {
             )));
         }
         Ok(meta)
+    }
+}
+
+/// Refuses layer `layer`'s blob unless its bytes carry the checksum it was registered with.
+pub fn check_checksum(layer: usize, bytes: &[u8], expected: u64) -> Result<(), FrozenError> {
+    let found = fnv1a(bytes);
+    if found == expected {
+        Ok(())
+    } else {
+        Err(FrozenError::Checksum {
+            layer,
+            expected,
+            found,
+        })
     }
 }
 

@@ -6,11 +6,11 @@
 //! `sqrt(mean_s |d_s - mean d|^2)`. The score is the mean of that over skills divided by
 //! the mean displacement length: 0 when every start gives the same displacement.
 
-use crate::run::{RunError, frozen_stack};
+use crate::run::{RunError, frozen_layer};
 use serde::Serialize;
 use std::path::Path;
 use strata_actor::rollout::{SkillRollouts, Starts};
-use strata_actor::{Environment, env, load_frozen};
+use strata_actor::{Environment, env};
 use strata_core::{Config, EnvConfig, Rng, RunDir};
 
 /// A start-states file that cannot be read as one.
@@ -149,10 +149,7 @@ pub fn evaluate(
             run_dir.display()
         )));
     }
-    let top = load_frozen(&frozen, k)?
-        .pop()
-        .ok_or_else(|| RunError::Layer(format!("layer {k} did not load")))?;
-    let stack = frozen_stack(&config, run_dir, k)?;
+    let (top, stack) = frozen_layer(&config, run_dir, k)?;
     let layer_config = config.layer(k);
     let mut env = env::build(&config.env)?;
     let starts = match starts {

@@ -186,7 +186,23 @@ pub fn frozen_stack(
     run_dir: &Path,
     k: usize,
 ) -> Result<Arc<FrozenStack>, RunError> {
-    let layers = load_frozen(&RunDir::new(run_dir).frozen(), k - 1)?;
+    stack_of(config, load_frozen(&RunDir::new(run_dir).frozen(), k - 1)?)
+}
+
+/// Frozen layer `k` of a run and the stack of the layers below it, each blob read once.
+pub fn frozen_layer(
+    config: &Config,
+    run_dir: &Path,
+    k: usize,
+) -> Result<(FrozenLayer, Arc<FrozenStack>), RunError> {
+    let mut layers = load_frozen(&RunDir::new(run_dir).frozen(), k)?;
+    let top = layers
+        .pop()
+        .ok_or_else(|| RunError::Layer(format!("layer {k} did not load")))?;
+    Ok((top, stack_of(config, layers)?))
+}
+
+fn stack_of(config: &Config, layers: Vec<FrozenLayer>) -> Result<Arc<FrozenStack>, RunError> {
     for l in &layers {
         l.meta.check_against(config)?;
     }

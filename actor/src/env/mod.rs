@@ -20,7 +20,7 @@ pub use nav::Nav;
 
 use std::path::PathBuf;
 use strata_core::Rng;
-use strata_core::env::{EnvConfig, EnvConfigError, Selector, Wall};
+use strata_core::env::{EnvConfig, EnvConfigError, FetchTask, Selector, Wall};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
@@ -85,15 +85,10 @@ pub fn build(config: &EnvConfig) -> Result<Box<dyn Environment>, EnvError> {
     Ok(match config {
         EnvConfig::Nav(c) => Box::new(Nav::new(c.clone())?),
         EnvConfig::Maze(c) => Box::new(Maze::new(c.clone())?),
-        EnvConfig::FetchReach(_)
-        | EnvConfig::FetchPush(_)
-        | EnvConfig::FetchSlide(_)
-        | EnvConfig::FetchPickAndPlace(_) => {
-            let task = config.fetch_task().ok_or_else(|| {
-                EnvError::ModelMismatch(format!("{} is not a Fetch task", config.kind()))
-            })?;
-            Box::new(Fetch::new(task)?)
-        }
+        EnvConfig::FetchReach(_) => Box::new(Fetch::new(FetchTask::Reach)?),
+        EnvConfig::FetchPush(_) => Box::new(Fetch::new(FetchTask::Push)?),
+        EnvConfig::FetchSlide(_) => Box::new(Fetch::new(FetchTask::Slide)?),
+        EnvConfig::FetchPickAndPlace(_) => Box::new(Fetch::new(FetchTask::PickAndPlace)?),
         EnvConfig::HandReach(_) => Box::new(HandReach::new()?),
         EnvConfig::Ant(c) => Box::new(Locomotion::ant(c)?),
         EnvConfig::HalfCheetah(c) => Box::new(Locomotion::half_cheetah(c)?),
