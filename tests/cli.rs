@@ -3,11 +3,10 @@
 
 mod common;
 
-use common::{Coordinator, strata_run, strata_run_json as json};
+use common::{Coordinator, run_dir, strata_run, strata_run_json as json};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use strata_core::RunDir;
 use strata_core::run_dir::Figure;
 
 /// One cluster at a time: on 2 cores, parallel runs would slow each other's epochs enough to
@@ -132,7 +131,7 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     // The same bar as `strata train`'s 15-epoch test: the algorithm code is the same.
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
     assert!(ratio >= 1.8, "coverage ratio {ratio}: {done}");
-    let run_dir = RunDir::new(done["out_dir"].as_str().unwrap());
+    let run_dir = run_dir(tmp.path(), &done);
     assert!(
         run_dir.summary().exists() && run_dir.layer(1, 1).figure(Figure::Skills).exists(),
         "{done}"
@@ -212,8 +211,7 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     let checkpoint = stopped["last_checkpoint"].as_str().unwrap();
     let epoch = stopped["epoch"].as_u64().unwrap();
     assert!(
-        checkpoint.ends_with(&format!("epoch-{epoch:06}"))
-            && std::path::Path::new(checkpoint).exists(),
+        checkpoint.ends_with(&format!("epoch-{epoch:06}")) && tmp.path().join(checkpoint).exists(),
         "the final checkpoint is the last epoch's: {stopped}"
     );
 

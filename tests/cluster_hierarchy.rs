@@ -4,10 +4,10 @@
 
 mod common;
 
-use common::{Coordinator, strata_run, strata_run_json as json};
+use common::{Coordinator, run_dir, strata_run, strata_run_json as json};
 use serde_json::Value;
+use std::path::Path;
 use std::time::{Duration, Instant};
-use strata_core::RunDir;
 use strata_core::run_dir::Figure;
 
 /// `strata run ARGS`, which must fail; its stderr.
@@ -60,7 +60,7 @@ fn layers(lengths: &[usize], env_steps: usize, epochs: usize) -> String {
 /// Check a finished run of `k` layers, which trained layers `first..=k` itself: per-layer
 /// outputs, frozen registrations, events, and the top layer's actors acting through the
 /// frozen stack they downloaded.
-fn check_layers(url: &str, run: &Value, k: usize, first: usize) {
+fn check_layers(url: &str, data: &Path, run: &Value, k: usize, first: usize) {
     let id = run["id"].as_i64().unwrap().to_string();
     assert_eq!(
         (run["layer"].as_u64(), run["layers"].as_u64()),
@@ -78,7 +78,7 @@ fn check_layers(url: &str, run: &Value, k: usize, first: usize) {
         Some(k),
         "{run}"
     );
-    let dir = RunDir::new(run["out_dir"].as_str().unwrap());
+    let dir = run_dir(data, run);
     for layer in 1..=k {
         let d = dir.layer(layer, k);
         let figures = [Figure::Skills, Figure::Coverage, Figure::Curves].map(|f| d.figure(f));
@@ -142,7 +142,7 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
         .as_i64()
         .unwrap();
     let run2 = finished(url, id2);
-    check_layers(url, &run2, 2, 1);
+    check_layers(url, tmp.path(), &run2, 2, 1);
     let cov: Vec<u64> = run2["summary"]["layers"]
         .as_array()
         .unwrap()
@@ -164,7 +164,7 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
     )["id"]
         .as_i64()
         .unwrap();
-    check_layers(url, &finished(url, id3), 3, 1);
+    check_layers(url, tmp.path(), &finished(url, id3), 3, 1);
 
     // Layer 2 on top of run two's frozen layer 1, without retraining it.
     let id = json(
@@ -183,7 +183,7 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
         .as_i64()
         .unwrap();
     let run = finished(url, id);
-    check_layers(url, &run, 2, 2);
+    check_layers(url, tmp.path(), &run, 2, 2);
     assert_eq!(
         run["summary"]["layers"][0], run2["summary"]["layers"][0],
         "layer 1 is run two's"
@@ -236,7 +236,7 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
         e.contains("skill_length 10") && e.contains("has 2, 5, true"),
         "{e}"
     );
-    let frozen = RunDir::new(run2["out_dir"].as_str().unwrap()).frozen();
+    let frozen = run_dir(tmp.path(), &run2).frozen();
     let blob = frozen.path(&frozen.entries().unwrap()[0]);
     let mut bytes = std::fs::read(&blob).unwrap();
     bytes[100] ^= 1;

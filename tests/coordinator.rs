@@ -7,8 +7,8 @@ use common::Coordinator;
 use strata_proto::v1::members_client::MembersClient;
 use strata_proto::v1::runs_client::RunsClient;
 use strata_proto::v1::{
-    FetchWeightsRequest, GetLogsRequest, GetRunRequest, HeartbeatRequest, ListRunsRequest,
-    RegisterRequest, Role, Run, StartRunRequest, StopRunRequest, WatchRunRequest,
+    ExportWeightsRequest, FetchWeightsRequest, GetLogsRequest, GetRunRequest, HeartbeatRequest,
+    ListRunsRequest, RegisterRequest, Role, Run, StartRunRequest, StopRunRequest, WatchRunRequest,
 };
 use tonic::Code;
 
@@ -36,6 +36,15 @@ fn start(name: &str, epochs: usize) -> StartRunRequest {
         actors: 2,
         ..Default::default()
     }
+}
+
+/// Every run the coordinator lists.
+async fn listed(c: &mut RunsClient<tonic::transport::Channel>) -> Vec<Run> {
+    c.list_runs(ListRunsRequest::default())
+        .await
+        .unwrap()
+        .into_inner()
+        .runs
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -175,6 +184,7 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
         slot: 0,
         pid: std::process::id(),
         progress: None,
+        token: String::new(),
     };
     let reply = members.heartbeat(beat.clone()).await.unwrap().into_inner();
     assert!(reply.stop);
@@ -194,32 +204,39 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
         role: Role::Actor as i32,
         slot: 0,
         pid: std::process::id(),
+        token: String::new(),
     };
     let e = members.register(who).await.unwrap_err();
     assert_eq!(
         (e.code(), e.message()),
         (Code::NotFound, "run 42 not found")
     );
+    // Weights go to members of live runs only; users export them through Runs.
     let e = members
         .fetch_weights(FetchWeightsRequest {
             run_id: 42,
-            layer: 0,
-            frozen: false,
+            role: Role::Actor as i32,
+            pid: std::process::id(),
+            ..Default::default()
         })
         .await
         .unwrap_err();
+    assert!(
+        e.code() == Code::FailedPrecondition
+            && e.message().contains("not a process of live run 42"),
+        "{e:?}"
+    );
+    let export = |layer, frozen| ExportWeightsRequest {
+        id: 42,
+        layer,
+        frozen,
+    };
+    let e = c.export_weights(export(0, false)).await.unwrap_err();
     assert_eq!(
         (e.code(), e.message()),
         (Code::NotFound, "run 42 not found")
     );
-    let e = members
-        .fetch_weights(FetchWeightsRequest {
-            run_id: 42,
-            layer: 1,
-            frozen: true,
-        })
-        .await
-        .unwrap_err();
+    let e = c.export_weights(export(1, true)).await.unwrap_err();
     assert_eq!(
         (e.code(), e.message()),
         (Code::NotFound, "run 42 has no frozen layer 1")
@@ -229,15 +246,7 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
         .await
         .unwrap_err();
     assert_eq!(e.code(), Code::InvalidArgument);
-    assert!(
-        c.list_runs(ListRunsRequest::default())
-            .await
-            .unwrap()
-            .into_inner()
-            .runs
-            .is_empty(),
-        "nothing was registered"
-    );
+    assert!(listed(&mut c).await.is_empty(), "nothing was registered");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -322,4 +331,211 @@ async fn health_and_reflection_describe_the_services_without_the_proto_files() {
             "{name} is not in the descriptor"
         );
     }
+}
+
+/// What a hostile or careless client sends is refused quickly, by name, without the
+/// coordinator reading files it names or echoing large inputs, and it stays up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_requests_are_refused_by_name_and_the_coordinator_stays_up() {
+    let data = tempfile::tempdir().unwrap();
+    let server = start_server(&data);
+    let mut c = RunsClient::connect(server.url.clone()).await.unwrap();
+    let refused = |r: Result<tonic::Response<Run>, tonic::Status>| {
+        let e = r.unwrap_err();
+        assert!(e.message().len() <= 2100, "{} bytes", e.message().len());
+        e
+    };
+    // Once overflowed a worker thread's stack and aborted the coordinator.
+    let deep = format!("{}=1", vec!["a"; 20_000].join("."));
+    let e = refused(
+        c.start_run(StartRunRequest {
+            overrides: vec![deep],
+            ..start("x", 5)
+        })
+        .await,
+    );
+    assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+    let e = refused(c.start_run(start(&"n".repeat(3 << 20), 5)).await);
+    assert!(
+        e.code() == Code::InvalidArgument && e.message().starts_with("name:"),
+        "{e:?}"
+    );
+    let line = format!("seed = {}", "x".repeat(3 << 20));
+    let e = refused(
+        c.start_run(StartRunRequest {
+            config_toml: line,
+            ..start("x", 5)
+        })
+        .await,
+    );
+    assert_eq!(e.code(), Code::InvalidArgument);
+    // Layout paths are not opened: a FIFO once froze every RPC, and any file was probed.
+    let fifo = data.path().join("fifo");
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    for layout in [fifo.to_str().unwrap(), "/etc/shadow", "/dev/zero"] {
+        let started = std::time::Instant::now();
+        let e = refused(
+            c.start_run(StartRunRequest {
+                config_toml: "[env]\nkind = \"maze\"\n".into(),
+                overrides: vec![format!("env.layout={layout}")],
+                ..start("x", 5)
+            })
+            .await,
+        );
+        assert!(
+            e.code() == Code::InvalidArgument && e.message().contains("not a built-in layout"),
+            "{layout}: {e:?}"
+        );
+        assert!(started.elapsed() < std::time::Duration::from_secs(2));
+    }
+    for (set, key) in [
+        ("collect.num_envs=100000", "collect.num_envs"),
+        ("sac.hidden=[100000, 100000]", "sac.hidden"),
+        ("train.epochs=100000000", "train.epochs"),
+        ("reward.prior_samples=1000000000000", "reward.prior_samples"),
+        ("sac.log_std_min=-inf", "sac.log_std_min"),
+        ("env.start=[nan, nan]", "env.start[0]"),
+    ] {
+        let e = refused(
+            c.start_run(StartRunRequest {
+                overrides: vec![set.into()],
+                ..start("x", 5)
+            })
+            .await,
+        );
+        assert!(
+            e.code() == Code::InvalidArgument && e.message().contains(&format!("`{key}`")),
+            "{set}: {e:?}"
+        );
+    }
+    assert!(
+        listed(&mut c).await.is_empty(),
+        "still serving, and nothing was registered"
+    );
+}
+
+/// A run never inherits an old run's id or files, its outcome comes from its own learner,
+/// a process that merely knows a learner's pid cannot speak for it, replies name paths
+/// relative to the data dir, and the coordinator takes on no more runs than it may.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn runs_get_fresh_ids_their_own_outcome_and_no_forged_reports() {
+    use strata_proto::v1::{EpochMetrics, LearnerProgress, RunState, Summary};
+    let data = tempfile::tempdir().unwrap();
+    // Left by a run of a registry that is gone: a forged result where run 1 would write.
+    let old = data.path().join("runs/1");
+    std::fs::create_dir_all(&old).unwrap();
+    std::fs::write(
+        old.join("summary.json"),
+        r#"{"coverage": 99999, "forged": true}"#,
+    )
+    .unwrap();
+    let server = Coordinator::start_with(
+        env!("CARGO_BIN_EXE_strata-coordinator"),
+        data.path(),
+        "127.0.0.1:0",
+        &["--max-runs", "1"],
+    );
+    let mut c = RunsClient::connect(server.url.clone()).await.unwrap();
+    let run = c.start_run(start("fresh", 3)).await.unwrap().into_inner();
+    assert_eq!(run.id, 2, "id 1 has a run directory already");
+    assert_eq!(run.out_dir, "runs/2");
+    let e = c.start_run(start("second", 3)).await.unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted, "{e:?}");
+
+    // Knowing the learner's pid (GetRun shows it) is not enough to speak for it.
+    let learner = run
+        .members
+        .iter()
+        .find(|m| m.role == Role::Learner as i32)
+        .unwrap()
+        .pid;
+    let mut members = MembersClient::connect(server.url.clone()).await.unwrap();
+    let forged = HeartbeatRequest {
+        run_id: run.id,
+        role: Role::Learner as i32,
+        slot: 0,
+        pid: learner,
+        progress: Some(LearnerProgress {
+            epoch: 1,
+            env_steps: 1,
+            metrics: Some(EpochMetrics::default()),
+            checkpoint: "/etc".into(),
+            checkpoint_epoch: 1,
+            summary: Some(Summary {
+                coverage: 99999,
+                ..Default::default()
+            }),
+        }),
+        token: "0".repeat(32),
+    };
+    let e = members.heartbeat(forged.clone()).await.unwrap_err();
+    assert_eq!(e.code(), Code::PermissionDenied, "{e:?}");
+    let who = RegisterRequest {
+        run_id: run.id,
+        role: Role::Learner as i32,
+        slot: 0,
+        pid: learner,
+        token: String::new(),
+    };
+    let e = members.register(who).await.unwrap_err();
+    assert_eq!(e.code(), Code::PermissionDenied, "{e:?}");
+    let e = members
+        .fetch_weights(FetchWeightsRequest {
+            run_id: run.id,
+            role: Role::Learner as i32,
+            pid: learner,
+            ..Default::default()
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::PermissionDenied, "{e:?}");
+
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    let done = loop {
+        let r = c
+            .get_run(GetRunRequest { id: run.id })
+            .await
+            .unwrap()
+            .into_inner();
+        if r.state == RunState::Succeeded as i32 || r.state == RunState::Failed as i32 {
+            break r;
+        }
+        assert!(std::time::Instant::now() < deadline, "{r:?}");
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    };
+    assert_eq!(done.state, RunState::Succeeded as i32, "{}", done.reason);
+    let summary = done.summary.unwrap();
+    assert_eq!(summary.epochs, 3, "its own summary");
+    assert!(summary.coverage < 99999);
+    assert!(
+        done.last_checkpoint.starts_with("runs/2/") && done.epoch == 3,
+        "{}",
+        done.last_checkpoint
+    );
+    let logs = c
+        .get_logs(GetLogsRequest {
+            id: run.id,
+            role: Role::Learner as i32,
+            tail_bytes: 100,
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .logs;
+    assert_eq!(logs[0].path, "runs/2-learner-0.log");
+    assert!(!logs[0].text.is_empty() && logs[0].text.len() <= 100);
+
+    // A deleted run's id is not handed out again.
+    c.delete_run(strata_proto::v1::DeleteRunRequest { id: run.id })
+        .await
+        .unwrap();
+    let next = c.start_run(start("after", 3)).await.unwrap().into_inner();
+    assert_eq!(next.id, 3);
+    c.stop_run(StopRunRequest { id: next.id }).await.unwrap();
 }

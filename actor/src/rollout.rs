@@ -204,10 +204,15 @@ impl Collector {
                 let skill_end = slot.t_skill >= skill_length;
                 if diverged {
                     self.diverged += 1;
-                    tracing::warn!(
-                        diverged_episodes = self.diverged,
-                        "the physics diverged; the episode ends and its last transition is dropped"
-                    );
+                    // Counted, and told at 1, 2, 4, 8, ...: an environment that diverges every
+                    // episode costs a few log lines, not one per episode.
+                    if self.diverged.is_power_of_two() {
+                        tracing::warn!(
+                            diverged_episodes = self.diverged,
+                            "the physics diverged; the episode ends and its last transition is \
+                             dropped (told again when the count doubles)"
+                        );
+                    }
                 } else {
                     batch.push(
                         &xs[i],

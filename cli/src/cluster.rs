@@ -7,12 +7,11 @@ use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use strata_cli::process::Ended;
-use strata_core::{EpochMetrics, LayerSummary, Summary};
+use strata_core::{Config, EpochMetrics, LayerSummary, Summary};
 use strata_proto::convert::short_name;
-use strata_proto::v1::members_client::MembersClient;
 use strata_proto::v1::runs_client::RunsClient;
 use strata_proto::v1::{
-    self, DeleteRunRequest, FetchWeightsRequest, GetLogsRequest, GetRunRequest, ListRunsRequest,
+    self, DeleteRunRequest, ExportWeightsRequest, GetLogsRequest, GetRunRequest, ListRunsRequest,
     RunState, StartRunRequest, StopRunRequest, WatchRunRequest,
 };
 use strata_proto::weights;
@@ -172,8 +171,11 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<En
             from_run,
             layers,
         } => {
-            let text = std::fs::read_to_string(&config)
-                .with_context(|| format!("reading {}", config.display()))?;
+            // Loaded here, where the files it names (a maze layout) are the user's to read:
+            // the coordinator gets the resolved config and opens no path of it.
+            let text = Config::load(&config, &set)
+                .and_then(|c| c.to_toml())
+                .with_context(|| format!("loading {}", config.display()))?;
             let name = name.unwrap_or_else(|| {
                 config
                     .file_stem()
@@ -184,7 +186,7 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<En
             let request = StartRunRequest {
                 name,
                 config_toml: text,
-                overrides: set,
+                overrides: Vec::new(),
                 actors: actors.unwrap_or(0),
                 from_run: from_run.unwrap_or(0),
                 from_layers: layers.unwrap_or(0),
@@ -320,13 +322,12 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<En
             }
         }
         RunCommand::Export { id, out } => {
-            let mut members = MembersClient::new(channel);
-            let request = FetchWeightsRequest {
-                run_id: id,
+            let request = weights::WeightsRequest::Export(ExportWeightsRequest {
+                id,
                 layer: 0,
                 frozen: false,
-            };
-            let blob = weights::fetch(&mut members, request, 3)
+            });
+            let blob = weights::fetch(&channel, &request, 3)
                 .await
                 .with_context(|| format!("downloading the weights of run {id}"))?;
             // Whole or not at all: a reader never sees half a file.

@@ -89,6 +89,23 @@ pub fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
 pub struct Member {
     pub assignment: v1::Assignment,
     pub heartbeats: Heartbeats,
+    who: v1::RegisterRequest,
+}
+
+impl Member {
+    /// A `Members/FetchWeights` request of layer `layer`'s weights, from this process.
+    pub fn weights_request(&self, layer: u32, frozen: bool) -> v1::FetchWeightsRequest {
+        let w = &self.who;
+        v1::FetchWeightsRequest {
+            run_id: w.run_id,
+            layer,
+            frozen,
+            token: w.token.clone(),
+            role: w.role,
+            slot: w.slot,
+            pid: w.pid,
+        }
+    }
 }
 
 /// Register with the coordinator that launched this process and start the heartbeats;
@@ -102,11 +119,13 @@ pub fn join(
     stop: &Arc<AtomicBool>,
 ) -> anyhow::Result<Member> {
     let pid = std::process::id();
+    let token = strata_proto::member::token_from_env();
     let who = v1::RegisterRequest {
         run_id,
         role: role as i32,
         slot,
         pid,
+        token: token.clone(),
     };
     let assignment = register(url, &who, std::time::Duration::from_secs(30), stop)?;
     let beat = v1::HeartbeatRequest {
@@ -115,11 +134,13 @@ pub fn join(
         slot,
         pid,
         progress: None,
+        token,
     };
     let heartbeats = Heartbeats::start(url.to_string(), beat, stop.clone())?;
     Ok(Member {
         assignment,
         heartbeats,
+        who,
     })
 }
 

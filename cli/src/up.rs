@@ -4,7 +4,7 @@ use crate::process;
 use anyhow::{Context, Result};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use strata_coordinator::server::{Binaries, ServeOptions, serve};
+use strata_coordinator::server::{Binaries, Limits, ServeOptions, serve};
 
 #[derive(clap::Args)]
 pub struct UpArgs {
@@ -17,6 +17,12 @@ pub struct UpArgs {
     /// Address to serve gRPC on (port 0 picks a free one; the first line on stdout names it).
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: SocketAddr,
+    /// Live runs at most; StartRun past it is refused (RESOURCE_EXHAUSTED).
+    #[arg(long, default_value_t = Limits::default().runs)]
+    max_runs: usize,
+    /// Learner and actor processes of all live runs at most.
+    #[arg(long, default_value_t = Limits::default().processes)]
+    max_processes: usize,
 }
 
 /// Serve until Ctrl-C or SIGTERM, which stop every run with a checkpoint.
@@ -28,6 +34,10 @@ pub fn up(args: UpArgs) -> Result<process::Ended> {
         listen: args.listen,
         bins,
         default_actors: args.actors,
+        limits: Limits {
+            runs: args.max_runs,
+            processes: args.max_processes,
+        },
     };
     let data_dir = args.data_dir.display().to_string();
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;

@@ -42,6 +42,32 @@ impl DataDir {
         self.runs().join(format!("{id}-{role}-{slot}.log"))
     }
 
+    /// `path` as replies show it: relative to the data dir (host paths stay on the host).
+    pub fn relative(&self, path: &Path) -> String {
+        path.strip_prefix(&self.root)
+            .unwrap_or(path)
+            .display()
+            .to_string()
+    }
+
+    /// The highest run id that run directories or logs in [`Self::runs`] carry (0: none):
+    /// ids up to it are not handed out again, even by a registry that lost track of them.
+    pub fn highest_run_id(&self) -> std::io::Result<i64> {
+        let mut highest = 0;
+        for entry in std::fs::read_dir(self.runs())?.flatten() {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            let digits = name
+                .split(|c: char| !c.is_ascii_digit())
+                .next()
+                .unwrap_or("");
+            if let Ok(id) = digits.parse::<i64>() {
+                highest = highest.max(id);
+            }
+        }
+        Ok(highest)
+    }
+
     /// The role and slot of run `id` whose log a file named `name` in [`Self::runs`] is.
     pub fn log_of(id: i64, name: &str) -> Option<(Role, u32)> {
         let rest = name.strip_prefix(&format!("{id}-"))?.strip_suffix(".log")?;
@@ -62,5 +88,16 @@ mod tests {
         assert_eq!(DataDir::log_of(7, name), Some((Role::Actor, 3)));
         assert_eq!(DataDir::log_of(17, name), None);
         assert_eq!(DataDir::log_of(7, "7-driver-0.log"), None);
+        assert_eq!(data.relative(&log), "runs/7-actor-3.log");
+    }
+
+    #[test]
+    fn the_highest_id_counts_directories_and_logs() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = DataDir::new(dir.path());
+        std::fs::create_dir_all(data.run(3).root()).unwrap();
+        std::fs::write(data.log(12, Role::Learner, 0), "").unwrap();
+        std::fs::write(data.runs().join("notes.txt"), "").unwrap();
+        assert_eq!(data.highest_run_id().unwrap(), 12);
     }
 }

@@ -13,6 +13,7 @@ use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
+use strata_proto::member::TOKEN_ENV;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
@@ -28,6 +29,34 @@ pub enum LaunchError {
     },
     #[error("waiting for pid {pid}: {source}")]
     Wait { pid: u32, source: std::io::Error },
+    #[error("drawing a process secret from /dev/urandom: {0}")]
+    Secret(std::io::Error),
+}
+
+/// 128 random bits in hex: the secret a launched process proves it is ours with.
+fn new_token() -> Result<String, LaunchError> {
+    use std::io::Read;
+    let mut bytes = [0u8; 16];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .map_err(LaunchError::Secret)?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Compares in time independent of where the strings differ.
+fn same_secret(a: &str, b: &str) -> bool {
+    a.len() == b.len()
+        && a.bytes()
+            .zip(b.bytes())
+            .fold(0, |acc, (x, y)| acc | (x ^ y))
+            == 0
+}
+
+/// A launched process: its pid and the secret it was given (in [`TOKEN_ENV`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Launched {
+    pub pid: u32,
+    pub token: String,
 }
 
 /// One process of a run: a learner or an actor in its slot.
@@ -85,11 +114,14 @@ pub struct Ended {
     pub spec: ProcessSpec,
     pub pid: u32,
     pub exit: Exit,
+    /// How long it ran (since this coordinator launched or adopted it).
+    pub lived: Duration,
 }
 
 struct Process {
     spec: ProcessSpec,
     pid: u32,
+    token: String,
     /// None for an adopted process.
     child: Option<Child>,
     /// Ours to signal: a child, or an adopted pid that runs the command we would launch.
@@ -99,6 +131,13 @@ struct Process {
 }
 
 impl Process {
+    fn is(&self, role: Role, slot: u32, pid: u32, token: &str) -> bool {
+        self.spec.role == role
+            && self.spec.slot == slot
+            && self.pid == pid
+            && same_secret(&self.token, token)
+    }
+
     /// Only ever a pid that is ours (see `ours`): never a recycled one.
     fn signal(&self, sig: Signal) {
         if self.ours {
@@ -149,7 +188,8 @@ pub struct ProcessLauncher {
 }
 
 impl ProcessLauncher {
-    pub fn launch(&mut self, spec: ProcessSpec) -> Result<u32, LaunchError> {
+    pub fn launch(&mut self, spec: ProcessSpec) -> Result<Launched, LaunchError> {
+        let token = new_token()?;
         let log = OpenOptions::new()
             .create(true)
             .append(true)
@@ -164,6 +204,7 @@ impl ProcessLauncher {
         })?;
         let child = Command::new(&spec.program)
             .args(&spec.args)
+            .env(TOKEN_ENV, &token)
             .stdin(Stdio::null())
             .stdout(log)
             .stderr(err)
@@ -180,22 +221,25 @@ impl ProcessLauncher {
         self.processes.push(Process {
             spec,
             pid,
+            token: token.clone(),
             child: Some(child),
             ours: true,
             since: Instant::now(),
             heard: None,
         });
-        Ok(pid)
+        Ok(Launched { pid, token })
     }
 
     /// Follow a process that a previous coordinator launched from `spec`. A pid that no
     /// longer runs that command is taken as gone at the next [`reap`](Self::reap).
-    pub fn adopt(&mut self, spec: ProcessSpec, pid: u32) {
+    pub fn adopt(&mut self, spec: ProcessSpec, launched: Launched) {
+        let Launched { pid, token } = launched;
         let ours = runs_spec(pid, &spec);
         tracing::info!(role = %spec.role, slot = spec.slot, pid, ours, "adopted");
         self.processes.push(Process {
             spec,
             pid,
+            token,
             child: None,
             ours,
             since: Instant::now(),
@@ -211,12 +255,17 @@ impl ProcessLauncher {
             .collect()
     }
 
-    /// Record a heartbeat. False when no process of ours has that role, slot and pid.
-    pub fn heartbeat(&mut self, role: Role, slot: u32, pid: u32) -> bool {
+    /// Whether the process in (`role`, `slot`) has that pid and was given that secret.
+    pub fn is_member(&self, role: Role, slot: u32, pid: u32, token: &str) -> bool {
+        self.processes.iter().any(|p| p.is(role, slot, pid, token))
+    }
+
+    /// Record a heartbeat. False when no process of ours has that role, slot, pid and secret.
+    pub fn heartbeat(&mut self, role: Role, slot: u32, pid: u32, token: &str) -> bool {
         match self
             .processes
             .iter_mut()
-            .find(|p| p.spec.role == role && p.spec.slot == slot && p.pid == pid)
+            .find(|p| p.is(role, slot, pid, token))
         {
             Some(p) => {
                 p.heard = Some(Instant::now());
@@ -258,6 +307,7 @@ impl ProcessLauncher {
             let quiet = p.heard.unwrap_or(p.since).elapsed();
             match exit {
                 Some(exit) => ended.push(Ended {
+                    lived: p.since.elapsed(),
                     spec: p.spec,
                     pid: p.pid,
                     exit,
@@ -281,6 +331,7 @@ impl ProcessLauncher {
                         }
                     }
                     ended.push(Ended {
+                        lived: p.since.elapsed(),
                         spec: p.spec,
                         pid: p.pid,
                         exit: Exit::Silent(silence),
@@ -318,6 +369,7 @@ impl ProcessLauncher {
             };
             tracing::warn!(role = %p.spec.role, slot = p.spec.slot, pid = p.pid, "did not stop within {grace:?}; killed");
             ended.push(Ended {
+                lived: p.since.elapsed(),
                 spec: p.spec,
                 pid: p.pid,
                 exit,
@@ -353,7 +405,7 @@ mod tests {
         let mut l = ProcessLauncher::default();
         l.launch(spec(dir.path(), 0, "echo hello; exit 3")).unwrap();
         l.launch(spec(dir.path(), 1, "kill -9 $$")).unwrap();
-        let sleeper = l.launch(spec(dir.path(), 2, "sleep 30")).unwrap();
+        let sleeper = l.launch(spec(dir.path(), 2, "sleep 30")).unwrap().pid;
         let start = Instant::now();
         let mut ended = Vec::new();
         while ended.len() < 2 && start.elapsed() < Duration::from_secs(10) {
@@ -411,12 +463,12 @@ mod tests {
     fn a_silent_process_is_killed_and_one_that_beats_is_left_alone() {
         let dir = tempfile::tempdir().unwrap();
         let mut l = ProcessLauncher::default();
-        let silent = l.launch(spec(dir.path(), 0, "sleep 30")).unwrap();
+        let silent = l.launch(spec(dir.path(), 0, "sleep 30")).unwrap().pid;
         let beating = l.launch(spec(dir.path(), 1, "sleep 30")).unwrap();
         let start = Instant::now();
         let mut ended = Vec::new();
         while ended.is_empty() {
-            assert!(l.heartbeat(Role::Actor, 1, beating));
+            assert!(l.heartbeat(Role::Actor, 1, beating.pid, &beating.token));
             ended = l.reap(Duration::from_millis(300)).unwrap();
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -425,11 +477,17 @@ mod tests {
             (ended[0].pid, ended[0].exit),
             (silent, Exit::Silent(Duration::from_millis(300)))
         );
-        assert_eq!(l.running(), vec![(Role::Actor, 1, beating)]);
+        assert_eq!(l.running(), vec![(Role::Actor, 1, beating.pid)]);
         assert!(
-            !l.heartbeat(Role::Actor, 1, beating + 1),
+            !l.heartbeat(Role::Actor, 1, beating.pid + 1, &beating.token),
             "a pid that is not the slot's is not a member"
         );
+        assert!(
+            !l.heartbeat(Role::Actor, 1, beating.pid, "")
+                && !l.is_member(Role::Actor, 1, beating.pid, &"0".repeat(32)),
+            "nor is the right pid without its secret"
+        );
+        assert!(l.is_member(Role::Actor, 1, beating.pid, &beating.token));
     }
 
     #[test]
@@ -469,7 +527,11 @@ mod tests {
         let mut l = ProcessLauncher::default();
         let mut moved = s.clone();
         moved.args[3] = "http://new:2".into();
-        l.adopt(moved, other.id());
+        let as_launched = |pid| Launched {
+            pid,
+            token: "t".into(),
+        };
+        l.adopt(moved, as_launched(other.id()));
         // The same pid, but another command (another run's): not ours, so taken as gone and
         // never signalled.
         let mut wrong = ProcessLauncher::default();
@@ -484,7 +546,7 @@ mod tests {
             ],
             ..s
         };
-        wrong.adopt(elsewhere, other.id());
+        wrong.adopt(elsewhere, as_launched(other.id()));
         assert_eq!(
             wrong.reap(Duration::from_secs(60)).unwrap()[0].exit,
             Exit::Gone
@@ -500,6 +562,27 @@ mod tests {
         let status = other.wait().unwrap();
         assert!(status.success(), "it got our SIGTERM: {status}");
         assert_eq!(l.reap(Duration::from_secs(60)).unwrap()[0].exit, Exit::Gone);
+    }
+
+    #[test]
+    fn each_process_gets_its_own_secret_in_its_environment_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut l = ProcessLauncher::default();
+        let script = format!("echo \"${TOKEN_ENV}\"; echo \"$0 $*\"");
+        let a = l.launch(spec(dir.path(), 0, &script)).unwrap();
+        let b = l.launch(spec(dir.path(), 1, &script)).unwrap();
+        assert_eq!(a.token.len(), 32);
+        assert_ne!(a.token, b.token);
+        let start = Instant::now();
+        let mut ended = 0;
+        while ended < 2 && start.elapsed() < Duration::from_secs(10) {
+            ended += l.reap(Duration::from_secs(60)).unwrap().len();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let log = std::fs::read_to_string(dir.path().join("actor-0.log")).unwrap();
+        let mut lines = log.lines();
+        assert_eq!(lines.next(), Some(a.token.as_str()));
+        assert!(!lines.next().unwrap().contains(&a.token), "not in argv");
     }
 
     #[test]

@@ -74,6 +74,12 @@ const MIGRATIONS: &[&str] = &[
     UPDATE runs SET metrics = json_set(metrics,
         '$.coverage', CAST(json_extract(metrics, '$.coverage') AS INTEGER))
     WHERE json_valid(metrics) AND json_type(metrics, '$.coverage') = 'real';",
+    // Run ids are never reused: SQLite hands a deleted run's id to the next insert, and a
+    // new run with an old id would meet the old run's directory and logs.
+    "CREATE TABLE id_sequence (name TEXT PRIMARY KEY, last INTEGER NOT NULL);
+    INSERT INTO id_sequence VALUES ('runs', COALESCE((SELECT MAX(id) FROM runs), 0));",
+    // The secret each process was launched with: a restarted coordinator checks it too.
+    "ALTER TABLE members ADD COLUMN token TEXT NOT NULL DEFAULT '';",
 ];
 
 #[derive(Debug, thiserror::Error)]
@@ -263,6 +269,8 @@ pub struct Member {
     pub role: Role,
     pub slot: u32,
     pub pid: u32,
+    /// The secret it was launched with.
+    pub token: String,
     pub started_at: i64,
     pub last_heartbeat: i64,
 }
@@ -386,10 +394,26 @@ impl Registry {
         out_dir: &str,
     ) -> Result<RunRecord, RegistryError> {
         let t = now();
-        self.conn.execute("INSERT INTO runs (name, config, state, out_dir, created_at, updated_at) VALUES (?1, ?2, ?3, ?4, ?5, ?5)", params![name, config, RunState::Pending.as_str(), out_dir, t])?;
-        let id = self.conn.last_insert_rowid();
+        let tx = self.conn.unchecked_transaction()?;
+        let id: i64 = tx.query_row(
+            "UPDATE id_sequence SET last = MAX(last, (SELECT COALESCE(MAX(id), 0) FROM runs)) + 1
+             WHERE name = 'runs' RETURNING last",
+            [],
+            |r| r.get(0),
+        )?;
+        tx.execute("INSERT INTO runs (id, name, config, state, out_dir, created_at, updated_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?6)", params![id, name, config, RunState::Pending.as_str(), out_dir, t])?;
+        tx.commit()?;
         self.event(id, EventKind::State, RunState::Pending.as_str())?;
         self.get(id)
+    }
+
+    /// Never hand out ids up to `id` (say, of run directories a lost registry left behind).
+    pub fn reserve_ids_through(&self, id: i64) -> Result<(), RegistryError> {
+        self.conn.execute(
+            "UPDATE id_sequence SET last = MAX(last, ?1) WHERE name = 'runs'",
+            [id],
+        )?;
+        Ok(())
     }
 
     pub fn set_out_dir(&self, id: i64, out_dir: &str) -> Result<(), RegistryError> {
@@ -573,12 +597,19 @@ impl Registry {
 
     /// A process joined the run (`slot`: its index among its role's), or replaced the one in
     /// that slot.
-    pub fn join(&self, id: i64, role: Role, slot: u32, pid: u32) -> Result<(), RegistryError> {
+    pub fn join(
+        &self,
+        id: i64,
+        role: Role,
+        slot: u32,
+        pid: u32,
+        token: &str,
+    ) -> Result<(), RegistryError> {
         self.get(id)?;
         self.conn.execute(
-            "INSERT OR REPLACE INTO members (run, role, slot, pid, started_at, last_heartbeat)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?5)",
-            params![id, role.as_str(), slot, pid, now()],
+            "INSERT OR REPLACE INTO members (run, role, slot, pid, token, started_at, last_heartbeat)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?6)",
+            params![id, role.as_str(), slot, pid, token, now()],
         )?;
         self.event(id, EventKind::Joined, &format!("{role} {slot} (pid {pid})"))
     }
@@ -602,7 +633,7 @@ impl Registry {
     }
 
     pub fn members(&self, id: i64) -> Result<Vec<Member>, RegistryError> {
-        let mut stmt = self.conn.prepare("SELECT role, slot, pid, started_at, last_heartbeat FROM members WHERE run = ?1 ORDER BY role, slot")?;
+        let mut stmt = self.conn.prepare("SELECT role, slot, pid, token, started_at, last_heartbeat FROM members WHERE run = ?1 ORDER BY role, slot")?;
         let rows = stmt.query_map([id], |r| {
             Ok((
                 r.get::<_, String>(0)?,
@@ -610,14 +641,16 @@ impl Registry {
                 r.get(2)?,
                 r.get(3)?,
                 r.get(4)?,
+                r.get(5)?,
             ))
         })?;
         rows.map(|row| {
-            let (r, slot, pid, started_at, last_heartbeat) = row?;
+            let (r, slot, pid, token, started_at, last_heartbeat) = row?;
             Ok(Member {
                 role: role(r)?,
                 slot,
                 pid,
+                token,
                 started_at,
                 last_heartbeat,
             })
@@ -748,6 +781,28 @@ mod tests {
     }
 
     #[test]
+    fn a_deleted_runs_id_is_never_handed_out_again() {
+        let (_d, path, r) = registry();
+        let a = r.create_run("a", "", "/a").unwrap();
+        let b = r.create_run("b", "", "/b").unwrap();
+        for id in [a.id, b.id] {
+            r.set_state(id, RunState::Failed, Some("x")).unwrap();
+            r.delete(id).unwrap();
+        }
+        let c = r.create_run("c", "", "/c").unwrap();
+        assert_eq!((a.id, b.id, c.id), (1, 2, 3));
+        r.reserve_ids_through(10).unwrap();
+        r.reserve_ids_through(4).unwrap();
+        drop(r);
+        let r = Registry::open(&path).unwrap();
+        assert_eq!(r.create_run("d", "", "/d").unwrap().id, 11);
+        assert!(
+            r.events(c.id, 0).unwrap().len() == 1,
+            "c's events are its own"
+        );
+    }
+
+    #[test]
     fn frozen_layers_and_layer_changes_are_kept() {
         let (_d, path, r) = registry();
         let run = r.create_run("h", "", "/h").unwrap();
@@ -795,11 +850,11 @@ mod tests {
             .unwrap();
         r.record_checkpoint(b.id, 1, 6, "/b/checkpoints/epoch-000006")
             .unwrap();
-        r.join(b.id, Role::Learner, 0, 100).unwrap();
-        r.join(b.id, Role::Actor, 0, 101).unwrap();
-        r.join(b.id, Role::Actor, 1, 102).unwrap();
+        r.join(b.id, Role::Learner, 0, 100, "t0").unwrap();
+        r.join(b.id, Role::Actor, 0, 101, "t").unwrap();
+        r.join(b.id, Role::Actor, 1, 102, "t").unwrap();
         r.leave(b.id, Role::Actor, 0, "killed by signal 9").unwrap();
-        r.join(b.id, Role::Actor, 0, 103).unwrap();
+        r.join(b.id, Role::Actor, 0, 103, "t").unwrap();
         drop(r);
 
         let r = Registry::open(&path).unwrap();

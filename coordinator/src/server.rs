@@ -8,16 +8,17 @@
 //! in one place, at the service impls.
 
 use crate::data_dir::DataDir;
-use crate::launcher::{Exit, LaunchError, ProcessLauncher, ProcessSpec};
+use crate::launcher::{Exit, LaunchError, Launched, ProcessLauncher, ProcessSpec};
 use crate::registry::{EventKind, Frozen, Registry, RegistryError, RunRecord, RunState};
 use crate::role::Role;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use strata_core::checksum::fnv1a;
-use strata_core::frozen::{FrozenError, FrozenMeta, check_checksum};
+use strata_core::frozen::{FrozenError, FrozenMeta, MAX_BLOB_BYTES, check_checksum};
+use strata_core::fs::{read_regular, read_regular_text, read_tail};
 use strata_core::run_dir::{CheckpointDir, checkpoint_names, copy_frozen};
 use strata_core::{
     Config, ConfigError, EpochMetrics, LayerSummary, Rng, RunDir, Summary, exit_code,
@@ -32,7 +33,11 @@ pub const MAX_ACTORS: u32 = 16;
 pub const HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(10);
 /// Restarts of a crashed learner before the run is failed.
 pub const MAX_LEARNER_RESTARTS: u64 = 3;
+/// Log bytes `GetLogs` sends of each log when the request names no number, and at most.
 const LOG_TAIL: u64 = 64 << 10;
+const MAX_LOG_TAIL: u64 = 1 << 20;
+/// The largest summary.json it reads.
+const MAX_SUMMARY: u64 = 1 << 20;
 
 /// Why a request cannot be done, or what went wrong doing it.
 #[derive(Debug, thiserror::Error)]
@@ -46,6 +51,16 @@ pub enum CoordinatorError {
     /// The request's config (as `StartRun` names it).
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The right process, the wrong secret: a forgery, or a process of another coordinator.
+    #[error(
+        "{role} {slot} (pid {pid}) of run {run}: the secret does not match the one it was launched with"
+    )]
+    Forged {
+        run: i64,
+        role: Role,
+        slot: u32,
+        pid: u32,
+    },
     #[error("{role} {slot} (pid {pid}) is not a process of live run {run}")]
     NotAMember {
         run: i64,
@@ -61,6 +76,9 @@ pub enum CoordinatorError {
     NoLayer { run: i64, layer: u32 },
     #[error("run {0} has no checkpoint yet")]
     NoCheckpoint(i64),
+    /// Past one of the coordinator's [`Limits`].
+    #[error("{0}")]
+    Exhausted(String),
     /// Saved weights that are gone, unreadable, or fail their checksum: never served.
     #[error("{what}: {source}")]
     Corrupt {
@@ -90,12 +108,39 @@ impl CoordinatorError {
     }
 }
 
+/// The data dir this process serves, left out of every message a client sees: replies name
+/// paths relative to it.
+static DATA_ROOT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// The most of a message a reply carries: an error never echoes a large input back.
+const MAX_MESSAGE: usize = 2048;
+
+/// `text` as a client sees it: paths relative to the data dir, at most [`MAX_MESSAGE`] bytes.
+fn for_client(text: &str) -> String {
+    let mut text = match DATA_ROOT.get() {
+        Some(root) if !root.is_empty() => text.replace(&format!("{root}/"), ""),
+        _ => text.to_string(),
+    };
+    if text.len() > MAX_MESSAGE {
+        let mut end = MAX_MESSAGE;
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let more = text.len() - end;
+        text.truncate(end);
+        text.push_str(&format!("... ({more} bytes more)"));
+    }
+    text
+}
+
 impl From<CoordinatorError> for Status {
     fn from(e: CoordinatorError) -> Self {
         use CoordinatorError as E;
-        let message = e.to_string();
+        let message = for_client(&e.to_string());
         match e {
             E::Invalid { .. } | E::Config(_) => Status::invalid_argument(message),
+            E::Forged { .. } => Status::permission_denied(message),
+            E::Exhausted(_) => Status::resource_exhausted(message),
             E::NotAMember { .. } | E::TooFewFrozen { .. } | E::NoCheckpoint(_) => {
                 Status::failed_precondition(message)
             }
@@ -152,6 +197,51 @@ pub struct Settings {
     pub url: String,
     /// Actors of a run that does not ask for a number.
     pub default_actors: u32,
+    pub limits: Limits,
+}
+
+/// What one coordinator takes on at most; `StartRun` past a limit is RESOURCE_EXHAUSTED.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Live runs (pending, running, stopping).
+    pub runs: usize,
+    /// Learner and actor processes of all live runs together.
+    pub processes: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            runs: 8,
+            processes: 64,
+        }
+    }
+}
+
+/// A run name's most bytes.
+const MAX_NAME_BYTES: usize = 256;
+/// An actor that ends within this long of its start counts as crashed at once.
+const ACTOR_STABLE: Duration = Duration::from_secs(60);
+/// Crashes in a row (each within [`ACTOR_STABLE`]) after which the run fails.
+const MAX_ACTOR_CRASHES: u32 = 8;
+
+/// How long to wait before relaunching an actor that crashed `crashes` times in a row, or
+/// None when it has crashed too often: 0.25 s, doubling, at most 30 s.
+fn actor_backoff(crashes: u32) -> Option<Duration> {
+    (crashes <= MAX_ACTOR_CRASHES).then(|| {
+        let doubled =
+            Duration::from_millis(250).saturating_mul(1 << crashes.saturating_sub(1).min(16));
+        doubled.min(Duration::from_secs(30))
+    })
+}
+
+/// An actor slot waiting to be relaunched.
+#[derive(Clone, Copy, Debug, Default)]
+struct Relaunch {
+    /// Crashes in a row.
+    crashes: u32,
+    /// When to launch it again (None: it runs).
+    due: Option<Instant>,
 }
 
 struct Inner {
@@ -159,6 +249,8 @@ struct Inner {
     settings: Settings,
     /// The processes of every live run.
     live: HashMap<i64, ProcessLauncher>,
+    /// Actor slots of live runs that crashed, by (run, slot).
+    relaunch: HashMap<(i64, u32), Relaunch>,
 }
 
 #[derive(Clone)]
@@ -244,13 +336,16 @@ impl Coordinator {
     /// Open the registry under the data dir and adopt the processes of every run that a
     /// previous coordinator left live.
     pub fn new(settings: Settings) -> Result<Self> {
+        let _ = DATA_ROOT.set(settings.data_dir.root().display().to_string());
         let runs = settings.data_dir.runs();
         std::fs::create_dir_all(&runs).map_err(io(&runs))?;
         let registry = Registry::open(&settings.data_dir.registry())?;
+        registry.reserve_ids_through(settings.data_dir.highest_run_id().map_err(io(&runs))?)?;
         let mut inner = Inner {
             registry,
             settings,
             live: HashMap::new(),
+            relaunch: HashMap::new(),
         };
         for run in inner
             .registry
@@ -259,7 +354,11 @@ impl Coordinator {
             let mut launcher = ProcessLauncher::default();
             let members = inner.registry.members(run.id)?;
             for m in &members {
-                launcher.adopt(inner.spec(run.id, m.role, m.slot), m.pid);
+                let launched = Launched {
+                    pid: m.pid,
+                    token: m.token.clone(),
+                };
+                launcher.adopt(inner.spec(run.id, m.role, m.slot), launched);
             }
             inner.registry.event(
                 run.id,
@@ -335,10 +434,11 @@ impl Inner {
                 pid: m.pid,
             })
             .collect();
+        let data = &self.settings.data_dir;
         let last_checkpoint = self
             .registry
             .last_checkpoint(run.id)?
-            .map(|c| c.path)
+            .map(|c| data.relative(Path::new(&c.path)))
             .unwrap_or_default();
         let metrics: Option<EpochMetrics> = run.metrics.as_deref().and_then(|m| {
             serde_json::from_str(m)
@@ -364,8 +464,8 @@ impl Inner {
             id: run.id,
             name: run.name,
             state: v1::RunState::from(run.state) as i32,
-            reason: run.reason.unwrap_or_default(),
-            out_dir: run.out_dir,
+            reason: for_client(run.reason.as_deref().unwrap_or_default()),
+            out_dir: data.relative(Path::new(&run.out_dir)),
             layer: run.layer,
             epoch: run.epoch,
             env_steps: run.env_steps,
@@ -438,19 +538,7 @@ impl Inner {
     /// holds a checkpoint (a restart), and starts it otherwise.
     fn assignment(&self, who: &v1::RegisterRequest) -> Result<v1::Assignment> {
         let run = self.registry.get(who.run_id)?;
-        let r = role(who.role)?;
-        if !self
-            .live
-            .get(&who.run_id)
-            .is_some_and(|p| p.running().contains(&(r, who.slot, who.pid)))
-        {
-            return Err(CoordinatorError::NotAMember {
-                run: who.run_id,
-                role: r,
-                slot: who.slot,
-                pid: who.pid,
-            });
-        }
+        let r = self.check_member(who.run_id, who.role, who.slot, who.pid, &who.token)?;
         let launch = self
             .registry
             .times_joined(run.id, r, who.slot)?
@@ -477,10 +565,57 @@ impl Inner {
         })
     }
 
+    /// Room for one more run of `actors` actors, within [`Limits`].
+    fn check_capacity(&self, actors: u32) -> Result<()> {
+        let limits = self.settings.limits;
+        let processes: usize = self.live.values().map(|p| p.running().len()).sum();
+        if self.live.len() >= limits.runs {
+            return Err(CoordinatorError::Exhausted(format!(
+                "{} runs are live, the most this coordinator takes (--max-runs)",
+                self.live.len()
+            )));
+        }
+        if processes + 1 + actors as usize > limits.processes {
+            return Err(CoordinatorError::Exhausted(format!(
+                "{processes} processes run; 1 learner and {actors} actors more would pass the \
+                 limit of {} (--max-processes)",
+                limits.processes
+            )));
+        }
+        Ok(())
+    }
+
+    /// The role of the live process (`role`, `slot`, `pid`) of run `id`, if it holds the
+    /// secret it was launched with.
+    fn check_member(&self, id: i64, role: i32, slot: u32, pid: u32, token: &str) -> Result<Role> {
+        let r = self::role(role)?;
+        let processes = self.live.get(&id);
+        if processes.is_some_and(|p| p.is_member(r, slot, pid, token)) {
+            return Ok(r);
+        }
+        let (run, role) = (id, r);
+        if processes.is_some_and(|p| p.running().contains(&(r, slot, pid))) {
+            Err(CoordinatorError::Forged {
+                run,
+                role,
+                slot,
+                pid,
+            })
+        } else {
+            Err(CoordinatorError::NotAMember {
+                run,
+                role,
+                slot,
+                pid,
+            })
+        }
+    }
+
     fn launch(&mut self, id: i64, role: Role, slot: u32) -> Result<()> {
         let spec = self.spec(id, role, slot);
-        let pid = self.live.entry(id).or_default().launch(spec)?;
-        self.registry.join(id, role, slot, pid)?;
+        let launched = self.live.entry(id).or_default().launch(spec)?;
+        self.registry
+            .join(id, role, slot, launched.pid, &launched.token)?;
         Ok(())
     }
 
@@ -556,7 +691,8 @@ impl Inner {
         let mut checksums = Vec::new();
         for f in &frozen[..layers as usize] {
             let what = || format!("frozen layer {} of run {from_run}: {}", f.layer, f.path);
-            let bytes = std::fs::read(&f.path).map_err(|e| CoordinatorError::corrupt(what(), e))?;
+            let bytes = read_regular(Path::new(&f.path), MAX_BLOB_BYTES)
+                .map_err(|e| CoordinatorError::corrupt(what(), e))?;
             let meta = FrozenMeta::read(f.layer as usize, &bytes, f.checksum)
                 .map_err(|e| CoordinatorError::corrupt(format!("run {from_run}"), e))?;
             meta.check_against(config)
@@ -591,7 +727,8 @@ impl Inner {
         .map_err(|e| CoordinatorError::corrupt(format!("run {}", from.run), e))?;
         for entry in &copied {
             let summary_path = out.layer(entry.layer, config.num_layers()).summary();
-            let summary = std::fs::read_to_string(&summary_path).map_err(io(&summary_path))?;
+            let summary =
+                read_regular_text(&summary_path, MAX_SUMMARY).map_err(io(&summary_path))?;
             let f = Frozen {
                 layer: entry.layer as u32,
                 path: out.frozen().path(entry).display().to_string(),
@@ -643,7 +780,7 @@ impl Inner {
         check_checksum(k as usize, &bytes, entry.checksum)
             .map_err(|e| CoordinatorError::corrupt(what(), e))?;
         let summary_path = out.layer(k as usize, layers).summary();
-        let summary = std::fs::read_to_string(&summary_path).map_err(io(&summary_path))?;
+        let summary = read_regular_text(&summary_path, MAX_SUMMARY).map_err(io(&summary_path))?;
         let f = Frozen {
             layer: k,
             path: dir.path(&entry).display().to_string(),
@@ -735,6 +872,7 @@ impl Inner {
                 .last_checkpoint(id)?
                 .is_none_or(|c| c.path != p.checkpoint)
         {
+            self.check_checkpoint_path(&run, &p.checkpoint)?;
             self.registry
                 .record_checkpoint(id, run.layer, p.checkpoint_epoch, &p.checkpoint)?;
             self.registry
@@ -767,8 +905,41 @@ impl Inner {
             if e.spec.role == Role::Learner {
                 learner_exit = Some(e.exit);
             } else if run.state == RunState::Running {
-                tracing::info!(run = id, slot = e.spec.slot, exit = %e.exit, "replacing actor");
-                self.launch(id, Role::Actor, e.spec.slot)?;
+                let slot = e.spec.slot;
+                let r = self.relaunch.entry((id, slot)).or_default();
+                r.crashes = if e.lived >= ACTOR_STABLE {
+                    1
+                } else {
+                    r.crashes + 1
+                };
+                let Some(wait) = actor_backoff(r.crashes) else {
+                    let log = self.settings.data_dir.log(id, Role::Actor, slot);
+                    let why = format!(
+                        "actor {slot} ended {} times in a row, each within {} s of its start \
+                         (last: {}; log: {})",
+                        r.crashes,
+                        ACTOR_STABLE.as_secs(),
+                        e.exit,
+                        self.settings.data_dir.relative(&log)
+                    );
+                    return self.finish(id, RunState::Failed, Some(&why));
+                };
+                tracing::info!(run = id, slot, exit = %e.exit, ?wait, "replacing actor");
+                r.due = Some(Instant::now() + wait);
+            }
+        }
+        let due: Vec<u32> = self
+            .relaunch
+            .iter()
+            .filter(|((run, _), r)| *run == id && r.due.is_some_and(|t| t <= Instant::now()))
+            .map(|((_, slot), _)| *slot)
+            .collect();
+        for slot in due {
+            if let Some(r) = self.relaunch.get_mut(&(id, slot)) {
+                r.due = None;
+            }
+            if self.registry.get(id)?.state == RunState::Running {
+                self.launch(id, Role::Actor, slot)?;
             }
         }
         // A live run whose learner is nowhere (say the coordinator died while restarting
@@ -793,18 +964,34 @@ impl Inner {
         if run.state == RunState::Running && exit.success() && (run.layer as usize) < layers {
             return self.advance_layer(run, layers);
         }
-        // The learner's final report carries the summary; from a learner that could not
-        // deliver it, summary.json in its run directory (on this host) tells the same.
-        let summary = self
-            .registry
-            .get(id)?
-            .summary
-            .or_else(|| std::fs::read_to_string(RunDir::new(&run.out_dir).summary()).ok());
+        // The learner's final report carries the summary. From a learner that could not
+        // deliver it, but finished (exit 0, or an adopted one whose exit is unknown),
+        // summary.json tells the same, if it was written after the run was created: never a
+        // file some earlier process left.
+        let reported = self.registry.get(id)?.summary;
+        let finished = exit.success() || exit == Exit::Gone;
+        let summary = match reported {
+            Some(s) => Some(s),
+            None if finished => self.summary_written_by(run),
+            None => None,
+        };
         let log = self.settings.data_dir.log(id, Role::Learner, 0);
+        let log = self.settings.data_dir.relative(&log);
         let stopped = exit == Exit::Code(exit_code::STOPPED);
         let (next, reason) = match (run.state, summary) {
-            (RunState::Running, Some(s)) if !stopped => {
+            (RunState::Running, Some(s)) if finished => {
                 self.registry.set_summary(id, s.trim())?;
+                if let Some(done) = stored_summary(id, &s) {
+                    // The progress an adopted run's learner could not report any more.
+                    let metrics = run.metrics.as_deref().unwrap_or("{}");
+                    self.registry.record_progress(
+                        id,
+                        run.layer,
+                        done.epochs as u64,
+                        done.env_steps,
+                        metrics,
+                    )?;
+                }
                 match self.register_frozen_layer(run, run.layer, layers) {
                     Ok(_) => (RunState::Succeeded, None),
                     Err(why) => (RunState::Failed, Some(why.to_string())),
@@ -851,29 +1038,66 @@ impl Inner {
                     Some(_) => (
                         RunState::Failed,
                         Some(format!(
-                            "learner {exit} after {restarts} restarts (log: {})",
-                            log.display()
+                            "learner {exit} after {restarts} restarts (log: {log})"
                         )),
                     ),
                     None => (
                         RunState::Failed,
                         Some(format!(
-                            "learner {exit} before its first checkpoint (log: {})",
-                            log.display()
+                            "learner {exit} before its first checkpoint (log: {log})"
                         )),
                     ),
                 }
             }
             _ => (
                 RunState::Failed,
-                Some(format!("learner {exit} (log: {})", log.display())),
+                Some(format!("learner {exit} (log: {log})")),
             ),
         };
         self.finish(id, next, reason.as_deref())
     }
 
+    /// summary.json of the run's directory, if it was written since the run was created.
+    fn summary_written_by(&self, run: &RunRecord) -> Option<String> {
+        let path = RunDir::new(&run.out_dir).summary();
+        let written = std::fs::metadata(&path).and_then(|m| m.modified()).ok()?;
+        let created = std::time::UNIX_EPOCH + Duration::from_secs(run.created_at.max(0) as u64);
+        if written < created {
+            tracing::warn!(run = run.id, "ignoring a summary.json older than the run");
+            return None;
+        }
+        read_regular_text(&path, MAX_SUMMARY).ok()
+    }
+
+    /// A checkpoint directory a learner reports: it must lie inside its own run directory
+    /// (no `..`, no symbolic link out of it).
+    fn check_checkpoint_path(&self, run: &RunRecord, reported: &str) -> Result<()> {
+        let invalid = |message: &str| CoordinatorError::Invalid {
+            field: "progress.checkpoint",
+            message: format!("{message}; refused"),
+        };
+        let path = Path::new(reported);
+        let root = Path::new(&run.out_dir);
+        let plain = path.components().all(|c| {
+            matches!(
+                c,
+                std::path::Component::Normal(_) | std::path::Component::RootDir
+            )
+        });
+        if !plain || !path.starts_with(root) {
+            return Err(invalid("not a directory inside the run's own directory"));
+        }
+        let real = (path.canonicalize(), root.canonicalize());
+        match real {
+            (Ok(p), Ok(r)) if p.starts_with(&r) && p.is_dir() => Ok(()),
+            (Ok(_), Ok(_)) => Err(invalid("leads out of the run's directory")),
+            _ => Err(invalid("does not exist")),
+        }
+    }
+
     /// Stop what is left of the run's processes and move the run to `next`.
     fn finish(&mut self, id: i64, next: RunState, reason: Option<&str>) -> Result<()> {
+        self.relaunch.retain(|(run, _), _| *run != id);
         let run = self.registry.get(id)?;
         if next == RunState::Stopped && run.state == RunState::Running {
             self.registry.set_state(id, RunState::Stopping, None)?;
@@ -902,15 +1126,14 @@ impl Inner {
                 continue;
             }
             let path = entry.path();
-            let bytes = std::fs::read(&path).map_err(io(&path))?;
-            let from = bytes.len().saturating_sub(tail as usize);
+            let bytes = read_tail(&path, tail).map_err(io(&path))?;
             logs.push((
                 r,
                 v1::LogFile {
                     role: v1::Role::from(r) as i32,
                     slot,
-                    path: path.display().to_string(),
-                    text: String::from_utf8_lossy(&bytes[from..]).into_owned(),
+                    path: self.settings.data_dir.relative(&path),
+                    text: String::from_utf8_lossy(&bytes).into_owned(),
                 },
             ));
         }
@@ -933,6 +1156,13 @@ impl v1::runs_server::Runs for Coordinator {
             }
             .into());
         }
+        if req.name.len() > MAX_NAME_BYTES {
+            return Err(CoordinatorError::Invalid {
+                field: "name",
+                message: format!("{} bytes, more than {MAX_NAME_BYTES}", req.name.len()),
+            }
+            .into());
+        }
         let mut inner = self.lock();
         let actors = if req.actors == 0 {
             inner.settings.default_actors
@@ -946,6 +1176,7 @@ impl v1::runs_server::Runs for Coordinator {
             }
             .into());
         }
+        inner.check_capacity(actors)?;
         let config =
             Config::from_toml(&req.config_toml, &req.overrides).map_err(CoordinatorError::from)?;
         let from = if req.from_run != 0 || req.from_layers != 0 {
@@ -1067,7 +1298,7 @@ impl v1::runs_server::Runs for Coordinator {
                         number,
                         time: Some(timestamp(e.at)),
                         kind: v1::run_event::Kind::from(e.kind) as i32,
-                        detail: e.detail,
+                        detail: for_client(&e.detail),
                         run: Some(run.clone()),
                     };
                     if tx.send(Ok(event)).await.is_err() {
@@ -1092,14 +1323,25 @@ impl v1::runs_server::Runs for Coordinator {
             r if r == v1::Role::Unspecified as i32 => None,
             r => Some(role(r)?),
         };
-        let tail = if req.tail_bytes == 0 {
-            LOG_TAIL
-        } else {
-            req.tail_bytes
+        let tail = match req.tail_bytes {
+            0 => LOG_TAIL,
+            n => n.min(MAX_LOG_TAIL),
         };
         Ok(Response::new(v1::GetLogsResponse {
             logs: self.lock().logs(req.id, which, tail)?,
         }))
+    }
+
+    type ExportWeightsStream = WeightsStream;
+
+    async fn export_weights(
+        &self,
+        request: Request<v1::ExportWeightsRequest>,
+    ) -> Result<Response<Self::ExportWeightsStream>, Status> {
+        let req = request.into_inner();
+        Ok(Response::new(
+            self.weights(req.id, req.layer, req.frozen).await?,
+        ))
     }
 }
 
@@ -1109,7 +1351,9 @@ fn checkpoint_policy(dir: &CheckpointDir) -> Result<(Vec<u8>, u64)> {
     use checkpoint_names::{POLICY, POLICY_VERSION, WEIGHTS};
     let path = dir.tensors();
     let what = || path.display().to_string();
-    let bytes = std::fs::read(&path).map_err(|e| CoordinatorError::corrupt(what(), e))?;
+    let bytes = dir
+        .read_checked(&path)
+        .map_err(|e| CoordinatorError::corrupt("checkpoint".into(), e))?;
     let all = safetensors::SafeTensors::deserialize(&bytes)
         .map_err(|e| CoordinatorError::corrupt(what(), e))?;
     let policy: Vec<(String, safetensors::tensor::TensorView)> = all
@@ -1130,8 +1374,9 @@ fn checkpoint_policy(dir: &CheckpointDir) -> Result<(Vec<u8>, u64)> {
     let blob =
         safetensors::serialize(policy, None).map_err(|e| CoordinatorError::corrupt(what(), e))?;
     let state_path = dir.state();
-    let text = std::fs::read(&state_path)
-        .map_err(|e| CoordinatorError::corrupt(state_path.display().to_string(), e))?;
+    let text = dir
+        .read_checked(&state_path)
+        .map_err(|e| CoordinatorError::corrupt("checkpoint".into(), e))?;
     let state: serde_json::Value = serde_json::from_slice(&text)
         .map_err(|e| CoordinatorError::corrupt(state_path.display().to_string(), e))?;
     Ok((blob, state[POLICY_VERSION].as_u64().unwrap_or(0)))
@@ -1163,30 +1408,26 @@ impl v1::members_server::Members for Coordinator {
         request: Request<v1::HeartbeatRequest>,
     ) -> Result<Response<v1::HeartbeatResponse>, Status> {
         let hb = request.into_inner();
-        let r = role(hb.role)?;
         let mut inner = self.lock();
-        let known = inner
-            .live
-            .get_mut(&hb.run_id)
-            .is_some_and(|p| p.heartbeat(r, hb.slot, hb.pid));
-        if known {
-            inner
-                .registry
-                .heartbeat(hb.run_id, r, hb.slot)
-                .map_err(CoordinatorError::from)?;
-            if let (Some(progress), Role::Learner) = (&hb.progress, r) {
-                inner.record_report(hb.run_id, progress)?;
+        let r = match inner.check_member(hb.run_id, hb.role, hb.slot, hb.pid, &hb.token) {
+            Ok(r) => r,
+            Err(e @ CoordinatorError::NotAMember { .. }) => {
+                tracing::warn!(error = %e, "heartbeat from a process no live run has; telling it to stop");
+                return Ok(Response::new(v1::HeartbeatResponse { stop: true }));
             }
-        } else {
-            tracing::warn!(
-                run = hb.run_id,
-                role = %r,
-                slot = hb.slot,
-                pid = hb.pid,
-                "heartbeat from a process no live run has; telling it to stop"
-            );
+            Err(e) => return Err(e.into()),
+        };
+        if let Some(p) = inner.live.get_mut(&hb.run_id) {
+            p.heartbeat(r, hb.slot, hb.pid, &hb.token);
         }
-        Ok(Response::new(v1::HeartbeatResponse { stop: !known }))
+        inner
+            .registry
+            .heartbeat(hb.run_id, r, hb.slot)
+            .map_err(CoordinatorError::from)?;
+        if let (Some(progress), Role::Learner) = (&hb.progress, r) {
+            inner.record_report(hb.run_id, progress)?;
+        }
+        Ok(Response::new(v1::HeartbeatResponse { stop: false }))
     }
 
     type FetchWeightsStream = ReceiverStream<Result<v1::WeightsChunk, Status>>;
@@ -1196,64 +1437,58 @@ impl v1::members_server::Members for Coordinator {
         request: Request<v1::FetchWeightsRequest>,
     ) -> Result<Response<Self::FetchWeightsStream>, Status> {
         let req = request.into_inner();
-        if req.frozen {
+        self.lock()
+            .check_member(req.run_id, req.role, req.slot, req.pid, &req.token)?;
+        Ok(Response::new(
+            self.weights(req.run_id, req.layer, req.frozen).await?,
+        ))
+    }
+}
+
+impl Coordinator {
+    /// The frozen blob of `layer`, or the policy of the run's latest registered checkpoint
+    /// (`layer` 0 or the run's current one), read off the lock and verified.
+    async fn weights(&self, id: i64, layer: u32, frozen: bool) -> Result<WeightsStream> {
+        if frozen {
             let frozen = self
                 .lock()
                 .registry
-                .frozen(req.run_id)
-                .map_err(CoordinatorError::from)?
+                .frozen(id)?
                 .into_iter()
-                .find(|f| f.layer == req.layer)
-                .ok_or(CoordinatorError::NoFrozenLayer {
-                    run: req.run_id,
-                    layer: req.layer,
-                })?;
+                .find(|f| f.layer == layer)
+                .ok_or(CoordinatorError::NoFrozenLayer { run: id, layer })?;
             let path = frozen.path.clone();
-            let bytes = tokio::task::spawn_blocking(move || std::fs::read(&path))
-                .await
-                .map_err(|e| Status::internal(e.to_string()))?;
-            let what = || {
-                format!(
-                    "frozen layer {} of run {}: {}",
-                    frozen.layer, req.run_id, frozen.path
-                )
-            };
+            let bytes =
+                tokio::task::spawn_blocking(move || read_regular(Path::new(&path), MAX_BLOB_BYTES))
+                    .await
+                    .map_err(|e| CoordinatorError::corrupt("reading weights".into(), e))?;
+            let what = || format!("frozen layer {} of run {id}", frozen.layer);
             let bytes = bytes.map_err(|e| CoordinatorError::corrupt(what(), e))?;
             check_checksum(frozen.layer as usize, &bytes, frozen.checksum)
                 .map_err(|e| CoordinatorError::corrupt(what(), e))?;
-            return Ok(Response::new(stream_blob(bytes, frozen.version, 0)));
+            return Ok(stream_blob(bytes, frozen.version, 0));
         }
         let checkpoint = {
             let inner = self.lock();
-            let run = inner
-                .registry
-                .get(req.run_id)
-                .map_err(CoordinatorError::from)?;
-            let layer = if req.layer == 0 { run.layer } else { req.layer };
+            let run = inner.registry.get(id)?;
+            let layer = if layer == 0 { run.layer } else { layer };
             if layer != run.layer {
-                return Err(CoordinatorError::NoLayer {
-                    run: req.run_id,
-                    layer,
-                }
-                .into());
+                return Err(CoordinatorError::NoLayer { run: id, layer });
             }
             inner
                 .registry
-                .last_checkpoint(req.run_id)
-                .map_err(CoordinatorError::from)?
-                .ok_or(CoordinatorError::NoCheckpoint(req.run_id))?
+                .last_checkpoint(id)?
+                .ok_or(CoordinatorError::NoCheckpoint(id))?
         };
         let dir = CheckpointDir::at(&checkpoint.path);
         let (blob, policy_version) = tokio::task::spawn_blocking(move || checkpoint_policy(&dir))
             .await
-            .map_err(|e| Status::internal(e.to_string()))??;
-        Ok(Response::new(stream_blob(
-            blob,
-            policy_version,
-            checkpoint.epoch,
-        )))
+            .map_err(|e| CoordinatorError::corrupt("reading weights".into(), e))??;
+        Ok(stream_blob(blob, policy_version, checkpoint.epoch))
     }
 }
+
+type WeightsStream = ReceiverStream<Result<v1::WeightsChunk, Status>>;
 
 /// A blob as `WeightsChunk`s, each naming the whole blob's length and checksum.
 fn stream_blob(
@@ -1330,6 +1565,7 @@ pub struct ServeOptions {
     pub listen: SocketAddr,
     pub bins: Binaries,
     pub default_actors: u32,
+    pub limits: Limits,
 }
 
 /// Serve `Runs`, `Members`, `grpc.health.v1` and server reflection on `listen` until
@@ -1361,6 +1597,7 @@ pub async fn serve(
         bins: opts.bins,
         url: format!("http://{dial}"),
         default_actors: opts.default_actors,
+        limits: opts.limits,
     };
     let coordinator = Coordinator::new(settings)?;
 
@@ -1404,4 +1641,43 @@ pub async fn serve(
         .await;
     following.abort();
     Ok(served?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_crashing_actor_waits_longer_each_time_and_then_fails_the_run() {
+        let waits: Vec<Option<Duration>> = (1..=MAX_ACTOR_CRASHES + 1).map(actor_backoff).collect();
+        let ms = |n| Some(Duration::from_millis(n));
+        assert_eq!(
+            waits,
+            vec![
+                ms(250),
+                ms(500),
+                ms(1000),
+                ms(2000),
+                ms(4000),
+                ms(8000),
+                ms(16000),
+                ms(30000),
+                None
+            ]
+        );
+    }
+
+    #[test]
+    fn client_messages_are_short_and_name_no_host_path() {
+        let _ = DATA_ROOT.set("/srv/strata".into());
+        assert_eq!(
+            for_client("/srv/strata/runs/7/summary.json: gone"),
+            "runs/7/summary.json: gone"
+        );
+        let long = for_client(&"é".repeat(5000));
+        assert!(
+            long.len() < MAX_MESSAGE + 40 && long.ends_with("bytes more)"),
+            "{long}"
+        );
+    }
 }

@@ -16,7 +16,7 @@ pub enum ConfigError {
         path: String,
         source: std::io::Error,
     },
-    #[error("config: {0}")]
+    #[error("config: {}", excerpt(&.0.to_string(), 1000))]
     Parse(#[from] toml::de::Error),
     #[error("config: cannot be written as TOML: {0}")]
     Serialise(#[from] toml::ser::Error),
@@ -24,6 +24,9 @@ pub enum ConfigError {
     Invalid { key: String, message: String },
     #[error("--set {0}: expected key=value")]
     Override(String),
+    /// Input past one of [`limits`]: refused before it is parsed further.
+    #[error("config: {0}")]
+    TooLarge(String),
     #[error("config: layer {layer} (entry {layer} of [[layers]]), `{key}`: {message}")]
     Layer {
         layer: usize,
@@ -37,6 +40,103 @@ fn invalid(key: &str, message: impl Into<String>) -> ConfigError {
         key: key.into(),
         message: message.into(),
     }
+}
+
+/// Upper bounds of a config's counts and of the input that states it, checked before
+/// anything is parsed deeply or allocated: beyond them a run cannot fit a host or end in
+/// reasonable time. Each is far above what the shipped configs use.
+pub mod limits {
+    /// Bytes of config text.
+    pub const CONFIG_BYTES: usize = 1 << 20;
+    /// `--set` overrides, and the bytes of each.
+    pub const OVERRIDES: usize = 256;
+    pub const OVERRIDE_BYTES: usize = 4096;
+    /// Dotted parts of an override's key (`env.start` has 2).
+    pub const KEY_DEPTH: usize = 8;
+    /// `train.epochs`, `train.patience`, `eval.every`, `checkpoint.every` (per layer).
+    pub const EPOCHS: usize = 100_000;
+    /// `collect.steps_per_epoch` (and a layer's `env_steps_per_epoch`), `collect.actor_batch`.
+    pub const STEPS_PER_EPOCH: usize = 10_000_000;
+    pub const NUM_ENVS: usize = 4096;
+    pub const ENV_THREADS: usize = 256;
+    /// Gradient steps per epoch (`sac.steps`, `discriminator.steps`).
+    pub const GRADIENT_STEPS: usize = 1_000_000;
+    /// `sac.batch_size`, `discriminator.batch_size`.
+    pub const BATCH_SIZE: usize = 1 << 20;
+    /// Hidden layers of a network, and the width of each.
+    pub const HIDDEN_LAYERS: usize = 16;
+    pub const HIDDEN_WIDTH: usize = 16_384;
+    pub const PRIOR_SAMPLES: usize = 100_000;
+    /// `skills.dim` (and a layer's `skill_dim`), `skills.count`.
+    pub const SKILL_DIM: usize = 256;
+    pub const SKILL_COUNT: usize = 4096;
+    /// `skills.length`, `skills.episode_length` (in a layer's decisions).
+    pub const SKILL_LENGTH: usize = 1_000_000;
+    pub const EVAL_ROLLOUTS: usize = 100_000;
+    pub const CHECKPOINTS_KEPT: usize = 1000;
+    /// Layers of a hierarchy.
+    pub const LAYERS: usize = 16;
+    /// What the learner of one layer may need (replay buffers, networks with their Adam
+    /// state, prior samples, environments), by [`super::Config::memory_estimate`].
+    pub const MEMORY_BYTES: u64 = 16 << 30;
+}
+
+/// At most `limit` characters of `text`, for an error message that must not echo a large
+/// input back.
+fn excerpt(text: &str, limit: usize) -> String {
+    match text.char_indices().nth(limit) {
+        Some((end, _)) => format!("{}... ({} bytes)", &text[..end], text.len()),
+        None => text.to_string(),
+    }
+}
+
+/// What the learner of one layer would allocate, by part (bytes).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MemoryEstimate {
+    /// The SAC replay buffer and the discriminator's buffer, full.
+    pub buffers: u64,
+    /// Parameters of the actor, the critics and their targets and the discriminator, with
+    /// Adam's two moments, and one minibatch's activations.
+    pub networks: u64,
+    /// The thesis reward's prior samples.
+    pub prior: u64,
+    /// The environments an actor steps.
+    pub environments: u64,
+}
+
+impl MemoryEstimate {
+    pub fn total(&self) -> u64 {
+        self.buffers
+            .saturating_add(self.networks)
+            .saturating_add(self.prior)
+            .saturating_add(self.environments)
+    }
+}
+
+impl std::fmt::Display for MemoryEstimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+        write!(
+            f,
+            "about {:.1} GiB (buffers {:.1}, networks {:.1}, prior samples {:.1}, environments {:.1})",
+            gib(self.total()),
+            gib(self.buffers),
+            gib(self.networks),
+            gib(self.prior),
+            gib(self.environments)
+        )
+    }
+}
+
+/// Parameters of an MLP `input -> hidden... -> output` (weights and biases).
+fn mlp_parameters(input: usize, hidden: &[usize], output: usize) -> u64 {
+    let mut sizes = vec![input as u64];
+    sizes.extend(hidden.iter().map(|&h| h as u64));
+    sizes.push(output as u64);
+    sizes
+        .windows(2)
+        .map(|w| w[0].saturating_mul(w[1]).saturating_add(w[1]))
+        .fold(0u64, u64::saturating_add)
 }
 
 impl From<EnvConfigError> for ConfigError {
@@ -450,13 +550,35 @@ fn parse_value(text: &str) -> toml::Value {
 
 /// Apply `key.path=value` overrides to a TOML tree.
 pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<(), ConfigError> {
+    if overrides.len() > limits::OVERRIDES {
+        return Err(ConfigError::TooLarge(format!(
+            "{} overrides, more than {}",
+            overrides.len(),
+            limits::OVERRIDES
+        )));
+    }
     for o in overrides {
+        if o.len() > limits::OVERRIDE_BYTES {
+            return Err(ConfigError::TooLarge(format!(
+                "--set {}: longer than {} bytes",
+                excerpt(o, 40),
+                limits::OVERRIDE_BYTES
+            )));
+        }
         let (key, value) = o
             .split_once('=')
-            .ok_or_else(|| ConfigError::Override(o.clone()))?;
+            .ok_or_else(|| ConfigError::Override(excerpt(o, 80)))?;
         let parts: Vec<&str> = key.trim().split('.').collect();
         if parts.iter().any(|p| p.is_empty()) {
-            return Err(ConfigError::Override(o.clone()));
+            return Err(ConfigError::Override(excerpt(o, 80)));
+        }
+        if parts.len() > limits::KEY_DEPTH {
+            return Err(ConfigError::TooLarge(format!(
+                "--set {}: the key has {} dotted parts; no config key has more than {}",
+                excerpt(key, 40),
+                parts.len(),
+                limits::KEY_DEPTH
+            )));
         }
         let mut node = &mut *table;
         for part in &parts[..parts.len() - 1] {
@@ -476,28 +598,49 @@ pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<
 }
 
 impl Config {
-    /// Parse TOML text with overrides, then validate.
+    /// Parse TOML text with overrides, then validate. Reads no file: a maze layout must be
+    /// built in or inline (see [`Self::load`]).
     pub fn from_toml(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        let config = Self::parse(text, overrides)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn parse(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        if text.len() > limits::CONFIG_BYTES {
+            return Err(ConfigError::TooLarge(format!(
+                "{} bytes of config, more than {}",
+                text.len(),
+                limits::CONFIG_BYTES
+            )));
+        }
         let mut table: toml::Table = toml::from_str(text)?;
         apply_overrides(&mut table, overrides)?;
+        check_finite("", &toml::Value::Table(table.clone()))?;
         // `env.kind` defaults to nav, like every other key defaults (serde cannot default a tag).
         if let Some(env) = table.get_mut("env").and_then(|e| e.as_table_mut()) {
             env.entry("kind")
                 .or_insert_with(|| toml::Value::String("nav".into()));
         }
-        let config: Config = toml::Value::Table(table)
+        toml::Value::Table(table)
             .try_into()
-            .map_err(ConfigError::Parse)?;
-        config.validate()?;
-        Ok(config)
+            .map_err(ConfigError::Parse)
     }
 
+    /// A config file with overrides: the files it names (a maze layout) are read into it,
+    /// then it is validated.
     pub fn load(path: &std::path::Path, overrides: &[String]) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_toml(&text, overrides)
+        let text =
+            crate::fs::read_regular_text(path, limits::CONFIG_BYTES as u64).map_err(|source| {
+                ConfigError::Io {
+                    path: path.display().to_string(),
+                    source,
+                }
+            })?;
+        let mut config = Self::parse(&text, overrides)?;
+        config.env.inline_files()?;
+        config.validate()?;
+        Ok(config)
     }
 
     pub fn to_toml(&self) -> Result<String, ConfigError> {
@@ -591,6 +734,18 @@ impl Config {
                     return Err(err(key, "must be at least 1, got 0".into()));
                 }
             }
+            if let Some(steps) = l
+                .env_steps_per_epoch
+                .filter(|&v| v > limits::STEPS_PER_EPOCH)
+            {
+                return Err(err(
+                    "env_steps_per_epoch",
+                    format!(
+                        "{steps} is more than the limit, {}",
+                        limits::STEPS_PER_EPOCH
+                    ),
+                ));
+            }
             if let Some(a) = l.action_dim
                 && a != below_dim
             {
@@ -673,6 +828,52 @@ impl Config {
         }
         positive("skills.length", s.length)?;
         positive("skills.episode_length", s.episode_length)?;
+        use limits as l;
+        let c = &self.collect;
+        for (key, v, max) in [
+            ("skills.dim", s.dim, l::SKILL_DIM),
+            ("skills.count", s.count, l::SKILL_COUNT),
+            ("skills.length", s.length, l::SKILL_LENGTH),
+            ("skills.episode_length", s.episode_length, l::SKILL_LENGTH),
+            (
+                "collect.steps_per_epoch",
+                c.steps_per_epoch,
+                l::STEPS_PER_EPOCH,
+            ),
+            ("collect.num_envs", c.num_envs, l::NUM_ENVS),
+            ("collect.actor_batch", c.actor_batch, l::STEPS_PER_EPOCH),
+            ("collect.env_threads", c.env_threads, l::ENV_THREADS),
+            ("train.epochs", self.train.epochs, l::EPOCHS),
+            ("train.patience", self.train.patience, l::EPOCHS),
+            (
+                "discriminator.steps",
+                self.discriminator.steps,
+                l::GRADIENT_STEPS,
+            ),
+            (
+                "discriminator.batch_size",
+                self.discriminator.batch_size,
+                l::BATCH_SIZE,
+            ),
+            ("sac.steps", self.sac.steps, l::GRADIENT_STEPS),
+            ("sac.batch_size", self.sac.batch_size, l::BATCH_SIZE),
+            (
+                "reward.prior_samples",
+                self.reward.prior_samples,
+                l::PRIOR_SAMPLES,
+            ),
+            ("eval.rollouts", self.eval.rollouts, l::EVAL_ROLLOUTS),
+            ("eval.every", self.eval.every, l::EPOCHS),
+            ("checkpoint.every", self.checkpoint.every, l::EPOCHS),
+            ("checkpoint.keep", self.checkpoint.keep, l::CHECKPOINTS_KEPT),
+            (
+                "layers",
+                self.layers.as_ref().map_or(0, Vec::len),
+                l::LAYERS,
+            ),
+        ] {
+            at_most(key, v, max)?;
+        }
         positive("collect.steps_per_epoch", self.collect.steps_per_epoch)?;
         positive("collect.num_envs", self.collect.num_envs)?;
         positive("collect.actor_batch", self.collect.actor_batch)?;
@@ -792,7 +993,96 @@ impl Config {
         positive("eval.every", self.eval.every)?;
         positive("checkpoint.every", self.checkpoint.every)?;
         positive("checkpoint.keep", self.checkpoint.keep)?;
+        let memory = self.memory_estimate();
+        if memory.total() > limits::MEMORY_BYTES {
+            let key = [
+                (memory.buffers, "sac.buffer_size"),
+                (memory.networks, "sac.hidden"),
+                (memory.prior, "reward.prior_samples"),
+                (memory.environments, "collect.num_envs"),
+            ]
+            .into_iter()
+            .max_by_key(|(bytes, _)| *bytes)
+            .map_or("sac.buffer_size", |(_, key)| key);
+            return Err(invalid(
+                key,
+                format!(
+                    "the learner would need {memory}, more than the {} GiB limit",
+                    limits::MEMORY_BYTES >> 30
+                ),
+            ));
+        }
         self.validate_layers()
+    }
+
+    /// What the learner of this (one-layer) config allocates, roughly from above: buffers
+    /// full, networks with Adam's moments and a minibatch's activations.
+    pub fn memory_estimate(&self) -> MemoryEstimate {
+        const F32: u64 = 4;
+        let obs = self.env.obs_dim() as u64;
+        let act = self.env.action_dim().max(self.skills.dim) as u64;
+        let z = self.skills.prior().input_dim() as u64;
+        let (q, d) = (&self.sac, &self.discriminator);
+        // A transition: observation, next observation, skill, action, reward, done, s0.
+        let row = (3 * obs + z + act + 2) * F32;
+        let buffers = (q.buffer_size as u64)
+            .saturating_mul(row)
+            .saturating_add((d.buffer_size as u64).saturating_mul((obs + z) * F32));
+        let policy_in = (obs + z) as usize;
+        let params = mlp_parameters(policy_in, &q.hidden, 2 * act as usize)
+            .saturating_add(
+                mlp_parameters(policy_in + act as usize, &q.hidden, 1).saturating_mul(4),
+            )
+            .saturating_add(mlp_parameters(obs as usize, &d.hidden, 2 * z as usize));
+        let widest = q.hidden.iter().chain(&d.hidden).copied().max().unwrap_or(1) as u64;
+        let layers = (q.hidden.len() + d.hidden.len()) as u64 + 2;
+        let batch = q.batch_size.max(d.batch_size) as u64;
+        // Forward and backward of the five networks keep a few copies of each layer.
+        let activations = batch
+            .saturating_mul(widest)
+            .saturating_mul(layers)
+            .saturating_mul(5 * 4 * F32);
+        let networks = params.saturating_mul(3 * F32).saturating_add(activations);
+        let prior = (self.reward.prior_samples as u64).saturating_mul(z * F32);
+        let per_env: u64 = if self.env.kind().is_mujoco() {
+            8 << 20
+        } else {
+            4 << 10
+        };
+        let environments = (self.collect.num_envs as u64).saturating_mul(per_env);
+        MemoryEstimate {
+            buffers,
+            networks,
+            prior,
+            environments,
+        }
+    }
+}
+
+/// Every float in the tree is finite: TOML can spell `inf` and `nan`, and no key means them.
+fn check_finite(key: &str, value: &toml::Value) -> Result<(), ConfigError> {
+    let join = |part: &str| match key {
+        "" => part.to_string(),
+        _ => format!("{key}.{part}"),
+    };
+    match value {
+        toml::Value::Float(v) if !v.is_finite() => {
+            Err(invalid(key, format!("must be finite, got {v}")))
+        }
+        toml::Value::Table(t) => t.iter().try_for_each(|(k, v)| check_finite(&join(k), v)),
+        toml::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .try_for_each(|(i, v)| check_finite(&format!("{key}[{i}]"), v)),
+        _ => Ok(()),
+    }
+}
+
+fn at_most(key: &str, v: usize, max: usize) -> Result<(), ConfigError> {
+    if v > max {
+        Err(invalid(key, format!("{v} is more than the limit, {max}")))
+    } else {
+        Ok(())
     }
 }
 
@@ -817,9 +1107,15 @@ fn rate(key: &str, v: f64) -> Result<(), ConfigError> {
 
 fn hidden(key: &str, sizes: &[usize]) -> Result<(), ConfigError> {
     if sizes.contains(&0) {
-        Err(invalid(key, "hidden widths must be at least 1"))
-    } else {
-        Ok(())
+        return Err(invalid(key, "hidden widths must be at least 1"));
+    }
+    at_most(key, sizes.len(), limits::HIDDEN_LAYERS)?;
+    match sizes.iter().find(|&&w| w > limits::HIDDEN_WIDTH) {
+        Some(w) => Err(invalid(
+            key,
+            format!("width {w} is more than the limit, {}", limits::HIDDEN_WIDTH),
+        )),
+        None => Ok(()),
     }
 }
 
@@ -851,6 +1147,83 @@ mod tests {
         assert!(err("bogus = 1\n", &[]).contains("bogus"));
         assert!(err("[env]\nkind = \"nav\"\nspeed = 2\n", &[]).contains("speed"));
         assert!(err("", &["sac.nope=3"]).contains("nope"));
+    }
+
+    #[test]
+    fn overrides_are_bounded_before_they_are_applied() {
+        // 20,000 dotted parts once overflowed the stack of whoever parsed them.
+        let deep = format!("{}=1", vec!["a"; 20_000].join("."));
+        let e = Config::from_toml("", &[deep]).unwrap_err();
+        assert!(matches!(e, ConfigError::TooLarge(_)), "{e}");
+        assert!(e.to_string().len() < 300, "{e}");
+        let deep = format!("{}=1", vec!["a"; 2000].join("."));
+        let e = Config::from_toml("", &[deep]).unwrap_err().to_string();
+        assert!(e.contains("2000 dotted parts") && e.len() < 300, "{e}");
+        let many = vec!["seed=2".to_string(); limits::OVERRIDES + 1];
+        assert!(matches!(
+            Config::from_toml("", &many),
+            Err(ConfigError::TooLarge(_))
+        ));
+        let long = format!("seed={}", "9".repeat(limits::OVERRIDE_BYTES));
+        let e = Config::from_toml("", &[long]).unwrap_err().to_string();
+        assert!(e.len() < 300, "{e}");
+        let no_equals = "x".repeat(3000);
+        let e = Config::from_toml("", &[no_equals]).unwrap_err().to_string();
+        assert!(e.len() < 300, "the input is not echoed whole: {e}");
+        let text = "#".repeat(limits::CONFIG_BYTES + 1);
+        assert!(matches!(
+            Config::from_toml(&text, &[]),
+            Err(ConfigError::TooLarge(_))
+        ));
+        // A malformed 3 MB line would come back in the parser's message.
+        let line = format!("seed = {}", "x".repeat(500_000));
+        let e = Config::from_toml(&line, &[]).unwrap_err().to_string();
+        assert!(e.len() < 1200, "{} bytes", e.len());
+    }
+
+    #[test]
+    fn non_finite_floats_and_counts_past_their_limits_are_refused_by_key() {
+        for (set, key) in [
+            ("sac.log_std_min=-inf", "sac.log_std_min"),
+            ("env.start=[nan, nan]", "env.start[0]"),
+            ("sac.lr=inf", "sac.lr"),
+            ("train.epochs=1000000000", "train.epochs"),
+            ("collect.num_envs=100000", "collect.num_envs"),
+            (
+                "collect.steps_per_epoch=1000000000000",
+                "collect.steps_per_epoch",
+            ),
+            ("reward.prior_samples=1000000000000", "reward.prior_samples"),
+            ("sac.hidden=[100000, 100000]", "sac.hidden"),
+        ] {
+            let e = err("", &[set]);
+            assert!(e.contains(&format!("`{key}`")), "{set}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_run_that_would_not_fit_in_memory_is_refused_with_the_estimate() {
+        let c = Config::default();
+        let m = c.memory_estimate();
+        assert!(m.total() < 64 << 20, "the default is small: {m}");
+        // Each width is within its limit; together the five networks need about 47 GiB of
+        // parameters and Adam state.
+        let e = err("", &["sac.hidden=[16384, 16384, 16384, 16384]"]);
+        assert!(
+            e.contains("`sac.hidden`") && e.contains("GiB limit") && e.contains("networks"),
+            "{e}"
+        );
+        let e = err(
+            "",
+            &[
+                "sac.buffer_size=2000000000",
+                "discriminator.buffer_size=1000",
+            ],
+        );
+        assert!(
+            e.contains("`sac.buffer_size`") && e.contains("buffers"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -142,6 +142,10 @@ pub fn check_checksum(layer: usize, bytes: &[u8], expected: u64) -> Result<(), F
     }
 }
 
+/// The largest weights file (a frozen blob, a checkpoint's tensors) strata reads.
+pub const MAX_BLOB_BYTES: u64 = 1 << 30;
+const MAX_MANIFEST_BYTES: u64 = 1 << 20;
+
 /// One frozen layer as a run directory lists it in `frozen/manifest.json`.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct FrozenEntry {
@@ -175,16 +179,34 @@ impl FrozenDir {
         self.dir.join(&entry.file)
     }
 
+    /// The blob file name of layer `layer`: the only one a manifest may list for it, so a
+    /// manifest cannot point a reader outside `frozen/`.
+    fn file_name(layer: usize) -> String {
+        format!("layer-{layer}.safetensors")
+    }
+
     pub fn entries(&self) -> Result<Vec<FrozenEntry>, FrozenError> {
         let path = self.manifest_path();
-        match std::fs::read_to_string(&path) {
-            Ok(text) => serde_json::from_str(&text).map_err(|e| FrozenError::Manifest {
-                path,
-                message: e.to_string(),
-            }),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
-            Err(source) => Err(FrozenError::Io { path, source }),
+        let manifest = |message: String| FrozenError::Manifest {
+            path: path.clone(),
+            message,
+        };
+        let text = match crate::fs::read_regular_text(&path, MAX_MANIFEST_BYTES) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(source) => return Err(FrozenError::Io { path, source }),
+        };
+        let entries: Vec<FrozenEntry> =
+            serde_json::from_str(&text).map_err(|e| manifest(e.to_string()))?;
+        if let Some(e) = entries.iter().find(|e| e.file != Self::file_name(e.layer)) {
+            return Err(manifest(format!(
+                "layer {} is listed as `{}`, not `{}`",
+                e.layer,
+                e.file,
+                Self::file_name(e.layer)
+            )));
         }
+        Ok(entries)
     }
 
     /// Write layer `layer`'s blob and list it (replacing an earlier freeze of the same layer).
@@ -195,7 +217,7 @@ impl FrozenDir {
         version: u64,
     ) -> Result<FrozenEntry, FrozenError> {
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-        let file = format!("layer-{layer}.safetensors");
+        let file = Self::file_name(layer);
         let entry = FrozenEntry {
             layer,
             file: file.clone(),
@@ -247,7 +269,8 @@ impl FrozenDir {
     /// The bytes of a listed layer's blob (unchecked: [`FrozenMeta::read`] checks them).
     pub fn blob(&self, entry: &FrozenEntry) -> Result<Vec<u8>, FrozenError> {
         let path = self.path(entry);
-        std::fs::read(&path).map_err(|source| FrozenError::Io { path, source })
+        crate::fs::read_regular(&path, MAX_BLOB_BYTES)
+            .map_err(|source| FrozenError::Io { path, source })
     }
 
     /// The bytes of layers `1..=count`, each with the checksum its manifest lists.

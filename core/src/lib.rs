@@ -3,12 +3,13 @@
 //! shapes and named parts, known without building it), the skill prior ([`skill`]), the
 //! seedable random streams ([`rng`]), the run directory's layout ([`run_dir`]) and the files
 //! in it ([`metrics`], [`summary`], [`frozen`]), and the checksum strata's blobs carry
-//! ([`checksum`]). The coordinator and every API client can depend on it cheaply.
+//! ([`checksum`]), and bounded reads of files a user may have named ([`fs`]). The coordinator and every API client can depend on it cheaply.
 
 pub mod checksum;
 pub mod config;
 pub mod env;
 pub mod frozen;
+pub mod fs;
 pub mod metrics;
 pub mod rng;
 pub mod run_dir;

@@ -13,7 +13,8 @@
 //!                                                              /   and summary.json) otherwise
 //! ```
 
-use crate::frozen::{FrozenDir, FrozenEntry, FrozenError, io};
+use crate::checksum::fnv1a;
+use crate::frozen::{FrozenDir, FrozenEntry, FrozenError, MAX_BLOB_BYTES, io};
 use std::path::{Path, PathBuf};
 
 /// A run's directory (`strata train --out`, or a coordinated run's).
@@ -229,6 +230,85 @@ impl CheckpointDir {
     pub fn state(&self) -> PathBuf {
         self.root.join("state.json")
     }
+
+    /// FNV-1a of the tensors and the state, written last: a checkpoint with it is whole.
+    pub fn checksums(&self) -> PathBuf {
+        self.root.join("checksums.json")
+    }
+
+    /// Record the checksums of the tensors and state files as they are now.
+    pub fn write_checksums(&self) -> Result<(), CheckpointFileError> {
+        let mut sums = serde_json::Map::new();
+        for path in [self.tensors(), self.state()] {
+            let bytes = crate::fs::read_regular(&path, MAX_BLOB_BYTES).map_err(|source| {
+                CheckpointFileError::Io {
+                    path: path.clone(),
+                    source,
+                }
+            })?;
+            sums.insert(file_name(&path), format!("{:016x}", fnv1a(&bytes)).into());
+        }
+        let path = self.checksums();
+        let text = serde_json::Value::Object(sums).to_string();
+        std::fs::write(&path, text).map_err(|source| CheckpointFileError::Io { path, source })
+    }
+
+    /// The bytes of `path` (this checkpoint's tensors or state), checked against
+    /// `checksums.json`. A checkpoint from before checksums were written has none to check.
+    pub fn read_checked(&self, path: &Path) -> Result<Vec<u8>, CheckpointFileError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| CheckpointFileError::Io { path, source }
+        };
+        let bytes = crate::fs::read_regular(path, MAX_BLOB_BYTES).map_err(io(path))?;
+        let sums_path = self.checksums();
+        let sums = match crate::fs::read_regular_text(&sums_path, 1 << 16) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(bytes),
+            Err(e) => return Err(io(&sums_path)(e)),
+        };
+        let listed = serde_json::from_str::<serde_json::Value>(&sums)
+            .ok()
+            .and_then(|v| v[file_name(path)].as_str().map(str::to_string))
+            .and_then(|hex| u64::from_str_radix(&hex, 16).ok())
+            .ok_or_else(|| CheckpointFileError::Unlisted {
+                path: sums_path.clone(),
+                file: file_name(path),
+            })?;
+        let found = fnv1a(&bytes);
+        if found != listed {
+            return Err(CheckpointFileError::Checksum {
+                path: path.to_path_buf(),
+                listed,
+                found,
+            });
+        }
+        Ok(bytes)
+    }
+}
+
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// A checkpoint file that cannot be trusted.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointFileError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: checksum {found:016x}, but the checkpoint listed {listed:016x} when it was written (the file changed or is damaged)", path.display())]
+    Checksum {
+        path: PathBuf,
+        listed: u64,
+        found: u64,
+    },
+    #[error("{}: lists no checksum of {file}", path.display())]
+    Unlisted { path: PathBuf, file: String },
 }
 
 /// Start the run in `target` (`target_layers` layers) from the first `checksums.len()` frozen

@@ -90,18 +90,59 @@ fn prune(dir: &CheckpointsDir, keep: usize) -> Result<(), CheckpointError> {
     Ok(())
 }
 
-/// The checkpoint `latest` names, with its epoch.
+/// The checkpoint `latest` names, with its epoch. When it does not read back whole (a
+/// checksum, a non-finite tensor, a missing file) the newest older one that does is used,
+/// and a warning says so; so is the newest checkpoint directory when `latest` is gone.
 pub fn load_latest(dir: &CheckpointsDir) -> Result<(usize, Snapshot), CheckpointError> {
     let latest = dir.latest_file();
-    if !latest.exists() {
+    let kept = if dir.root().exists() {
+        epochs(dir)?
+    } else {
+        Vec::new()
+    };
+    let named = if latest.exists() {
+        Some(
+            dir.latest_epoch()
+                .map_err(io(&latest))?
+                .ok_or_else(|| CheckpointError::BadLatest(dir.root().to_path_buf()))?,
+        )
+    } else {
+        None
+    };
+    let Some(newest) = named.or(kept.last().copied()) else {
         return Err(CheckpointError::None(dir.root().to_path_buf()));
+    };
+    if named.is_none() {
+        tracing::warn!(
+            epoch = newest,
+            "`latest` is missing; using the newest checkpoint directory"
+        );
     }
-    let epoch = dir
-        .latest_epoch()
-        .map_err(io(&latest))?
-        .ok_or_else(|| CheckpointError::BadLatest(dir.root().to_path_buf()))?;
-    let snap = Snapshot::read(&dir.epoch(epoch))?;
-    Ok((epoch, snap))
+    let mut first_error = None;
+    let candidates =
+        std::iter::once(newest).chain(kept.iter().rev().copied().filter(|&e| e < newest));
+    for epoch in candidates {
+        match Snapshot::read(&dir.epoch(epoch)) {
+            Ok(snap) => {
+                if let Some(e) = &first_error {
+                    tracing::warn!(
+                        epoch,
+                        newest,
+                        error = %e,
+                        "the newest checkpoint is damaged; resuming from an older one"
+                    );
+                }
+                return Ok((epoch, snap));
+            }
+            Err(e) => {
+                tracing::warn!(epoch, error = %e, "checkpoint does not read back");
+                first_error.get_or_insert(e);
+            }
+        }
+    }
+    Err(first_error
+        .map(CheckpointError::from)
+        .unwrap_or_else(|| CheckpointError::None(dir.root().to_path_buf())))
 }
 
 #[cfg(test)]
@@ -146,5 +187,49 @@ mod tests {
         let empty = tempfile::tempdir().unwrap();
         let none = RunDir::new(empty.path()).layer(1, 1).checkpoints();
         assert!(matches!(load_latest(&none), Err(CheckpointError::None(_))));
+    }
+
+    fn saved(dir: &CheckpointsDir, epoch: usize, value: f32) {
+        let mut snap = Snapshot::default();
+        snap.put_tensor("w", &Tensor::new(&[value, 1.0], &Device::Cpu).unwrap())
+            .unwrap();
+        save(dir, epoch, &snap, 5).unwrap();
+    }
+
+    #[test]
+    fn a_damaged_or_non_finite_latest_falls_back_to_the_previous_good_checkpoint() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = RunDir::new(tmp.path()).layer(1, 1).checkpoints();
+        saved(&dir, 1, 1.0);
+        saved(&dir, 2, 2.0);
+        // One flipped bit in the tensors (a safetensors file still, so only the checksum
+        // can tell).
+        let path = dir.epoch(2).tensors();
+        let mut bytes = std::fs::read(&path).unwrap();
+        let last = bytes.len() - 1;
+        bytes[last] ^= 0x01;
+        std::fs::write(&path, &bytes).unwrap();
+        let e = Snapshot::read(&dir.epoch(2)).err().unwrap().to_string();
+        assert!(
+            e.contains("tensors.safetensors") && e.contains("checksum"),
+            "{e}"
+        );
+        let (epoch, snap) = load_latest(&dir).unwrap();
+        assert_eq!(epoch, 1);
+        assert_eq!(snap.tensor("w").unwrap().to_vec1::<f32>().unwrap()[0], 1.0);
+
+        // NaN saved whole (checksums agree): refused by name all the same.
+        saved(&dir, 3, f32::NAN);
+        let e = Snapshot::read(&dir.epoch(3)).err().unwrap();
+        assert!(
+            matches!(e, SnapshotError::NonFinite { ref name, .. } if name == "w"),
+            "{e}"
+        );
+        assert_eq!(load_latest(&dir).unwrap().0, 1);
+
+        // `latest` deleted: the newest directory that reads back.
+        saved(&dir, 4, 4.0);
+        std::fs::remove_file(dir.latest_file()).unwrap();
+        assert_eq!(load_latest(&dir).unwrap().0, 4);
     }
 }

@@ -33,6 +33,11 @@ pub enum SnapshotError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("checkpoint {}", .0)]
+    File(#[from] strata_core::run_dir::CheckpointFileError),
+    /// A tensor holding NaN or infinity: the run diverged before it was saved.
+    #[error("checkpoint {}: tensor `{name}` holds non-finite values", path.display())]
+    NonFinite { path: PathBuf, name: String },
     #[error("checkpoint is missing `{0}`")]
     Missing(String),
     #[error("checkpoint entry `{name}`: {source}")]
@@ -106,22 +111,48 @@ impl Snapshot {
             path: path.clone(),
             source,
         })?;
-        std::fs::write(&path, state).map_err(|source| SnapshotError::Io { path, source })
+        std::fs::write(&path, state).map_err(|source| SnapshotError::Io { path, source })?;
+        Ok(dir.write_checksums()?)
     }
 
+    /// Read `dir` back: each file checked against the checksums written with it, every
+    /// float tensor finite.
     pub fn read(dir: &CheckpointDir) -> Result<Self, SnapshotError> {
         let path = dir.tensors();
-        let tensors = candle_core::safetensors::load(&path, &Device::Cpu)
-            .map_err(|source| SnapshotError::Tensors { path, source })?;
+        let bytes = dir.read_checked(&path)?;
+        let tensors =
+            candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|source| {
+                SnapshotError::Tensors {
+                    path: path.clone(),
+                    source,
+                }
+            })?;
+        for (name, t) in &tensors {
+            if t.dtype().is_float() && !all_finite(t)? {
+                return Err(SnapshotError::NonFinite {
+                    path,
+                    name: name.clone(),
+                });
+            }
+        }
         let path = dir.state();
-        let text = std::fs::read_to_string(&path).map_err(|source| SnapshotError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        let state =
-            serde_json::from_str(&text).map_err(|source| SnapshotError::State { path, source })?;
+        let text = dir.read_checked(&path)?;
+        let state = serde_json::from_slice(&text)
+            .map_err(|source| SnapshotError::State { path, source })?;
         Ok(Self { tensors, state })
     }
+}
+
+fn all_finite(t: &Tensor) -> Result<bool, SnapshotError> {
+    let flat = t.flatten_all()?;
+    Ok(match t.dtype() {
+        candle_core::DType::F32 => flat.to_vec1::<f32>()?.iter().all(|v| v.is_finite()),
+        _ => flat
+            .to_dtype(candle_core::DType::F64)?
+            .to_vec1::<f64>()?
+            .iter()
+            .all(|v| v.is_finite()),
+    })
 }
 
 /// Copy a saved tensor into a var after checking its shape.

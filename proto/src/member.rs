@@ -11,6 +11,15 @@ use std::time::{Duration, Instant};
 
 const EVERY: Duration = Duration::from_secs(1);
 
+/// The environment variable a coordinator hands each process it launches its secret in (not
+/// an argument: `/proc/PID/cmdline` is readable by every user, `environ` only by its owner).
+pub const TOKEN_ENV: &str = "STRATA_MEMBER_TOKEN";
+
+/// This process's secret, as its coordinator handed it over (empty when it gave none).
+pub fn token_from_env() -> String {
+    std::env::var(TOKEN_ENV).unwrap_or_default()
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum RegisterError {
     #[error("no coordinator at {url} within {waited:?}: {last}")]
@@ -32,14 +41,18 @@ pub enum RegisterError {
 pub(crate) async fn connect(
     url: &str,
 ) -> Result<MembersClient<tonic::transport::Channel>, tonic::Status> {
+    Ok(MembersClient::new(channel(url).await?))
+}
+
+/// A channel to the coordinator at `url`, as [`connect`] makes it.
+pub(crate) async fn channel(url: &str) -> Result<tonic::transport::Channel, tonic::Status> {
     let endpoint = tonic::transport::Endpoint::from_shared(url.to_string())
         .map_err(|e| tonic::Status::invalid_argument(format!("{url}: {e}")))?;
-    let channel = endpoint
+    endpoint
         .connect_timeout(EVERY)
         .connect()
         .await
-        .map_err(|e| tonic::Status::unavailable(format!("{url}: {e}")))?;
-    Ok(MembersClient::new(channel))
+        .map_err(|e| tonic::Status::unavailable(format!("{url}: {e}")))
 }
 
 /// Register `who` with the coordinator at `url` and return the assignment; retried for up
@@ -63,7 +76,7 @@ pub fn register(
             let attempt = async {
                 connect(url)
                     .await?
-                    .register(*who)
+                    .register(who.clone())
                     .await
                     .map(|r| r.into_inner())
             };

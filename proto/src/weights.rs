@@ -1,10 +1,13 @@
-//! Downloading a run's policy weights from the coordinator (`Members/FetchWeights`): the
-//! chunks are put together, checked against the announced length and checksum, and a blob
-//! that does not add up is refused and fetched again.
+//! Downloading a run's policy weights from the coordinator (`Members/FetchWeights` for a
+//! run's processes, `Runs/ExportWeights` for users): the chunks are put together, checked
+//! against the announced length and checksum, and a blob that does not add up is refused
+//! and fetched again.
 
-use crate::v1::FetchWeightsRequest;
 use crate::v1::members_client::MembersClient;
+use crate::v1::runs_client::RunsClient;
+use crate::v1::{ExportWeightsRequest, FetchWeightsRequest, WeightsChunk};
 use strata_core::checksum::fnv1a;
+use tonic::Streaming;
 use tonic::transport::Channel;
 
 /// Chunks the coordinator sends are at most this long.
@@ -29,12 +32,35 @@ pub enum FetchError {
     Checksum { announced: u64, found: u64 },
 }
 
+/// A request for one blob, to whichever service serves it.
+#[derive(Clone, Debug)]
+pub enum WeightsRequest {
+    /// A run process's (`Members/FetchWeights`).
+    Member(FetchWeightsRequest),
+    /// A user's (`Runs/ExportWeights`).
+    Export(ExportWeightsRequest),
+}
+
+impl WeightsRequest {
+    async fn open(&self, channel: &Channel) -> Result<Streaming<WeightsChunk>, tonic::Status> {
+        let reply = match self {
+            Self::Member(r) => {
+                MembersClient::new(channel.clone())
+                    .fetch_weights(r.clone())
+                    .await
+            }
+            Self::Export(r) => RunsClient::new(channel.clone()).export_weights(*r).await,
+        };
+        Ok(reply?.into_inner())
+    }
+}
+
 /// One download, verified.
 pub async fn fetch_once(
-    client: &mut MembersClient<Channel>,
-    request: FetchWeightsRequest,
+    channel: &Channel,
+    request: &WeightsRequest,
 ) -> Result<PolicyBlob, FetchError> {
-    let mut stream = client.fetch_weights(request).await?.into_inner();
+    let mut stream = request.open(channel).await?;
     let mut blob: Option<PolicyBlob> = None;
     let mut total = 0u64;
     while let Some(chunk) = stream.message().await? {
@@ -86,14 +112,14 @@ pub async fn fetch_once(
 /// Download, fetching again (up to `attempts` times in all) while what arrives is torn or
 /// fails its checksum; other errors (an unknown run, say) are returned at once.
 pub async fn fetch(
-    client: &mut MembersClient<Channel>,
-    request: FetchWeightsRequest,
+    channel: &Channel,
+    request: &WeightsRequest,
     attempts: usize,
 ) -> Result<PolicyBlob, FetchError> {
     let mut tries = 0;
     loop {
         tries += 1;
-        match fetch_once(client, request).await {
+        match fetch_once(channel, request).await {
             Err(e @ (FetchError::Checksum { .. } | FetchError::Malformed(_)))
                 if tries < attempts =>
             {
@@ -107,15 +133,14 @@ pub async fn fetch(
 /// [`fetch`] from a synchronous caller (an actor process before it starts collecting).
 pub fn fetch_blocking(
     url: &str,
-    request: FetchWeightsRequest,
+    request: &WeightsRequest,
     attempts: usize,
 ) -> Result<PolicyBlob, FetchError> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(|e| FetchError::Malformed(format!("starting a runtime: {e}")))?;
-    runtime
-        .block_on(async { fetch(&mut crate::member::connect(url).await?, request, attempts).await })
+    runtime.block_on(async { fetch(&crate::member::channel(url).await?, request, attempts).await })
 }
 
 #[cfg(test)]
@@ -187,7 +212,14 @@ mod tests {
         }
     }
 
-    async fn serve(corrupt: usize) -> (MembersClient<Channel>, Arc<AtomicUsize>, Vec<u8>) {
+    fn member(run_id: i64) -> WeightsRequest {
+        WeightsRequest::Member(FetchWeightsRequest {
+            run_id,
+            ..Default::default()
+        })
+    }
+
+    async fn serve(corrupt: usize) -> (Channel, Arc<AtomicUsize>, Vec<u8>) {
         let blob: Vec<u8> = (0..600_000u32).map(|i| (i * 7 % 251) as u8).collect();
         let served = Arc::new(AtomicUsize::new(0));
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -202,26 +234,18 @@ mod tests {
                 .add_service(service)
                 .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
         );
-        let client = MembersClient::connect(format!("http://{addr}"))
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+            .unwrap()
+            .connect()
             .await
             .unwrap();
-        (client, served, blob)
+        (channel, served, blob)
     }
 
     #[tokio::test]
     async fn a_blob_that_fails_its_checksum_is_refused_and_fetched_again() {
-        let (mut client, served, blob) = serve(1).await;
-        let got = fetch(
-            &mut client,
-            FetchWeightsRequest {
-                run_id: 1,
-                layer: 0,
-                frozen: false,
-            },
-            3,
-        )
-        .await
-        .unwrap();
+        let (channel, served, blob) = serve(1).await;
+        let got = fetch(&channel, &member(1), 3).await.unwrap();
         assert_eq!((got.bytes, got.policy_version, got.epoch), (blob, 7, 3));
         assert_eq!(
             served.load(Ordering::SeqCst),
@@ -232,32 +256,12 @@ mod tests {
 
     #[tokio::test]
     async fn a_blob_that_never_adds_up_is_an_error_naming_the_checksums() {
-        let (mut client, served, _) = serve(usize::MAX).await;
-        let err = fetch(
-            &mut client,
-            FetchWeightsRequest {
-                run_id: 1,
-                layer: 0,
-                frozen: false,
-            },
-            3,
-        )
-        .await
-        .unwrap_err();
+        let (channel, served, _) = serve(usize::MAX).await;
+        let err = fetch(&channel, &member(1), 3).await.unwrap_err();
         assert!(matches!(err, FetchError::Checksum { .. }), "{err}");
         assert!(err.to_string().contains("refused"), "{err}");
         assert_eq!(served.load(Ordering::SeqCst), 3);
-        let err = fetch(
-            &mut client,
-            FetchWeightsRequest {
-                run_id: 2,
-                layer: 0,
-                frozen: false,
-            },
-            3,
-        )
-        .await
-        .unwrap_err();
+        let err = fetch(&channel, &member(2), 3).await.unwrap_err();
         assert_eq!(err.to_string(), "run 2 not found", "not fetched again");
         assert_eq!(served.load(Ordering::SeqCst), 3);
     }

@@ -25,12 +25,18 @@ impl Coordinator {
 
     /// The same on `listen`: a restarted coordinator must be where its runs' processes dial.
     pub fn start_at(program: &str, data: &Path, listen: &str) -> Self {
+        Self::start_with(program, data, listen, &[])
+    }
+
+    /// The same with more flags (`--max-runs 1`).
+    pub fn start_with(program: &str, data: &Path, listen: &str, flags: &[&str]) -> Self {
         let mut cmd = Command::new(program);
         if program.ends_with("/strata") {
             cmd.arg("up");
         }
         let mut child = cmd
             .args(["--data-dir", data.to_str().unwrap(), "--listen", listen])
+            .args(flags)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -88,6 +94,17 @@ impl Drop for Coordinator {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// The run directory of `run` (as `strata run get --json` prints it: its `out_dir` is
+/// relative to the coordinator's data dir `data`).
+pub fn run_dir(data: &Path, run: &serde_json::Value) -> RunDir {
+    let out = run["out_dir"].as_str().expect("out_dir");
+    assert!(
+        !Path::new(out).is_absolute(),
+        "replies carry paths relative to the data dir: {out}"
+    );
+    RunDir::new(data.join(out))
 }
 
 /// The repository root (configs live there).

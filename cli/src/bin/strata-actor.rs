@@ -14,8 +14,8 @@ use strata_actor::{
 };
 use strata_cli::process::{self, ENVIRONMENT, EXIT_CODES};
 use strata_core::{Config, Rng, RunDir};
-use strata_proto::v1::{self, FetchWeightsRequest};
-use strata_proto::weights::fetch_blocking;
+use strata_proto::v1;
+use strata_proto::weights::{WeightsRequest, fetch_blocking};
 use strata_transport::shm::{ShmConfig, TransitionPublisher, WeightsSubscriber};
 
 #[derive(Parser)]
@@ -128,13 +128,7 @@ fn actor(args: Args) -> Result<process::Ended> {
             .assignment
             .frozen
             .iter()
-            .map(|f| {
-                download_frozen(
-                    args.coordinator.as_deref().unwrap_or_default(),
-                    args.run_id.unwrap_or_default(),
-                    f,
-                )
-            })
+            .map(|f| download_frozen(args.coordinator.as_deref().unwrap_or_default(), m, f))
             .collect::<Result<Vec<_>>>()?,
         (None, Some(dir)) => load_frozen(&RunDir::new(dir).frozen(), below)?,
         (None, None) => Vec::new(),
@@ -233,14 +227,14 @@ fn actor(args: Args) -> Result<process::Ended> {
 }
 
 /// A frozen layer from the coordinator, refused unless its bytes carry the registered checksum.
-fn download_frozen(url: &str, run_id: i64, f: &v1::FrozenLayer) -> Result<FrozenLayer> {
+fn download_frozen(
+    url: &str,
+    member: &process::Member,
+    f: &v1::FrozenLayer,
+) -> Result<FrozenLayer> {
     let _span = tracing::info_span!("download_frozen", layer = f.layer).entered();
-    let request = FetchWeightsRequest {
-        run_id,
-        layer: f.layer,
-        frozen: true,
-    };
-    let blob = fetch_blocking(url, request, 3)
+    let request = WeightsRequest::Member(member.weights_request(f.layer, true));
+    let blob = fetch_blocking(url, &request, 3)
         .with_context(|| format!("downloading frozen layer {}", f.layer))?;
     Ok(FrozenLayer::from_blob(
         f.layer as usize,

@@ -22,12 +22,20 @@
 
 use super::EnvConfigError;
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MazeConfig {
-    /// A built-in layout (`square_bottleneck`, `u_maze`, `corridor`) or a path to a layout file.
+    /// A built-in layout (`square_bottleneck`, `u_maze`, `corridor`) or a path to a layout
+    /// file. A file is read where the config is loaded from a file (`strata train`, `strata
+    /// run start`: relative to the working directory, a regular file of at most 64 KiB) and
+    /// travels inline, as `layout_text`: no coordinator or run process opens a path a
+    /// config names.
     pub layout: String,
+    /// The layout itself (the format below); `layout` is then only its name.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub layout_text: Option<String>,
     /// Largest step per coordinate.
     pub delta: f32,
 }
@@ -36,6 +44,7 @@ impl Default for MazeConfig {
     fn default() -> Self {
         Self {
             layout: "square_bottleneck".into(),
+            layout_text: None,
             delta: 0.1,
         }
     }
@@ -64,19 +73,61 @@ impl MazeConfig {
         Ok(())
     }
 
+    fn built_in(&self) -> Option<&'static str> {
+        BUILT_IN
+            .iter()
+            .find(|(name, _)| *name == self.layout)
+            .map(|(_, text)| *text)
+    }
+
+    /// The layout: built in, or given inline. Never read from a file here (see
+    /// [`Self::inline_layout_file`]).
     pub fn load_layout(&self) -> Result<MazeLayout, EnvConfigError> {
-        match BUILT_IN.iter().find(|(name, _)| *name == self.layout) {
-            Some((name, text)) => MazeLayout::parse(name, text),
-            None => {
-                let text = std::fs::read_to_string(&self.layout).map_err(|source| {
-                    EnvConfigError::LayoutIo {
-                        path: self.layout.clone(),
-                        source,
-                    }
-                })?;
-                MazeLayout::parse(&self.layout, &text)
+        match (&self.layout_text, self.built_in()) {
+            (Some(text), _) if text.len() > MAX_LAYOUT_BYTES as usize => {
+                Err(EnvConfigError::invalid(
+                    "env.layout_text",
+                    format!("{} bytes, more than {MAX_LAYOUT_BYTES}", text.len()),
+                ))
             }
+            (Some(text), _) => MazeLayout::parse(&self.layout, text),
+            (None, Some(text)) => MazeLayout::parse(&self.layout, text),
+            (None, None) => Err(EnvConfigError::invalid(
+                "env.layout",
+                format!(
+                    "`{}` is not a built-in layout ({}) and no env.layout_text is given; a layout \
+                     file is read only where a config file is loaded (strata train, strata run \
+                     start), never by a coordinator",
+                    excerpt(&self.layout),
+                    BUILT_IN.map(|(name, _)| name).join(", ")
+                ),
+            )),
         }
+    }
+
+    /// Read a layout file that `layout` names (a regular file of at most 64 KiB, relative
+    /// to the working directory) into `layout_text`, so that the config carries it.
+    pub fn inline_layout_file(&mut self) -> Result<(), EnvConfigError> {
+        if self.layout_text.is_some() || self.built_in().is_some() {
+            return Ok(());
+        }
+        let text = crate::fs::read_regular_text(Path::new(&self.layout), MAX_LAYOUT_BYTES)
+            .map_err(|source| EnvConfigError::LayoutIo {
+                path: excerpt(&self.layout),
+                source,
+            })?;
+        self.layout_text = Some(text);
+        Ok(())
+    }
+}
+
+/// The longest layout, inline or in a file.
+pub const MAX_LAYOUT_BYTES: u64 = 64 << 10;
+
+fn excerpt(name: &str) -> String {
+    match name.char_indices().nth(200) {
+        Some((end, _)) => format!("{}...", &name[..end]),
+        None => name.to_string(),
     }
 }
 
@@ -299,16 +350,42 @@ mod tests {
                 .to_string()
                 .contains("unexpected 'x'")
         );
-        let missing = MazeConfig {
+        let mut missing = MazeConfig {
             layout: "/nonexistent/maze.txt".into(),
             ..Default::default()
         };
-        assert!(
-            missing
-                .load_layout()
-                .unwrap_err()
-                .to_string()
-                .contains("/nonexistent/maze.txt")
-        );
+        let e = missing.inline_layout_file().unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/maze.txt"), "{e}");
+    }
+
+    #[test]
+    fn a_layout_file_is_read_only_when_inlined_and_only_if_regular_and_small() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("u.txt");
+        std::fs::write(&file, BUILT_IN[1].1).unwrap();
+        let mut c = MazeConfig {
+            layout: file.display().to_string(),
+            ..Default::default()
+        };
+        let e = c.load_layout().unwrap_err().to_string();
+        assert!(e.contains("not a built-in layout"), "not read: {e}");
+        c.inline_layout_file().unwrap();
+        assert_eq!(c.layout_text.as_deref(), Some(BUILT_IN[1].1));
+        assert_eq!(c.load_layout().unwrap().cols, 3);
+
+        let big = dir.path().join("big.txt");
+        std::fs::write(&big, "#".repeat(MAX_LAYOUT_BYTES as usize + 1)).unwrap();
+        for path in [big.as_path(), Path::new("/dev/zero"), dir.path()] {
+            let mut c = MazeConfig {
+                layout: path.display().to_string(),
+                ..Default::default()
+            };
+            assert!(c.inline_layout_file().is_err(), "{}", path.display());
+        }
+        let inline_too_big = MazeConfig {
+            layout_text: Some("#".repeat(MAX_LAYOUT_BYTES as usize + 1)),
+            ..Default::default()
+        };
+        assert!(inline_too_big.load_layout().is_err());
     }
 }

@@ -151,6 +151,15 @@ impl EnvConfig {
         }
     }
 
+    /// Read the files the settings name (a maze's layout file) into the settings, so that
+    /// they travel with the config and nothing downstream opens a path it was given.
+    pub fn inline_files(&mut self) -> Result<(), EnvConfigError> {
+        match self {
+            EnvConfig::Maze(c) => c.inline_layout_file(),
+            _ => Ok(()),
+        }
+    }
+
     /// Check the values before anything is built; the error names the offending key.
     pub fn validate(&self) -> Result<(), EnvConfigError> {
         match self {

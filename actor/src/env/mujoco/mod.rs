@@ -50,9 +50,24 @@ static LOG_HOOK: Once = Once::new();
 /// MuJoCo's messages go to tracing (and no MUJOCO_LOG.TXT is written).
 fn route_mujoco_log() {
     fn handler(message: &MjLogMessage) {
-        match message.level() {
-            MjtLogLevel::mjLOG_ERROR => tracing::error!(target: "mujoco", "{}", message.subject()),
-            MjtLogLevel::mjLOG_WARNING => tracing::warn!(target: "mujoco", "{}", message.subject()),
+        use std::sync::atomic::{AtomicU64, Ordering};
+        // Told at the 1st, 2nd, 4th, 8th, ... message, with the count: a simulation that warns
+        // every step costs a few log lines.
+        static TOLD: AtomicU64 = AtomicU64::new(0);
+        let level = message.level();
+        let told = || TOLD.fetch_add(1, Ordering::Relaxed) + 1;
+        match level {
+            MjtLogLevel::mjLOG_ERROR | MjtLogLevel::mjLOG_WARNING => {
+                let n = told();
+                if !n.is_power_of_two() {
+                    return;
+                }
+                if level == MjtLogLevel::mjLOG_ERROR {
+                    tracing::error!(target: "mujoco", messages = n, "{}", message.subject())
+                } else {
+                    tracing::warn!(target: "mujoco", messages = n, "{}", message.subject())
+                }
+            }
             // Timings (model compile time, ...).
             _ => tracing::debug!(target: "mujoco", "{}", message.subject()),
         }
