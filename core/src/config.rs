@@ -83,7 +83,7 @@ pub mod limits {
 
 /// At most `limit` characters of `text`, for an error message that must not echo a large
 /// input back.
-fn excerpt(text: &str, limit: usize) -> String {
+pub(crate) fn excerpt(text: &str, limit: usize) -> String {
     match text.char_indices().nth(limit) {
         Some((end, _)) => format!("{}... ({} bytes)", &text[..end], text.len()),
         None => text.to_string(),

@@ -9,15 +9,7 @@ use std::path::Path;
 /// device, a directory) or longer than `limit` bytes. Opened without blocking, so that a
 /// FIFO is refused at once instead of waiting for a writer.
 pub fn read_regular(path: &Path, limit: u64) -> std::io::Result<Vec<u8>> {
-    use std::io::{Error, ErrorKind};
-    let file = std::fs::OpenOptions::new()
-        .read(true)
-        .custom_flags(libc::O_NONBLOCK)
-        .open(path)?;
-    let meta = file.metadata()?;
-    if !meta.is_file() {
-        return Err(Error::new(ErrorKind::InvalidInput, "not a regular file"));
-    }
+    let (file, meta) = open_regular(path)?;
     if meta.len() > limit {
         return Err(too_long(meta.len(), limit));
     }
@@ -28,6 +20,23 @@ pub fn read_regular(path: &Path, limit: u64) -> std::io::Result<Vec<u8>> {
         return Err(too_long(bytes.len() as u64, limit));
     }
     Ok(bytes)
+}
+
+/// `path` opened for reading without blocking (a FIFO with no writer opens at once), if it
+/// is a regular file.
+fn open_regular(path: &Path) -> std::io::Result<(std::fs::File, std::fs::Metadata)> {
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)?;
+    let meta = file.metadata()?;
+    if !meta.is_file() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file",
+        ));
+    }
+    Ok((file, meta))
 }
 
 /// [`read_regular`] as UTF-8 text.
@@ -47,16 +56,7 @@ fn too_long(len: u64, limit: u64) -> std::io::Error {
 /// a log of any size costs `n` bytes.
 pub fn read_tail(path: &Path, n: u64) -> std::io::Result<Vec<u8>> {
     use std::io::{Seek, SeekFrom};
-    let mut file = std::fs::OpenOptions::new()
-        .read(true)
-        .custom_flags(libc::O_NONBLOCK)
-        .open(path)?;
-    if !file.metadata()?.is_file() {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            "not a regular file",
-        ));
-    }
+    let (mut file, _) = open_regular(path)?;
     let len = file.seek(SeekFrom::End(0))?;
     file.seek(SeekFrom::Start(len.saturating_sub(n)))?;
     let mut bytes = Vec::with_capacity(n.min(len) as usize);

@@ -21,6 +21,7 @@
 //! maze covers `x in [c, c+1]`, `y in [R-1-r, R-r]`.
 
 use super::EnvConfigError;
+use crate::config::excerpt;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -98,7 +99,7 @@ impl MazeConfig {
                     "`{}` is not a built-in layout ({}) and no env.layout_text is given; a layout \
                      file is read only where a config file is loaded (strata train, strata run \
                      start), never by a coordinator",
-                    excerpt(&self.layout),
+                    excerpt(&self.layout, 200),
                     BUILT_IN.map(|(name, _)| name).join(", ")
                 ),
             )),
@@ -113,7 +114,7 @@ impl MazeConfig {
         }
         let text = crate::fs::read_regular_text(Path::new(&self.layout), MAX_LAYOUT_BYTES)
             .map_err(|source| EnvConfigError::LayoutIo {
-                path: excerpt(&self.layout),
+                path: excerpt(&self.layout, 200),
                 source,
             })?;
         self.layout_text = Some(text);
@@ -123,13 +124,6 @@ impl MazeConfig {
 
 /// The longest layout, inline or in a file.
 pub const MAX_LAYOUT_BYTES: u64 = 64 << 10;
-
-fn excerpt(name: &str) -> String {
-    match name.char_indices().nth(200) {
-        Some((end, _)) => format!("{}...", &name[..end]),
-        None => name.to_string(),
-    }
-}
 
 /// A wall segment from `(x0, y0)` to `(x1, y1)`; every wall is axis-aligned.
 #[derive(Clone, Copy, Debug, PartialEq)]
