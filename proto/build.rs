@@ -14,6 +14,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out.join("strata_descriptor.bin"),
         protox::compile([served], ["proto"])?.encode_to_vec(),
     )?;
-    tonic_prost_build::configure().compile_fds(protox::compile(files, ["proto"])?)?;
+    tonic_prost_build::configure()
+        .codec_path("crate::codec::Codec")
+        .compile_fds(protox::compile(files, ["proto"])?)?;
     Ok(())
 }

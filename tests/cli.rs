@@ -271,7 +271,7 @@ fn a_killed_actor_is_replaced_and_a_killed_learner_restarts_from_its_checkpoint(
     for wanted in [
         "left actor 0: killed by signal 9",
         "left learner 0: killed by signal 9",
-        "restart learner killed by signal 9; restarting from its latest checkpoint",
+        "restart learner killed by signal 9; restarting in 1 s from its latest checkpoint",
     ] {
         assert!(
             events.iter().any(|e| e.starts_with(wanted)),

@@ -414,10 +414,39 @@ async fn hostile_requests_are_refused_by_name_and_the_coordinator_stays_up() {
             "{set}: {e:?}"
         );
     }
+    // Strings that are not UTF-8 are the sender's fault, not an internal error.
+    let e = start_run_with_name_bytes(&server.url, vec![0xff, 0xfe]).await;
+    assert!(
+        e.code() == Code::InvalidArgument && e.message().contains("UTF-8"),
+        "{e:?}"
+    );
     assert!(
         listed(&mut c).await.is_empty(),
         "still serving, and nothing was registered"
     );
+}
+
+/// StartRun with `name` (field 1) carrying raw bytes, which no generated client can send.
+async fn start_run_with_name_bytes(url: &str, name: Vec<u8>) -> tonic::Status {
+    #[derive(Clone, PartialEq, prost::Message)]
+    struct RawStartRun {
+        #[prost(bytes = "vec", tag = "1")]
+        name: Vec<u8>,
+    }
+    let channel = tonic::transport::Endpoint::from_shared(url.to_string())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready().await.unwrap();
+    grpc.unary::<_, Run, _>(
+        tonic::Request::new(RawStartRun { name }),
+        "/strata.v1.Runs/StartRun".parse().unwrap(),
+        tonic_prost::ProstCodec::default(),
+    )
+    .await
+    .unwrap_err()
 }
 
 /// A run never inherits an old run's id or files, its outcome comes from its own learner,

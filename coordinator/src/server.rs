@@ -225,17 +225,18 @@ const ACTOR_STABLE: Duration = Duration::from_secs(60);
 /// Crashes in a row (each within [`ACTOR_STABLE`]) after which the run fails.
 const MAX_ACTOR_CRASHES: u32 = 8;
 
-/// How long to wait before relaunching an actor that crashed `crashes` times in a row, or
-/// None when it has crashed too often: 0.25 s, doubling, at most 30 s.
-fn actor_backoff(crashes: u32) -> Option<Duration> {
-    (crashes <= MAX_ACTOR_CRASHES).then(|| {
-        let doubled =
-            Duration::from_millis(250).saturating_mul(1 << crashes.saturating_sub(1).min(16));
-        doubled.min(Duration::from_secs(30))
-    })
+/// The first wait before relaunching a crashed actor, and a crashed learner.
+const ACTOR_BACKOFF: Duration = Duration::from_millis(250);
+const LEARNER_BACKOFF: Duration = Duration::from_secs(1);
+
+/// How long to wait before relaunching a process that crashed `crashes` times in a row:
+/// `first`, doubling, at most 30 s.
+fn backoff(first: Duration, crashes: u32) -> Duration {
+    let doubled = first.saturating_mul(1 << crashes.saturating_sub(1).min(16));
+    doubled.min(Duration::from_secs(30))
 }
 
-/// An actor slot waiting to be relaunched.
+/// A crashed process waiting to be relaunched.
 #[derive(Clone, Copy, Debug, Default)]
 struct Relaunch {
     /// Crashes in a row.
@@ -249,8 +250,8 @@ struct Inner {
     settings: Settings,
     /// The processes of every live run.
     live: HashMap<i64, ProcessLauncher>,
-    /// Actor slots of live runs that crashed, by (run, slot).
-    relaunch: HashMap<(i64, u32), Relaunch>,
+    /// Processes of live runs that crashed, by (run, role, slot).
+    relaunch: HashMap<(i64, Role, u32), Relaunch>,
 }
 
 #[derive(Clone)]
@@ -906,13 +907,13 @@ impl Inner {
                 learner_exit = Some(e.exit);
             } else if run.state == RunState::Running {
                 let slot = e.spec.slot;
-                let r = self.relaunch.entry((id, slot)).or_default();
+                let r = self.relaunch.entry((id, Role::Actor, slot)).or_default();
                 r.crashes = if e.lived >= ACTOR_STABLE {
                     1
                 } else {
                     r.crashes + 1
                 };
-                let Some(wait) = actor_backoff(r.crashes) else {
+                if r.crashes > MAX_ACTOR_CRASHES {
                     let log = self.settings.data_dir.log(id, Role::Actor, slot);
                     let why = format!(
                         "actor {slot} ended {} times in a row, each within {} s of its start \
@@ -923,32 +924,39 @@ impl Inner {
                         self.settings.data_dir.relative(&log)
                     );
                     return self.finish(id, RunState::Failed, Some(&why));
-                };
+                }
+                let wait = backoff(ACTOR_BACKOFF, r.crashes);
                 tracing::info!(run = id, slot, exit = %e.exit, ?wait, "replacing actor");
                 r.due = Some(Instant::now() + wait);
             }
         }
-        let due: Vec<u32> = self
+        let due: Vec<(Role, u32)> = self
             .relaunch
             .iter()
-            .filter(|((run, _), r)| *run == id && r.due.is_some_and(|t| t <= Instant::now()))
-            .map(|((_, slot), _)| *slot)
+            .filter(|((run, _, _), r)| *run == id && r.due.is_some_and(|t| t <= Instant::now()))
+            .map(|((_, role, slot), _)| (*role, *slot))
             .collect();
-        for slot in due {
-            if let Some(r) = self.relaunch.get_mut(&(id, slot)) {
+        for (role, slot) in due {
+            if let Some(r) = self.relaunch.get_mut(&(id, role, slot)) {
                 r.due = None;
             }
             if self.registry.get(id)?.state == RunState::Running {
-                self.launch(id, Role::Actor, slot)?;
+                self.launch(id, role, slot)?;
             }
         }
         // A live run whose learner is nowhere (say the coordinator died while restarting
-        // it) is treated as one whose learner just vanished.
-        let has_learner = self.live.get(&id).is_some_and(|p| {
-            p.running()
-                .iter()
-                .any(|(role, _, _)| *role == Role::Learner)
-        });
+        // it) is treated as one whose learner just vanished; one waiting out its backoff is
+        // not.
+        let waiting = self
+            .relaunch
+            .get(&(id, Role::Learner, 0))
+            .is_some_and(|r| r.due.is_some());
+        let has_learner = waiting
+            || self.live.get(&id).is_some_and(|p| {
+                p.running()
+                    .iter()
+                    .any(|(role, _, _)| *role == Role::Learner)
+            });
         match learner_exit {
             Some(exit) => self.learner_ended(&run, exit),
             None if !has_learner => self.learner_ended(&run, Exit::Gone),
@@ -1024,16 +1032,20 @@ impl Inner {
                 let checkpoint = self.registry.last_checkpoint(id)?;
                 match checkpoint {
                     Some(c) if restarts < MAX_LEARNER_RESTARTS => {
+                        let wait = backoff(LEARNER_BACKOFF, restarts as u32 + 1);
                         self.registry.event(
                             id,
                             EventKind::Restart,
                             &format!(
-                                "learner {exit}; restarting from its latest checkpoint (last \
-                                 reported: {})",
-                                c.path
+                                "learner {exit}; restarting in {:.0} s from its latest \
+                                 checkpoint (last reported: {})",
+                                wait.as_secs_f64(),
+                                self.settings.data_dir.relative(Path::new(&c.path))
                             ),
                         )?;
-                        return self.launch(id, Role::Learner, 0);
+                        self.relaunch.entry((id, Role::Learner, 0)).or_default().due =
+                            Some(Instant::now() + wait);
+                        return Ok(());
                     }
                     Some(_) => (
                         RunState::Failed,
@@ -1097,7 +1109,7 @@ impl Inner {
 
     /// Stop what is left of the run's processes and move the run to `next`.
     fn finish(&mut self, id: i64, next: RunState, reason: Option<&str>) -> Result<()> {
-        self.relaunch.retain(|(run, _), _| *run != id);
+        self.relaunch.retain(|(run, _, _), _| *run != id);
         let run = self.registry.get(id)?;
         if next == RunState::Stopped && run.state == RunState::Running {
             self.registry.set_state(id, RunState::Stopping, None)?;
@@ -1648,23 +1660,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_crashing_actor_waits_longer_each_time_and_then_fails_the_run() {
-        let waits: Vec<Option<Duration>> = (1..=MAX_ACTOR_CRASHES + 1).map(actor_backoff).collect();
-        let ms = |n| Some(Duration::from_millis(n));
-        assert_eq!(
-            waits,
-            vec![
-                ms(250),
-                ms(500),
-                ms(1000),
-                ms(2000),
-                ms(4000),
-                ms(8000),
-                ms(16000),
-                ms(30000),
-                None
-            ]
-        );
+    fn a_crashed_process_waits_twice_as_long_each_time_up_to_30_s() {
+        let waits: Vec<u64> = (1..=MAX_ACTOR_CRASHES)
+            .map(|n| backoff(ACTOR_BACKOFF, n).as_millis() as u64)
+            .collect();
+        assert_eq!(waits, [250, 500, 1000, 2000, 4000, 8000, 16000, 30000]);
+        let learner: Vec<u64> = (1..=MAX_LEARNER_RESTARTS as u32)
+            .map(|n| backoff(LEARNER_BACKOFF, n).as_secs())
+            .collect();
+        assert_eq!(learner, [1, 2, 4]);
+        assert_eq!(backoff(ACTOR_BACKOFF, u32::MAX), Duration::from_secs(30));
     }
 
     #[test]
