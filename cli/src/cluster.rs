@@ -130,10 +130,59 @@ enum RunCommand {
 }
 
 pub fn run(args: RunArgs) -> Result<Ended> {
-    let url = if args.coordinator.contains("://") {
-        args.coordinator
+    connected(&args.coordinator, |channel| {
+        command(channel, args.command, args.json)
+    })
+}
+
+#[derive(Args)]
+pub struct HealthArgs {
+    /// The coordinator's URL.
+    #[arg(
+        long,
+        env = "STRATA_COORDINATOR",
+        default_value = "http://127.0.0.1:50051"
+    )]
+    coordinator: String,
+    /// The service to ask about; empty: the server as a whole.
+    #[arg(long, default_value = "strata.v1.Runs")]
+    service: String,
+}
+
+/// Ask the coordinator's `grpc.health.v1` service (for container health checks): exit 0
+/// when SERVING, 1 otherwise or when it does not answer.
+pub fn health(args: HealthArgs) -> Result<Ended> {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+    connected(&args.coordinator, |channel| async move {
+        let reply = HealthClient::new(channel)
+            .check(HealthCheckRequest {
+                service: args.service.clone(),
+            })
+            .await
+            .map_err(status)?;
+        let serving = reply.into_inner().status();
+        println!("{}", serving.as_str_name());
+        anyhow::ensure!(
+            serving == ServingStatus::Serving,
+            "`{}` is {}",
+            args.service,
+            serving.as_str_name()
+        );
+        Ok(Ended::Finished)
+    })
+}
+
+/// Connect to the coordinator at `url` (a bare `host:port` is taken as http) and run `then`.
+fn connected<F, Fut>(url: &str, then: F) -> Result<Ended>
+where
+    F: FnOnce(Channel) -> Fut,
+    Fut: std::future::Future<Output = Result<Ended>>,
+{
+    let url = if url.contains("://") {
+        url.to_string()
     } else {
-        format!("http://{}", args.coordinator)
+        format!("http://{url}")
     };
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -151,7 +200,7 @@ pub fn run(args: RunArgs) -> Result<Ended> {
                      URL)"
                 )
             })?;
-        command(channel, args.command, args.json).await
+        then(channel).await
     })
 }
 

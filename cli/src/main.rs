@@ -44,6 +44,9 @@ enum Command {
     Up(UpArgs),
     /// Start, stop, list, inspect and follow runs on a coordinator.
     Run(cluster::RunArgs),
+    /// Ask a coordinator's gRPC health service; exit 0 when it serves (container health
+    /// checks).
+    Health(cluster::HealthArgs),
     /// Time one default epoch's phases, or the transport (`strata bench transport`); print
     /// JSON.
     Bench(bench::BenchArgs),
@@ -103,6 +106,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train(args),
         Command::Up(args) => up(args),
         Command::Run(args) => cluster::run(args),
+        Command::Health(args) => cluster::health(args),
         Command::Bench(args) => bench::run(args).map(|()| Ended::Finished),
         Command::Eval(EvalCommand::Composability {
             run_dir,

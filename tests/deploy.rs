@@ -1,0 +1,238 @@
+//! The image and the compose cluster (`deploy/`), against a real Docker engine. Where no
+//! engine answers the test says SKIPPED on stderr and passes; on this project's machines
+//! the engine is there.
+//!
+//! The image is built offline (`deploy/build-images --mode offline`) from this test build's
+//! own binaries, so that it needs no registry and no second build.
+
+mod common;
+
+use common::{repo, strata_run, strata_run_json as json};
+use serde_json::Value;
+use std::os::unix::fs::MetadataExt;
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn docker_answers() -> bool {
+    Command::new("docker")
+        .args(["version", "--format", "{{.Server.Version}}"])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+fn run(program: &str, args: &[&str], env: &[(&str, &str)]) -> Output {
+    Command::new(program)
+        .args(args)
+        .envs(env.iter().copied())
+        .current_dir(repo())
+        .output()
+        .unwrap_or_else(|e| panic!("running {program}: {e}"))
+}
+
+fn succeeded(what: &str, out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "{what}: {}\nstdout: {}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// `docker compose` (Compose v2), or `docker-compose` (v1) where only that is installed.
+fn compose() -> Vec<&'static str> {
+    if run("docker", &["compose", "version"], &[]).status.success() {
+        vec!["docker", "compose"]
+    } else {
+        vec!["docker-compose"]
+    }
+}
+
+/// The image and the compose project of this test, removed however it ends.
+struct Deployment {
+    tag: String,
+    project: String,
+    env: Vec<(&'static str, String)>,
+}
+
+impl Deployment {
+    fn compose(&self, args: &[&str]) -> Output {
+        let cmd = compose();
+        let mut all = cmd[1..].to_vec();
+        all.extend(["-p", &self.project, "-f", "deploy/docker-compose.yml"]);
+        all.extend(args);
+        let env: Vec<(&str, &str)> = self.env.iter().map(|(k, v)| (*k, v.as_str())).collect();
+        run(cmd[0], &all, &env)
+    }
+}
+
+impl Drop for Deployment {
+    fn drop(&mut self) {
+        let _ = self.compose(&["down", "-v", "--timeout", "30"]);
+        let _ = run("docker", &["rmi", "-f", &self.tag], &[]);
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn summary(dir: &Path) -> Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).unwrap()
+}
+
+#[test]
+fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
+    if !docker_answers() {
+        eprintln!(
+            "SKIPPED the_image_trains_and_compose_serves_a_cluster_from_the_host: no Docker \
+             engine answers (`docker version`)"
+        );
+        return;
+    }
+    let bin_dir = Path::new(env!("CARGO_BIN_EXE_strata")).parent().unwrap();
+    let port = free_port().to_string();
+    let tag = format!("strata:test-{}", std::process::id());
+    let d = Deployment {
+        project: format!("stratatest{}", std::process::id()),
+        env: vec![("STRATA_IMAGE", tag.clone()), ("STRATA_PORT", port.clone())],
+        tag,
+    };
+    let built = succeeded(
+        "deploy/build-images",
+        &run(
+            "deploy/build-images",
+            &[
+                "--mode",
+                "offline",
+                "--bin-dir",
+                bin_dir.to_str().unwrap(),
+                "--tag",
+                &d.tag,
+            ],
+            &[],
+        ),
+    );
+    assert!(
+        built.contains("offline") && built.contains("image size"),
+        "{built}"
+    );
+
+    // `strata train` in the image, on a host directory, as the host's user.
+    let out = tempfile::tempdir().unwrap();
+    let owner = out.path().metadata().unwrap();
+    let user = format!("{}:{}", owner.uid(), owner.gid());
+    let volume = format!("{}:/data", out.path().display());
+    let train = |config: &str, sets: &[&str], dir: &str| {
+        let mut args = vec![
+            "run", "--rm", "--user", &user, "-v", &volume, &d.tag, "train",
+        ];
+        args.extend(["--config", config, "--out", dir, "--quiet"]);
+        for s in sets {
+            args.extend(["--set", s]);
+        }
+        succeeded("docker run ... train", &run("docker", &args, &[]));
+    };
+    train(
+        "/opt/strata/configs/nav2d.toml",
+        &["train.epochs=15"],
+        "/data/nav",
+    );
+    let s = summary(&out.path().join("nav"));
+    let ratio = s["coverage_ratio"].as_f64().unwrap();
+    assert!(ratio >= 1.8, "the bar of tests/train.rs at 15 epochs: {s}");
+    // MuJoCo and the model files are inside.
+    train(
+        "/opt/strata/configs/fetch-push.toml",
+        &[
+            "train.epochs=1",
+            "collect.steps_per_epoch=200",
+            "eval.rollouts=2",
+        ],
+        "/data/fetch",
+    );
+    assert_eq!(summary(&out.path().join("fetch"))["env_steps"], 200);
+
+    // The compose cluster, driven from the host by this build's `strata run`.
+    succeeded("compose up", &d.compose(&["up", "-d"]));
+    let url = format!("http://127.0.0.1:{port}");
+    let start = Instant::now();
+    loop {
+        let health = run(
+            env!("CARGO_BIN_EXE_strata"),
+            &["health", "--coordinator", &url],
+            &[],
+        );
+        if health.status.success() {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the coordinator never got healthy: {}",
+            String::from_utf8_lossy(&health.stderr)
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let container = succeeded("compose ps", &d.compose(&["ps", "-q", "coordinator"]));
+    let container = container.trim();
+    let published = succeeded("docker port", &run("docker", &["port", container], &[]));
+    assert_eq!(
+        published.trim(),
+        format!("50051/tcp -> 127.0.0.1:{port}"),
+        "published on loopback only"
+    );
+
+    let started = json(
+        &url,
+        &["start", "configs/nav2d.toml", "--set", "train.epochs=15"],
+    );
+    let id = started["id"].to_string();
+    let watched = strata_run(&url, &["watch", &id]);
+    assert!(watched.status.success(), "watch: {}", watched.status);
+    let done = json(&url, &["status", &id]);
+    assert_eq!(done["state"], "SUCCEEDED", "{done}");
+    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
+    assert!(
+        ratio > 1.0,
+        "beats random actions, as in tests/cli.rs: {done}"
+    );
+    // The run's files are in the volume.
+    let copied = tempfile::tempdir().unwrap();
+    let from = format!(
+        "{container}:/data/{}/summary.json",
+        done["out_dir"].as_str().unwrap()
+    );
+    succeeded(
+        "docker cp",
+        &run(
+            "docker",
+            &["cp", &from, copied.path().to_str().unwrap()],
+            &[],
+        ),
+    );
+    assert_eq!(
+        summary(copied.path())["coverage_ratio"],
+        done["summary"]["coverage_ratio"]
+    );
+
+    // Down with the volume: the named volume is gone too.
+    succeeded(
+        "compose down",
+        &d.compose(&["down", "-v", "--timeout", "30"]),
+    );
+    let volumes = succeeded(
+        "docker volume ls",
+        &run("docker", &["volume", "ls", "-q"], &[]),
+    );
+    assert!(
+        !volumes.lines().any(|v| v.starts_with(&d.project)),
+        "{volumes}"
+    );
+}
