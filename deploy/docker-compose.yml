@@ -17,6 +17,12 @@ services:
       - --listen=0.0.0.0:50051
       - --data-dir=/data
       - --actors=${STRATA_ACTORS:-2}
+      # 0.0.0.0 is the container's own address and the port is published on the host's
+      # loopback only. With STRATA_TOKEN set, every RPC needs it all the same (publish the
+      # port further only then).
+      - --allow-no-token
+    environment:
+      STRATA_TOKEN: ${STRATA_TOKEN:-}
     init: true
     restart: unless-stopped
     # The shared-memory pools of every live run: a few MB per actor at the default sizes.

@@ -287,7 +287,7 @@ async fn health_and_reflection_describe_the_services_without_the_proto_files() {
     assert_eq!(e.code(), Code::NotFound);
 
     // What `grpcurl -plaintext ADDR list` and `describe` ask.
-    let mut reflection = ServerReflectionClient::new(channel);
+    let mut reflection = ServerReflectionClient::new(channel.clone());
     let ask = |m: MessageRequest| ServerReflectionRequest {
         host: String::new(),
         message_request: Some(m),
@@ -331,6 +331,26 @@ async fn health_and_reflection_describe_the_services_without_the_proto_files() {
             "{name} is not in the descriptor"
         );
     }
+
+    // What Python's grpcio-reflection (v1alpha only) asks.
+    use tonic_reflection::pb::v1alpha;
+    let mut old = v1alpha::server_reflection_client::ServerReflectionClient::new(channel);
+    let mut replies = old
+        .server_reflection_info(tokio_stream::iter([v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(
+                v1alpha::server_reflection_request::MessageRequest::ListServices(String::new()),
+            ),
+        }]))
+        .await
+        .unwrap()
+        .into_inner();
+    let Some(v1alpha::server_reflection_response::MessageResponse::ListServicesResponse(list)) =
+        replies.message().await.unwrap().unwrap().message_response
+    else {
+        panic!("no v1alpha service list")
+    };
+    assert!(list.service.iter().any(|s| s.name == "strata.v1.Runs"));
 }
 
 /// What a hostile or careless client sends is refused quickly, by name, without the
@@ -567,4 +587,189 @@ async fn runs_get_fresh_ids_their_own_outcome_and_no_forged_reports() {
     let next = c.start_run(start("after", 3)).await.unwrap().into_inner();
     assert_eq!(next.id, 3);
     c.stop_run(StopRunRequest { id: next.id }).await.unwrap();
+}
+
+/// With a token and TLS (`deploy/make-certs`), every RPC of every service needs the token,
+/// a plain-text client is refused, the run processes authenticate by themselves, and no
+/// address beyond loopback is served without a token.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_token_and_tls_guard_every_rpc_of_every_service() {
+    use strata_proto::auth::{ClientAuth, Token};
+    use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+
+    let dir = tempfile::tempdir().unwrap();
+    let certs = dir.path().join("certs");
+    let made =
+        std::process::Command::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/make-certs"))
+            .arg(&certs)
+            .output()
+            .unwrap();
+    assert!(made.status.success(), "{made:?}");
+    let token_file = dir.path().join("token");
+    std::fs::write(&token_file, "s3cret-token\n").unwrap();
+    let path = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    let (ca, cert, key) = (
+        certs.join("ca.pem"),
+        certs.join("cert.pem"),
+        certs.join("key.pem"),
+    );
+    let flags = [
+        "--token-file".to_string(),
+        path(&token_file),
+        "--tls-cert".into(),
+        path(&cert),
+        "--tls-key".into(),
+        path(&key),
+        "--tls-ca".into(),
+        path(&ca),
+    ];
+    let flags: Vec<&str> = flags.iter().map(String::as_str).collect();
+    let data = dir.path().join("data");
+    let server = Coordinator::start_with(
+        env!("CARGO_BIN_EXE_strata-coordinator"),
+        &data,
+        "127.0.0.1:0",
+        &flags,
+    );
+    let url = server.url.replace("http://", "https://");
+    let client = |token: Option<&str>| ClientAuth {
+        token: token.map(|t| Token::new(t).unwrap()),
+        tls_ca: Some(ca.clone()),
+        tls_domain: None,
+    };
+    let timeout = std::time::Duration::from_secs(5);
+
+    // Plain text to a TLS server: refused.
+    let plain = ClientAuth::default().connect(&server.url, timeout).await;
+    if let Ok(channel) = plain {
+        let e = RunsClient::new(channel)
+            .list_runs(ListRunsRequest::default())
+            .await
+            .unwrap_err();
+        assert_ne!(e.code(), Code::Ok);
+    }
+
+    // TLS without the token, or with a wrong one: UNAUTHENTICATED on every service.
+    for token in [None, Some("wrong-token")] {
+        let channel = client(token).connect(&url, timeout).await.unwrap();
+        let codes = [
+            RunsClient::new(channel.clone())
+                .list_runs(ListRunsRequest::default())
+                .await
+                .map(drop),
+            MembersClient::new(channel.clone())
+                .heartbeat(HeartbeatRequest::default())
+                .await
+                .map(drop),
+            HealthClient::new(channel.clone())
+                .check(HealthCheckRequest::default())
+                .await
+                .map(drop),
+            ServerReflectionClient::new(channel)
+                .server_reflection_info(tokio_stream::iter([ServerReflectionRequest {
+                    host: String::new(),
+                    message_request: Some(MessageRequest::ListServices(String::new())),
+                }]))
+                .await
+                .map(drop),
+        ]
+        .map(|r| r.unwrap_err().code());
+        assert_eq!(codes, [Code::Unauthenticated; 4], "token {token:?}");
+    }
+
+    // With it: the API answers, and a run whose processes get the token and the CA from
+    // the coordinator succeeds.
+    let channel = client(Some("s3cret-token"))
+        .connect(&url, timeout)
+        .await
+        .unwrap();
+    let mut c = RunsClient::new(channel);
+    let run = c
+        .start_run(start("over-tls", 3))
+        .await
+        .unwrap()
+        .into_inner();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    loop {
+        let r = c
+            .get_run(GetRunRequest { id: run.id })
+            .await
+            .unwrap()
+            .into_inner();
+        if r.state == strata_proto::v1::RunState::Succeeded as i32 {
+            break;
+        }
+        assert!(
+            r.state == strata_proto::v1::RunState::Running as i32
+                && std::time::Instant::now() < deadline,
+            "{r:?}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    }
+    drop(server);
+
+    // Beyond loopback, no token: refused before it serves.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_strata-coordinator"))
+        .args(["--data-dir", &path(&data), "--listen", "0.0.0.0:0"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("needs a token"),
+        "{stderr}"
+    );
+}
+
+/// While it stops its runs on SIGTERM (each learner checkpoints first), the coordinator
+/// still answers, and its health says NOT_SERVING.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_says_not_serving_while_the_coordinator_shuts_down() {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+    let data = tempfile::tempdir().unwrap();
+    let mut server = start_server(&data);
+    let mut c = RunsClient::connect(server.url.clone()).await.unwrap();
+    let run = c.start_run(start("long", 50)).await.unwrap().into_inner();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while c
+        .get_run(GetRunRequest { id: run.id })
+        .await
+        .unwrap()
+        .into_inner()
+        .epoch
+        < 1
+    {
+        assert!(std::time::Instant::now() < deadline, "no first epoch");
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    let channel = tonic::transport::Endpoint::from_shared(server.url.clone())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut health = HealthClient::new(channel);
+    let status = |r: Result<tonic::Response<tonic_health::pb::HealthCheckResponse>, _>| {
+        r.map(|r| r.into_inner().status).ok()
+    };
+    assert_eq!(
+        status(health.check(HealthCheckRequest::default()).await),
+        Some(ServingStatus::Serving as i32)
+    );
+    server.signal_terminate();
+    let mut seen = Vec::new();
+    for _ in 0..500 {
+        match status(health.check(HealthCheckRequest::default()).await) {
+            Some(s) => seen.push(s),
+            None => break,
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+    assert!(
+        seen.contains(&(ServingStatus::NotServing as i32)),
+        "health while stopping: {seen:?}"
+    );
+    assert!(server.terminate().success());
 }

@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{repo, strata_run, strata_run_json as json};
+use common::repo;
 use serde_json::Value;
 use std::os::unix::fs::MetadataExt;
 use std::path::Path;
@@ -75,6 +75,24 @@ impl Drop for Deployment {
     }
 }
 
+/// The compose cluster's token: its health check, the host's CLI and the run processes use it.
+const TOKEN: &str = "compose-test-token";
+
+/// `strata ARGS` on the host, with the cluster's token.
+fn strata(args: &[&str]) -> Output {
+    run(
+        env!("CARGO_BIN_EXE_strata"),
+        args,
+        &[("STRATA_TOKEN", TOKEN)],
+    )
+}
+
+fn json(url: &str, args: &[&str]) -> Value {
+    let mut all = vec!["run", "--coordinator", url, "--json"];
+    all.extend(args);
+    serde_json::from_str(&succeeded("strata run", &strata(&all))).unwrap()
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -102,7 +120,11 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     let tag = format!("strata:test-{}", std::process::id());
     let d = Deployment {
         project: format!("stratatest{}", std::process::id()),
-        env: vec![("STRATA_IMAGE", tag.clone()), ("STRATA_PORT", port.clone())],
+        env: vec![
+            ("STRATA_IMAGE", tag.clone()),
+            ("STRATA_PORT", port.clone()),
+            ("STRATA_TOKEN", TOKEN.into()),
+        ],
         tag,
     };
     let built = succeeded(
@@ -165,11 +187,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     let url = format!("http://127.0.0.1:{port}");
     let start = Instant::now();
     loop {
-        let health = run(
-            env!("CARGO_BIN_EXE_strata"),
-            &["health", "--coordinator", &url],
-            &[],
-        );
+        let health = strata(&["health", "--coordinator", &url]);
         if health.status.success() {
             break;
         }
@@ -189,13 +207,26 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
         "published on loopback only"
     );
 
+    // Without the token nothing answers.
+    let anonymous = run(
+        env!("CARGO_BIN_EXE_strata"),
+        &["run", "--coordinator", &url, "list"],
+        &[],
+    );
+    assert!(
+        !anonymous.status.success()
+            && String::from_utf8_lossy(&anonymous.stderr).contains("Unauthenticated"),
+        "{anonymous:?}"
+    );
     let started = json(
         &url,
         &["start", "configs/nav2d.toml", "--set", "train.epochs=15"],
     );
     let id = started["id"].to_string();
-    let watched = strata_run(&url, &["watch", &id]);
-    assert!(watched.status.success(), "watch: {}", watched.status);
+    succeeded(
+        "watch",
+        &strata(&["run", "--coordinator", &url, "watch", &id]),
+    );
     let done = json(&url, &["status", &id]);
     assert_eq!(done["state"], "SUCCEEDED", "{done}");
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();

@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use strata_cli::process::Ended;
 use strata_core::{Config, EpochMetrics, LayerSummary, Summary};
+use strata_proto::auth::{self, Channel, ClientAuth, Token};
 use strata_proto::convert::short_name;
 use strata_proto::v1::runs_client::RunsClient;
 use strata_proto::v1::{
@@ -15,7 +16,6 @@ use strata_proto::v1::{
     RunState, StartRunRequest, StopRunRequest, WatchRunRequest,
 };
 use strata_proto::weights;
-use tonic::transport::Channel;
 
 #[derive(Args)]
 pub struct RunArgs {
@@ -27,11 +27,46 @@ pub struct RunArgs {
         default_value = "http://127.0.0.1:50051"
     )]
     coordinator: String,
+    #[command(flatten)]
+    auth: AuthArgs,
     /// Print JSON (one object; `watch` prints one per event) instead of text.
     #[arg(long, global = true)]
     json: bool,
     #[command(subcommand)]
     command: RunCommand,
+}
+
+/// How to call a coordinator that asks for a token or serves TLS.
+#[derive(Args)]
+pub struct AuthArgs {
+    /// A file holding the coordinator's bearer token (else $STRATA_TOKEN).
+    #[arg(long, global = true, env = "STRATA_TOKEN_FILE", value_name = "FILE")]
+    token_file: Option<PathBuf>,
+    /// The CA certificate (PEM) to trust for an https:// coordinator.
+    #[arg(long, global = true, env = "STRATA_TLS_CA", value_name = "FILE")]
+    tls_ca: Option<PathBuf>,
+    /// The name to check the coordinator's certificate against, if not the URL's host.
+    #[arg(long, global = true, env = "STRATA_TLS_DOMAIN", value_name = "NAME")]
+    tls_domain: Option<String>,
+}
+
+impl AuthArgs {
+    fn client(&self) -> Result<ClientAuth> {
+        let token = match &self.token_file {
+            Some(file) => Some(Token::read(file)?),
+            None => std::env::var(auth::TOKEN_ENV)
+                .ok()
+                .filter(|t| !t.is_empty())
+                .map(|t| Token::new(&t))
+                .transpose()
+                .context(auth::TOKEN_ENV)?,
+        };
+        Ok(ClientAuth {
+            token,
+            tls_ca: self.tls_ca.clone(),
+            tls_domain: self.tls_domain.clone(),
+        })
+    }
 }
 
 /// A run's state, as `--state` names it.
@@ -130,7 +165,7 @@ enum RunCommand {
 }
 
 pub fn run(args: RunArgs) -> Result<Ended> {
-    connected(&args.coordinator, |channel| {
+    connected(&args.coordinator, &args.auth, |channel| {
         command(channel, args.command, args.json)
     })
 }
@@ -147,6 +182,8 @@ pub struct HealthArgs {
     /// The service to ask about; empty: the server as a whole.
     #[arg(long, default_value = "strata.v1.Runs")]
     service: String,
+    #[command(flatten)]
+    auth: AuthArgs,
 }
 
 /// Ask the coordinator's `grpc.health.v1` service (for container health checks): exit 0
@@ -154,7 +191,7 @@ pub struct HealthArgs {
 pub fn health(args: HealthArgs) -> Result<Ended> {
     use tonic_health::pb::health_check_response::ServingStatus;
     use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
-    connected(&args.coordinator, |channel| async move {
+    connected(&args.coordinator, &args.auth, |channel| async move {
         let reply = HealthClient::new(channel)
             .check(HealthCheckRequest {
                 service: args.service.clone(),
@@ -174,7 +211,7 @@ pub fn health(args: HealthArgs) -> Result<Ended> {
 }
 
 /// Connect to the coordinator at `url` (a bare `host:port` is taken as http) and run `then`.
-fn connected<F, Fut>(url: &str, then: F) -> Result<Ended>
+fn connected<F, Fut>(url: &str, auth: &AuthArgs, then: F) -> Result<Ended>
 where
     F: FnOnce(Channel) -> Fut,
     Fut: std::future::Future<Output = Result<Ended>>,
@@ -189,11 +226,11 @@ where
         .build()
         .context("starting the async runtime")?;
     runtime.block_on(async {
-        let channel = tonic::transport::Endpoint::from_shared(url.clone())
-            .with_context(|| format!("`{url}` is not a coordinator URL"))?
-            .connect_timeout(Duration::from_secs(5))
-            .connect()
+        let channel = auth
+            .client()?
+            .connect(&url, Duration::from_secs(5))
             .await
+            .map_err(|e| anyhow::anyhow!("{}", e.message()))
             .with_context(|| {
                 format!(
                     "no coordinator at {url} (start one with `strata up`, or pass --coordinator \

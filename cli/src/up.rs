@@ -4,7 +4,8 @@ use crate::process;
 use anyhow::{Context, Result};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use strata_coordinator::server::{Binaries, Limits, ServeOptions, serve};
+use strata_coordinator::server::{Binaries, Limits, ServeAuth, ServeOptions, ServeTls, serve};
+use strata_proto::auth::Token;
 
 #[derive(clap::Args)]
 pub struct UpArgs {
@@ -23,6 +24,54 @@ pub struct UpArgs {
     /// Learner and actor processes of all live runs at most.
     #[arg(long, default_value_t = Limits::default().processes)]
     max_processes: usize,
+    /// A file holding the bearer token every RPC must carry (else $STRATA_TOKEN; required
+    /// to listen beyond loopback). The run processes get it in their environment.
+    #[arg(long, env = "STRATA_TOKEN_FILE", value_name = "FILE")]
+    token_file: Option<PathBuf>,
+    /// Listen beyond loopback without a token: only where the address is private (a
+    /// container whose port is published on the host's loopback only).
+    #[arg(long)]
+    allow_no_token: bool,
+    /// Serve TLS with this certificate (PEM; with --tls-key and --tls-ca).
+    #[arg(long, value_name = "FILE", requires_all = ["tls_key", "tls_ca"])]
+    tls_cert: Option<PathBuf>,
+    /// The certificate's private key (PEM).
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// The CA certificate that signed --tls-cert; the run processes trust it.
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    tls_ca: Option<PathBuf>,
+    /// The name in the certificate the run processes check it against.
+    #[arg(long, default_value = "localhost", requires = "tls_cert")]
+    tls_domain: String,
+}
+
+impl UpArgs {
+    fn auth(&self) -> Result<ServeAuth> {
+        let token = match &self.token_file {
+            Some(file) => Some(Token::read(file)?),
+            None => Token::from_env()?,
+        };
+        let read = |path: &PathBuf| {
+            std::fs::read(path).with_context(|| format!("reading {}", path.display()))
+        };
+        let tls = match (&self.tls_cert, &self.tls_key, &self.tls_ca) {
+            (Some(cert), Some(key), Some(ca)) => Some(ServeTls {
+                cert: read(cert)?,
+                key: read(key)?,
+                ca: ca
+                    .canonicalize()
+                    .with_context(|| format!("--tls-ca {}", ca.display()))?,
+                domain: self.tls_domain.clone(),
+            }),
+            _ => None,
+        };
+        Ok(ServeAuth {
+            token,
+            tls,
+            allow_no_token: self.allow_no_token,
+        })
+    }
 }
 
 /// Serve until Ctrl-C or SIGTERM, which stop every run with a checkpoint.
@@ -38,6 +87,7 @@ pub fn up(args: UpArgs) -> Result<process::Ended> {
             runs: args.max_runs,
             processes: args.max_processes,
         },
+        auth: args.auth()?,
     };
     let data_dir = args.data_dir.display().to_string();
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;

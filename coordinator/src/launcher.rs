@@ -66,6 +66,8 @@ pub struct ProcessSpec {
     pub slot: u32,
     pub program: PathBuf,
     pub args: Vec<String>,
+    /// Set in its environment, beside its own secret (the cluster token, TLS settings).
+    pub env: Vec<(String, String)>,
     /// stdout and stderr are appended here.
     pub log: PathBuf,
 }
@@ -204,6 +206,7 @@ impl ProcessLauncher {
         })?;
         let child = Command::new(&spec.program)
             .args(&spec.args)
+            .envs(spec.env.iter().map(|(k, v)| (k, v)))
             .env(TOKEN_ENV, &token)
             .stdin(Stdio::null())
             .stdout(log)
@@ -395,6 +398,7 @@ mod tests {
             slot,
             program: "sh".into(),
             args: vec!["-c".into(), script.into()],
+            env: Vec::new(),
             log: dir.join(format!("actor-{slot}.log")),
         }
     }

@@ -23,6 +23,7 @@ use strata_core::run_dir::{CheckpointDir, checkpoint_names, copy_frozen};
 use strata_core::{
     Config, ConfigError, EpochMetrics, LayerSummary, Rng, RunDir, Summary, exit_code,
 };
+use strata_proto::auth::{self, Token};
 use strata_proto::v1;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
@@ -195,6 +196,8 @@ pub struct Settings {
     pub bins: Binaries,
     /// The URL the run processes reach this coordinator at.
     pub url: String,
+    /// What the run processes need in their environment to call it (token, TLS).
+    pub client_env: Vec<(String, String)>,
     /// Actors of a run that does not ask for a number.
     pub default_actors: u32,
     pub limits: Limits,
@@ -531,6 +534,7 @@ impl Inner {
             slot,
             program,
             args,
+            env: self.settings.client_env.clone(),
             log: self.settings.data_dir.log(id, role, slot),
         }
     }
@@ -1569,6 +1573,33 @@ pub enum ServeError {
     Reflection(#[from] tonic_reflection::server::Error),
     #[error("serving gRPC: {0}")]
     Transport(#[from] tonic::transport::Error),
+    #[error(
+        "listening on {0} needs a token (--token-file FILE, or STRATA_TOKEN): only loopback \
+         addresses are served without one, unless --allow-no-token says the address is private"
+    )]
+    NeedsToken(SocketAddr),
+}
+
+/// Who may call the coordinator ([`strata_proto::auth`]).
+#[derive(Clone, Debug, Default)]
+pub struct ServeAuth {
+    /// Every RPC must carry it; required to listen beyond loopback.
+    pub token: Option<Token>,
+    pub tls: Option<ServeTls>,
+    /// Listen beyond loopback without a token (a container whose port is published on the
+    /// host's loopback only).
+    pub allow_no_token: bool,
+}
+
+/// The coordinator's certificate and key (PEM), and what its own run processes trust.
+#[derive(Clone, Debug)]
+pub struct ServeTls {
+    pub cert: Vec<u8>,
+    pub key: Vec<u8>,
+    /// The CA certificate that signed `cert`, handed to the run processes.
+    pub ca: PathBuf,
+    /// The name in `cert` the run processes check it against.
+    pub domain: String,
 }
 
 /// What `serve` needs beyond [`Settings`] (whose `url` it fills in from the bound address).
@@ -1578,6 +1609,7 @@ pub struct ServeOptions {
     pub bins: Binaries,
     pub default_actors: u32,
     pub limits: Limits,
+    pub auth: ServeAuth,
 }
 
 /// Serve `Runs`, `Members`, `grpc.health.v1` and server reflection on `listen` until
@@ -1598,16 +1630,30 @@ pub async fn serve(
         addr: opts.listen,
         source,
     })?;
+    let auth = opts.auth;
+    if auth.token.is_none() && !auth.allow_no_token && !addr.ip().is_loopback() {
+        return Err(ServeError::NeedsToken(addr));
+    }
     // The run processes dial this: a wildcard address is reached on loopback.
     let dial = if addr.ip().is_unspecified() {
         SocketAddr::from(([127, 0, 0, 1], addr.port()))
     } else {
         addr
     };
+    let mut client_env = Vec::new();
+    if let Some(token) = &auth.token {
+        client_env.push((auth::TOKEN_ENV.into(), token.expose().into()));
+    }
+    if let Some(tls) = &auth.tls {
+        client_env.push((auth::TLS_CA_ENV.into(), tls.ca.display().to_string()));
+        client_env.push((auth::TLS_DOMAIN_ENV.into(), tls.domain.clone()));
+    }
+    let scheme = if auth.tls.is_some() { "https" } else { "http" };
     let settings = Settings {
         data_dir: DataDir::new(opts.data_dir),
         bins: opts.bins,
-        url: format!("http://{dial}"),
+        url: format!("{scheme}://{dial}"),
+        client_env,
         default_actors: opts.default_actors,
         limits: opts.limits,
     };
@@ -1624,6 +1670,11 @@ pub async fn serve(
         .register_encoded_file_descriptor_set(v1::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
+    // grpcio-reflection (Python) and older grpcurl speak only v1alpha.
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(v1::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
 
     let follower = coordinator.clone();
     let following = tokio::spawn(async move {
@@ -1635,17 +1686,33 @@ pub async fn serve(
         }
     });
     on_listening(addr);
-    // Stop the runs while still serving: their learners report on their way out.
+    // Stop the runs while still serving: their learners report on their way out. Health
+    // says NOT_SERVING meanwhile, so that nobody sends new work.
     let stopper = coordinator.clone();
     let shutdown = async move {
         shutdown.await;
+        health
+            .set_service_status("", tonic_health::ServingStatus::NotServing)
+            .await;
+        health
+            .set_not_serving::<v1::runs_server::RunsServer<Coordinator>>()
+            .await;
         let _ = tokio::task::spawn_blocking(move || stopper.shutdown()).await;
     };
-    let served = tonic::transport::Server::builder()
+    let mut server = tonic::transport::Server::builder();
+    if let Some(tls) = &auth.tls {
+        let identity = tonic::transport::Identity::from_pem(&tls.cert, &tls.key);
+        server = server.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))?;
+    }
+    let served = server
+        .layer(tonic::service::InterceptorLayer::new(auth::RequireToken(
+            auth.token,
+        )))
         .add_service(v1::runs_server::RunsServer::new(coordinator.clone()))
         .add_service(v1::members_server::MembersServer::new(coordinator))
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .serve_with_incoming_shutdown(
             tokio_stream::wrappers::TcpListenerStream::new(listener),
             shutdown,

@@ -3,6 +3,7 @@
 //! it is alive (and, after a coordinator restart, who it is) and carries back the
 //! coordinator's "stop" for a process no live run knows any more.
 
+use crate::auth;
 use crate::v1::members_client::MembersClient;
 use crate::v1::{Assignment, HeartbeatRequest, LearnerProgress, RegisterRequest};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -38,21 +39,16 @@ pub enum RegisterError {
 
 /// A client of the coordinator at `url`: INVALID_ARGUMENT for a malformed URL, UNAVAILABLE
 /// when it cannot be reached within a second.
-pub(crate) async fn connect(
-    url: &str,
-) -> Result<MembersClient<tonic::transport::Channel>, tonic::Status> {
+pub(crate) async fn connect(url: &str) -> Result<MembersClient<auth::Channel>, tonic::Status> {
     Ok(MembersClient::new(channel(url).await?))
 }
 
-/// A channel to the coordinator at `url`, as [`connect`] makes it.
-pub(crate) async fn channel(url: &str) -> Result<tonic::transport::Channel, tonic::Status> {
-    let endpoint = tonic::transport::Endpoint::from_shared(url.to_string())
-        .map_err(|e| tonic::Status::invalid_argument(format!("{url}: {e}")))?;
-    endpoint
-        .connect_timeout(EVERY)
-        .connect()
-        .await
-        .map_err(|e| tonic::Status::unavailable(format!("{url}: {e}")))
+/// A channel to the coordinator at `url`, with the cluster token and TLS settings this
+/// process was started with ([`auth::ClientAuth::from_env`]).
+pub(crate) async fn channel(url: &str) -> Result<auth::Channel, tonic::Status> {
+    let auth =
+        auth::ClientAuth::from_env().map_err(|e| tonic::Status::invalid_argument(e.to_string()))?;
+    auth.connect(url, EVERY).await
 }
 
 /// Register `who` with the coordinator at `url` and return the assignment; retried for up
@@ -179,7 +175,7 @@ impl Drop for Heartbeats {
 }
 
 async fn beat(url: String, mut who: HeartbeatRequest, stop: Arc<AtomicBool>, shared: Arc<Shared>) {
-    let mut client: Option<MembersClient<tonic::transport::Channel>> = None;
+    let mut client: Option<MembersClient<auth::Channel>> = None;
     let mut warned = false;
     while !shared.quit.load(Ordering::SeqCst) {
         if client.is_none() {

@@ -3,12 +3,12 @@
 //! against the announced length and checksum, and a blob that does not add up is refused
 //! and fetched again.
 
+use crate::auth::Channel;
 use crate::v1::members_client::MembersClient;
 use crate::v1::runs_client::RunsClient;
 use crate::v1::{ExportWeightsRequest, FetchWeightsRequest, WeightsChunk};
 use strata_core::checksum::fnv1a;
 use tonic::Streaming;
-use tonic::transport::Channel;
 
 /// Chunks the coordinator sends are at most this long.
 pub const CHUNK_BYTES: usize = 256 << 10;
@@ -234,9 +234,8 @@ mod tests {
                 .add_service(service)
                 .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
         );
-        let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
-            .unwrap()
-            .connect()
+        let channel = crate::auth::ClientAuth::default()
+            .connect(&format!("http://{addr}"), std::time::Duration::from_secs(5))
             .await
             .unwrap();
         (channel, served, blob)

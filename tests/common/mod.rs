@@ -60,11 +60,16 @@ impl Coordinator {
 
     /// SIGTERM (as Ctrl-C): it stops its runs, then itself. Waits for it.
     pub fn terminate(&mut self) -> std::process::ExitStatus {
+        self.signal_terminate();
+        self.child.wait().unwrap()
+    }
+
+    /// SIGTERM, without waiting.
+    pub fn signal_terminate(&self) {
         let _ = Command::new("kill")
             .arg("-TERM")
             .arg(self.child.id().to_string())
             .status();
-        self.child.wait().unwrap()
     }
 
     /// SIGKILL: a crash, leaving its runs' processes running.
