@@ -773,3 +773,77 @@ async fn health_says_not_serving_while_the_coordinator_shuts_down() {
     );
     assert!(server.terminate().success());
 }
+
+/// A run whose actors take the whole stop grace period (SIGSTOPped, they cannot act on
+/// SIGTERM) does not hold up the API: other runs are answered within 100 ms meanwhile.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn other_runs_are_answered_while_a_run_waits_out_its_stop_grace() {
+    use strata_proto::v1::RunState;
+    let data = tempfile::tempdir().unwrap();
+    let server = start_server(&data);
+    let mut c = RunsClient::connect(server.url.clone()).await.unwrap();
+    let long = |name: &str| StartRunRequest {
+        overrides: vec!["train.epochs=50".into(), "checkpoint.every=100".into()],
+        ..start(name, 50)
+    };
+    let other = c.start_run(long("other")).await.unwrap().into_inner();
+    let slow = c.start_run(long("slow")).await.unwrap().into_inner();
+    let pid = |run: &Run, role: Role| -> Vec<u32> {
+        run.members
+            .iter()
+            .filter(|m| m.role == role as i32)
+            .map(|m| m.pid)
+            .collect()
+    };
+    let signal = |sig: &str, pid: u32| {
+        std::process::Command::new("kill")
+            .args([sig, &pid.to_string()])
+            .status()
+            .unwrap();
+    };
+    let actors = pid(&slow, Role::Actor);
+    assert_eq!(actors.len(), 2);
+    for &a in &actors {
+        signal("-STOP", a);
+    }
+    // Its learner killed before its first checkpoint: the run fails, and its stopped actors
+    // are stopped, which takes the grace period.
+    signal("-KILL", pid(&slow, Role::Learner)[0]);
+    let began = std::time::Instant::now();
+    let state = |r: &Run| RunState::try_from(r.state).unwrap();
+    let mut slowest = std::time::Duration::ZERO;
+    let mut failed_after = None;
+    while began.elapsed() < std::time::Duration::from_secs(30) {
+        let asked = std::time::Instant::now();
+        let o = c
+            .get_run(GetRunRequest { id: other.id })
+            .await
+            .unwrap()
+            .into_inner();
+        let all = listed(&mut c).await;
+        slowest = slowest.max(asked.elapsed());
+        assert_eq!(state(&o), RunState::Running, "{o:?}");
+        let s = all.iter().find(|r| r.id == slow.id).unwrap();
+        if state(s) == RunState::Failed {
+            failed_after = Some(began.elapsed());
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    let failed_after = failed_after.expect("the slow run never failed");
+    eprintln!("slowest GetRun + ListRuns: {slowest:?}; the run failed after {failed_after:?}");
+    assert!(
+        failed_after >= std::time::Duration::from_secs(8),
+        "its actors were not waited for: {failed_after:?}"
+    );
+    assert!(
+        slowest < std::time::Duration::from_millis(100),
+        "GetRun + ListRuns took {slowest:?} while the other run stopped"
+    );
+    for &a in &actors {
+        assert!(
+            !std::path::Path::new(&format!("/proc/{a}")).exists(),
+            "actor {a} left"
+        );
+    }
+}

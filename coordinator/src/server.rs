@@ -8,7 +8,7 @@
 //! in one place, at the service impls.
 
 use crate::data_dir::DataDir;
-use crate::launcher::{Exit, LaunchError, Launched, ProcessLauncher, ProcessSpec};
+use crate::launcher::{Ended, Exit, LaunchError, Launched, ProcessLauncher, ProcessSpec};
 use crate::registry::{EventKind, Frozen, Registry, RegistryError, RunRecord, RunState};
 use crate::role::Role;
 use std::collections::HashMap;
@@ -248,6 +248,32 @@ struct Relaunch {
     due: Option<Instant>,
 }
 
+/// How long the processes of a run that ends get between SIGTERM and SIGKILL.
+const STOP_GRACE: Duration = Duration::from_secs(10);
+
+/// The processes of a run to be stopped off the lock ([`Coordinator::close`]), and what
+/// happens to the run once they have.
+struct Closing {
+    id: i64,
+    processes: ProcessLauncher,
+    then: Then,
+}
+
+enum Then {
+    /// The run ends in this state.
+    End {
+        next: RunState,
+        reason: Option<String>,
+    },
+    /// Layer `layer` is done and frozen: the next one starts with this many actors, and
+    /// this event says so.
+    NextLayer {
+        layer: u32,
+        actors: u32,
+        event: String,
+    },
+}
+
 struct Inner {
     registry: Registry,
     settings: Settings,
@@ -255,6 +281,10 @@ struct Inner {
     live: HashMap<i64, ProcessLauncher>,
     /// Processes of live runs that crashed, by (run, role, slot).
     relaunch: HashMap<(i64, Role, u32), Relaunch>,
+    /// Runs whose processes are to be stopped, not yet handed to a closer.
+    closing: Vec<Closing>,
+    /// Runs whose processes are being stopped, with how many there are.
+    stopping: HashMap<i64, usize>,
 }
 
 #[derive(Clone)]
@@ -350,6 +380,8 @@ impl Coordinator {
             settings,
             live: HashMap::new(),
             relaunch: HashMap::new(),
+            closing: Vec::new(),
+            stopping: HashMap::new(),
         };
         for run in inner
             .registry
@@ -385,12 +417,37 @@ impl Coordinator {
     /// Follow every live run: record progress, replace dead actors, restart or finish runs
     /// whose learner has ended. Called a few times a second.
     pub fn tick(&self) {
-        let mut inner = self.lock();
-        let ids: Vec<i64> = inner.live.keys().copied().collect();
-        for id in ids {
-            if let Err(e) = inner.follow(id) {
-                tracing::warn!(run = id, error = %e, "following run");
+        {
+            let mut inner = self.lock();
+            let ids: Vec<i64> = inner.live.keys().copied().collect();
+            for id in ids {
+                if let Err(e) = inner.follow(id) {
+                    tracing::warn!(run = id, error = %e, "following run");
+                }
             }
+        }
+        self.close();
+    }
+
+    /// Stop the processes of the runs that ended, each run on a thread of its own and off
+    /// the lock (a process may take the whole grace period), then move each run on.
+    fn close(&self) {
+        let queued = std::mem::take(&mut self.lock().closing);
+        for c in queued {
+            let coordinator = self.clone();
+            std::thread::spawn(move || {
+                let Closing {
+                    id,
+                    mut processes,
+                    then,
+                } = c;
+                let ended = processes.stop_all(STOP_GRACE);
+                let mut inner = coordinator.lock();
+                if let Err(e) = inner.closed(id, ended, then) {
+                    tracing::warn!(run = id, error = %e, "ending run");
+                }
+                inner.stopping.remove(&id);
+            });
         }
     }
 
@@ -417,11 +474,18 @@ impl Coordinator {
             self.tick();
             std::thread::sleep(Duration::from_millis(50));
         }
-        let mut inner = self.lock();
-        for id in inner.live.keys().copied().collect::<Vec<_>>() {
-            if let Err(e) = inner.finish(id, RunState::Stopped, Some(WHY)) {
-                tracing::warn!(run = id, error = %e, "stopping run");
+        {
+            let mut inner = self.lock();
+            for id in inner.live.keys().copied().collect::<Vec<_>>() {
+                if let Err(e) = inner.finish(id, RunState::Stopped, Some(WHY)) {
+                    tracing::warn!(run = id, error = %e, "stopping run");
+                }
             }
+        }
+        self.close();
+        let waited = Instant::now();
+        while !self.lock().stopping.is_empty() && waited.elapsed() < STOP_GRACE * 2 {
+            std::thread::sleep(Duration::from_millis(20));
         }
     }
 }
@@ -573,11 +637,13 @@ impl Inner {
     /// Room for one more run of `actors` actors, within [`Limits`].
     fn check_capacity(&self, actors: u32) -> Result<()> {
         let limits = self.settings.limits;
-        let processes: usize = self.live.values().map(|p| p.running().len()).sum();
-        if self.live.len() >= limits.runs {
+        // Runs whose processes are still being stopped count until they are gone.
+        let processes: usize = self.live.values().map(|p| p.running().len()).sum::<usize>()
+            + self.stopping.values().sum::<usize>();
+        let runs = self.live.len() + self.stopping.len();
+        if runs >= limits.runs {
             return Err(CoordinatorError::Exhausted(format!(
-                "{} runs are live, the most this coordinator takes (--max-runs)",
-                self.live.len()
+                "{runs} runs are live, the most this coordinator takes (--max-runs)"
             )));
         }
         if processes + 1 + actors as usize > limits.processes {
@@ -815,32 +881,34 @@ impl Inner {
             Err(why) => return self.finish(id, RunState::Failed, Some(&why.to_string())),
         };
         let mut actors = self.settings.default_actors;
-        if let Some(processes) = self.live.get_mut(&id) {
-            let running = processes
-                .running()
-                .iter()
-                .filter(|(role, _, _)| *role == Role::Actor)
-                .count() as u32;
-            actors = if running > 0 { running } else { actors };
-            for e in processes.stop_all(Duration::from_secs(10))? {
-                self.registry
-                    .leave(id, e.spec.role, e.spec.slot, &e.exit.to_string())?;
-            }
-        }
-        self.registry.set_layer(id, k + 1)?;
+        let processes = self.live.remove(&id).unwrap_or_default();
+        let running = processes
+            .running()
+            .iter()
+            .filter(|(role, _, _)| *role == Role::Actor)
+            .count() as u32;
+        actors = if running > 0 { running } else { actors };
         let s = stored_summary(id, &frozen.summary).unwrap_or_default();
-        self.registry.event(
-            id,
-            EventKind::Layer,
-            &format!(
-                "layer {k} of {layers} finished (coverage {}, log q {:.3}, reward {:.3}) and \
-                 frozen; layer {} starts",
-                s.coverage,
-                s.final_log_q,
-                s.final_intrinsic_reward,
-                k + 1
-            ),
-        )?;
+        let event = format!(
+            "layer {k} of {layers} finished (coverage {}, log q {:.3}, reward {:.3}) and \
+             frozen; layer {} starts",
+            s.coverage,
+            s.final_log_q,
+            s.final_intrinsic_reward,
+            k + 1
+        );
+        let then = Then::NextLayer {
+            layer: k,
+            actors,
+            event,
+        };
+        self.close_later(id, processes, then)
+    }
+
+    /// Layer `k`'s processes are gone: the next layer starts.
+    fn start_next_layer(&mut self, id: i64, k: u32, actors: u32, event: &str) -> Result<()> {
+        self.registry.set_layer(id, k + 1)?;
+        self.registry.event(id, EventKind::Layer, event)?;
         if let Err(e) = self.launch_layer(id, actors) {
             return self.finish(id, RunState::Failed, Some(&e.to_string()));
         }
@@ -1118,14 +1186,61 @@ impl Inner {
         if next == RunState::Stopped && run.state == RunState::Running {
             self.registry.set_state(id, RunState::Stopping, None)?;
         }
-        if let Some(mut processes) = self.live.remove(&id) {
-            for e in processes.stop_all(Duration::from_secs(10))? {
-                self.registry
-                    .leave(id, e.spec.role, e.spec.slot, &e.exit.to_string())?;
+        let processes = self.live.remove(&id).unwrap_or_default();
+        let then = Then::End {
+            next,
+            reason: reason.map(str::to_string),
+        };
+        self.close_later(id, processes, then)
+    }
+
+    /// Hand `processes` to a closer ([`Coordinator::close`]), or, when none runs, move the
+    /// run on at once.
+    fn close_later(&mut self, id: i64, processes: ProcessLauncher, then: Then) -> Result<()> {
+        let running = processes.running().len();
+        if running == 0 {
+            return self.closed(id, Ok(Vec::new()), then);
+        }
+        self.stopping.insert(id, running);
+        self.closing.push(Closing {
+            id,
+            processes,
+            then,
+        });
+        Ok(())
+    }
+
+    /// The run's processes have been stopped (`ended`): record how, then move it on.
+    fn closed(
+        &mut self,
+        id: i64,
+        ended: std::result::Result<Vec<Ended>, LaunchError>,
+        then: Then,
+    ) -> Result<()> {
+        for e in ended? {
+            self.registry
+                .leave(id, e.spec.role, e.spec.slot, &e.exit.to_string())?;
+        }
+        match then {
+            Then::End { next, reason } => {
+                self.registry.set_state(id, next, reason.as_deref())?;
+                Ok(())
+            }
+            Then::NextLayer {
+                layer,
+                actors,
+                event,
+            } => {
+                let run = self.registry.get(id)?;
+                if run.state == RunState::Running {
+                    return self.start_next_layer(id, layer, actors, &event);
+                }
+                // Stopped while the finished layer's processes were being stopped.
+                let why = run.reason.unwrap_or_else(|| "stopped on request".into());
+                self.registry.set_state(id, RunState::Stopped, Some(&why))?;
+                Ok(())
             }
         }
-        self.registry.set_state(id, next, reason)?;
-        Ok(())
     }
 
     /// The tails of the run's process logs (only `role`'s, when given), learner first.
@@ -1714,7 +1829,11 @@ pub async fn serve(
         .add_service(reflection)
         .add_service(reflection_v1alpha)
         .serve_with_incoming_shutdown(
-            tokio_stream::wrappers::TcpListenerStream::new(listener),
+            // Small replies go out at once, not after the client's delayed ACK (40 ms).
+            tokio_stream::StreamExt::map(
+                tokio_stream::wrappers::TcpListenerStream::new(listener),
+                |accepted| accepted.and_then(|s| s.set_nodelay(true).map(|()| s)),
+            ),
             shutdown,
         )
         .await;
