@@ -1,15 +1,19 @@
 //! Transitions and policy weights over iceoryx2 shared memory, between the actor processes
 //! and the learner of one run layer on one host.
 //!
-//! iceoryx2's defaults are changed on purpose: the transition service admits
-//! `max_actors` publishers (default 2), the learner's subscriber holds `buffer_batches`
-//! batches (default 2) and never overwrites one (safe overflow off, default on). A full
+//! Each actor slot has a transition service of its own, and the learner takes from them in
+//! turn: one service for all would hand the learner every batch of its first publisher
+//! before any of the second's (iceoryx2 walks publishers in storage order), starving the
+//! rest behind backpressure. iceoryx2's defaults are changed on purpose: a slot's service
+//! admits 2 publishers (the actor and, while the dead one is cleaned up, its replacement),
+//! the learner's subscriber holds `buffer_batches` batches of each (default 2) and never
+//! overwrites one (safe overflow off, default on). A full
 //! learner makes actors wait (backpressure, the rate limiter's "actors block when the
 //! learner is behind"), but only for `send_timeout`, so a SIGKILLed learner cannot hang
 //! them. Weights are the opposite: only the newest matters, so that service overwrites and
 //! keeps a history of one for actors that join late.
 
-use crate::wire::{BatchHeader, WeightsHeader, decode, validate};
+use crate::wire::{BatchHeader, Rejected, WeightsHeader, decode, validate};
 use crate::{
     Peer, TransitionBatch, TransitionSink, TransitionSource, TransportError, Weights, WeightsSink,
     WeightsSource,
@@ -26,6 +30,8 @@ use std::time::{Duration, Instant};
 use strata_core::checksum::fnv1a;
 
 type Ipc = ipc::Service;
+type TransitionService = PubSub<Ipc, [f32], BatchHeader>;
+type TransitionPort = iceoryx2::port::subscriber::Subscriber<Ipc, [f32], BatchHeader>;
 
 /// An iceoryx2 error, as iceoryx2 describes it.
 #[derive(Debug, thiserror::Error)]
@@ -104,14 +110,22 @@ impl ShmConfig {
             .map_err(ice("node"))
     }
 
+    /// The transition stream of actor slot `actor`.
     fn transitions(
         &self,
         node: &Node<Ipc>,
-    ) -> Result<PubSub<Ipc, [f32], BatchHeader>, TransportError> {
-        node.service_builder(&self.service_name("transitions")?)
+        actor: u32,
+    ) -> Result<TransitionService, TransportError> {
+        if actor as usize >= self.max_actors {
+            return Err(TransportError::Channel {
+                what: "transition service",
+                cause: format!("actor {actor} is past the {} slots", self.max_actors).into(),
+            });
+        }
+        node.service_builder(&self.service_name(&format!("transitions-{actor}"))?)
             .publish_subscribe::<[f32]>()
             .user_header::<BatchHeader>()
-            .max_publishers(self.max_actors)
+            .max_publishers(2)
             .max_subscribers(1)
             .subscriber_max_buffer_size(self.buffer_batches)
             .enable_safe_overflow(false)
@@ -153,7 +167,7 @@ fn clean_up_dead_nodes(node: &Node<Ipc>) {
 /// The actor's end of the transition stream.
 pub struct TransitionPublisher {
     node: Node<Ipc>,
-    service: PubSub<Ipc, [f32], BatchHeader>,
+    service: TransitionService,
     publisher: iceoryx2::port::publisher::Publisher<Ipc, [f32], BatchHeader>,
     header: BatchHeader,
     max_batch: usize,
@@ -174,7 +188,7 @@ impl TransitionPublisher {
     ) -> Result<Self, TransportError> {
         let node = config.node("actor")?;
         clean_up_dead_nodes(&node);
-        let service = config.transitions(&node)?;
+        let service = config.transitions(&node, actor)?;
         let (obs_dim, skill_dim, action_dim, disc_dim) =
             (dims.0 as u32, dims.1 as u32, dims.2 as u32, dims.3 as u32);
         let header = BatchHeader {
@@ -298,8 +312,12 @@ pub struct StreamStats {
 /// the number of transitions asked for and keeps the rest for the next call.
 pub struct TransitionSubscriber {
     node: Node<Ipc>,
-    _service: PubSub<Ipc, [f32], BatchHeader>,
-    subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, [f32], BatchHeader>,
+    /// One per actor slot: (its service, the learner's subscriber).
+    slots: Vec<(TransitionService, TransitionPort)>,
+    /// The slot to try first on the next receive.
+    next_slot: usize,
+    /// Batches taken from each actor slot.
+    by_actor: Vec<u64>,
     expected: BatchHeader,
     max_batch: usize,
     receive_timeout: Duration,
@@ -319,12 +337,17 @@ impl TransitionSubscriber {
     ) -> Result<Self, TransportError> {
         let node = config.node("learner")?;
         clean_up_dead_nodes(&node);
-        let service = config.transitions(&node)?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(config.buffer_batches)
-            .create()
-            .map_err(ice("transition subscriber"))?;
+        let slots = (0..config.max_actors as u32)
+            .map(|actor| {
+                let service = config.transitions(&node, actor)?;
+                let subscriber = service
+                    .subscriber_builder()
+                    .buffer_size(config.buffer_batches)
+                    .create()
+                    .map_err(ice("transition subscriber"))?;
+                Ok((service, subscriber))
+            })
+            .collect::<Result<Vec<_>, TransportError>>()?;
         let expected = BatchHeader {
             run: config.run,
             layer: config.layer,
@@ -336,8 +359,9 @@ impl TransitionSubscriber {
         };
         Ok(Self {
             node,
-            _service: service,
-            subscriber,
+            by_actor: vec![0; slots.len()],
+            slots,
+            next_slot: 0,
             expected,
             max_batch: config.max_batch,
             receive_timeout: config.receive_timeout,
@@ -352,16 +376,42 @@ impl TransitionSubscriber {
         self.stats
     }
 
-    /// Take one batch from shared memory, if there is one. Returns whether one arrived.
+    /// Batches taken so far from each actor slot (index: the slot).
+    pub fn batches_by_actor(&self) -> &[u64] {
+        &self.by_actor
+    }
+
+    /// Take one batch from shared memory, if there is one, from the first slot after the
+    /// last one served that has one. Returns whether one arrived.
     fn receive_one(&mut self) -> Result<bool, TransportError> {
-        let Some(sample) = self.subscriber.receive().map_err(ice("receive"))? else {
-            return Ok(false);
-        };
+        let n = self.slots.len();
+        for i in 0..n {
+            let slot = (self.next_slot + i) % n;
+            let sample = self.slots[slot].1.receive().map_err(ice("receive"))?;
+            if let Some(sample) = sample {
+                self.next_slot = (slot + 1) % n;
+                self.take(slot as u32, &sample);
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    /// Check, count and keep one batch that arrived on `slot`'s stream.
+    fn take(&mut self, slot: u32, sample: &iceoryx2::sample::Sample<Ipc, [f32], BatchHeader>) {
         let header = *sample.user_header();
-        if let Err(reason) = validate(&header, sample.payload(), &self.expected, self.max_batch) {
+        let checked = if header.actor == slot {
+            validate(&header, sample.payload(), &self.expected, self.max_batch)
+        } else {
+            Err(Rejected::Slot {
+                actor: header.actor,
+                slot,
+            })
+        };
+        if let Err(reason) = checked {
             self.stats.rejected += 1;
             tracing::warn!(actor = header.actor, sequence = header.sequence, %reason, "transition batch rejected");
-            return Ok(true);
+            return;
         }
         let stream = self.streams.entry(header.actor).or_insert((u64::MAX, 0));
         if stream.0 != header.incarnation {
@@ -384,7 +434,7 @@ impl TransitionSubscriber {
                 expected = stream.1,
                 "duplicate transition batch dropped"
             );
-            return Ok(true);
+            return;
         }
         if header.sequence > stream.1 {
             self.stats.gaps += header.sequence - stream.1;
@@ -401,7 +451,7 @@ impl TransitionSubscriber {
         self.pending_versions
             .push_back((batch.len(), batch.policy_version));
         self.pending.append(&batch);
-        Ok(true)
+        self.by_actor[slot as usize] += 1;
     }
 }
 
@@ -658,6 +708,50 @@ mod tests {
     }
 
     #[test]
+    fn every_actor_gets_its_share_when_the_learner_is_the_bottleneck() {
+        // Actors that always have a batch ready: with one service for both, the learner took
+        // the first publisher's queue whole before the second's, every time.
+        let c = ShmConfig {
+            buffer_batches: 4,
+            ..config(5)
+        };
+        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let actors: Vec<_> = (0..3u32)
+            .map(|a| {
+                let (c, stop) = (c.clone(), stop.clone());
+                std::thread::spawn(move || {
+                    let mut p =
+                        TransitionPublisher::new(&c, a, 1, (2, 1, 1, 1), stop.clone()).unwrap();
+                    while !stop.load(Ordering::Relaxed) {
+                        let _ = p.send(&batch(10, 0, 0));
+                    }
+                })
+            })
+            .collect();
+        // Every actor connected and waiting on a full queue; a learner slower than they are
+        // (each refills its queue while it sleeps), so that every queue is full whenever it
+        // takes, however the threads are scheduled.
+        std::thread::sleep(Duration::from_millis(300));
+        for _ in 0..60 {
+            learner.next_transitions(20).unwrap();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        stop.store(true, Ordering::Relaxed);
+        for a in actors {
+            a.join().unwrap();
+        }
+        let taken = &learner.batches_by_actor()[..3];
+        let share = taken.iter().sum::<u64>() as f64 / 3.0;
+        for (actor, &n) in taken.iter().enumerate() {
+            assert!(
+                (n as f64 - share).abs() <= 0.2 * share,
+                "actor {actor}: {n} batches of {taken:?}"
+            );
+        }
+    }
+
+    #[test]
     fn malformed_batches_gaps_and_duplicates_are_counted_not_merged() {
         let c = ShmConfig {
             buffer_batches: 8,
@@ -665,7 +759,7 @@ mod tests {
         };
         let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
         let node = c.node("raw").unwrap();
-        let service = c.transitions(&node).unwrap();
+        let service = c.transitions(&node, 3).unwrap();
         let raw = service
             .publisher_builder()
             .initial_max_slice_len(1024)

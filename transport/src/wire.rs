@@ -138,6 +138,9 @@ pub enum Rejected {
     NonFinite { value: f32, at: usize },
     #[error("done flags disagree with steps_left")]
     DoneFlags,
+    /// A batch claiming another actor than the stream it came on.
+    #[error("actor {actor} on the stream of actor slot {slot}")]
+    Slot { actor: u32, slot: u32 },
 }
 
 /// Whether `payload` under `header` is a batch of the stream `expected` describes (its run,
