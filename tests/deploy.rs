@@ -55,11 +55,13 @@ struct Deployment {
     tag: String,
     project: String,
     env: Vec<(&'static str, String)>,
+    /// How this machine calls Compose ([`compose`]).
+    compose: Vec<&'static str>,
 }
 
 impl Deployment {
     fn compose(&self, args: &[&str]) -> Output {
-        let cmd = compose();
+        let cmd = &self.compose;
         let mut all = cmd[1..].to_vec();
         all.extend(["-p", &self.project, "-f", "deploy/docker-compose.yml"]);
         all.extend(args);
@@ -126,6 +128,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
             ("STRATA_TOKEN", TOKEN.into()),
         ],
         tag,
+        compose: compose(),
     };
     let built = succeeded(
         "deploy/build-images",

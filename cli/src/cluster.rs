@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use strata_cli::process::Ended;
 use strata_core::{Config, EpochMetrics, LayerSummary, Summary};
-use strata_proto::auth::{self, Channel, ClientAuth, Token};
+use strata_proto::auth::{Channel, ClientAuth, Token};
 use strata_proto::convert::short_name;
 use strata_proto::v1::runs_client::RunsClient;
 use strata_proto::v1::{
@@ -52,17 +52,8 @@ pub struct AuthArgs {
 
 impl AuthArgs {
     fn client(&self) -> Result<ClientAuth> {
-        let token = match &self.token_file {
-            Some(file) => Some(Token::read(file)?),
-            None => std::env::var(auth::TOKEN_ENV)
-                .ok()
-                .filter(|t| !t.is_empty())
-                .map(|t| Token::new(&t))
-                .transpose()
-                .context(auth::TOKEN_ENV)?,
-        };
         Ok(ClientAuth {
-            token,
+            token: Token::from_file_or_env(self.token_file.as_deref())?,
             tls_ca: self.tls_ca.clone(),
             tls_domain: self.tls_domain.clone(),
         })

@@ -48,10 +48,7 @@ pub struct UpArgs {
 
 impl UpArgs {
     fn auth(&self) -> Result<ServeAuth> {
-        let token = match &self.token_file {
-            Some(file) => Some(Token::read(file)?),
-            None => Token::from_env()?,
-        };
+        let token = Token::from_file_or_env(self.token_file.as_deref())?;
         let read = |path: &PathBuf| {
             std::fs::read(path).with_context(|| format!("reading {}", path.display()))
         };

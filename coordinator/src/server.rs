@@ -880,14 +880,17 @@ impl Inner {
             Ok(f) => f,
             Err(why) => return self.finish(id, RunState::Failed, Some(&why.to_string())),
         };
-        let mut actors = self.settings.default_actors;
         let processes = self.live.remove(&id).unwrap_or_default();
         let running = processes
             .running()
             .iter()
             .filter(|(role, _, _)| *role == Role::Actor)
             .count() as u32;
-        actors = if running > 0 { running } else { actors };
+        let actors = if running > 0 {
+            running
+        } else {
+            self.settings.default_actors
+        };
         let s = stored_summary(id, &frozen.summary).unwrap_or_default();
         let event = format!(
             "layer {k} of {layers} finished (coverage {}, log q {:.3}, reward {:.3}) and \

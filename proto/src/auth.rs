@@ -86,12 +86,25 @@ impl Token {
     /// `STRATA_TOKEN`, else the file `STRATA_TOKEN_FILE` names, else none (an empty
     /// variable counts as unset).
     pub fn from_env() -> Result<Option<Self>, AuthError> {
-        let set = |name| std::env::var(name).ok().filter(|v| !v.is_empty());
-        if let Some(text) = set(TOKEN_ENV) {
-            return Self::new(&text).map(Some);
+        if let Some(token) = Self::from_file_or_env(None)? {
+            return Ok(Some(token));
         }
-        match set(TOKEN_FILE_ENV) {
+        match std::env::var_os(TOKEN_FILE_ENV).filter(|v| !v.is_empty()) {
             Some(path) => Self::read(Path::new(&path)).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// The token in `file` when one is named (a `--token-file` flag), else `STRATA_TOKEN`,
+    /// else none.
+    pub fn from_file_or_env(file: Option<&Path>) -> Result<Option<Self>, AuthError> {
+        if let Some(file) = file {
+            return Self::read(file).map(Some);
+        }
+        match std::env::var(TOKEN_ENV).ok().filter(|v| !v.is_empty()) {
+            Some(text) => Self::new(&text)
+                .map(Some)
+                .map_err(|e| AuthError::Token(format!("{TOKEN_ENV}: {e}"))),
             None => Ok(None),
         }
     }

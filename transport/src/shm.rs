@@ -7,11 +7,11 @@
 //! rest behind backpressure. iceoryx2's defaults are changed on purpose: a slot's service
 //! admits 2 publishers (the actor and, while the dead one is cleaned up, its replacement),
 //! the learner's subscriber holds `buffer_batches` batches of each (default 2) and never
-//! overwrites one (safe overflow off, default on). A full
-//! learner makes actors wait (backpressure, the rate limiter's "actors block when the
-//! learner is behind"), but only for `send_timeout`, so a SIGKILLed learner cannot hang
-//! them. Weights are the opposite: only the newest matters, so that service overwrites and
-//! keeps a history of one for actors that join late.
+//! overwrites one (safe overflow off, default on). A full learner makes actors wait
+//! (backpressure, the rate limiter's "actors block when the learner is behind"), but only
+//! for `send_timeout`, so a SIGKILLed learner cannot hang them. Weights are the opposite:
+//! only the newest matters, so that service overwrites and keeps a history of one for actors
+//! that join late.
 
 use crate::wire::{BatchHeader, Rejected, WeightsHeader, decode, validate};
 use crate::{
@@ -51,7 +51,7 @@ fn ice<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> TransportErr
 pub struct ShmConfig {
     pub run: u64,
     pub layer: u32,
-    /// Publishers the transition service admits: every actor, with room for replacements.
+    /// Actor slots (ids `0..max_actors`), each with a transition service of its own.
     pub max_actors: usize,
     /// Batches the learner's subscriber holds before actors wait.
     pub buffer_batches: usize,
