@@ -1,32 +1,50 @@
 # A local strata cluster: `deploy/build-images`, then
-#   docker compose -f deploy/docker-compose.yml up -d      (docker-compose with Compose v1)
-# and from the host: `strata run start configs/nav2d.toml`, `strata run watch 1`, ...
+#   docker compose -f deploy/docker-compose.yml up -d --scale actor=4
+# (`docker-compose` where Compose v1 is installed) and from the host:
+#   strata run start configs/nav2d.toml --actors 4, strata run watch 1, ...
 #
-# The coordinator serves gRPC on 127.0.0.1:${STRATA_PORT:-50051} only, keeps its registry,
-# logs and run directories in the named volume `data`, and launches each run's learner and
-# actors as processes inside its container, which share its /dev/shm (shm_size) for
-# iceoryx2. `docker compose down` stops every run with a checkpoint (SIGTERM); `down -v`
-# also deletes the volume.
-version: "3.8"
+# A coordinator and long-lived workers, each in a container of its own: the coordinator
+# (`strata up --workers`) forks nothing; every learner and actor of a run is a job that an
+# idle worker of its role takes (`strata worker`). Scale the actors with --scale actor=N
+# and ask runs for at most N actors (STRATA_ACTORS is the default a run gets); a spare worker
+# of a role takes over the job of one whose container dies.
+#
+# The coordinator serves gRPC on 127.0.0.1:${STRATA_PORT:-50051} only. Every container
+# mounts the named volume `data` at /data (registry, logs, run directories and checkpoints:
+# a learner resumes from what another wrote). Learners and actors exchange transitions and
+# weights over iceoryx2 shared memory: they share /dev/shm and iceoryx2's root directory
+# through two tmpfs volumes (alive while a container uses them), all as uid 10001, the
+# image's user. `docker compose down` stops every run with a checkpoint; `down -v` also
+# deletes the volumes.
+
+x-strata: &strata
+  image: ${STRATA_IMAGE:-strata:latest}
+  environment:
+    STRATA_TOKEN: ${STRATA_TOKEN:-}
+    STRATA_LOG: ${STRATA_LOG:-warn}
+  init: true
+  restart: unless-stopped
+  # Learners checkpoint before they stop.
+  stop_grace_period: 30s
+
+x-worker-volumes: &worker-volumes
+  - data:/data
+  - shm:/dev/shm
+  - iceoryx2:/tmp/iceoryx2
 
 services:
   coordinator:
-    image: ${STRATA_IMAGE:-strata:latest}
+    <<: *strata
     command:
       - up
+      - --workers
       - --listen=0.0.0.0:50051
       - --data-dir=/data
       - --actors=${STRATA_ACTORS:-2}
-      # 0.0.0.0 is the container's own address and the port is published on the host's
-      # loopback only. With STRATA_TOKEN set, every RPC needs it all the same (publish the
-      # port further only then).
+      # 0.0.0.0 is the container's own address on the compose network and the port is
+      # published on the host's loopback only. With STRATA_TOKEN set, every RPC needs it all
+      # the same (publish the port further only then).
       - --allow-no-token
-    environment:
-      STRATA_TOKEN: ${STRATA_TOKEN:-}
-    init: true
-    restart: unless-stopped
-    # The shared-memory pools of every live run: a few MB per actor at the default sizes.
-    shm_size: 512m
     ports:
       - "127.0.0.1:${STRATA_PORT:-50051}:50051"
     volumes:
@@ -37,8 +55,29 @@ services:
       timeout: 5s
       retries: 5
       start_period: 5s
-    # Learners checkpoint before they stop.
-    stop_grace_period: 30s
+
+  learner:
+    <<: *strata
+    command: [worker, --role=learner, --coordinator=http://coordinator:50051, --data-dir=/data]
+    depends_on: [coordinator]
+    volumes: *worker-volumes
+
+  actor:
+    <<: *strata
+    command: [worker, --role=actor, --coordinator=http://coordinator:50051, --data-dir=/data]
+    depends_on: [coordinator]
+    volumes: *worker-volumes
 
 volumes:
   data:
+  # The shared-memory pools of every live run (a few MB per actor at the default sizes).
+  shm:
+    driver_opts:
+      type: tmpfs
+      device: tmpfs
+      o: "size=${STRATA_SHM_SIZE:-512m},uid=10001,gid=10001,mode=0700"
+  iceoryx2:
+    driver_opts:
+      type: tmpfs
+      device: tmpfs
+      o: "size=16m,uid=10001,gid=10001,mode=0700"

@@ -359,3 +359,157 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
         "the final checkpoint is registered: {stopped}"
     );
 }
+
+/// `strata worker` processes, each as a container would hold one: SIGKILLed with its job
+/// when the test kills it, SIGTERMed (its job stops with a checkpoint) when dropped.
+struct Workers(Vec<(String, std::process::Child)>);
+
+impl Workers {
+    fn start(url: &str, data: &std::path::Path, roles: &[(&str, &str)]) -> Self {
+        let spawn = |(name, role): &(&str, &str)| {
+            let child = std::process::Command::new(env!("CARGO_BIN_EXE_strata"))
+                .args([
+                    "worker",
+                    "--role",
+                    role,
+                    "--name",
+                    name,
+                    "--coordinator",
+                    url,
+                ])
+                .arg("--data-dir")
+                .arg(data)
+                .stderr(std::process::Stdio::null())
+                .spawn()
+                .unwrap();
+            (name.to_string(), child)
+        };
+        Self(roles.iter().map(spawn).collect())
+    }
+
+    /// The worker `name` dies with the job it runs (pid `job`), as a killed container.
+    fn kill(&mut self, name: &str, job: u64) {
+        let at = self.0.iter().position(|(n, _)| n == name).unwrap();
+        let (_, mut child) = self.0.remove(at);
+        child.kill().unwrap();
+        child.wait().unwrap();
+        kill9(job);
+    }
+}
+
+impl Drop for Workers {
+    fn drop(&mut self) {
+        for (_, child) in &mut self.0 {
+            let _ = std::process::Command::new("kill")
+                .arg(child.id().to_string())
+                .status();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn host_of(run: &Value, role: &str, slot: u64) -> String {
+    run["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["role"] == role && m["slot"] == slot)
+        .and_then(|m| m["host"].as_str())
+        .unwrap_or_default()
+        .to_string()
+}
+
+#[test]
+fn workers_take_the_jobs_and_a_spare_takes_over_from_one_that_is_lost() {
+    let _one = exclusive();
+    let tmp = tempfile::tempdir().unwrap();
+    let up = Coordinator::start_with(
+        env!("CARGO_BIN_EXE_strata"),
+        tmp.path(),
+        "127.0.0.1:0",
+        &["--workers"],
+    );
+    // One spare of each role.
+    let mut workers = Workers::start(
+        &up.url,
+        tmp.path(),
+        &[
+            ("learner-a", "learner"),
+            ("learner-b", "learner"),
+            ("actor-a", "actor"),
+            ("actor-b", "actor"),
+            ("actor-c", "actor"),
+        ],
+    );
+    let id = start(&up.url, 15, "workers");
+    let run = wait_for(&up.url, id, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(3)
+    });
+    // Every process runs on a worker, none on the coordinator's host.
+    let hosts: Vec<String> = [("learner", 0), ("actor", 0), ("actor", 1)]
+        .iter()
+        .map(|(role, slot)| host_of(&run, role, *slot))
+        .collect();
+    assert!(
+        hosts[0].starts_with("learner-") && hosts[1..].iter().all(|h| h.starts_with("actor-")),
+        "{run}"
+    );
+
+    let lost = host_of(&run, "actor", 0);
+    workers.kill(&lost, pid_of(&run, "actor", 0));
+    let replaced = wait_for(&up.url, id, Duration::from_secs(30), |r| {
+        let host = host_of(r, "actor", 0);
+        !host.is_empty() && host != lost
+    });
+    assert_ne!(
+        host_of(&replaced, "actor", 0),
+        host_of(&replaced, "actor", 1)
+    );
+
+    let run = wait_for(&up.url, id, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(6)
+    });
+    let lost = host_of(&run, "learner", 0);
+    workers.kill(&lost, pid_of(&run, "learner", 0));
+    let restarted = wait_for(&up.url, id, Duration::from_secs(30), |r| {
+        r["learner_restarts"] == 1 && !host_of(r, "learner", 0).is_empty()
+    });
+    assert_ne!(host_of(&restarted, "learner", 0), lost);
+
+    let done = succeeded(&up.url, id);
+    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
+    assert!(ratio > 1.0, "still beats random actions: {done}");
+    let events = events(&up.url, id);
+    for wanted in [
+        "left actor 0: lost with its worker",
+        "left learner 0: lost with its worker",
+        "restart learner lost with its worker, which stopped answering; restarting in 1 s",
+    ] {
+        assert!(
+            events.iter().any(|e| e.starts_with(wanted)),
+            "no `{wanted}` in {events:#?}"
+        );
+    }
+    // The learner's log is where it always is, though a worker wrote it.
+    let logs = json(&up.url, &["logs", &id.to_string(), "--role", "learner"]);
+    assert!(
+        logs[0]["text"].as_str().unwrap().contains("epoch 15/15"),
+        "{logs}"
+    );
+    drop(workers);
+
+    // A coordinator that forks its processes has no work to give.
+    let forking = Coordinator::start(
+        env!("CARGO_BIN_EXE_strata"),
+        tmp.path().join("forks").as_path(),
+    );
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_strata"))
+        .args(["worker", "--role", "actor", "--coordinator", &forking.url])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && stderr.contains("start it with --workers"),
+        "{stderr}"
+    );
+}

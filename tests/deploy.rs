@@ -103,6 +103,57 @@ fn free_port() -> u16 {
         .port()
 }
 
+/// A nav2d run of 15 epochs with 2 actors and a checkpoint every epoch; its id.
+fn start_run(url: &str, name: &str) -> String {
+    let run = json(
+        url,
+        &[
+            "start",
+            "configs/nav2d.toml",
+            "--set",
+            "train.epochs=15",
+            "--set",
+            "checkpoint.every=1",
+            "--actors",
+            "2",
+            "--name",
+            name,
+        ],
+    );
+    run["id"].to_string()
+}
+
+fn wait_for(url: &str, id: &str, done: impl Fn(&Value) -> bool) -> Value {
+    let start = Instant::now();
+    loop {
+        let run = json(url, &["status", id]);
+        if done(&run) {
+            return run;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "run {id}: {run}"
+        );
+        std::thread::sleep(Duration::from_millis(300));
+    }
+}
+
+/// The worker (a container's host name: its id) that runs (`role`, `slot`).
+fn host_of(run: &Value, role: &str, slot: u64) -> String {
+    run["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["role"] == role && m["slot"] == slot)
+        .and_then(|m| m["host"].as_str())
+        .unwrap_or_default()
+        .to_string()
+}
+
+fn docker_kill(container: &str) -> Output {
+    run("docker", &["kill", container], &[])
+}
+
 fn summary(dir: &Path) -> Value {
     let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).unwrap()
@@ -185,8 +236,12 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     );
     assert_eq!(summary(&out.path().join("fetch"))["env_steps"], 200);
 
-    // The compose cluster, driven from the host by this build's `strata run`.
-    succeeded("compose up", &d.compose(&["up", "-d"]));
+    // The compose cluster, driven from the host by this build's `strata run`: a
+    // coordinator, two learner workers and three actor workers (one spare of each role).
+    succeeded(
+        "compose up",
+        &d.compose(&["up", "-d", "--scale", "learner=2", "--scale", "actor=3"]),
+    );
     let url = format!("http://127.0.0.1:{port}");
     let start = Instant::now();
     loop {
@@ -221,23 +276,16 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
             && String::from_utf8_lossy(&anonymous.stderr).contains("Unauthenticated"),
         "{anonymous:?}"
     );
-    let started = json(
-        &url,
-        &["start", "configs/nav2d.toml", "--set", "train.epochs=15"],
-    );
-    let id = started["id"].to_string();
+
+    // A run with 2 actors, each in a container of its own, as the core test trains it.
+    let id = start_run(&url, "clean");
     succeeded(
         "watch",
         &strata(&["run", "--coordinator", &url, "watch", &id]),
     );
     let done = json(&url, &["status", &id]);
     assert_eq!(done["state"], "SUCCEEDED", "{done}");
-    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
-    assert!(
-        ratio > 1.0,
-        "beats random actions, as in tests/cli.rs: {done}"
-    );
-    // The run's files are in the volume.
+    // summary.json, read off the volume.
     let copied = tempfile::tempdir().unwrap();
     let from = format!(
         "{container}:/data/{}/summary.json",
@@ -251,9 +299,61 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
             &[],
         ),
     );
+    let s = summary(copied.path());
+    assert_eq!(s["coverage_ratio"], done["summary"]["coverage_ratio"]);
+    assert!(
+        s["coverage_ratio"].as_f64().unwrap() >= 1.8,
+        "the bar of tests/train.rs at 15 epochs: {s}"
+    );
+
+    // Containers die mid-run: an actor's, then the learner's. A spare worker takes each job;
+    // the learner resumes from its checkpoint in the volume.
+    let id = start_run(&url, "faults");
+    let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(3));
+    let actor = host_of(&running, "actor", 0);
+    succeeded("docker kill actor", &docker_kill(&actor));
+    wait_for(&url, &id, |r| {
+        let host = host_of(r, "actor", 0);
+        !host.is_empty() && host != actor
+    });
+    let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(6));
+    let learner = host_of(&running, "learner", 0);
+    succeeded("docker kill learner", &docker_kill(&learner));
+    let done = wait_for(&url, &id, |r| r["state"] != "RUNNING");
+    assert_eq!(done["state"], "SUCCEEDED", "{done}");
     assert_eq!(
-        summary(copied.path())["coverage_ratio"],
-        done["summary"]["coverage_ratio"]
+        (
+            done["epoch"].as_u64(),
+            done["env_steps"].as_u64(),
+            done["learner_restarts"].as_u64()
+        ),
+        (Some(15), Some(15_000), Some(1)),
+        "{done}"
+    );
+    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
+    assert!(
+        ratio > 1.0,
+        "beats random actions, as tests/cli.rs's killed processes do: {done}"
+    );
+    let events = succeeded(
+        "watch",
+        &strata(&["run", "--coordinator", &url, "watch", &id]),
+    );
+    for wanted in [
+        "left actor 0: lost with its worker",
+        "restart learner lost with its worker",
+    ] {
+        assert!(events.contains(wanted), "no `{wanted}` in {events}");
+    }
+    // The registry lost nothing: both runs, every checkpoint of the second registered.
+    let listed = json(&url, &["list"]);
+    assert_eq!(listed.as_array().unwrap().len(), 2, "{listed}");
+    assert!(
+        done["last_checkpoint"]
+            .as_str()
+            .unwrap()
+            .ends_with("epoch-000015"),
+        "{done}"
     );
 
     // Down with the volume: the named volume is gone too.

@@ -555,7 +555,7 @@ fn run_json(run: &v1::Run) -> Value {
     let members: Vec<Value> = run
         .members
         .iter()
-        .map(|m| json!({"role": role_name(m.role), "slot": m.slot, "pid": m.pid}))
+        .map(|m| json!({"role": role_name(m.role), "slot": m.slot, "pid": m.pid, "host": m.host}))
         .collect();
     let environment = v1::EnvironmentKind::try_from(run.environment)
         .map(|k| short_name(k.as_str_name(), "ENVIRONMENT_KIND_"))
@@ -590,7 +590,10 @@ fn print_status(run: &v1::Run) {
     let processes: Vec<String> = run
         .members
         .iter()
-        .map(|m| format!("{} {} (pid {})", role_name(m.role), m.slot, m.pid))
+        .map(|m| match m.host.as_str() {
+            "" => format!("{} {} (waiting for a worker)", role_name(m.role), m.slot),
+            host => format!("{} {} (pid {} on {host})", role_name(m.role), m.slot, m.pid),
+        })
         .collect();
     let reason = if run.reason.is_empty() {
         String::new()

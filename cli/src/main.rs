@@ -42,6 +42,9 @@ enum Command {
     Train(TrainArgs),
     /// Start a local coordinator (gRPC) in the foreground; Ctrl-C stops it and its runs.
     Up(UpArgs),
+    /// Take learner or actor jobs from a coordinator started with `--workers` (one worker
+    /// per container or host; SIGTERM stops its job with a checkpoint).
+    Worker(strata_cli::worker::WorkerArgs),
     /// Start, stop, list, inspect and follow runs on a coordinator.
     Run(cluster::RunArgs),
     /// Ask a coordinator's gRPC health service; exit 0 when it serves (container health
@@ -105,6 +108,7 @@ fn main() -> ExitCode {
     process::exit(match Cli::parse().command {
         Command::Train(args) => train(args),
         Command::Up(args) => up(args),
+        Command::Worker(args) => strata_cli::worker::worker(args),
         Command::Run(args) => cluster::run(args),
         Command::Health(args) => cluster::health(args),
         Command::Bench(args) => bench::run(args).map(|()| Ended::Finished),

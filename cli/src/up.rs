@@ -28,6 +28,10 @@ pub struct UpArgs {
     /// to listen beyond loopback). The run processes get it in their environment.
     #[arg(long, env = "STRATA_TOKEN_FILE", value_name = "FILE")]
     token_file: Option<PathBuf>,
+    /// Fork no run processes: long-lived workers (`strata worker`, one per container or
+    /// host) take them as jobs.
+    #[arg(long)]
+    workers: bool,
     /// Listen beyond loopback without a token: only where the address is private (a
     /// container whose port is published on the host's loopback only).
     #[arg(long)]
@@ -85,6 +89,7 @@ pub fn up(args: UpArgs) -> Result<process::Ended> {
             processes: args.max_processes,
         },
         auth: args.auth()?,
+        workers: args.workers,
     };
     let data_dir = args.data_dir.display().to_string();
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;

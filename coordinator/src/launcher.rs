@@ -34,7 +34,7 @@ pub enum LaunchError {
 }
 
 /// 128 random bits in hex: the secret a launched process proves it is ours with.
-fn new_token() -> Result<String, LaunchError> {
+pub(crate) fn new_token() -> Result<String, LaunchError> {
     use std::io::Read;
     let mut bytes = [0u8; 16];
     std::fs::File::open("/dev/urandom")
@@ -44,7 +44,7 @@ fn new_token() -> Result<String, LaunchError> {
 }
 
 /// Compares in time independent of where the strings differ.
-fn same_secret(a: &str, b: &str) -> bool {
+pub(crate) fn same_secret(a: &str, b: &str) -> bool {
     a.len() == b.len()
         && a.bytes()
             .zip(b.bytes())
@@ -65,7 +65,10 @@ pub struct ProcessSpec {
     pub role: Role,
     pub slot: u32,
     pub program: PathBuf,
+    /// Its arguments, `--coordinator` aside.
     pub args: Vec<String>,
+    /// The coordinator it reports to, as it reaches it: `--coordinator URL` after `args`.
+    pub coordinator: Option<String>,
     /// Set in its environment, beside its own secret (the cluster token, TLS settings).
     pub env: Vec<(String, String)>,
     /// stdout and stderr are appended here.
@@ -81,6 +84,10 @@ pub enum Exit {
     Gone,
     /// No heartbeat within the limit: killed.
     Silent(Duration),
+    /// The worker that ran it stopped answering (its container was killed, say).
+    WorkerLost,
+    /// Stopped before any worker took it.
+    NotStarted,
 }
 
 impl Exit {
@@ -107,6 +114,8 @@ impl std::fmt::Display for Exit {
                 "ended (exit status unknown: a previous coordinator started it)"
             ),
             Exit::Silent(d) => write!(f, "no heartbeat for {} s; killed", d.as_secs()),
+            Exit::WorkerLost => write!(f, "lost with its worker, which stopped answering"),
+            Exit::NotStarted => write!(f, "never started: no worker took it"),
         }
     }
 }
@@ -153,6 +162,17 @@ fn pid(pid: u32) -> Pid {
     Pid::from_raw(pid as i32)
 }
 
+impl ProcessSpec {
+    /// Every argument it is started with.
+    fn command_line(&self) -> Vec<&str> {
+        let mut args: Vec<&str> = self.args.iter().map(String::as_str).collect();
+        if let Some(url) = &self.coordinator {
+            args.extend(["--coordinator", url]);
+        }
+        args
+    }
+}
+
 /// Whether `pid` runs the program of `spec` with its arguments, whatever `--coordinator`
 /// address it was given (a coordinator may come back on another one).
 fn runs_spec(pid: u32, spec: &ProcessSpec) -> bool {
@@ -167,15 +187,15 @@ fn runs_spec(pid: u32, spec: &ProcessSpec) -> bool {
     let same_program = argv
         .next()
         .is_some_and(|a| program.is_some_and(|p| a.ends_with(p)));
-    same_program
-        && without_coordinator(argv).eq(without_coordinator(spec.args.iter().map(|a| a.as_bytes())))
+    same_program && without_coordinator(argv).eq(spec.args.iter().map(|a| a.as_bytes()))
 }
 
-/// The arguments with the value of `--coordinator` left out.
+/// The arguments with `--coordinator` and its value left out.
 fn without_coordinator<'a>(args: impl Iterator<Item = &'a [u8]>) -> impl Iterator<Item = &'a [u8]> {
     let mut after_flag = false;
     args.filter(move |a| {
-        !std::mem::replace(&mut after_flag, *a == b"--coordinator") || *a == b"--coordinator"
+        let flag = *a == b"--coordinator";
+        !std::mem::replace(&mut after_flag, flag) && !flag
     })
 }
 
@@ -184,14 +204,52 @@ fn pid_exists(p: u32) -> bool {
     matches!(kill(pid(p), None), Ok(()) | Err(Errno::EPERM))
 }
 
+/// How the coordinator starts, follows and stops the processes of one run, wherever they
+/// run: forked on this host ([`ProcessLauncher`]) or taken as jobs by long-lived workers
+/// ([`crate::workers::WorkerLauncher`]).
+pub trait Launcher: Send {
+    /// Start the process `spec` describes, with a fresh secret.
+    fn launch(&mut self, spec: ProcessSpec) -> Result<Launched, LaunchError>;
+    /// Follow a process that a previous coordinator launched.
+    fn adopt(&mut self, spec: ProcessSpec, launched: Launched);
+    /// (role, slot, pid) of every process not known to have ended (pid 0: not started yet).
+    fn running(&self) -> Vec<(Role, u32, u32)>;
+    /// Where the process in (`role`, `slot`) runs, if it does ("" while it waits to start).
+    fn host(&self, role: Role, slot: u32) -> Option<String>;
+    /// Whether the process in (`role`, `slot`) has that pid and was given that secret.
+    fn is_member(&self, role: Role, slot: u32, pid: u32, token: &str) -> bool;
+    /// Record a heartbeat. False when no process of ours has that role, slot, pid and secret.
+    fn heartbeat(&mut self, role: Role, slot: u32, pid: u32, token: &str) -> bool;
+    /// SIGTERM the process in (`role`, `slot`), if it is running. Returns whether it was.
+    fn terminate(&self, role: Role, slot: u32) -> bool;
+    /// Every process that has ended, with how it ended; and every process silent for longer
+    /// than `silence` (since its last heartbeat, or since it started when it never sent
+    /// one), which is killed.
+    fn reap(&mut self, silence: Duration) -> Result<Vec<Ended>, LaunchError>;
+    /// SIGTERM every process (learners checkpoint on it), SIGKILL those still running after
+    /// `grace`, and wait for all of them.
+    fn stop_all(&mut self, grace: Duration) -> Result<Vec<Ended>, LaunchError>;
+}
+
 #[derive(Default)]
 pub struct ProcessLauncher {
     processes: Vec<Process>,
 }
 
 impl ProcessLauncher {
-    pub fn launch(&mut self, spec: ProcessSpec) -> Result<Launched, LaunchError> {
-        let token = new_token()?;
+    /// SIGKILL the process in (`role`, `slot`), if it is running; [`Launcher::reap`] sees it end.
+    pub fn kill(&self, role: Role, slot: u32) {
+        for p in self
+            .processes
+            .iter()
+            .filter(|p| p.spec.role == role && p.spec.slot == slot)
+        {
+            p.signal(Signal::SIGKILL);
+        }
+    }
+
+    /// Start `spec` with the secret `token` (a worker runs the jobs of its coordinator).
+    pub fn launch_with(&mut self, spec: ProcessSpec, token: String) -> Result<u32, LaunchError> {
         let log = OpenOptions::new()
             .create(true)
             .append(true)
@@ -205,7 +263,7 @@ impl ProcessLauncher {
             source,
         })?;
         let child = Command::new(&spec.program)
-            .args(&spec.args)
+            .args(spec.command_line())
             .envs(spec.env.iter().map(|(k, v)| (k, v)))
             .env(TOKEN_ENV, &token)
             .stdin(Stdio::null())
@@ -224,18 +282,26 @@ impl ProcessLauncher {
         self.processes.push(Process {
             spec,
             pid,
-            token: token.clone(),
+            token,
             child: Some(child),
             ours: true,
             since: Instant::now(),
             heard: None,
         });
+        Ok(pid)
+    }
+}
+
+impl Launcher for ProcessLauncher {
+    fn launch(&mut self, spec: ProcessSpec) -> Result<Launched, LaunchError> {
+        let token = new_token()?;
+        let pid = self.launch_with(spec, token.clone())?;
         Ok(Launched { pid, token })
     }
 
-    /// Follow a process that a previous coordinator launched from `spec`. A pid that no
-    /// longer runs that command is taken as gone at the next [`reap`](Self::reap).
-    pub fn adopt(&mut self, spec: ProcessSpec, launched: Launched) {
+    /// A pid that no longer runs `spec`'s command is taken as gone at the next
+    /// [`reap`](Self::reap).
+    fn adopt(&mut self, spec: ProcessSpec, launched: Launched) {
         let Launched { pid, token } = launched;
         let ours = runs_spec(pid, &spec);
         tracing::info!(role = %spec.role, slot = spec.slot, pid, ours, "adopted");
@@ -250,8 +316,7 @@ impl ProcessLauncher {
         });
     }
 
-    /// (role, slot, pid) of every process still running.
-    pub fn running(&self) -> Vec<(Role, u32, u32)> {
+    fn running(&self) -> Vec<(Role, u32, u32)> {
         self.processes
             .iter()
             .map(|p| (p.spec.role, p.spec.slot, p.pid))
@@ -259,12 +324,19 @@ impl ProcessLauncher {
     }
 
     /// Whether the process in (`role`, `slot`) has that pid and was given that secret.
-    pub fn is_member(&self, role: Role, slot: u32, pid: u32, token: &str) -> bool {
+    fn host(&self, role: Role, slot: u32) -> Option<String> {
+        self.processes
+            .iter()
+            .any(|p| p.spec.role == role && p.spec.slot == slot)
+            .then(|| "local".into())
+    }
+
+    fn is_member(&self, role: Role, slot: u32, pid: u32, token: &str) -> bool {
         self.processes.iter().any(|p| p.is(role, slot, pid, token))
     }
 
     /// Record a heartbeat. False when no process of ours has that role, slot, pid and secret.
-    pub fn heartbeat(&mut self, role: Role, slot: u32, pid: u32, token: &str) -> bool {
+    fn heartbeat(&mut self, role: Role, slot: u32, pid: u32, token: &str) -> bool {
         match self
             .processes
             .iter_mut()
@@ -279,7 +351,7 @@ impl ProcessLauncher {
     }
 
     /// SIGTERM the process in (`role`, `slot`), if it is running. Returns whether it was.
-    pub fn terminate(&self, role: Role, slot: u32) -> bool {
+    fn terminate(&self, role: Role, slot: u32) -> bool {
         match self
             .processes
             .iter()
@@ -293,10 +365,7 @@ impl ProcessLauncher {
         }
     }
 
-    /// Every process that has ended, with how it ended; and every process silent for longer
-    /// than `silence` (since its last heartbeat, or since it started when it never sent one),
-    /// which is killed.
-    pub fn reap(&mut self, silence: Duration) -> Result<Vec<Ended>, LaunchError> {
+    fn reap(&mut self, silence: Duration) -> Result<Vec<Ended>, LaunchError> {
         let mut ended = Vec::new();
         let mut still = Vec::new();
         for mut p in self.processes.drain(..) {
@@ -349,7 +418,7 @@ impl ProcessLauncher {
 
     /// SIGTERM every process (learners checkpoint on it), SIGKILL those still running after
     /// `grace`, and wait for all of them.
-    pub fn stop_all(&mut self, grace: Duration) -> Result<Vec<Ended>, LaunchError> {
+    fn stop_all(&mut self, grace: Duration) -> Result<Vec<Ended>, LaunchError> {
         for p in &self.processes {
             p.signal(Signal::SIGTERM);
         }
@@ -398,6 +467,7 @@ mod tests {
             slot,
             program: "sh".into(),
             args: vec!["-c".into(), script.into()],
+            coordinator: None,
             env: Vec::new(),
             log: dir.join(format!("actor-{slot}.log")),
         }
@@ -504,14 +574,8 @@ mod tests {
             ready.display()
         );
         let s = ProcessSpec {
-            args: vec![
-                "-c".into(),
-                script.clone(),
-                "--coordinator".into(),
-                "http://old:1".into(),
-                "--run".into(),
-                "7".into(),
-            ],
+            args: vec!["-c".into(), script.clone(), "--run".into(), "7".into()],
+            coordinator: Some("http://old:1".into()),
             ..spec(dir.path(), 0, "")
         };
         // Killed when the test ends, passed or not.
@@ -522,7 +586,7 @@ mod tests {
                 let _ = self.0.wait();
             }
         }
-        let mut guard = Guard(Command::new("sh").args(&s.args).spawn().unwrap());
+        let mut guard = Guard(Command::new("sh").args(s.command_line()).spawn().unwrap());
         let other = &mut guard.0;
         while !ready.exists() {
             std::thread::sleep(Duration::from_millis(5));
@@ -530,7 +594,7 @@ mod tests {
         // Its coordinator came back on another address: still the same command.
         let mut l = ProcessLauncher::default();
         let mut moved = s.clone();
-        moved.args[3] = "http://new:2".into();
+        moved.coordinator = Some("http://new:2".into());
         let as_launched = |pid| Launched {
             pid,
             token: "t".into(),
@@ -540,14 +604,7 @@ mod tests {
         // never signalled.
         let mut wrong = ProcessLauncher::default();
         let elsewhere = ProcessSpec {
-            args: vec![
-                "-c".into(),
-                script,
-                "--coordinator".into(),
-                "http://old:1".into(),
-                "--run".into(),
-                "8".into(),
-            ],
+            args: vec!["-c".into(), script, "--run".into(), "8".into()],
             ..s
         };
         wrong.adopt(elsewhere, as_launched(other.id()));

@@ -1,6 +1,7 @@
 //! The control plane of strata. [`registry`] keeps every run, its state history, layers,
 //! checkpoints, last metrics and processes in an embedded SQLite database; [`launcher`]
-//! starts a run's learner and actor processes on this host, reaps them and stops them;
+//! starts a run's learner and actor processes on this host, reaps them and stops them, and
+//! [`workers`] hands them as jobs to long-lived workers instead (`strata up --workers`);
 //! [`server`] is the `Runs` and `Members` gRPC services on top of both; [`data_dir`] is where
 //! it keeps all that. It reads configs and frozen layers through `strata-core`, and links
 //! no MuJoCo, candle or shared memory.
@@ -10,3 +11,4 @@ pub mod launcher;
 pub mod registry;
 pub mod role;
 pub mod server;
+pub mod workers;

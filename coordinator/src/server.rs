@@ -8,9 +8,10 @@
 //! in one place, at the service impls.
 
 use crate::data_dir::DataDir;
-use crate::launcher::{Ended, Exit, LaunchError, Launched, ProcessLauncher, ProcessSpec};
+use crate::launcher::{Ended, Exit, LaunchError, Launched, Launcher, ProcessLauncher, ProcessSpec};
 use crate::registry::{EventKind, Frozen, Registry, RegistryError, RunRecord, RunState};
 use crate::role::Role;
+use crate::workers::{WorkError, WorkerPool};
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -98,6 +99,20 @@ pub enum CoordinatorError {
     Registry(#[from] RegistryError),
     #[error(transparent)]
     Launch(#[from] LaunchError),
+    /// `Work` on a coordinator that forks its run processes.
+    #[error(
+        "this coordinator launches its run processes itself; start it with --workers for workers to take them"
+    )]
+    NoWorkers,
+}
+
+impl From<WorkError> for CoordinatorError {
+    fn from(e: WorkError) -> Self {
+        Self::Invalid {
+            field: e.field,
+            message: e.message,
+        }
+    }
 }
 
 impl CoordinatorError {
@@ -142,7 +157,7 @@ impl From<CoordinatorError> for Status {
             E::Invalid { .. } | E::Config(_) => Status::invalid_argument(message),
             E::Forged { .. } => Status::permission_denied(message),
             E::Exhausted(_) => Status::resource_exhausted(message),
-            E::NotAMember { .. } | E::TooFewFrozen { .. } | E::NoCheckpoint(_) => {
+            E::NotAMember { .. } | E::TooFewFrozen { .. } | E::NoCheckpoint(_) | E::NoWorkers => {
                 Status::failed_precondition(message)
             }
             E::NoFrozenLayer { .. } | E::NoLayer { .. } => Status::not_found(message),
@@ -201,6 +216,8 @@ pub struct Settings {
     /// Actors of a run that does not ask for a number.
     pub default_actors: u32,
     pub limits: Limits,
+    /// Hand the run processes to workers ([`crate::workers`]) instead of forking them.
+    pub workers: bool,
 }
 
 /// What one coordinator takes on at most; `StartRun` past a limit is RESOURCE_EXHAUSTED.
@@ -255,7 +272,7 @@ const STOP_GRACE: Duration = Duration::from_secs(10);
 /// happens to the run once they have.
 struct Closing {
     id: i64,
-    processes: ProcessLauncher,
+    processes: Box<dyn Launcher>,
     then: Then,
 }
 
@@ -278,7 +295,9 @@ struct Inner {
     registry: Registry,
     settings: Settings,
     /// The processes of every live run.
-    live: HashMap<i64, ProcessLauncher>,
+    live: HashMap<i64, Box<dyn Launcher>>,
+    /// Where the run processes run when workers take them.
+    pool: Option<WorkerPool>,
     /// Processes of live runs that crashed, by (run, role, slot).
     relaunch: HashMap<(i64, Role, u32), Relaunch>,
     /// Runs whose processes are to be stopped, not yet handed to a closer.
@@ -290,6 +309,8 @@ struct Inner {
 #[derive(Clone)]
 pub struct Coordinator {
     inner: Arc<Mutex<Inner>>,
+    /// Also in `inner`: workers ask for work without taking the coordinator's lock.
+    pool: Option<WorkerPool>,
 }
 
 impl From<RunState> for v1::RunState {
@@ -375,10 +396,14 @@ impl Coordinator {
         std::fs::create_dir_all(&runs).map_err(io(&runs))?;
         let registry = Registry::open(&settings.data_dir.registry())?;
         registry.reserve_ids_through(settings.data_dir.highest_run_id().map_err(io(&runs))?)?;
+        let pool = settings
+            .workers
+            .then(|| WorkerPool::new(settings.data_dir.root()));
         let mut inner = Inner {
             registry,
             settings,
             live: HashMap::new(),
+            pool: pool.clone(),
             relaunch: HashMap::new(),
             closing: Vec::new(),
             stopping: HashMap::new(),
@@ -387,7 +412,7 @@ impl Coordinator {
             .registry
             .list(&[RunState::Running, RunState::Stopping])?
         {
-            let mut launcher = ProcessLauncher::default();
+            let mut launcher = inner.launcher(run.id);
             let members = inner.registry.members(run.id)?;
             for m in &members {
                 let launched = Launched {
@@ -405,6 +430,7 @@ impl Coordinator {
         }
         Ok(Self {
             inner: Arc::new(Mutex::new(inner)),
+            pool,
         })
     }
 
@@ -490,16 +516,40 @@ impl Coordinator {
     }
 }
 
+/// The launcher of run `id`'s processes: this host's, or the workers'.
+fn new_launcher(pool: Option<&WorkerPool>, id: i64) -> Box<dyn Launcher> {
+    match pool {
+        Some(pool) => Box::new(pool.launcher(id)),
+        None => Box::new(ProcessLauncher::default()),
+    }
+}
+
 impl Inner {
+    fn launcher(&self, id: i64) -> Box<dyn Launcher> {
+        new_launcher(self.pool.as_ref(), id)
+    }
+
     fn run_message(&self, run: RunRecord) -> Result<v1::Run> {
+        let live = self.live.get(&run.id);
         let members = self
             .registry
             .members(run.id)?
             .into_iter()
-            .map(|m| v1::Member {
-                role: v1::Role::from(m.role) as i32,
-                slot: m.slot,
-                pid: m.pid,
+            .map(|m| {
+                let running = live.and_then(|l| {
+                    let pid = l
+                        .running()
+                        .into_iter()
+                        .find(|r| (r.0, r.1) == (m.role, m.slot));
+                    pid.map(|p| (p.2, l.host(m.role, m.slot).unwrap_or_default()))
+                });
+                let (pid, host) = running.unwrap_or((m.pid, String::new()));
+                v1::Member {
+                    role: v1::Role::from(m.role) as i32,
+                    slot: m.slot,
+                    pid,
+                    host,
+                }
             })
             .collect();
         let data = &self.settings.data_dir;
@@ -572,12 +622,7 @@ impl Inner {
     /// How to launch the process in (`role`, `slot`) of run `id`: only where its coordinator
     /// is and who it is; it registers there for the rest.
     fn spec(&self, id: i64, role: Role, slot: u32) -> ProcessSpec {
-        let mut args = vec![
-            "--coordinator".into(),
-            self.settings.url.clone(),
-            "--run-id".into(),
-            id.to_string(),
-        ];
+        let mut args = vec!["--run-id".into(), id.to_string()];
         let program = match role {
             Role::Learner => {
                 args.extend(["--receive-timeout".into(), "60".into()]);
@@ -598,6 +643,7 @@ impl Inner {
             slot,
             program,
             args,
+            coordinator: Some(self.settings.url.clone()),
             env: self.settings.client_env.clone(),
             log: self.settings.data_dir.log(id, role, slot),
         }
@@ -684,7 +730,12 @@ impl Inner {
 
     fn launch(&mut self, id: i64, role: Role, slot: u32) -> Result<()> {
         let spec = self.spec(id, role, slot);
-        let launched = self.live.entry(id).or_default().launch(spec)?;
+        let pool = self.pool.as_ref();
+        let launched = self
+            .live
+            .entry(id)
+            .or_insert_with(|| new_launcher(pool, id))
+            .launch(spec)?;
         self.registry
             .join(id, role, slot, launched.pid, &launched.token)?;
         Ok(())
@@ -880,7 +931,7 @@ impl Inner {
             Ok(f) => f,
             Err(why) => return self.finish(id, RunState::Failed, Some(&why.to_string())),
         };
-        let processes = self.live.remove(&id).unwrap_or_default();
+        let processes = self.live.remove(&id).unwrap_or_else(|| self.launcher(id));
         let running = processes
             .running()
             .iter()
@@ -1189,7 +1240,7 @@ impl Inner {
         if next == RunState::Stopped && run.state == RunState::Running {
             self.registry.set_state(id, RunState::Stopping, None)?;
         }
-        let processes = self.live.remove(&id).unwrap_or_default();
+        let processes = self.live.remove(&id).unwrap_or_else(|| self.launcher(id));
         let then = Then::End {
             next,
             reason: reason.map(str::to_string),
@@ -1199,7 +1250,7 @@ impl Inner {
 
     /// Hand `processes` to a closer ([`Coordinator::close`]), or, when none runs, move the
     /// run on at once.
-    fn close_later(&mut self, id: i64, processes: ProcessLauncher, then: Then) -> Result<()> {
+    fn close_later(&mut self, id: i64, processes: Box<dyn Launcher>, then: Then) -> Result<()> {
         let running = processes.running().len();
         if running == 0 {
             return self.closed(id, Ok(Vec::new()), then);
@@ -1577,6 +1628,17 @@ impl v1::members_server::Members for Coordinator {
             self.weights(req.run_id, req.layer, req.frozen).await?,
         ))
     }
+
+    async fn work(
+        &self,
+        request: Request<v1::WorkRequest>,
+    ) -> Result<Response<v1::WorkOrder>, Status> {
+        let pool = self.pool.as_ref().ok_or(CoordinatorError::NoWorkers)?;
+        let order = pool
+            .work(&request.into_inner())
+            .map_err(CoordinatorError::from)?;
+        Ok(Response::new(order))
+    }
 }
 
 impl Coordinator {
@@ -1728,6 +1790,8 @@ pub struct ServeOptions {
     pub default_actors: u32,
     pub limits: Limits,
     pub auth: ServeAuth,
+    /// Workers take the run processes ([`Settings::workers`]).
+    pub workers: bool,
 }
 
 /// Serve `Runs`, `Members`, `grpc.health.v1` and server reflection on `listen` until
@@ -1774,6 +1838,7 @@ pub async fn serve(
         client_env,
         default_actors: opts.default_actors,
         limits: opts.limits,
+        workers: opts.workers,
     };
     let coordinator = Coordinator::new(settings)?;
 

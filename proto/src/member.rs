@@ -39,7 +39,7 @@ pub enum RegisterError {
 
 /// A client of the coordinator at `url`: INVALID_ARGUMENT for a malformed URL, UNAVAILABLE
 /// when it cannot be reached within a second.
-pub(crate) async fn connect(url: &str) -> Result<MembersClient<auth::Channel>, tonic::Status> {
+pub async fn connect(url: &str) -> Result<MembersClient<auth::Channel>, tonic::Status> {
     Ok(MembersClient::new(channel(url).await?))
 }
 

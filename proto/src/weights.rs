@@ -148,7 +148,8 @@ mod tests {
     use super::*;
     use crate::v1::members_server::{Members, MembersServer};
     use crate::v1::{
-        Assignment, HeartbeatRequest, HeartbeatResponse, RegisterRequest, WeightsChunk,
+        Assignment, HeartbeatRequest, HeartbeatResponse, RegisterRequest, WeightsChunk, WorkOrder,
+        WorkRequest,
     };
     use std::sync::Arc;
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -178,6 +179,12 @@ mod tests {
             _: Request<HeartbeatRequest>,
         ) -> Result<Response<HeartbeatResponse>, Status> {
             Ok(Response::new(HeartbeatResponse { stop: false }))
+        }
+
+        async fn work(&self, _: Request<WorkRequest>) -> Result<Response<WorkOrder>, Status> {
+            Err(Status::unimplemented(
+                "this coordinator only serves weights",
+            ))
         }
 
         type FetchWeightsStream = ReceiverStream<Result<WeightsChunk, Status>>;
