@@ -9,7 +9,9 @@
 # and ask runs for at most N actors (STRATA_ACTORS is the default a run gets); a spare worker
 # of a role takes over the job of one whose container dies.
 #
-# The coordinator serves gRPC on 127.0.0.1:${STRATA_PORT:-50051} only. Every container
+# The coordinator serves gRPC on 127.0.0.1:${STRATA_PORT:-50051} only; learners serve gRPC
+# transition streams on the compose network for the actors that cannot reach their shared
+# memory (the `remote-actor` service, like an actor on another host). Every container
 # mounts the named volume `data` at /data (registry, logs, run directories and checkpoints:
 # a learner resumes from what another wrote). Learners and actors exchange transitions and
 # weights over iceoryx2 shared memory: they share /dev/shm and iceoryx2's root directory
@@ -58,7 +60,15 @@ services:
 
   learner:
     <<: *strata
-    command: [worker, --role=learner, --coordinator=http://coordinator:50051, --data-dir=/data]
+    # Actors that cannot reach its shared memory stream to it over gRPC, on the compose
+    # network (private: the port is published nowhere).
+    command:
+      - worker
+      - --role=learner
+      - --coordinator=http://coordinator:50051
+      - --data-dir=/data
+      - --transitions-listen=0.0.0.0:0
+      - --allow-no-token
     depends_on: [coordinator]
     volumes: *worker-volumes
 
@@ -67,6 +77,17 @@ services:
     command: [worker, --role=actor, --coordinator=http://coordinator:50051, --data-dir=/data]
     depends_on: [coordinator]
     volumes: *worker-volumes
+
+  # Actors as on another host: no shared /dev/shm or iceoryx2 root, so they find themselves
+  # in another shared-memory domain than the learner and stream over gRPC. Only with
+  # `--profile remote` (docker-compose --profile remote up --scale remote-actor=2).
+  remote-actor:
+    <<: *strata
+    command: [worker, --role=actor, --coordinator=http://coordinator:50051, --data-dir=/data]
+    depends_on: [coordinator]
+    profiles: [remote]
+    volumes:
+      - data:/data
 
 volumes:
   data:

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{Coordinator, run_dir, strata_run, strata_run_json as json};
+use common::{Coordinator, assert_in_proportion, run_dir, strata_run, strata_run_json as json};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -303,9 +303,17 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
         (Some(id), Some("RUNNING")),
         "the registry survived: {listed}"
     );
+    // (What they say of their streams comes with their next heartbeats.)
+    let processes = |run: &Value| -> Vec<(Value, Value, Value)> {
+        let members = run["members"].as_array().unwrap().iter();
+        members
+            .map(|m| (m["role"].clone(), m["slot"].clone(), m["pid"].clone()))
+            .collect()
+    };
     assert_eq!(
-        run["members"], before["members"],
-        "the same processes, now adopted"
+        processes(run),
+        processes(&before),
+        "the same processes, now adopted: {run}"
     );
     let done = succeeded(&up.url, id);
     assert!(
@@ -512,4 +520,87 @@ fn workers_take_the_jobs_and_a_spare_takes_over_from_one_that_is_lost() {
         !refused.status.success() && stderr.contains("start it with --workers"),
         "{stderr}"
     );
+}
+
+#[test]
+fn actors_over_shared_memory_and_grpc_feed_one_learner_in_proportion() {
+    let _one = exclusive();
+    let tmp = tempfile::tempdir().unwrap();
+    let up = Coordinator::start_with(
+        env!("CARGO_BIN_EXE_strata"),
+        tmp.path(),
+        "127.0.0.1:0",
+        &["--workers"],
+    );
+    let data = tmp.path().to_str().unwrap();
+    let worker = |name: &str, role: &str, transport: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_strata"))
+            .args([
+                "worker",
+                "--role",
+                role,
+                "--name",
+                name,
+                "--coordinator",
+                &up.url,
+            ])
+            .args(["--data-dir", data, "--transport", transport])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .map(|child| (name.to_string(), child))
+            .unwrap()
+    };
+    // Shared memory where it reaches (all of them, on one host), gRPC where told to; as many
+    // actor workers as a run has actors, half of each kind.
+    let mut workers = Workers(vec![worker("learner", "learner", "auto")]);
+    for (actors, more) in [(2, ["shm-a", "grpc-a"]), (4, ["shm-b", "grpc-b"])] {
+        for name in more {
+            let transport = if name.starts_with("shm-a") {
+                "auto"
+            } else {
+                &name[..name.len() - 2]
+            };
+            workers.0.push(worker(name, "actor", transport));
+        }
+        let id = json(
+            &up.url,
+            &[
+                "start",
+                "configs/nav2d.toml",
+                "--set",
+                "train.epochs=15",
+                "--actors",
+                &actors.to_string(),
+            ],
+        )["id"]
+            .as_i64()
+            .unwrap();
+        let run = wait_for(&up.url, id, Duration::from_secs(120), |r| {
+            r["epoch"].as_u64() >= Some(12)
+        });
+        let transports: Vec<&str> = run["members"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|m| m["role"] == "actor")
+            .map(|m| m["transport"].as_str().unwrap())
+            .collect();
+        assert_eq!(transports.len(), actors, "{run}");
+        for t in ["shm", "grpc"] {
+            assert_eq!(
+                transports.iter().filter(|&&x| x == t).count(),
+                actors / 2,
+                "{run}"
+            );
+        }
+        assert_in_proportion(&run);
+        let done = wait_for(&up.url, id, Duration::from_secs(120), |r| {
+            r["state"] != "RUNNING"
+        });
+        assert_eq!(done["state"], "SUCCEEDED", "{done}");
+        assert!(
+            done["summary"]["coverage_ratio"].as_f64().unwrap() > 1.0,
+            "{done}"
+        );
+    }
 }

@@ -185,6 +185,7 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
         pid: std::process::id(),
         progress: None,
         token: String::new(),
+        ..Default::default()
     };
     let reply = members.heartbeat(beat.clone()).await.unwrap().into_inner();
     assert!(reply.stop);
@@ -520,8 +521,10 @@ async fn runs_get_fresh_ids_their_own_outcome_and_no_forged_reports() {
                 coverage: 99999,
                 ..Default::default()
             }),
+            ..Default::default()
         }),
         token: "0".repeat(32),
+        ..Default::default()
     };
     let e = members.heartbeat(forged.clone()).await.unwrap_err();
     assert_eq!(e.code(), Code::PermissionDenied, "{e:?}");

@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::repo;
+use common::{assert_in_proportion, repo};
 use serde_json::Value;
 use std::os::unix::fs::MetadataExt;
 use std::path::Path;
@@ -237,10 +237,22 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     assert_eq!(summary(&out.path().join("fetch"))["env_steps"], 200);
 
     // The compose cluster, driven from the host by this build's `strata run`: a
-    // coordinator, two learner workers and three actor workers (one spare of each role).
+    // coordinator, two learner workers (one spare), an actor worker that shares the
+    // learners' shared memory and one that does not (`remote-actor`, as on another host).
     succeeded(
         "compose up",
-        &d.compose(&["up", "-d", "--scale", "learner=2", "--scale", "actor=3"]),
+        &d.compose(&[
+            "--profile",
+            "remote",
+            "up",
+            "-d",
+            "--scale",
+            "learner=2",
+            "--scale",
+            "actor=1",
+            "--scale",
+            "remote-actor=1",
+        ]),
     );
     let url = format!("http://127.0.0.1:{port}");
     let start = Instant::now();
@@ -277,13 +289,22 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
         "{anonymous:?}"
     );
 
-    // A run with 2 actors, each in a container of its own, as the core test trains it.
+    // A run with 2 actors, each in a container of its own, as the core test trains it: one
+    // over shared memory, the other (which finds itself in another shared-memory domain)
+    // over gRPC, both in proportion to what they produce.
     let id = start_run(&url, "clean");
-    succeeded(
-        "watch",
-        &strata(&["run", "--coordinator", &url, "watch", &id]),
-    );
-    let done = json(&url, &["status", &id]);
+    let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(12));
+    let mut transports: Vec<&str> = running["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["role"] == "actor")
+        .map(|m| m["transport"].as_str().unwrap())
+        .collect();
+    transports.sort();
+    assert_eq!(transports, ["grpc", "shm"], "{running}");
+    assert_in_proportion(&running);
+    let done = wait_for(&url, &id, |r| r["state"] != "RUNNING");
     assert_eq!(done["state"], "SUCCEEDED", "{done}");
     // summary.json, read off the volume.
     let copied = tempfile::tempdir().unwrap();
@@ -308,6 +329,21 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
 
     // Containers die mid-run: an actor's, then the learner's. A spare worker takes each job;
     // the learner resumes from its checkpoint in the volume.
+    succeeded(
+        "compose scale",
+        &d.compose(&[
+            "--profile",
+            "remote",
+            "up",
+            "-d",
+            "--scale",
+            "learner=2",
+            "--scale",
+            "actor=2",
+            "--scale",
+            "remote-actor=1",
+        ]),
+    );
     let id = start_run(&url, "faults");
     let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(3));
     let actor = host_of(&running, "actor", 0);

@@ -48,7 +48,9 @@ pub struct Report {
 }
 
 /// Collect `batch`-transition batches with the learner's newest policy until `stop` is set or
-/// no learner has been there for `learner_timeout`.
+/// no learner has been there for `learner_timeout`; `on_batch` hears the batches produced so
+/// far (sent or lost) after each.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     collector: &mut Collector,
     policy: &Policy,
@@ -57,6 +59,7 @@ pub fn run(
     batch: usize,
     learner_timeout: Duration,
     stop: &AtomicBool,
+    on_batch: &mut dyn FnMut(u64),
 ) -> Result<Report, WorkerError> {
     let (mut sent, mut lost) = (0u64, 0u64);
     // Act only with the learner's policy: wait for its first weights.
@@ -92,7 +95,10 @@ pub fn run(
             Err(TransportError::Undelivered { .. }) => {
                 (lost, learner_seen) = (lost + 1, Instant::now())
             }
-            Err(TransportError::NoPeer { .. }) if learner_seen.elapsed() < learner_timeout => {
+            Err(e @ TransportError::NoPeer { .. }) if learner_seen.elapsed() < learner_timeout => {
+                if lost.is_multiple_of(100) {
+                    tracing::warn!(error = %e, lost, sent, "batch lost");
+                }
                 lost += 1
             }
             Err(TransportError::NoPeer { .. }) => {
@@ -105,6 +111,7 @@ pub fn run(
             Err(TransportError::Aborted(_)) => break,
             Err(e) => return Err(e.into()),
         }
+        on_batch(sent + lost);
     }
     Ok(Report {
         ended: Ended::Stopped,

@@ -8,7 +8,6 @@ use clap::ValueEnum;
 use clap::builder::PossibleValue;
 use std::path::PathBuf;
 use std::sync::LazyLock;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Barrier};
 use std::time::Instant;
 use strata_actor::env::mujoco::{PhysicsTimer, substeps};
@@ -16,9 +15,9 @@ use strata_actor::{Collector, RolloutConfig, acting_policy};
 use strata_core::{Config, EnvKind, EpochMetrics, Rng, RunDir};
 use strata_learner::run::{RunOptions, RunOutcome, frozen_layer};
 use strata_learner::train;
-use strata_proto::v1;
-use strata_transport::shm::{ShmConfig, TransitionPublisher, TransitionSubscriber};
-use strata_transport::wire::{BatchHeader, block_payload, decode, validate};
+use strata_transport::grpc::{self, GrpcInbox};
+use strata_transport::intake::Intake;
+use strata_transport::shm::{self, ShmConfig, TransitionPublisher};
 use strata_transport::{TransitionBatch, TransitionSink, TransitionSource};
 
 /// A MuJoCo environment kind, as `--envs` names it.
@@ -219,7 +218,7 @@ fn transport(args: TransportArgs) -> Result<()> {
             "results": shm_rates(&args)?,
         },
         "grpc": {
-            "note": "publishers are tasks with their own HTTP/2 connection over loopback, one client stream each; the server validates and decodes every batch into a TransitionBatch",
+            "note": "publishers are threads with their own gRPC stream over loopback (credit-based backpressure, as the actors stream); the learner validates and decodes every batch into a TransitionBatch",
             "results": grpc_rates(&args)?,
         },
     });
@@ -244,33 +243,79 @@ fn rate(
     })
 }
 
+/// What carries the batches of a transport measurement.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Carrier {
+    Shm,
+    Grpc,
+}
+
 fn shm_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
+    rates(args, Carrier::Shm, args.batches)
+}
+
+fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
+    rates(args, Carrier::Grpc, args.grpc_batches)
+}
+
+/// Transitions per second from each count of publishers to one learner, as the run
+/// processes do it: actors' sinks, the learner's intake (validation, sequence checks, decode).
+fn rates(args: &TransportArgs, carrier: Carrier, batches: usize) -> Result<Vec<serde_json::Value>> {
     let dims = (args.obs_dim, args.skill_dim, args.action_dim, args.obs_dim);
     let mut results = Vec::new();
     for &publishers in &args.publishers {
-        let run = (std::process::id() as u64) << 8 | publishers as u64;
+        let id = publishers as u64 | if carrier == Carrier::Grpc { 0x80 } else { 0 };
         let config = ShmConfig {
             max_actors: publishers,
             max_batch: args.batch,
-            ..ShmConfig::new(run, 0)
+            ..ShmConfig::new((std::process::id() as u64) << 8 | id, 0)
         };
-        let mut learner = TransitionSubscriber::new(&config, dims)?;
-        let per_publisher = (args.batches / publishers).max(1);
+        let (mut learner, url) = match carrier {
+            Carrier::Shm => (shm::subscriber(&config, dims)?, String::new()),
+            Carrier::Grpc => {
+                let inbox = GrpcInbox::serve(&config, "127.0.0.1:0".parse()?, None)?;
+                let url = format!("http://{}", inbox.local_addr());
+                let intake = Intake::new(
+                    config.expected(dims),
+                    publishers,
+                    args.batch,
+                    config.receive_timeout,
+                    vec![Box::new(inbox)],
+                );
+                (intake, url)
+            }
+        };
+        let per_publisher = (batches / publishers).max(1);
         let ready = Arc::new(Barrier::new(publishers + 1));
         let threads: Vec<_> = (0..publishers)
             .map(|actor| {
                 let (config, ready, batch) = (config.clone(), ready.clone(), synthetic_batch(args));
+                let url = url.clone();
                 std::thread::spawn(move || -> Result<()> {
-                    let mut publisher = TransitionPublisher::new(
-                        &config,
-                        actor as u32,
-                        std::process::id() as u64,
-                        dims,
-                        Default::default(),
-                    )?;
+                    let (actor, incarnation) = (actor as u32, std::process::id() as u64);
+                    let mut sink: Box<dyn TransitionSink> = match carrier {
+                        Carrier::Shm => Box::new(TransitionPublisher::new(
+                            &config,
+                            actor,
+                            incarnation,
+                            dims,
+                            Default::default(),
+                        )?),
+                        Carrier::Grpc => Box::new(
+                            grpc::connect(
+                                &url,
+                                &config,
+                                actor,
+                                incarnation,
+                                dims,
+                                Default::default(),
+                            )?
+                            .0,
+                        ),
+                    };
                     ready.wait();
                     for _ in 0..per_publisher {
-                        publisher.send(&batch)?;
+                        sink.send(&batch)?;
                     }
                     Ok(())
                 })
@@ -296,137 +341,6 @@ fn shm_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
             publishers,
             stats.batches,
             stats.transitions,
-            seconds,
-            args,
-        ));
-    }
-    Ok(results)
-}
-
-/// The gRPC learner end: validates and decodes every block, counts, and says when
-/// `expected` transitions have arrived.
-struct GrpcLearner {
-    expected_header: BatchHeader,
-    max_batch: usize,
-    transitions: Arc<AtomicU64>,
-    expected: u64,
-    done: Arc<tokio::sync::Notify>,
-}
-
-#[tonic::async_trait]
-impl v1::transitions_server::Transitions for GrpcLearner {
-    async fn push(
-        &self,
-        request: tonic::Request<tonic::Streaming<v1::TransitionBlock>>,
-    ) -> Result<tonic::Response<v1::PushSummary>, tonic::Status> {
-        let mut blocks = request.into_inner();
-        let mut summary = v1::PushSummary::default();
-        while let Some(b) = blocks.message().await? {
-            let header = BatchHeader::from(&b);
-            let payload = block_payload(&b);
-            if validate(&header, &payload, &self.expected_header, self.max_batch).is_err() {
-                summary.rejected += 1;
-                continue;
-            }
-            let batch = decode(&header, &payload);
-            summary.batches += 1;
-            summary.transitions += batch.len() as u64;
-            if self
-                .transitions
-                .fetch_add(batch.len() as u64, Ordering::SeqCst)
-                + batch.len() as u64
-                >= self.expected
-            {
-                self.done.notify_one();
-            }
-        }
-        Ok(tonic::Response::new(summary))
-    }
-}
-
-fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    let dims = (
-        args.obs_dim as u32,
-        args.skill_dim as u32,
-        args.action_dim as u32,
-    );
-    let expected_header = BatchHeader {
-        run: 1,
-        layer: 1,
-        obs_dim: dims.0,
-        skill_dim: dims.1,
-        action_dim: dims.2,
-        disc_dim: dims.0,
-        ..Default::default()
-    };
-    let mut results = Vec::new();
-    for &publishers in &args.publishers {
-        let per_publisher = (args.grpc_batches / publishers).max(1);
-        let expected = (per_publisher * publishers * args.batch) as u64;
-        let transitions = Arc::new(AtomicU64::new(0));
-        let done = Arc::new(tokio::sync::Notify::new());
-        let learner = GrpcLearner {
-            expected_header,
-            max_batch: args.batch,
-            transitions: transitions.clone(),
-            expected,
-            done: done.clone(),
-        };
-        let batch = synthetic_batch(args);
-        let seconds = runtime.block_on(async {
-            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-            let url = format!("http://{}", listener.local_addr()?);
-            let server = tokio::spawn(
-                tonic::transport::Server::builder()
-                    .add_service(v1::transitions_server::TransitionsServer::new(learner))
-                    .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
-            );
-            let mut clients = Vec::new();
-            for _ in 0..publishers {
-                clients
-                    .push(v1::transitions_client::TransitionsClient::connect(url.clone()).await?);
-            }
-            let start = Instant::now();
-            let sends: Vec<_> = clients
-                .into_iter()
-                .enumerate()
-                .map(|(actor, mut client)| {
-                    let batch = batch.clone();
-                    tokio::spawn(async move {
-                        // As an actor would: encode every batch as it goes.
-                        let blocks =
-                            tokio_stream::iter((0..per_publisher as u64).map(move |sequence| {
-                                let header = BatchHeader {
-                                    actor: actor as u32,
-                                    incarnation: 1,
-                                    sequence,
-                                    ..expected_header
-                                };
-                                header.to_block(&batch)
-                            }));
-                        client.push(blocks).await
-                    })
-                })
-                .collect();
-            done.notified().await;
-            let seconds = start.elapsed().as_secs_f64();
-            for s in sends {
-                let summary = s.await??.into_inner();
-                if summary.rejected > 0 {
-                    bail!("the gRPC learner refused {} batches", summary.rejected);
-                }
-            }
-            server.abort();
-            Ok::<_, anyhow::Error>(seconds)
-        })?;
-        results.push(rate(
-            publishers,
-            (per_publisher * publishers) as u64,
-            transitions.load(Ordering::SeqCst),
             seconds,
             args,
         ));

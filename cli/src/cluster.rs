@@ -555,7 +555,12 @@ fn run_json(run: &v1::Run) -> Value {
     let members: Vec<Value> = run
         .members
         .iter()
-        .map(|m| json!({"role": role_name(m.role), "slot": m.slot, "pid": m.pid, "host": m.host}))
+        .map(|m| {
+            json!({
+                "role": role_name(m.role), "slot": m.slot, "pid": m.pid, "host": m.host,
+                "transport": m.transport, "batches": m.batches, "batches_sent": m.batches_sent,
+            })
+        })
         .collect();
     let environment = v1::EnvironmentKind::try_from(run.environment)
         .map(|k| short_name(k.as_str_name(), "ENVIRONMENT_KIND_"))
@@ -592,7 +597,18 @@ fn print_status(run: &v1::Run) {
         .iter()
         .map(|m| match m.host.as_str() {
             "" => format!("{} {} (waiting for a worker)", role_name(m.role), m.slot),
-            host => format!("{} {} (pid {} on {host})", role_name(m.role), m.slot, m.pid),
+            host => {
+                let stream = match m.transport.as_str() {
+                    "" => String::new(),
+                    t => format!(", {t}, {} of {} batches taken", m.batches, m.batches_sent),
+                };
+                format!(
+                    "{} {} (pid {} on {host}{stream})",
+                    role_name(m.role),
+                    m.slot,
+                    m.pid
+                )
+            }
         })
         .collect();
     let reason = if run.reason.is_empty() {

@@ -135,6 +135,7 @@ pub fn join(
         pid,
         progress: None,
         token,
+        ..Default::default()
     };
     let heartbeats = Heartbeats::start(url.to_string(), beat, stop.clone())?;
     Ok(Member {

@@ -42,6 +42,44 @@ pub struct WorkerArgs {
     /// learner also writes its run directory at the path the coordinator names).
     #[arg(long, default_value = "strata-data")]
     data_dir: PathBuf,
+    /// Learner jobs: where they serve gRPC transition streams for actors that cannot reach
+    /// their shared memory (port 0 picks one; 0.0.0.0:0 for actors on other hosts, which
+    /// needs a token or --allow-no-token).
+    #[arg(long, default_value = "127.0.0.1:0")]
+    transitions_listen: String,
+    /// Learner jobs: the host name or address actors dial for those streams (default: this
+    /// host's address).
+    #[arg(long)]
+    advertise: Option<String>,
+    /// Learner jobs: serve those streams without a token (a private network).
+    #[arg(long)]
+    allow_no_token: bool,
+    /// Actor jobs: how their batches travel (auto: shared memory with a learner in this
+    /// container's shared-memory domain, gRPC otherwise).
+    #[arg(long, value_parser = ["auto", "shm", "grpc"], default_value = "auto")]
+    transport: String,
+}
+
+impl WorkerArgs {
+    /// What this worker adds to the arguments of its role's jobs.
+    fn job_args(&self, role: Role) -> Vec<String> {
+        match role {
+            Role::Learner => {
+                let mut args = vec![
+                    "--transitions-listen".into(),
+                    self.transitions_listen.clone(),
+                ];
+                if let Some(host) = &self.advertise {
+                    args.extend(["--advertise".into(), host.clone()]);
+                }
+                if self.allow_no_token {
+                    args.push("--allow-no-token".into());
+                }
+                args
+            }
+            Role::Actor => vec!["--transport".into(), self.transport.clone()],
+        }
+    }
 }
 
 fn host_name() -> String {
@@ -171,7 +209,7 @@ pub fn worker(args: WorkerArgs) -> Result<process::Ended> {
                     role,
                     slot,
                     program: program.clone(),
-                    args: order.args.clone(),
+                    args: [order.args.clone(), args.job_args(role)].concat(),
                     coordinator: Some(args.coordinator.clone()),
                     env: Vec::new(),
                     log: log_path(&args.data_dir, &order.log)?,

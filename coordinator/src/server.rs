@@ -304,6 +304,20 @@ struct Inner {
     closing: Vec<Closing>,
     /// Runs whose processes are being stopped, with how many there are.
     stopping: HashMap<i64, usize>,
+    /// What the processes of live runs say of their transition streams (kept in memory: a
+    /// restarted coordinator hears it again with the next heartbeats).
+    streams: HashMap<i64, Streams>,
+}
+
+/// A live run layer's transition streams, as its learner and actors report them.
+#[derive(Default)]
+struct Streams {
+    /// The learner's gRPC transitions address and shared-memory domain.
+    learner: Option<(String, String)>,
+    /// Each actor slot's transport ("shm", "grpc") and the batches it produced.
+    transports: HashMap<u32, (String, u64)>,
+    /// Batches the learner has taken from each actor slot.
+    batches: Vec<u64>,
 }
 
 #[derive(Clone)]
@@ -407,6 +421,7 @@ impl Coordinator {
             relaunch: HashMap::new(),
             closing: Vec::new(),
             stopping: HashMap::new(),
+            streams: HashMap::new(),
         };
         for run in inner
             .registry
@@ -544,11 +559,22 @@ impl Inner {
                     pid.map(|p| (p.2, l.host(m.role, m.slot).unwrap_or_default()))
                 });
                 let (pid, host) = running.unwrap_or((m.pid, String::new()));
+                let streams = self.streams.get(&run.id);
+                let ((transport, batches_sent), batches) = match (m.role, streams) {
+                    (Role::Actor, Some(s)) => (
+                        s.transports.get(&m.slot).cloned().unwrap_or_default(),
+                        s.batches.get(m.slot as usize).copied().unwrap_or(0),
+                    ),
+                    _ => (Default::default(), 0),
+                };
                 v1::Member {
                     role: v1::Role::from(m.role) as i32,
                     slot: m.slot,
                     pid,
                     host,
+                    transport,
+                    batches,
+                    batches_sent,
                 }
             })
             .collect();
@@ -961,6 +987,7 @@ impl Inner {
 
     /// Layer `k`'s processes are gone: the next layer starts.
     fn start_next_layer(&mut self, id: i64, k: u32, actors: u32, event: &str) -> Result<()> {
+        self.streams.remove(&id);
         self.registry.set_layer(id, k + 1)?;
         self.registry.event(id, EventKind::Layer, event)?;
         if let Err(e) = self.launch_layer(id, actors) {
@@ -1236,6 +1263,7 @@ impl Inner {
     /// Stop what is left of the run's processes and move the run to `next`.
     fn finish(&mut self, id: i64, next: RunState, reason: Option<&str>) -> Result<()> {
         self.relaunch.retain(|(run, _, _), _| *run != id);
+        self.streams.remove(&id);
         let run = self.registry.get(id)?;
         if next == RunState::Stopped && run.state == RunState::Running {
             self.registry.set_state(id, RunState::Stopping, None)?;
@@ -1598,7 +1626,10 @@ impl v1::members_server::Members for Coordinator {
             Ok(r) => r,
             Err(e @ CoordinatorError::NotAMember { .. }) => {
                 tracing::warn!(error = %e, "heartbeat from a process no live run has; telling it to stop");
-                return Ok(Response::new(v1::HeartbeatResponse { stop: true }));
+                return Ok(Response::new(v1::HeartbeatResponse {
+                    stop: true,
+                    ..Default::default()
+                }));
             }
             Err(e) => return Err(e.into()),
         };
@@ -1612,7 +1643,30 @@ impl v1::members_server::Members for Coordinator {
         if let (Some(progress), Role::Learner) = (&hb.progress, r) {
             inner.record_report(hb.run_id, progress)?;
         }
-        Ok(Response::new(v1::HeartbeatResponse { stop: false }))
+        let streams = inner.streams.entry(hb.run_id).or_default();
+        let mut reply = v1::HeartbeatResponse::default();
+        match r {
+            Role::Learner => {
+                if !hb.transitions_url.is_empty() {
+                    streams.learner = Some((hb.transitions_url, hb.shm_domain));
+                }
+                if let Some(p) = &hb.progress {
+                    streams.batches = p.actor_batches.clone();
+                }
+            }
+            Role::Actor => {
+                if !hb.transport.is_empty() {
+                    streams
+                        .transports
+                        .insert(hb.slot, (hb.transport, hb.batches_sent));
+                }
+                if let Some((url, domain)) = &streams.learner {
+                    reply.learner_transitions_url = url.clone();
+                    reply.learner_shm_domain = domain.clone();
+                }
+            }
+        }
+        Ok(Response::new(reply))
     }
 
     type FetchWeightsStream = ReceiverStream<Result<v1::WeightsChunk, Status>>;

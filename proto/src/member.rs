@@ -102,9 +102,22 @@ pub fn register(
     })
 }
 
+/// Where an actor's learner takes transitions, as the coordinator last said.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct LearnerEndpoint {
+    /// Its gRPC transitions address.
+    pub url: String,
+    /// Its shared-memory domain ([`HeartbeatRequest::shm_domain`]).
+    pub shm_domain: String,
+}
+
 /// What the heartbeat thread shares with the process.
 #[derive(Default)]
 struct Shared {
+    /// Who beats, and what it says of itself besides its progress.
+    who: Mutex<HeartbeatRequest>,
+    /// From the latest reply: the learner's endpoint, once known.
+    learner: Mutex<Option<LearnerEndpoint>>,
     /// The latest progress and its generation (how many reports so far).
     progress: Mutex<(Option<LearnerProgress>, u64)>,
     /// The generation the coordinator has acknowledged.
@@ -126,14 +139,17 @@ impl Heartbeats {
         who: HeartbeatRequest,
         stop: Arc<AtomicBool>,
     ) -> std::io::Result<Self> {
-        let shared = Arc::new(Shared::default());
+        let shared = Arc::new(Shared {
+            who: Mutex::new(who),
+            ..Shared::default()
+        });
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;
         let s = shared.clone();
         std::thread::Builder::new()
             .name("heartbeat".into())
-            .spawn(move || runtime.block_on(beat(url, who, stop, s)))?;
+            .spawn(move || runtime.block_on(beat(url, stop, s)))?;
         Ok(Self { shared })
     }
 
@@ -146,6 +162,22 @@ impl Heartbeats {
             .unwrap_or_else(|e| e.into_inner());
         *p = (Some(progress), p.1 + 1);
         self.shared.wake.notify_one();
+    }
+
+    /// Change what every heartbeat from now on says of this process (its transport, the
+    /// learner's endpoint), and send it at once.
+    pub fn describe(&self, f: impl FnOnce(&mut HeartbeatRequest)) {
+        f(&mut self.shared.who.lock().unwrap_or_else(|e| e.into_inner()));
+        self.shared.wake.notify_one();
+    }
+
+    /// The learner's endpoint, once the coordinator has named it.
+    pub fn learner(&self) -> Option<LearnerEndpoint> {
+        self.shared
+            .learner
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
 
     /// Wait until the coordinator has acknowledged the last report; false after `limit`.
@@ -174,7 +206,7 @@ impl Drop for Heartbeats {
     }
 }
 
-async fn beat(url: String, mut who: HeartbeatRequest, stop: Arc<AtomicBool>, shared: Arc<Shared>) {
+async fn beat(url: String, stop: Arc<AtomicBool>, shared: Arc<Shared>) {
     let mut client: Option<MembersClient<auth::Channel>> = None;
     let mut warned = false;
     while !shared.quit.load(Ordering::SeqCst) {
@@ -188,6 +220,7 @@ async fn beat(url: String, mut who: HeartbeatRequest, stop: Arc<AtomicBool>, sha
                 Err(_) => None,
             };
         }
+        let mut who = shared.who.lock().unwrap_or_else(|e| e.into_inner()).clone();
         let generation = {
             let p = shared.progress.lock().unwrap_or_else(|e| e.into_inner());
             who.progress = p.0.clone();
@@ -208,7 +241,15 @@ async fn beat(url: String, mut who: HeartbeatRequest, stop: Arc<AtomicBool>, sha
             Ok(reply) => {
                 warned = false;
                 shared.acked.fetch_max(generation, Ordering::SeqCst);
-                if reply.into_inner().stop {
+                let reply = reply.into_inner();
+                if !reply.learner_transitions_url.is_empty() {
+                    *shared.learner.lock().unwrap_or_else(|e| e.into_inner()) =
+                        Some(LearnerEndpoint {
+                            url: reply.learner_transitions_url,
+                            shm_domain: reply.learner_shm_domain,
+                        });
+                }
+                if reply.stop {
                     tracing::warn!("the coordinator does not know this process any more; stopping");
                     stop.store(true, Ordering::SeqCst);
                 }

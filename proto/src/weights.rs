@@ -178,7 +178,7 @@ mod tests {
             &self,
             _: Request<HeartbeatRequest>,
         ) -> Result<Response<HeartbeatResponse>, Status> {
-            Ok(Response::new(HeartbeatResponse { stop: false }))
+            Ok(Response::new(HeartbeatResponse::default()))
         }
 
         async fn work(&self, _: Request<WorkRequest>) -> Result<Response<WorkOrder>, Status> {

@@ -198,3 +198,28 @@ pub fn strata_run_json(url: &str, args: &[&str]) -> serde_json::Value {
         )
     })
 }
+
+/// Each actor's share of the batches the learner took, against its share of the batches
+/// actors produced: within 20 % of it.
+pub fn assert_in_proportion(run: &serde_json::Value) {
+    let actors: Vec<&serde_json::Value> = run["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["role"] == "actor")
+        .collect();
+    let total = |key: &str| actors.iter().map(|m| m[key].as_u64().unwrap()).sum::<u64>() as f64;
+    let (taken, sent) = (total("batches"), total("batches_sent"));
+    for m in &actors {
+        let share_taken = m["batches"].as_u64().unwrap() as f64 / taken;
+        let share_sent = m["batches_sent"].as_u64().unwrap() as f64 / sent;
+        eprintln!(
+            "actor {} over {}: {share_taken:.3} of the batches taken, {share_sent:.3} of those sent",
+            m["slot"], m["transport"]
+        );
+        assert!(
+            (share_taken - share_sent).abs() <= 0.2 * share_sent,
+            "{m}: {share_taken:.3} of what the learner took, {share_sent:.3} of what was sent"
+        );
+    }
+}

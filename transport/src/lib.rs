@@ -12,11 +12,14 @@
 //! }
 //! ```
 //! `strata train` puts an in-process actor behind the learner's two traits; actor and
-//! learner processes on one host put iceoryx2 shared memory there ([`shm`]); the algorithm
-//! code only sees the traits. [`wire`] is what a batch looks like in shared memory and on a
-//! gRPC stream.
+//! learner processes on one host put iceoryx2 shared memory there ([`shm`]), and actors on
+//! other hosts gRPC streams ([`grpc`]); the learner takes from both at once, actor slot by
+//! actor slot ([`intake`]). The algorithm code only sees the traits. [`wire`] is what a
+//! batch looks like in shared memory and on a gRPC stream.
 
 mod batch;
+pub mod grpc;
+pub mod intake;
 pub mod shm;
 pub mod wire;
 

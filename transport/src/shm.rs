@@ -13,17 +13,16 @@
 //! only the newest matters, so that service overwrites and keeps a history of one for actors
 //! that join late.
 
-use crate::wire::{BatchHeader, Rejected, WeightsHeader, decode, validate};
+use crate::intake::{Inbox, Intake};
+use crate::wire::{BatchHeader, WeightsHeader};
 use crate::{
-    Peer, TransitionBatch, TransitionSink, TransitionSource, TransportError, Weights, WeightsSink,
-    WeightsSource,
+    Peer, TransitionBatch, TransitionSink, TransportError, Weights, WeightsSink, WeightsSource,
 };
 use candle_core::Tensor;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
-use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -88,6 +87,20 @@ impl ShmConfig {
         }
     }
 
+    /// What the learner expects of every batch: this layer's run, layer and the widths
+    /// `dims` (obs, skill, action, disc).
+    pub fn expected(&self, dims: (usize, usize, usize, usize)) -> BatchHeader {
+        BatchHeader {
+            run: self.run,
+            layer: self.layer,
+            obs_dim: dims.0 as u32,
+            skill_dim: dims.1 as u32,
+            action_dim: dims.2 as u32,
+            disc_dim: dims.3 as u32,
+            ..Default::default()
+        }
+    }
+
     fn service_name(&self, stream: &str) -> Result<ServiceName, TransportError> {
         format!("strata/run-{}/layer-{}/{stream}", self.run, self.layer)
             .as_str()
@@ -148,6 +161,40 @@ impl ShmConfig {
             .history_size(1)
             .open_or_create()
             .map_err(ice("weights service"))
+    }
+}
+
+/// The shared-memory domain this process is in: the ids kept in `/dev/shm` and in iceoryx2's
+/// root directory, each made by the first process that looks. Two processes that see the
+/// same domain reach each other's shared memory (the same host, or containers that share
+/// both directories); an actor whose domain is not its learner's streams over gRPC.
+pub fn domain() -> std::io::Result<String> {
+    let root = Config::default().global.root_path().to_string();
+    let shm = domain_id(std::path::Path::new("/dev/shm"))?;
+    let iceoryx = domain_id(std::path::Path::new(&root))?;
+    Ok(format!("{shm}-{iceoryx}"))
+}
+
+/// The id in `dir/strata-domain`, made if there is none: written whole under another name
+/// and linked into place, so that nobody reads half of one and two makers agree.
+fn domain_id(dir: &std::path::Path) -> std::io::Result<String> {
+    use std::io::Read;
+    std::fs::create_dir_all(dir)?;
+    let path = dir.join("strata-domain");
+    if let Ok(id) = std::fs::read_to_string(&path) {
+        return Ok(id);
+    }
+    let mut bytes = [0u8; 8];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut bytes)?;
+    let id: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    let draft = dir.join(format!("strata-domain.{}.{id}", std::process::id()));
+    std::fs::write(&draft, &id)?;
+    let linked = std::fs::hard_link(&draft, &path);
+    std::fs::remove_file(&draft)?;
+    match linked {
+        Ok(()) => Ok(id),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => std::fs::read_to_string(&path),
+        Err(e) => Err(e),
     }
 }
 
@@ -267,74 +314,66 @@ impl TransitionSink for TransitionPublisher {
             ..self.header
         };
         self.header.sequence += 1;
-        let mut sample = self
-            .publisher
-            .loan_slice_uninit(header.payload_len())
-            .map_err(ice("loan"))?;
-        *sample.user_header_mut() = header;
-        let mut values = batch.values();
-        // write_from_fn visits the elements in order, and there are exactly payload_len values.
-        let sample = sample.write_from_fn(|_| values.next().unwrap_or(f32::NAN));
-        match sample.send() {
-            Ok(0) => Err(TransportError::NoPeer {
-                peer: Peer::Learner,
-                waited: self.send_timeout,
-            }),
-            Ok(_) => Ok(()),
-            Err(_) => {
-                // A SIGKILLed learner's port stays until someone removes it.
-                clean_up_dead_nodes(&self.node);
-                Err(TransportError::Undelivered {
-                    peer: Peer::Learner,
-                    waited: self.send_timeout,
-                })
+        let start = Instant::now();
+        loop {
+            let mut sample = self
+                .publisher
+                .loan_slice_uninit(header.payload_len())
+                .map_err(ice("loan"))?;
+            *sample.user_header_mut() = header;
+            let mut values = batch.values();
+            // write_from_fn visits the elements in order, and there are exactly payload_len
+            // values.
+            let sample = sample.write_from_fn(|_| values.next().unwrap_or(f32::NAN));
+            match sample.send() {
+                Ok(0) if self.service.dynamic_config().number_of_subscribers() == 0 => {
+                    return Err(TransportError::NoPeer {
+                        peer: Peer::Learner,
+                        waited: self.send_timeout,
+                    });
+                }
+                // A learner is there but took nothing: iceoryx2 0.10 drops a sample silently
+                // when a full buffer frees up during the backpressure wait and the connection
+                // reads as not yet connected. Delivered to nobody, it is sent again (a fresh
+                // loan also takes back what the learner released), within the send timeout.
+                Ok(0)
+                    if start.elapsed() < self.send_timeout
+                        && !self.abort.load(Ordering::Relaxed) =>
+                {
+                    std::thread::sleep(Duration::from_micros(500));
+                    self.publisher
+                        .update_connections()
+                        .map_err(ice("update connections"))?;
+                }
+                Ok(0) => {
+                    return Err(TransportError::Undelivered {
+                        peer: Peer::Learner,
+                        waited: self.send_timeout,
+                    });
+                }
+                Ok(_) => return Ok(()),
+                Err(_) => {
+                    // A SIGKILLed learner's port stays until someone removes it.
+                    clean_up_dead_nodes(&self.node);
+                    return Err(TransportError::Undelivered {
+                        peer: Peer::Learner,
+                        waited: self.send_timeout,
+                    });
+                }
             }
         }
     }
 }
 
-/// Counters of the learner's transition stream; nothing is merged silently.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct StreamStats {
-    pub batches: u64,
-    pub transitions: u64,
-    /// Batches missing from an actor's sequence.
-    pub gaps: u64,
-    /// Batches whose sequence number was already seen (dropped).
-    pub duplicates: u64,
-    /// Batches refused as malformed (wrong length or dims, NaN, bad done flags).
-    pub rejected: u64,
-    /// Actor processes seen (a restarted actor is a new incarnation).
-    pub incarnations: u64,
-}
-
-/// The learner's end of the transition stream: a [`TransitionSource`] that hands out exactly
-/// the number of transitions asked for and keeps the rest for the next call.
-pub struct TransitionSubscriber {
+/// The learner's shared-memory [`Inbox`]: a subscriber on every actor slot's service.
+pub struct ShmInbox {
     node: Node<Ipc>,
     /// One per actor slot: (its service, the learner's subscriber).
     slots: Vec<(TransitionService, TransitionPort)>,
-    /// The slot to try first on the next receive.
-    next_slot: usize,
-    /// Batches taken from each actor slot.
-    by_actor: Vec<u64>,
-    expected: BatchHeader,
-    max_batch: usize,
-    receive_timeout: Duration,
-    pending: TransitionBatch,
-    /// (transitions, policy version) of each batch in `pending`, oldest first.
-    pending_versions: VecDeque<(usize, u64)>,
-    /// Per actor id: (incarnation, next expected sequence).
-    streams: HashMap<u32, (u64, u64)>,
-    stats: StreamStats,
 }
 
-impl TransitionSubscriber {
-    /// `dims`: (obs, skill, action, disc) widths.
-    pub fn new(
-        config: &ShmConfig,
-        dims: (usize, usize, usize, usize),
-    ) -> Result<Self, TransportError> {
+impl ShmInbox {
+    pub fn new(config: &ShmConfig) -> Result<Self, TransportError> {
         let node = config.node("learner")?;
         clean_up_dead_nodes(&node);
         let slots = (0..config.max_actors as u32)
@@ -348,163 +387,49 @@ impl TransitionSubscriber {
                 Ok((service, subscriber))
             })
             .collect::<Result<Vec<_>, TransportError>>()?;
-        let expected = BatchHeader {
-            run: config.run,
-            layer: config.layer,
-            obs_dim: dims.0 as u32,
-            skill_dim: dims.1 as u32,
-            action_dim: dims.2 as u32,
-            disc_dim: dims.3 as u32,
-            ..Default::default()
-        };
-        Ok(Self {
-            node,
-            by_actor: vec![0; slots.len()],
-            slots,
-            next_slot: 0,
-            expected,
-            max_batch: config.max_batch,
-            receive_timeout: config.receive_timeout,
-            pending: TransitionBatch::new(dims.0, dims.1, dims.2, dims.3),
-            pending_versions: VecDeque::new(),
-            streams: HashMap::new(),
-            stats: StreamStats::default(),
-        })
-    }
-
-    pub fn stats(&self) -> StreamStats {
-        self.stats
-    }
-
-    /// Batches taken so far from each actor slot (index: the slot).
-    pub fn batches_by_actor(&self) -> &[u64] {
-        &self.by_actor
-    }
-
-    /// Take one batch from shared memory, if there is one, from the first slot after the
-    /// last one served that has one. Returns whether one arrived.
-    fn receive_one(&mut self) -> Result<bool, TransportError> {
-        let n = self.slots.len();
-        for i in 0..n {
-            let slot = (self.next_slot + i) % n;
-            let sample = self.slots[slot].1.receive().map_err(ice("receive"))?;
-            if let Some(sample) = sample {
-                self.next_slot = (slot + 1) % n;
-                self.take(slot as u32, &sample);
-                return Ok(true);
-            }
-        }
-        Ok(false)
-    }
-
-    /// Check, count and keep one batch that arrived on `slot`'s stream.
-    fn take(&mut self, slot: u32, sample: &iceoryx2::sample::Sample<Ipc, [f32], BatchHeader>) {
-        let header = *sample.user_header();
-        let checked = if header.actor == slot {
-            validate(&header, sample.payload(), &self.expected, self.max_batch)
-        } else {
-            Err(Rejected::Slot {
-                actor: header.actor,
-                slot,
-            })
-        };
-        if let Err(reason) = checked {
-            self.stats.rejected += 1;
-            tracing::warn!(actor = header.actor, sequence = header.sequence, %reason, "transition batch rejected");
-            return;
-        }
-        let stream = self.streams.entry(header.actor).or_insert((u64::MAX, 0));
-        if stream.0 != header.incarnation {
-            // A new actor process, or one that was running before this learner started:
-            // its stream is counted from here.
-            self.stats.incarnations += 1;
-            tracing::info!(
-                actor = header.actor,
-                incarnation = header.incarnation,
-                sequence = header.sequence,
-                "actor stream starts"
-            );
-            *stream = (header.incarnation, header.sequence);
-        }
-        if header.sequence < stream.1 {
-            self.stats.duplicates += 1;
-            tracing::warn!(
-                actor = header.actor,
-                sequence = header.sequence,
-                expected = stream.1,
-                "duplicate transition batch dropped"
-            );
-            return;
-        }
-        if header.sequence > stream.1 {
-            self.stats.gaps += header.sequence - stream.1;
-            tracing::warn!(
-                actor = header.actor,
-                missing = header.sequence - stream.1,
-                "transition batches missing"
-            );
-        }
-        stream.1 = header.sequence + 1;
-        let batch = decode(&header, sample.payload());
-        self.stats.batches += 1;
-        self.stats.transitions += batch.len() as u64;
-        self.pending_versions
-            .push_back((batch.len(), batch.policy_version));
-        self.pending.append(&batch);
-        self.by_actor[slot as usize] += 1;
+        Ok(Self { node, slots })
     }
 }
 
-impl TransitionSubscriber {
-    /// [`TransitionSource::next_transitions`], calling `on_idle` whenever nothing is waiting.
-    pub fn next_transitions_with(
+impl Inbox for ShmInbox {
+    fn receive(
         &mut self,
-        count: usize,
-        on_idle: &mut dyn FnMut(),
-    ) -> Result<TransitionBatch, TransportError> {
-        let mut idle_since = Instant::now();
-        while self.pending.len() < count {
-            if self.receive_one()? {
-                idle_since = Instant::now();
-            } else if idle_since.elapsed() > self.receive_timeout {
-                return Err(TransportError::NoPeer {
-                    peer: Peer::Actors,
-                    waited: self.receive_timeout,
-                });
-            } else {
-                on_idle();
-                clean_up_dead_nodes(&self.node);
-                std::thread::sleep(Duration::from_micros(200));
+        slot: u32,
+        take: &mut dyn FnMut(&BatchHeader, &[f32]),
+    ) -> Result<bool, TransportError> {
+        let Some((_, port)) = self.slots.get(slot as usize) else {
+            return Ok(false);
+        };
+        match port.receive().map_err(ice("receive"))? {
+            Some(sample) => {
+                take(sample.user_header(), sample.payload());
+                Ok(true)
             }
+            None => Ok(false),
         }
-        let mut front = self.pending.split_off_front(count);
-        front.policy_version = self.take_versions(count);
-        Ok(front)
     }
 
-    /// The oldest policy version among the next `count` pending transitions, which leave.
-    fn take_versions(&mut self, mut count: usize) -> u64 {
-        let mut oldest = u64::MAX;
-        while count > 0 {
-            let Some(front) = self.pending_versions.front_mut() else {
-                break;
-            };
-            oldest = oldest.min(front.1);
-            let taken = front.0.min(count);
-            front.0 -= taken;
-            count -= taken;
-            if front.0 == 0 {
-                self.pending_versions.pop_front();
-            }
-        }
-        if oldest == u64::MAX { 0 } else { oldest }
+    fn idle(&mut self) {
+        clean_up_dead_nodes(&self.node);
+    }
+
+    fn transport(&self) -> &'static str {
+        "shm"
     }
 }
 
-impl TransitionSource for TransitionSubscriber {
-    fn next_transitions(&mut self, count: usize) -> Result<TransitionBatch, TransportError> {
-        self.next_transitions_with(count, &mut || {})
-    }
+/// The learner's end of a layer's transition streams when they all come over shared memory.
+pub fn subscriber(
+    config: &ShmConfig,
+    dims: (usize, usize, usize, usize),
+) -> Result<Intake, TransportError> {
+    Ok(Intake::new(
+        config.expected(dims),
+        config.max_actors,
+        config.max_batch,
+        config.receive_timeout,
+        vec![Box::new(ShmInbox::new(config)?)],
+    ))
 }
 
 /// The learner's end of the weights stream.
@@ -541,6 +466,15 @@ impl WeightsPublisher {
     }
 }
 
+/// Weights from their safetensors bytes, sorted by name.
+pub fn decode_weights(bytes: &[u8]) -> Result<Weights, TransportError> {
+    let tensors = candle_core::safetensors::load_buffer(bytes, &candle_core::Device::Cpu)
+        .map_err(|e| TransportError::Weights(Box::new(e)))?;
+    let mut named: Vec<(String, Tensor)> = tensors.into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(named)
+}
+
 /// Policy weights as safetensors bytes.
 pub fn serialise_weights(weights: &[(String, Tensor)]) -> Result<Vec<u8>, TransportError> {
     safetensors::serialize(weights.iter().map(|(n, t)| (n.as_str(), t)), None)
@@ -557,27 +491,33 @@ impl WeightsPublisher {
     }
 }
 
-impl WeightsSink for WeightsPublisher {
-    fn publish(
-        &mut self,
-        version: u64,
-        weights: &[(String, Tensor)],
-    ) -> Result<(), TransportError> {
-        let bytes = serialise_weights(weights)?;
+impl WeightsPublisher {
+    /// Publish policy version `version` as safetensors `bytes`.
+    pub fn publish_bytes(&mut self, version: u64, bytes: &[u8]) -> Result<(), TransportError> {
         let mut sample = self
             .publisher
             .loan_slice_uninit(bytes.len())
             .map_err(ice("loan weights"))?;
         *sample.user_header_mut() = WeightsHeader {
             version,
-            checksum: fnv1a(&bytes),
+            checksum: fnv1a(bytes),
             ..self.header
         };
         sample
-            .write_from_slice(&bytes)
+            .write_from_slice(bytes)
             .send()
             .map_err(ice("send weights"))?;
         Ok(())
+    }
+}
+
+impl WeightsSink for WeightsPublisher {
+    fn publish(
+        &mut self,
+        version: u64,
+        weights: &[(String, Tensor)],
+    ) -> Result<(), TransportError> {
+        self.publish_bytes(version, &serialise_weights(weights)?)
     }
 }
 
@@ -625,12 +565,7 @@ impl WeightsSource for WeightsSubscriber {
                 );
                 continue;
             }
-            let tensors =
-                candle_core::safetensors::load_buffer(sample.payload(), &candle_core::Device::Cpu)
-                    .map_err(|e| TransportError::Weights(Box::new(e)))?;
-            let mut named: Vec<(String, Tensor)> = tensors.into_iter().collect();
-            named.sort_by(|a, b| a.0.cmp(&b.0));
-            newest = Some((h.version, named));
+            newest = Some((h.version, decode_weights(sample.payload())?));
         }
         Ok(newest)
     }
@@ -639,6 +574,7 @@ impl WeightsSource for WeightsSubscriber {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::TransitionSource;
 
     /// A run id of its own for every test, so parallel tests never share a service.
     fn config(test: u64) -> ShmConfig {
@@ -672,7 +608,7 @@ mod tests {
     #[test]
     fn batches_arrive_whole_in_order_and_the_rest_waits_for_the_next_call() {
         let c = config(1);
-        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
+        let mut learner = subscriber(&c, (2, 1, 1, 1)).unwrap();
         let mut actor =
             TransitionPublisher::new(&c, 7, 1, (2, 1, 1, 1), Default::default()).unwrap();
         for k in 0..3 {
@@ -693,7 +629,7 @@ mod tests {
         );
         assert_eq!(
             learner.stats(),
-            StreamStats {
+            crate::intake::StreamStats {
                 batches: 3,
                 transitions: 30,
                 incarnations: 1,
@@ -715,16 +651,27 @@ mod tests {
             buffer_batches: 4,
             ..config(5)
         };
-        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
-        let stop = Arc::new(AtomicBool::new(false));
+        let mut learner = subscriber(&c, (2, 1, 1, 1)).unwrap();
+        let (stop, taking) = (
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(AtomicBool::new(false)),
+        );
         let actors: Vec<_> = (0..3u32)
             .map(|a| {
-                let (c, stop) = (c.clone(), stop.clone());
+                let (c, stop, taking) = (c.clone(), stop.clone(), taking.clone());
                 std::thread::spawn(move || {
                     let mut p =
                         TransitionPublisher::new(&c, a, 1, (2, 1, 1, 1), stop.clone()).unwrap();
                     while !stop.load(Ordering::Relaxed) {
-                        let _ = p.send(&batch(10, 0, 0));
+                        // Backpressure only: while the learner takes, nothing is lost.
+                        let while_taking = taking.load(Ordering::Relaxed);
+                        match p.send(&batch(10, 0, 0)) {
+                            Ok(()) | Err(TransportError::Aborted(_)) => {}
+                            Err(e) if while_taking && !stop.load(Ordering::Relaxed) => {
+                                panic!("actor {a}: {e}")
+                            }
+                            Err(_) => {}
+                        }
                     }
                 })
             })
@@ -733,6 +680,7 @@ mod tests {
         // (each refills its queue while it sleeps), so that every queue is full whenever it
         // takes, however the threads are scheduled.
         std::thread::sleep(Duration::from_millis(300));
+        taking.store(true, Ordering::Relaxed);
         for _ in 0..60 {
             learner.next_transitions(20).unwrap();
             std::thread::sleep(Duration::from_millis(5));
@@ -757,7 +705,7 @@ mod tests {
             buffer_batches: 8,
             ..config(2)
         };
-        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
+        let mut learner = subscriber(&c, (2, 1, 1, 1)).unwrap();
         let node = c.node("raw").unwrap();
         let service = c.transitions(&node, 3).unwrap();
         let raw = service
@@ -855,7 +803,7 @@ mod tests {
             Err(TransportError::NoPeer { .. })
         ));
         assert!(start.elapsed() >= c.send_timeout);
-        let mut learner = TransitionSubscriber::new(&c, (2, 1, 1, 1)).unwrap();
+        let mut learner = subscriber(&c, (2, 1, 1, 1)).unwrap();
         for k in 0..c.buffer_batches {
             alone.send(&batch(2, 2 * k, 0)).unwrap();
         }

@@ -1,6 +1,7 @@
 //! `strata-actor`: one rollout process of a distributed run. It steps `--envs`
 //! environments with batched policy inference, sends transition batches to the learner
-//! over shared memory, and applies the newest policy weights between batches.
+//! (over shared memory when it reaches the learner's, over a gRPC stream otherwise), and
+//! applies the newest policy weights between batches.
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
@@ -14,9 +15,11 @@ use strata_actor::{
 };
 use strata_cli::process::{self, ENVIRONMENT, EXIT_CODES};
 use strata_core::{Config, Rng, RunDir};
+use strata_proto::member::LearnerEndpoint;
 use strata_proto::v1;
 use strata_proto::weights::{WeightsRequest, fetch_blocking};
-use strata_transport::shm::{ShmConfig, TransitionPublisher, WeightsSubscriber};
+use strata_transport::shm::{self, ShmConfig, TransitionPublisher, WeightsSubscriber};
+use strata_transport::{TransitionSink, WeightsSource, grpc};
 
 #[derive(Parser)]
 #[command(
@@ -63,6 +66,20 @@ struct Args {
     /// Standalone: the run directory whose `frozen/` holds the layers below --layer.
     #[arg(long, value_name = "RUN_DIR", conflicts_with = "coordinator")]
     frozen: Option<PathBuf>,
+    /// How batches and weights travel: shared memory with a learner in this process's
+    /// shared-memory domain, gRPC otherwise (auto); or always one of them.
+    #[arg(long, value_enum, default_value_t = Transport::Auto)]
+    transport: Transport,
+    /// Standalone, over gRPC: the learner's transitions address (`strata-learner` prints it).
+    #[arg(long, conflicts_with = "coordinator")]
+    learner_url: Option<String>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Transport {
+    Auto,
+    Shm,
+    Grpc,
 }
 
 /// What the actor acts for: the run's config, its streams and the layer.
@@ -192,22 +209,78 @@ fn actor(args: Args) -> Result<process::Ended> {
         config.disc_selector()?.dim(),
     );
     let policy = acting_policy(&config, dims.0, dims.2)?;
-    let mut weights = WeightsSubscriber::new(&shm)?;
     // A restarted actor is a new stream for the learner, whatever its id.
     let incarnation = (std::process::id() as u64) << 32
         ^ std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.subsec_nanos() as u64)
             .unwrap_or(0);
-    let mut out = TransitionPublisher::new(&shm, args.actor, incarnation, dims, stop.clone())?;
+    let grpc_url = match args.transport {
+        Transport::Shm => None,
+        _ => match (&member, &args.learner_url) {
+            (Some(m), _) => {
+                let Some(learner) = learner_endpoint(m, timeout, &stop)? else {
+                    return Ok(process::Ended::Stopped);
+                };
+                let here = shm::domain().context("this process's shared-memory domain")?;
+                (args.transport == Transport::Grpc || learner.shm_domain != here)
+                    .then_some(learner.url)
+            }
+            (None, Some(url)) => Some(url.clone()),
+            // Standalone, the learner is on this host unless its URL is given.
+            (None, None) if args.transport == Transport::Auto => None,
+            (None, None) => bail!("--transport grpc without a coordinator needs --learner-url"),
+        },
+    };
+    let (mut weights, mut out): (Box<dyn WeightsSource>, Box<dyn TransitionSink>) = match &grpc_url
+    {
+        Some(url) => {
+            let (sink, weights) =
+                grpc::connect(url, &shm, args.actor, incarnation, dims, stop.clone())?;
+            (Box::new(weights), Box::new(sink))
+        }
+        None => (
+            Box::new(WeightsSubscriber::new(&shm)?),
+            Box::new(TransitionPublisher::new(
+                &shm,
+                args.actor,
+                incarnation,
+                dims,
+                stop.clone(),
+            )?),
+        ),
+    };
+    let transport = if grpc_url.is_some() { "grpc" } else { "shm" };
+    eprintln!(
+        "actor {}: {transport}{}",
+        args.actor,
+        grpc_url
+            .as_deref()
+            .map(|u| format!(" to {u}"))
+            .unwrap_or_default()
+    );
+    if let Some(m) = &member {
+        m.heartbeats
+            .describe(|who| who.transport = transport.into());
+    }
+    let mut last_told = std::time::Instant::now();
     let report = worker::run(
         &mut collector,
         &policy,
-        &mut weights,
-        &mut out,
+        weights.as_mut(),
+        out.as_mut(),
         batch,
         timeout,
         &stop,
+        &mut |produced| {
+            // The coordinator hears it with the next heartbeat (about once a second).
+            if let Some(m) = &member
+                && last_told.elapsed() >= Duration::from_secs(1)
+            {
+                m.heartbeats.describe(|who| who.batches_sent = produced);
+                last_told = std::time::Instant::now();
+            }
+        },
     )
     .with_context(|| format!("actor {} of run {run} layer {layer}", args.actor))?;
     let batches = format!("{} batches ({} lost)", report.sent, report.lost);
@@ -223,6 +296,28 @@ fn actor(args: Args) -> Result<process::Ended> {
             eprintln!("actor {}: stopped after {batches}", args.actor);
             Ok(process::Ended::Stopped)
         }
+    }
+}
+
+/// The learner's endpoint as the coordinator names it, once the learner has said it; None
+/// when the actor is asked to stop first.
+fn learner_endpoint(
+    member: &process::Member,
+    timeout: Duration,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<Option<LearnerEndpoint>> {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(e) = member.heartbeats.learner() {
+            return Ok(Some(e));
+        }
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            return Ok(None);
+        }
+        if start.elapsed() > timeout {
+            bail!("the coordinator named no learner within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 

@@ -6,6 +6,7 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use std::net::{IpAddr, SocketAddr, ToSocketAddrs};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -13,11 +14,13 @@ use std::time::Duration;
 use strata_actor::FrozenStack;
 use strata_cli::process::{self, ENVIRONMENT, EXIT_CODES};
 use strata_core::{Config, EpochMetrics, LayerDir, RunDir, Summary};
-use strata_learner::remote::ShmActors;
+use strata_learner::remote::{RemoteActors, Tally};
 use strata_learner::run::{Actors, Progress, RunError, train_with};
 use strata_learner::{RunOptions, RunOutcome};
+use strata_proto::auth::Token;
 use strata_proto::v1::{self, LearnerProgress};
-use strata_transport::shm::ShmConfig;
+use strata_transport::grpc::GrpcInbox;
+use strata_transport::shm::{self, ShmConfig};
 
 #[derive(Parser)]
 #[command(
@@ -61,6 +64,17 @@ struct Args {
     /// The coordinator's id of the run.
     #[arg(long, requires = "coordinator")]
     run_id: Option<i64>,
+    /// Where to serve gRPC transition streams for actors that cannot reach this host's shared
+    /// memory (port 0 picks one). Beyond loopback it needs a token ($STRATA_TOKEN).
+    #[arg(long, default_value = "127.0.0.1:0")]
+    transitions_listen: SocketAddr,
+    /// The host name or address actors dial for those streams (default: the listen address,
+    /// or this host's address when that is a wildcard).
+    #[arg(long)]
+    advertise: Option<String>,
+    /// Serve those streams beyond loopback without a token (a private network).
+    #[arg(long)]
+    allow_no_token: bool,
 }
 
 fn main() -> ExitCode {
@@ -129,20 +143,46 @@ fn learner(args: Args) -> Result<process::Ended> {
     };
 
     let timeout = Duration::from_secs(args.receive_timeout);
-    let actors =
-        move |config: &Config, stack: &Arc<FrozenStack>| -> Result<Box<dyn Actors>, RunError> {
-            let dims = (
-                config.env.obs_dim(),
-                config.skills.prior().input_dim(),
-                stack.action_dim(config.env.action_dim()),
-                config.disc_selector()?.dim(),
-            );
-            let shm = ShmConfig {
-                receive_timeout: timeout,
-                ..ShmConfig::for_run(config, run, layer, max_actors)
-            };
-            Ok(Box::new(ShmActors::new(&shm, dims, 1 << 16)?))
+    let token = Token::from_env()?;
+    let listen = args.transitions_listen;
+    if token.is_none() && !args.allow_no_token && !listen.ip().is_loopback() {
+        anyhow::bail!(
+            "serving gRPC transitions on {listen} needs a token ($STRATA_TOKEN): only loopback \
+             is served without one, unless --allow-no-token says the network is private"
+        );
+    }
+    let advertise = advertised(listen.ip(), args.advertise.as_deref());
+    let domain = shm::domain().context("the shared-memory domain (/dev/shm, iceoryx2's root)")?;
+    let tally = Tally::default();
+    let counts = tally.clone();
+    let actors = |config: &Config, stack: &Arc<FrozenStack>| -> Result<Box<dyn Actors>, RunError> {
+        let dims = (
+            config.env.obs_dim(),
+            config.skills.prior().input_dim(),
+            stack.action_dim(config.env.action_dim()),
+            config.disc_selector()?.dim(),
+        );
+        let shm = ShmConfig {
+            receive_timeout: timeout,
+            ..ShmConfig::for_run(config, run, layer, max_actors)
         };
+        let grpc = GrpcInbox::serve(&shm, listen, token.clone())?;
+        let url = format!("http://{advertise}:{}", grpc.local_addr().port());
+        eprintln!("actors that cannot reach this host's shared memory stream to {url}");
+        if let Some(member) = &member {
+            member.heartbeats.describe(|who| {
+                who.transitions_url = url;
+                who.shm_domain = domain.clone();
+            });
+        }
+        Ok(Box::new(RemoteActors::new(
+            &shm,
+            dims,
+            1 << 16,
+            Some(grpc),
+            counts.clone(),
+        )?))
+    };
     let mut last: Option<EpochMetrics> = None;
     let mut on_epoch = |m: &EpochMetrics, at: Progress| {
         let cov = m
@@ -156,7 +196,7 @@ fn learner(args: Args) -> Result<process::Ended> {
         if let Some(member) = &member {
             member
                 .heartbeats
-                .report(progress(&layer_out, Some(m), None));
+                .report(progress(&layer_out, Some(m), None, &tally));
         }
         last = Some(m.clone());
     };
@@ -173,7 +213,7 @@ fn learner(args: Args) -> Result<process::Ended> {
         // The final checkpoint and the summary reach the coordinator before this process ends.
         member
             .heartbeats
-            .report(progress(&layer_out, last.as_ref(), summary));
+            .report(progress(&layer_out, last.as_ref(), summary, &tally));
         if !member.heartbeats.flush(Duration::from_secs(30)) {
             eprintln!("the coordinator did not acknowledge the final report within 30 s");
         }
@@ -190,6 +230,7 @@ fn progress(
     out: &LayerDir,
     m: Option<&EpochMetrics>,
     summary: Option<&Summary>,
+    tally: &Tally,
 ) -> LearnerProgress {
     let checkpoints = out.checkpoints();
     // Before the first checkpoint there is none to name.
@@ -203,5 +244,29 @@ fn progress(
             .unwrap_or_default(),
         checkpoint_epoch: latest.unwrap_or(0) as u64,
         summary: summary.map(v1::Summary::from),
+        actor_batches: tally.lock().unwrap_or_else(|e| e.into_inner()).clone(),
+    }
+}
+
+/// The host actors dial: `advertise`, else the listen address, else (a wildcard) this host's
+/// address as its name resolves (a container's, a pod's), else its name.
+fn advertised(listen: IpAddr, advertise: Option<&str>) -> String {
+    if let Some(host) = advertise {
+        return host.to_string();
+    }
+    if !listen.is_unspecified() {
+        return listen.to_string();
+    }
+    let name = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .unwrap_or_default();
+    let resolved = (name.as_str(), 0)
+        .to_socket_addrs()
+        .ok()
+        .and_then(|mut a| a.find(|a| a.is_ipv4() && !a.ip().is_loopback()));
+    match resolved {
+        Some(addr) => addr.ip().to_string(),
+        None if !name.is_empty() => name,
+        None => "127.0.0.1".into(),
     }
 }
