@@ -3,7 +3,9 @@
 
 mod common;
 
-use common::{Coordinator, assert_in_proportion, run_dir, strata_run, strata_run_json as json};
+use common::{
+    Coordinator, assert_in_proportion, host_of, run_dir, strata_run, strata_run_json as json,
+};
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -89,6 +91,21 @@ fn succeeded(url: &str, id: i64) -> Value {
         "every process has left: {done}"
     );
     done
+}
+
+/// A run whose processes were killed succeeds, still beats random actions, and its events
+/// say what happened (each of `wanted` begins one).
+fn recovered(url: &str, id: i64, wanted: &[&str]) {
+    let done = succeeded(url, id);
+    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
+    assert!(ratio > 1.0, "still beats random actions: {done}");
+    let events = events(url, id);
+    for wanted in wanted {
+        assert!(
+            events.iter().any(|e| e.starts_with(wanted)),
+            "no `{wanted}` in {events:#?}"
+        );
+    }
 }
 
 fn events(url: &str, id: i64) -> Vec<String> {
@@ -264,20 +281,15 @@ fn a_killed_actor_is_replaced_and_a_killed_learner_restarts_from_its_checkpoint(
     });
     assert_eq!(restarted["state"], "RUNNING");
 
-    let done = succeeded(&up.url, id);
-    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
-    assert!(ratio > 1.0, "still beats random actions: {done}");
-    let events = events(&up.url, id);
-    for wanted in [
-        "left actor 0: killed by signal 9",
-        "left learner 0: killed by signal 9",
-        "restart learner killed by signal 9; restarting in 1 s from its latest checkpoint",
-    ] {
-        assert!(
-            events.iter().any(|e| e.starts_with(wanted)),
-            "no `{wanted}` in {events:#?}"
-        );
-    }
+    recovered(
+        &up.url,
+        id,
+        &[
+            "left actor 0: killed by signal 9",
+            "left learner 0: killed by signal 9",
+            "restart learner killed by signal 9; restarting in 1 s from its latest checkpoint",
+        ],
+    );
 }
 
 #[test]
@@ -416,17 +428,6 @@ impl Drop for Workers {
     }
 }
 
-fn host_of(run: &Value, role: &str, slot: u64) -> String {
-    run["members"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|m| m["role"] == role && m["slot"] == slot)
-        .and_then(|m| m["host"].as_str())
-        .unwrap_or_default()
-        .to_string()
-}
-
 #[test]
 fn workers_take_the_jobs_and_a_spare_takes_over_from_one_that_is_lost() {
     let _one = exclusive();
@@ -484,20 +485,15 @@ fn workers_take_the_jobs_and_a_spare_takes_over_from_one_that_is_lost() {
     });
     assert_ne!(host_of(&restarted, "learner", 0), lost);
 
-    let done = succeeded(&up.url, id);
-    let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
-    assert!(ratio > 1.0, "still beats random actions: {done}");
-    let events = events(&up.url, id);
-    for wanted in [
-        "left actor 0: lost with its worker",
-        "left learner 0: lost with its worker",
-        "restart learner lost with its worker, which stopped answering; restarting in 1 s",
-    ] {
-        assert!(
-            events.iter().any(|e| e.starts_with(wanted)),
-            "no `{wanted}` in {events:#?}"
-        );
-    }
+    recovered(
+        &up.url,
+        id,
+        &[
+            "left actor 0: lost with its worker",
+            "left learner 0: lost with its worker",
+            "restart learner lost with its worker, which stopped answering; restarting in 1 s",
+        ],
+    );
     // The learner's log is where it always is, though a worker wrote it.
     let logs = json(&up.url, &["logs", &id.to_string(), "--role", "learner"]);
     assert!(

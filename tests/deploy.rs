@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{assert_in_proportion, repo};
+use common::{assert_in_proportion, host_of, repo};
 use serde_json::Value;
 use std::os::unix::fs::MetadataExt;
 use std::path::Path;
@@ -67,6 +67,22 @@ impl Deployment {
         all.extend(args);
         let env: Vec<(&str, &str)> = self.env.iter().map(|(k, v)| (*k, v.as_str())).collect();
         run(cmd[0], &all, &env)
+    }
+}
+
+impl Deployment {
+    /// `up -d` with this many learner, actor and remote-actor workers.
+    fn scale(&self, learners: u32, actors: u32, remote: u32) -> Output {
+        let counts = [
+            format!("learner={learners}"),
+            format!("actor={actors}"),
+            format!("remote-actor={remote}"),
+        ];
+        let mut args = vec!["--profile", "remote", "up", "-d"];
+        for c in &counts {
+            args.extend(["--scale", c]);
+        }
+        self.compose(&args)
     }
 }
 
@@ -136,18 +152,6 @@ fn wait_for(url: &str, id: &str, done: impl Fn(&Value) -> bool) -> Value {
         );
         std::thread::sleep(Duration::from_millis(300));
     }
-}
-
-/// The worker (a container's host name: its id) that runs (`role`, `slot`).
-fn host_of(run: &Value, role: &str, slot: u64) -> String {
-    run["members"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|m| m["role"] == role && m["slot"] == slot)
-        .and_then(|m| m["host"].as_str())
-        .unwrap_or_default()
-        .to_string()
 }
 
 fn docker_kill(container: &str) -> Output {
@@ -239,21 +243,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     // The compose cluster, driven from the host by this build's `strata run`: a
     // coordinator, two learner workers (one spare), an actor worker that shares the
     // learners' shared memory and one that does not (`remote-actor`, as on another host).
-    succeeded(
-        "compose up",
-        &d.compose(&[
-            "--profile",
-            "remote",
-            "up",
-            "-d",
-            "--scale",
-            "learner=2",
-            "--scale",
-            "actor=1",
-            "--scale",
-            "remote-actor=1",
-        ]),
-    );
+    succeeded("compose up", &d.scale(2, 1, 1));
     let url = format!("http://127.0.0.1:{port}");
     let start = Instant::now();
     loop {
@@ -329,21 +319,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
 
     // Containers die mid-run: an actor's, then the learner's. A spare worker takes each job;
     // the learner resumes from its checkpoint in the volume.
-    succeeded(
-        "compose scale",
-        &d.compose(&[
-            "--profile",
-            "remote",
-            "up",
-            "-d",
-            "--scale",
-            "learner=2",
-            "--scale",
-            "actor=2",
-            "--scale",
-            "remote-actor=1",
-        ]),
-    );
+    succeeded("compose scale", &d.scale(2, 2, 1));
     let id = start_run(&url, "faults");
     let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(3));
     let actor = host_of(&running, "actor", 0);

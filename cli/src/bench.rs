@@ -97,7 +97,7 @@ pub struct ClusterArgs {
     set: Vec<String>,
 }
 
-#[derive(clap::Args)]
+#[derive(clap::Args, Clone)]
 pub struct TransportArgs {
     /// Transitions per batch.
     #[arg(long, default_value_t = 1024)]
@@ -117,6 +117,41 @@ pub struct TransportArgs {
     /// Batches per gRPC measurement (it is slower; split over the publishers).
     #[arg(long, default_value_t = 400)]
     grpc_batches: usize,
+    /// Run one end only, for a measurement between processes or containers: `learner`
+    /// takes `--publishers` (one count) publishers' batches over `--carrier` and prints the
+    /// rate; `publishers` sends them (slots from `--first-actor`).
+    #[arg(long, value_enum, default_value_t = End::Both)]
+    end: End,
+    #[arg(long, value_enum, default_value_t = CarrierArg::Shm)]
+    carrier: CarrierArg,
+    /// The shared-memory streams' run id (both ends must agree).
+    #[arg(long, default_value_t = 1)]
+    run: u64,
+    /// The learner end's gRPC address.
+    #[arg(long, default_value = "0.0.0.0:50060")]
+    listen: std::net::SocketAddr,
+    /// The publishers' learner, over gRPC.
+    #[arg(long, default_value = "http://127.0.0.1:50060")]
+    learner_url: String,
+    /// The publishers' first actor slot.
+    #[arg(long, default_value_t = 0)]
+    first_actor: u32,
+    /// The actor slots the learner end admits (every publisher of every publishers end).
+    #[arg(long, default_value_t = 4)]
+    slots: usize,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum End {
+    Both,
+    Learner,
+    Publishers,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum CarrierArg {
+    Shm,
+    Grpc,
 }
 
 #[derive(clap::Args)]
@@ -209,6 +244,62 @@ fn transport(args: TransportArgs) -> Result<()> {
     if args.publishers.contains(&0) {
         bail!("--publishers: counts must be at least 1");
     }
+    let carrier = match args.carrier {
+        CarrierArg::Shm => Carrier::Shm,
+        CarrierArg::Grpc => Carrier::Grpc,
+    };
+    let batches = match carrier {
+        Carrier::Shm => args.batches,
+        Carrier::Grpc => args.grpc_batches,
+    };
+    let publishers = args.publishers[0];
+    let per_publisher = (batches / publishers).max(1);
+    let config = ShmConfig {
+        max_actors: args.slots,
+        max_batch: args.batch,
+        receive_timeout: std::time::Duration::from_secs(300),
+        send_timeout: std::time::Duration::from_secs(60),
+        ..ShmConfig::new(args.run, 0)
+    };
+    match args.end {
+        End::Both => {}
+        End::Learner => {
+            let (mut learner, _) = learner_end(&args, carrier, &config, Some(args.listen))?;
+            let expected = per_publisher * publishers;
+            let seconds = receive(&mut learner, expected, args.batch)?;
+            let s = learner.stats();
+            // The first batch starts the clock: it is left out.
+            let result = rate(
+                publishers,
+                s.batches - 1,
+                s.transitions - args.batch as u64,
+                seconds,
+                &args,
+            );
+            println!(
+                "{}",
+                serde_json::json!({"benchmark": "transport", "end": "learner", "result": result})
+            );
+            return Ok(());
+        }
+        End::Publishers => {
+            let threads = publisher_threads(
+                &args,
+                carrier,
+                &config,
+                &args.learner_url,
+                publishers,
+                per_publisher,
+                None,
+            );
+            for t in threads {
+                t.join()
+                    .map_err(|_| anyhow::anyhow!("publisher thread panicked"))?
+                    .context("a publisher")?;
+            }
+            return Ok(());
+        }
+    }
     let report = serde_json::json!({
         "benchmark": "transport",
         "batch": args.batch,
@@ -258,10 +349,101 @@ fn grpc_rates(args: &TransportArgs) -> Result<Vec<serde_json::Value>> {
     rates(args, Carrier::Grpc, args.grpc_batches)
 }
 
-/// Transitions per second from each count of publishers to one learner, as the run
-/// processes do it: actors' sinks, the learner's intake (validation, sequence checks, decode).
+/// The learner's end of a measurement: an intake over shared memory, or over gRPC streams
+/// served on `listen` (loopback, any port, when None); with the gRPC URL.
+fn learner_end(
+    args: &TransportArgs,
+    carrier: Carrier,
+    config: &ShmConfig,
+    listen: Option<std::net::SocketAddr>,
+) -> Result<(Intake, String)> {
+    let dims = dims(args);
+    Ok(match carrier {
+        Carrier::Shm => (shm::subscriber(config, dims)?, String::new()),
+        Carrier::Grpc => {
+            let listen = listen.unwrap_or(std::net::SocketAddr::from(([127, 0, 0, 1], 0)));
+            let inbox = GrpcInbox::serve(config, listen, None)?;
+            let url = format!("http://{}", inbox.local_addr());
+            let intake = Intake::new(
+                config.expected(dims),
+                config.max_actors,
+                args.batch,
+                config.receive_timeout,
+                vec![Box::new(inbox)],
+            );
+            (intake, url)
+        }
+    })
+}
+
+fn dims(args: &TransportArgs) -> (usize, usize, usize, usize) {
+    (args.obs_dim, args.skill_dim, args.action_dim, args.obs_dim)
+}
+
+type Publisher = std::thread::JoinHandle<Result<()>>;
+
+/// `publishers` threads, each an actor sink in its own slot from `--first-actor`, sending
+/// `per_publisher` batches once `ready` lets them go.
+fn publisher_threads(
+    args: &TransportArgs,
+    carrier: Carrier,
+    config: &ShmConfig,
+    url: &str,
+    publishers: usize,
+    per_publisher: usize,
+    ready: Option<Arc<Barrier>>,
+) -> Vec<Publisher> {
+    let dims = dims(args);
+    (0..publishers)
+        .map(|k| {
+            let (config, ready, batch) = (config.clone(), ready.clone(), synthetic_batch(args));
+            let (url, actor) = (url.to_string(), args.first_actor + k as u32);
+            std::thread::spawn(move || -> Result<()> {
+                let incarnation = std::process::id() as u64;
+                let mut sink: Box<dyn TransitionSink> = match carrier {
+                    Carrier::Shm => Box::new(TransitionPublisher::new(
+                        &config,
+                        actor,
+                        incarnation,
+                        dims,
+                        Default::default(),
+                    )?),
+                    Carrier::Grpc => Box::new(
+                        grpc::connect(&url, &config, actor, incarnation, dims, Default::default())?
+                            .0,
+                    ),
+                };
+                if let Some(ready) = ready {
+                    ready.wait();
+                }
+                for _ in 0..per_publisher {
+                    sink.send(&batch)?;
+                }
+                Ok(())
+            })
+        })
+        .collect()
+}
+
+/// Take `batches` batches; the seconds from the first one's arrival to the last one's.
+fn receive(learner: &mut Intake, batches: usize, batch: usize) -> Result<f64> {
+    learner.next_transitions(batch).context("the learner")?;
+    let start = Instant::now();
+    for _ in 1..batches {
+        learner.next_transitions(batch).context("the learner")?;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let stats = learner.stats();
+    if stats.gaps + stats.rejected + stats.duplicates > 0 {
+        bail!("transport lost or refused batches: {stats:?}");
+    }
+    Ok(seconds)
+}
+
+/// Transitions per second from each count of publishers to one learner in this process, as
+/// the run processes do it: actors' sinks, the learner's intake (validation, sequence checks,
+/// decode).
 fn rates(args: &TransportArgs, carrier: Carrier, batches: usize) -> Result<Vec<serde_json::Value>> {
-    let dims = (args.obs_dim, args.skill_dim, args.action_dim, args.obs_dim);
     let mut results = Vec::new();
     for &publishers in &args.publishers {
         let id = publishers as u64 | if carrier == Carrier::Grpc { 0x80 } else { 0 };
@@ -270,77 +452,36 @@ fn rates(args: &TransportArgs, carrier: Carrier, batches: usize) -> Result<Vec<s
             max_batch: args.batch,
             ..ShmConfig::new((std::process::id() as u64) << 8 | id, 0)
         };
-        let (mut learner, url) = match carrier {
-            Carrier::Shm => (shm::subscriber(&config, dims)?, String::new()),
-            Carrier::Grpc => {
-                let inbox = GrpcInbox::serve(&config, "127.0.0.1:0".parse()?, None)?;
-                let url = format!("http://{}", inbox.local_addr());
-                let intake = Intake::new(
-                    config.expected(dims),
-                    publishers,
-                    args.batch,
-                    config.receive_timeout,
-                    vec![Box::new(inbox)],
-                );
-                (intake, url)
-            }
-        };
+        let (mut learner, url) = learner_end(args, carrier, &config, None)?;
         let per_publisher = (batches / publishers).max(1);
         let ready = Arc::new(Barrier::new(publishers + 1));
-        let threads: Vec<_> = (0..publishers)
-            .map(|actor| {
-                let (config, ready, batch) = (config.clone(), ready.clone(), synthetic_batch(args));
-                let url = url.clone();
-                std::thread::spawn(move || -> Result<()> {
-                    let (actor, incarnation) = (actor as u32, std::process::id() as u64);
-                    let mut sink: Box<dyn TransitionSink> = match carrier {
-                        Carrier::Shm => Box::new(TransitionPublisher::new(
-                            &config,
-                            actor,
-                            incarnation,
-                            dims,
-                            Default::default(),
-                        )?),
-                        Carrier::Grpc => Box::new(
-                            grpc::connect(
-                                &url,
-                                &config,
-                                actor,
-                                incarnation,
-                                dims,
-                                Default::default(),
-                            )?
-                            .0,
-                        ),
-                    };
-                    ready.wait();
-                    for _ in 0..per_publisher {
-                        sink.send(&batch)?;
-                    }
-                    Ok(())
-                })
-            })
-            .collect();
+        let one = TransportArgs {
+            first_actor: 0,
+            ..args.clone()
+        };
+        let threads = publisher_threads(
+            &one,
+            carrier,
+            &config,
+            &url,
+            publishers,
+            per_publisher,
+            Some(ready.clone()),
+        );
         ready.wait();
-        let start = Instant::now();
-        let received = (0..per_publisher * publishers)
-            .try_for_each(|_| learner.next_transitions(args.batch).map(drop));
-        let seconds = start.elapsed().as_secs_f64();
+        let received = receive(&mut learner, per_publisher * publishers, args.batch);
         // A publisher's error explains a learner that waited in vain: report it first.
         for t in threads {
             t.join()
                 .map_err(|_| anyhow::anyhow!("publisher thread panicked"))?
                 .context("a publisher")?;
         }
-        received.context("the learner")?;
+        let seconds = received?;
         let stats = learner.stats();
-        if stats.gaps + stats.rejected + stats.duplicates > 0 {
-            bail!("transport lost or refused batches: {stats:?}");
-        }
         results.push(rate(
             publishers,
-            stats.batches,
-            stats.transitions,
+            stats.batches - 1,
+            stats.transitions - args.batch as u64,
             seconds,
             args,
         ));

@@ -223,3 +223,16 @@ pub fn assert_in_proportion(run: &serde_json::Value) {
         );
     }
 }
+
+/// Where the process in (`role`, `slot`) of `run` runs (a worker's name, a container's id;
+/// empty when it waits for a worker).
+pub fn host_of(run: &serde_json::Value, role: &str, slot: u64) -> String {
+    run["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["role"] == role && m["slot"] == slot)
+        .and_then(|m| m["host"].as_str())
+        .unwrap_or_default()
+        .to_string()
+}

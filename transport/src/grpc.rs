@@ -397,7 +397,12 @@ pub struct GrpcSink {
     max_batch: usize,
     send_timeout: Duration,
     abort: Arc<AtomicBool>,
+    /// Hears the connection thread end.
+    ended: std::sync::mpsc::Receiver<()>,
 }
+
+/// How long dropping a sink waits for what it sent to go out.
+const FLUSH: Duration = Duration::from_secs(5);
 
 pub struct GrpcWeights {
     link: Arc<Link>,
@@ -431,9 +436,13 @@ pub fn connect(
         incarnation,
     };
     let (l, url) = (link.clone(), url.to_string());
+    let (done, ended) = std::sync::mpsc::channel();
     std::thread::Builder::new()
         .name("grpc-link".into())
-        .spawn(move || runtime.block_on(keep_connected(url, auth, hello, l)))
+        .spawn(move || {
+            runtime.block_on(keep_connected(url, auth, hello, l));
+            let _ = done.send(());
+        })
         .map_err(|e| channel_error("gRPC link thread")(e.to_string()))?;
     let header = BatchHeader {
         run: config.run,
@@ -449,6 +458,7 @@ pub fn connect(
             max_batch: config.max_batch,
             send_timeout: config.send_timeout,
             abort,
+            ended,
         },
         GrpcWeights { link },
     ))
@@ -577,13 +587,14 @@ impl TransitionSink for GrpcSink {
 }
 
 impl Drop for GrpcSink {
-    /// Ends the stream once what was sent has gone out; the connection thread ends with it
-    /// (not waited for: a learner that does not answer must not hold the actor up).
+    /// Ends the stream once what was sent has gone out, and waits for that up to [`FLUSH`]
+    /// (a learner that does not answer must not hold the actor up for longer).
     fn drop(&mut self) {
         self.link.update(|s| {
             s.quit = true;
             s.out = None;
         });
+        let _ = self.ended.recv_timeout(FLUSH);
     }
 }
 
