@@ -77,6 +77,8 @@ services:
     command: [worker, --role=actor, --coordinator=http://coordinator:50051, --data-dir=/data]
     depends_on: [coordinator]
     volumes: *worker-volumes
+    # As many as a run gets by default (STRATA_ACTORS); --scale actor=N overrides it.
+    scale: 2
 
   # Actors as on another host: no shared /dev/shm or iceoryx2 root, so they find themselves
   # in another shared-memory domain than the learner and stream over gRPC. Only with

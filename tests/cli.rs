@@ -500,6 +500,40 @@ fn workers_take_the_jobs_and_a_spare_takes_over_from_one_that_is_lost() {
         logs[0]["text"].as_str().unwrap().contains("epoch 15/15"),
         "{logs}"
     );
+
+    // The coordinator dies mid-run and comes back on its address: the workers tell it which
+    // jobs they run, it adopts them, and nothing is relaunched.
+    let mut up = up;
+    let id = start(&up.url, 15, "adopted");
+    wait_for(&up.url, id, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(4)
+    });
+    up.kill();
+    let up = Coordinator::start_with(
+        env!("CARGO_BIN_EXE_strata"),
+        &up.data.clone(),
+        up.url.trim_start_matches("http://"),
+        &["--workers"],
+    );
+    let adopted = wait_for(&up.url, id, Duration::from_secs(30), |r| {
+        ["learner", "actor"]
+            .iter()
+            .all(|role| !host_of(r, role, 0).is_empty())
+    });
+    assert_eq!(adopted["state"], "RUNNING", "{adopted}");
+    succeeded(&up.url, id);
+    let events = events(&up.url, id);
+    assert!(
+        events
+            .iter()
+            .any(|e| e == "coordinator restarted; adopting 3 processes"),
+        "{events:#?}"
+    );
+    assert_eq!(
+        events.iter().filter(|e| e.starts_with("joined")).count(),
+        3,
+        "nothing was relaunched: {events:#?}"
+    );
     drop(workers);
 
     // A coordinator that forks its processes has no work to give.

@@ -145,6 +145,14 @@ pub fn join(
     })
 }
 
+/// This host's name (a container's id), if it has one.
+pub fn host_name() -> Option<String> {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .ok()
+        .filter(|h| !h.is_empty())
+}
+
 /// Completes on Ctrl-C or SIGTERM (for the servers, which stop in order themselves).
 pub async fn shutdown_signal() {
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();

@@ -82,14 +82,6 @@ impl WorkerArgs {
     }
 }
 
-fn host_name() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|h| h.trim().to_string())
-        .ok()
-        .filter(|h| !h.is_empty())
-        .unwrap_or_else(|| "worker".into())
-}
-
 /// Random for every worker process.
 fn incarnation() -> Result<u64> {
     use std::io::Read;
@@ -107,6 +99,16 @@ fn log_path(data_dir: &Path, log: &str) -> Result<PathBuf> {
         bail!("the coordinator named the log {log:?}: not a path inside the data dir");
     }
     Ok(data_dir.join(rel))
+}
+
+/// Whether the coordinator said no (to this worker, whatever it retries) rather than failed
+/// to answer.
+fn refused(code: tonic::Code) -> bool {
+    use tonic::Code::*;
+    matches!(
+        code,
+        InvalidArgument | FailedPrecondition | PermissionDenied | Unauthenticated | Unimplemented
+    )
 }
 
 fn record_exit(job: &mut v1::Job, exit: Exit) {
@@ -127,7 +129,11 @@ pub fn worker(args: WorkerArgs) -> Result<process::Ended> {
         WorkerRole::Learner => (Role::Learner, bins.learner),
         WorkerRole::Actor => (Role::Actor, bins.actor),
     };
-    let name = args.name.clone().unwrap_or_else(host_name);
+    let name = args
+        .name
+        .clone()
+        .or_else(process::host_name)
+        .unwrap_or_else(|| "worker".into());
     let me = incarnation()?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -179,9 +185,10 @@ pub fn worker(args: WorkerArgs) -> Result<process::Ended> {
                 warned = false;
                 o
             }
-            Err(s) if s.code() == tonic::Code::Unavailable => {
-                // A coordinator that is away: the job carries on (its own heartbeats say
-                // whether it still belongs to a run).
+            Err(s) if !refused(s.code()) => {
+                // A coordinator that is away, or a connection that broke with it (it was
+                // killed): the job carries on (its own heartbeats say whether it still
+                // belongs to a run), and so does the worker.
                 if !warned {
                     eprintln!(
                         "worker {name}: {}: {}; retrying",

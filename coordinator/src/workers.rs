@@ -397,13 +397,14 @@ impl Launcher for WorkerLauncher {
     }
 
     /// The pid a process registers with is its own, which its worker may not have reported
-    /// yet: any pid matches until it has.
+    /// yet: any pid matches until it has. An adopted job is a member before its worker has
+    /// found it again (its heartbeats may come first).
     fn is_member(&self, role: Role, slot: u32, pid: u32, token: &str) -> bool {
         let pool = self.pool.lock();
         pool.jobs.values().any(|j| {
             j.owner == self.id
                 && j.is(self.run, role, slot, token)
-                && j.worker.is_some()
+                && (j.worker.is_some() || j.adopted)
                 && j.exit.is_none()
                 && (j.pid == 0 || j.pid == pid)
         })

@@ -257,16 +257,12 @@ fn advertised(listen: IpAddr, advertise: Option<&str>) -> String {
     if !listen.is_unspecified() {
         return listen.to_string();
     }
-    let name = std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|h| h.trim().to_string())
-        .unwrap_or_default();
+    let Some(name) = process::host_name() else {
+        return "127.0.0.1".into();
+    };
     let resolved = (name.as_str(), 0)
         .to_socket_addrs()
         .ok()
         .and_then(|mut a| a.find(|a| a.is_ipv4() && !a.ip().is_loopback()));
-    match resolved {
-        Some(addr) => addr.ip().to_string(),
-        None if !name.is_empty() => name,
-        None => "127.0.0.1".into(),
-    }
+    resolved.map_or(name, |addr| addr.ip().to_string())
 }
