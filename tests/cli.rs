@@ -108,6 +108,22 @@ fn recovered(url: &str, id: i64, wanted: &[&str]) {
     }
 }
 
+/// A restarted coordinator adopted the run's three processes and relaunched none.
+fn adopted_all_three(url: &str, id: i64) {
+    let events = events(url, id);
+    assert!(
+        events
+            .iter()
+            .any(|e| e == "coordinator restarted; adopting 3 processes"),
+        "{events:#?}"
+    );
+    assert_eq!(
+        events.iter().filter(|e| e.starts_with("joined")).count(),
+        3,
+        "nothing was relaunched: {events:#?}"
+    );
+}
+
 fn events(url: &str, id: i64) -> Vec<String> {
     let out = strata_run(url, &["watch", &id.to_string()]);
     assert!(out.status.success());
@@ -147,6 +163,7 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     let done = succeeded(&up.url, id);
     // The same bar as `strata train`'s 15-epoch test: the algorithm code is the same.
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
+    eprintln!("coverage ratio {ratio}");
     assert!(ratio >= 1.8, "coverage ratio {ratio}: {done}");
     let run_dir = run_dir(tmp.path(), &done);
     assert!(
@@ -332,18 +349,7 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
         done["summary"]["coverage_ratio"].as_f64().unwrap() > 1.0,
         "{done}"
     );
-    let events = events(&up.url, id);
-    assert!(
-        events
-            .iter()
-            .any(|e| e == "coordinator restarted; adopting 3 processes"),
-        "{events:#?}"
-    );
-    assert_eq!(
-        events.iter().filter(|e| e.starts_with("joined")).count(),
-        3,
-        "nothing was relaunched: {events:#?}"
-    );
+    adopted_all_three(&up.url, id);
 
     // Ctrl-C (SIGTERM) of `strata up` stops its runs cleanly: each learner checkpoints and
     // reports, every process ends, and the registry says why.
@@ -522,18 +528,7 @@ fn workers_take_the_jobs_and_a_spare_takes_over_from_one_that_is_lost() {
     });
     assert_eq!(adopted["state"], "RUNNING", "{adopted}");
     succeeded(&up.url, id);
-    let events = events(&up.url, id);
-    assert!(
-        events
-            .iter()
-            .any(|e| e == "coordinator restarted; adopting 3 processes"),
-        "{events:#?}"
-    );
-    assert_eq!(
-        events.iter().filter(|e| e.starts_with("joined")).count(),
-        3,
-        "nothing was relaunched: {events:#?}"
-    );
+    adopted_all_three(&up.url, id);
     drop(workers);
 
     // A coordinator that forks its processes has no work to give.
