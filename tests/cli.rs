@@ -4,7 +4,8 @@
 mod common;
 
 use common::{
-    Coordinator, assert_in_proportion, host_of, run_dir, strata_run, strata_run_json as json,
+    Coordinator, actor_transports, assert_in_proportion, host_of, run_dir, strata_run,
+    strata_run_json as json,
 };
 use serde_json::Value;
 use std::sync::Mutex;
@@ -386,31 +387,49 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
     );
 }
 
+/// `strata up --workers` on a free loopback port.
+fn workers_coordinator(data: &std::path::Path) -> Coordinator {
+    Coordinator::start_with(
+        env!("CARGO_BIN_EXE_strata"),
+        data,
+        "127.0.0.1:0",
+        &["--workers"],
+    )
+}
+
 /// `strata worker` processes, each as a container would hold one: SIGKILLed with its job
 /// when the test kills it, SIGTERMed (its job stops with a checkpoint) when dropped.
 struct Workers(Vec<(String, std::process::Child)>);
 
 impl Workers {
+    /// One `strata worker` per (name, role) of `roles`, on the coordinator at `url`.
     fn start(url: &str, data: &std::path::Path, roles: &[(&str, &str)]) -> Self {
-        let spawn = |(name, role): &(&str, &str)| {
-            let child = std::process::Command::new(env!("CARGO_BIN_EXE_strata"))
-                .args([
-                    "worker",
-                    "--role",
-                    role,
-                    "--name",
-                    name,
-                    "--coordinator",
-                    url,
-                ])
-                .arg("--data-dir")
-                .arg(data)
-                .stderr(std::process::Stdio::null())
-                .spawn()
-                .unwrap();
-            (name.to_string(), child)
-        };
-        Self(roles.iter().map(spawn).collect())
+        let mut workers = Self(Vec::new());
+        for (name, role) in roles {
+            workers.add(url, data, name, role, "auto");
+        }
+        workers
+    }
+
+    /// One more, whose actor jobs use `transport`.
+    fn add(&mut self, url: &str, data: &std::path::Path, name: &str, role: &str, transport: &str) {
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_strata"))
+            .args([
+                "worker",
+                "--role",
+                role,
+                "--name",
+                name,
+                "--coordinator",
+                url,
+            ])
+            .arg("--data-dir")
+            .arg(data)
+            .args(["--transport", transport])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        self.0.push((name.to_string(), child));
     }
 
     /// The worker `name` dies with the job it runs (pid `job`), as a killed container.
@@ -438,12 +457,7 @@ impl Drop for Workers {
 fn workers_take_the_jobs_and_a_spare_takes_over_from_one_that_is_lost() {
     let _one = exclusive();
     let tmp = tempfile::tempdir().unwrap();
-    let up = Coordinator::start_with(
-        env!("CARGO_BIN_EXE_strata"),
-        tmp.path(),
-        "127.0.0.1:0",
-        &["--workers"],
-    );
+    let up = workers_coordinator(tmp.path());
     // One spare of each role.
     let mut workers = Workers::start(
         &up.url,
@@ -551,33 +565,10 @@ fn workers_take_the_jobs_and_a_spare_takes_over_from_one_that_is_lost() {
 fn actors_over_shared_memory_and_grpc_feed_one_learner_in_proportion() {
     let _one = exclusive();
     let tmp = tempfile::tempdir().unwrap();
-    let up = Coordinator::start_with(
-        env!("CARGO_BIN_EXE_strata"),
-        tmp.path(),
-        "127.0.0.1:0",
-        &["--workers"],
-    );
-    let data = tmp.path().to_str().unwrap();
-    let worker = |name: &str, role: &str, transport: &str| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_strata"))
-            .args([
-                "worker",
-                "--role",
-                role,
-                "--name",
-                name,
-                "--coordinator",
-                &up.url,
-            ])
-            .args(["--data-dir", data, "--transport", transport])
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .map(|child| (name.to_string(), child))
-            .unwrap()
-    };
+    let up = workers_coordinator(tmp.path());
     // Shared memory where it reaches (all of them, on one host), gRPC where told to; as many
     // actor workers as a run has actors, half of each kind.
-    let mut workers = Workers(vec![worker("learner", "learner", "auto")]);
+    let mut workers = Workers::start(&up.url, tmp.path(), &[("learner", "learner")]);
     for (actors, more) in [(2, ["shm-a", "grpc-a"]), (4, ["shm-b", "grpc-b"])] {
         for name in more {
             let transport = if name.starts_with("shm-a") {
@@ -585,7 +576,7 @@ fn actors_over_shared_memory_and_grpc_feed_one_learner_in_proportion() {
             } else {
                 &name[..name.len() - 2]
             };
-            workers.0.push(worker(name, "actor", transport));
+            workers.add(&up.url, tmp.path(), name, "actor", transport);
         }
         let id = json(
             &up.url,
@@ -603,13 +594,7 @@ fn actors_over_shared_memory_and_grpc_feed_one_learner_in_proportion() {
         let run = wait_for(&up.url, id, Duration::from_secs(120), |r| {
             r["epoch"].as_u64() >= Some(12)
         });
-        let transports: Vec<&str> = run["members"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|m| m["role"] == "actor")
-            .map(|m| m["transport"].as_str().unwrap())
-            .collect();
+        let transports = actor_transports(&run);
         assert_eq!(transports.len(), actors, "{run}");
         for t in ["shm", "grpc"] {
             assert_eq!(

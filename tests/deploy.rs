@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{assert_in_proportion, host_of, repo};
+use common::{actor_transports, assert_in_proportion, host_of, repo};
 use serde_json::Value;
 use std::os::unix::fs::MetadataExt;
 use std::path::Path;
@@ -284,13 +284,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     // over gRPC, both in proportion to what they produce.
     let id = start_run(&url, "clean");
     let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(12));
-    let mut transports: Vec<&str> = running["members"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|m| m["role"] == "actor")
-        .map(|m| m["transport"].as_str().unwrap())
-        .collect();
+    let mut transports = actor_transports(&running);
     transports.sort();
     assert_eq!(transports, ["grpc", "shm"], "{running}");
     assert_in_proportion(&running);

@@ -236,3 +236,14 @@ pub fn host_of(run: &serde_json::Value, role: &str, slot: u64) -> String {
         .unwrap_or_default()
         .to_string()
 }
+
+/// The transport ("shm", "grpc") of each actor of `run`, in slot order.
+pub fn actor_transports(run: &serde_json::Value) -> Vec<&str> {
+    run["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["role"] == "actor")
+        .map(|m| m["transport"].as_str().unwrap())
+        .collect()
+}

@@ -445,8 +445,6 @@ pub fn connect(
         })
         .map_err(|e| channel_error("gRPC link thread")(e.to_string()))?;
     let header = BatchHeader {
-        run: config.run,
-        layer: config.layer,
         actor,
         incarnation,
         ..config.expected(dims)

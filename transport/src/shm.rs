@@ -236,18 +236,10 @@ impl TransitionPublisher {
         let node = config.node("actor")?;
         clean_up_dead_nodes(&node);
         let service = config.transitions(&node, actor)?;
-        let (obs_dim, skill_dim, action_dim, disc_dim) =
-            (dims.0 as u32, dims.1 as u32, dims.2 as u32, dims.3 as u32);
         let header = BatchHeader {
-            run: config.run,
-            layer: config.layer,
             actor,
             incarnation,
-            obs_dim,
-            skill_dim,
-            action_dim,
-            disc_dim,
-            ..Default::default()
+            ..config.expected(dims)
         };
         let (timeout, stop) = (config.send_timeout, abort.clone());
         let publisher = service
