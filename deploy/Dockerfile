@@ -9,9 +9,10 @@ ARG RUST_IMAGE=rust:1.95-slim-bookworm
 ARG RUNTIME_IMAGE=debian:bookworm-slim
 
 FROM ${RUST_IMAGE} AS build
-# actor/build.rs fetches the MuJoCo 3.17.0 library and the model files from PyPI with pip.
+# actor/build.rs fetches the MuJoCo 3.17.0 library and the model files from PyPI with pip;
+# iceoryx2 generates its POSIX bindings with bindgen, which loads libclang.
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends python3 python3-pip ca-certificates \
+    && apt-get install -y --no-install-recommends python3 python3-pip ca-certificates libclang-dev \
     && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
 COPY . .

@@ -3,7 +3,9 @@
 //! the engine is there.
 //!
 //! The image is built offline (`deploy/build-images --mode offline`) from this test build's
-//! own binaries, so that it needs no registry and no second build.
+//! own binaries, so that it needs no registry and no second build. `STRATA_TEST_IMAGE=TAG`
+//! runs the same test on an image built beforehand instead (say, by `deploy/build-images
+//! --mode dockerfile`), and leaves it in place.
 
 mod common;
 
@@ -53,6 +55,8 @@ fn compose() -> Vec<&'static str> {
 /// The image and the compose project of this test, removed however it ends.
 struct Deployment {
     tag: String,
+    /// The test built the image, so removes it.
+    own_image: bool,
     project: String,
     env: Vec<(&'static str, String)>,
     /// How this machine calls Compose ([`compose`]).
@@ -89,7 +93,9 @@ impl Deployment {
 impl Drop for Deployment {
     fn drop(&mut self) {
         let _ = self.compose(&["down", "-v", "--timeout", "30"]);
-        let _ = run("docker", &["rmi", "-f", &self.tag], &[]);
+        if self.own_image {
+            let _ = run("docker", &["rmi", "-f", &self.tag], &[]);
+        }
     }
 }
 
@@ -174,7 +180,12 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     }
     let bin_dir = Path::new(env!("CARGO_BIN_EXE_strata")).parent().unwrap();
     let port = free_port().to_string();
-    let tag = format!("strata:test-{}", std::process::id());
+    let given = std::env::var("STRATA_TEST_IMAGE")
+        .ok()
+        .filter(|t| !t.is_empty());
+    let tag = given
+        .clone()
+        .unwrap_or_else(|| format!("strata:test-{}", std::process::id()));
     let d = Deployment {
         project: format!("stratatest{}", std::process::id()),
         env: vec![
@@ -183,27 +194,32 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
             ("STRATA_TOKEN", TOKEN.into()),
         ],
         tag,
+        own_image: given.is_none(),
         compose: compose(),
     };
-    let built = succeeded(
-        "deploy/build-images",
-        &run(
+    if d.own_image {
+        let built = succeeded(
             "deploy/build-images",
-            &[
-                "--mode",
-                "offline",
-                "--bin-dir",
-                bin_dir.to_str().unwrap(),
-                "--tag",
-                &d.tag,
-            ],
-            &[],
-        ),
-    );
-    assert!(
-        built.contains("offline") && built.contains("image size"),
-        "{built}"
-    );
+            &run(
+                "deploy/build-images",
+                &[
+                    "--mode",
+                    "offline",
+                    "--bin-dir",
+                    bin_dir.to_str().unwrap(),
+                    "--tag",
+                    &d.tag,
+                ],
+                &[],
+            ),
+        );
+        assert!(
+            built.contains("offline") && built.contains("image size"),
+            "{built}"
+        );
+    } else {
+        eprintln!("using the image {} (STRATA_TEST_IMAGE)", d.tag);
+    }
 
     // `strata train` in the image, on a host directory, as the host's user.
     let out = tempfile::tempdir().unwrap();

@@ -6,7 +6,8 @@
 use crate::role::Role;
 use rusqlite::{Connection, OptionalExtension, params};
 use std::path::{Path, PathBuf};
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::sync::mpsc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 /// Each entry upgrades the schema by one version. Never edit one that has shipped: append.
 const MIGRATIONS: &[&str] = &[
@@ -345,6 +346,46 @@ fn role(value: String) -> Result<Role, RegistryError> {
 
 pub struct Registry {
     conn: Connection,
+    /// Dropped with the registry, which ends its checkpointer (after a last checkpoint).
+    _checkpointer: mpsc::Sender<()>,
+}
+
+/// How often the write-ahead log is copied into the database file.
+const CHECKPOINT_EVERY: Duration = Duration::from_secs(1);
+
+/// Copies the write-ahead log into the database, with the file system syncs that takes, on
+/// a connection and thread of its own: the coordinator's requests commit without waiting for
+/// the disk (WAL with `synchronous = NORMAL` syncs only at checkpoints). A commit survives the
+/// coordinator being killed; only a crash of the machine can lose the last second's.
+fn spawn_checkpointer(path: &Path) -> Result<mpsc::Sender<()>, RegistryError> {
+    let open_err = |source| RegistryError::Open {
+        path: path.to_path_buf(),
+        source,
+    };
+    let conn = Connection::open(path).map_err(open_err)?;
+    conn.execute_batch("PRAGMA busy_timeout = 5000;")
+        .map_err(open_err)?;
+    let (tx, rx) = mpsc::channel::<()>();
+    let checkpoint = move || {
+        let done = conn.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |r| r.get::<_, i64>(0));
+        if let Err(e) = done {
+            tracing::warn!(error = %e, "registry checkpoint");
+        }
+    };
+    std::thread::Builder::new()
+        .name("registry-checkpoint".into())
+        .spawn(move || {
+            let _span = tracing::info_span!("registry_checkpoint").entered();
+            while let Err(mpsc::RecvTimeoutError::Timeout) = rx.recv_timeout(CHECKPOINT_EVERY) {
+                checkpoint();
+            }
+            checkpoint();
+        })
+        .map_err(|source| RegistryError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    Ok(tx)
 }
 
 impl Registry {
@@ -368,7 +409,8 @@ impl Registry {
             });
         }
         conn.execute_batch(
-            "PRAGMA foreign_keys = ON; PRAGMA journal_mode = WAL; PRAGMA busy_timeout = 5000;",
+            "PRAGMA foreign_keys = ON; PRAGMA journal_mode = WAL; PRAGMA busy_timeout = 5000;
+             PRAGMA synchronous = NORMAL; PRAGMA wal_autocheckpoint = 0;",
         )
         .map_err(open_err)?;
         for (i, sql) in MIGRATIONS.iter().enumerate().skip(version as usize) {
@@ -378,7 +420,11 @@ impl Registry {
                 .map_err(open_err)?;
             tx.commit().map_err(open_err)?;
         }
-        Ok(Self { conn })
+        let checkpointer = spawn_checkpointer(path)?;
+        Ok(Self {
+            conn,
+            _checkpointer: checkpointer,
+        })
     }
 
     pub fn schema_version(&self) -> Result<i64, RegistryError> {
@@ -897,6 +943,35 @@ mod tests {
         );
         let after = events[2].0;
         assert_eq!(r.events(b.id, after).unwrap().len(), events.len() - 3);
+    }
+
+    #[test]
+    fn commits_reach_the_database_file_while_the_registry_stays_open() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("registry.db");
+        let r = Registry::open(&path).unwrap();
+        let run = r.create_run("kept", "", "/o").unwrap();
+        // The database file alone (without its write-ahead log) holds the run once the
+        // checkpointer has run: requests commit to the log, the checkpointer moves it over.
+        let copy = dir.path().join("copy.db");
+        let start = std::time::Instant::now();
+        let found = loop {
+            std::fs::copy(&path, &copy).unwrap();
+            let conn = Connection::open(&copy).unwrap();
+            let found: Option<String> = conn
+                .query_row("SELECT name FROM runs WHERE id = ?1", [run.id], |row| {
+                    row.get(0)
+                })
+                .optional()
+                .unwrap_or(None);
+            drop(conn);
+            if found.is_some() || start.elapsed() > CHECKPOINT_EVERY * 10 {
+                break found;
+            }
+            std::thread::sleep(CHECKPOINT_EVERY / 4);
+        };
+        assert_eq!(found.as_deref(), Some("kept"));
+        drop(r);
     }
 
     #[test]

@@ -1324,35 +1324,40 @@ impl Inner {
             }
         }
     }
+}
 
-    /// The tails of the run's process logs (only `role`'s, when given), learner first.
-    fn logs(&self, id: i64, role: Option<Role>, tail: u64) -> Result<Vec<v1::LogFile>> {
-        self.registry.get(id)?;
-        let runs = self.settings.data_dir.runs();
-        let mut logs = Vec::new();
-        for entry in std::fs::read_dir(&runs).map_err(io(&runs))?.flatten() {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            let Some((r, slot)) = DataDir::log_of(id, &name) else {
-                continue;
-            };
-            if role.is_some_and(|wanted| wanted != r) {
-                continue;
-            }
-            let path = entry.path();
-            let bytes = read_tail(&path, tail).map_err(io(&path))?;
-            logs.push((
-                r,
-                v1::LogFile {
-                    role: v1::Role::from(r) as i32,
-                    slot,
-                    path: self.settings.data_dir.relative(&path),
-                    text: String::from_utf8_lossy(&bytes).into_owned(),
-                },
-            ));
+/// The last `tail` bytes of each of run `id`'s process logs (only `role`'s, when given),
+/// learner first. Read off the coordinator's lock: a large log keeps no other request waiting.
+fn read_logs(
+    data_dir: &DataDir,
+    id: i64,
+    role: Option<Role>,
+    tail: u64,
+) -> Result<Vec<v1::LogFile>> {
+    let runs = data_dir.runs();
+    let mut logs = Vec::new();
+    for entry in std::fs::read_dir(&runs).map_err(io(&runs))?.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some((r, slot)) = DataDir::log_of(id, &name) else {
+            continue;
+        };
+        if role.is_some_and(|wanted| wanted != r) {
+            continue;
         }
-        logs.sort_by_key(|(r, l)| (*r, l.slot));
-        Ok(logs.into_iter().map(|(_, l)| l).collect())
+        let path = entry.path();
+        let bytes = read_tail(&path, tail).map_err(io(&path))?;
+        logs.push((
+            r,
+            v1::LogFile {
+                role: v1::Role::from(r) as i32,
+                slot,
+                path: data_dir.relative(&path),
+                text: String::from_utf8_lossy(&bytes).into_owned(),
+            },
+        ));
     }
+    logs.sort_by_key(|(r, l)| (*r, l.slot));
+    Ok(logs.into_iter().map(|(_, l)| l).collect())
 }
 
 #[tonic::async_trait]
@@ -1540,9 +1545,15 @@ impl v1::runs_server::Runs for Coordinator {
             0 => LOG_TAIL,
             n => n.min(MAX_LOG_TAIL),
         };
-        Ok(Response::new(v1::GetLogsResponse {
-            logs: self.lock().logs(req.id, which, tail)?,
-        }))
+        let data_dir = {
+            let inner = self.lock();
+            inner.registry.get(req.id).map_err(CoordinatorError::from)?;
+            inner.settings.data_dir.clone()
+        };
+        let logs = tokio::task::spawn_blocking(move || read_logs(&data_dir, req.id, which, tail))
+            .await
+            .map_err(|e| Status::internal(format!("reading logs: {e}")))??;
+        Ok(Response::new(v1::GetLogsResponse { logs }))
     }
 
     type ExportWeightsStream = WeightsStream;
