@@ -155,6 +155,10 @@ impl From<EnvConfigError> for ConfigError {
 pub struct Config {
     /// Seed of every random stream in the run.
     pub seed: u64,
+    /// Threads the learner's matrix products use: 1 (the default) keeps it to one core,
+    /// 2 or more pay where the learner has cores to itself (actors in other processes or on
+    /// other hosts) and the networks are wide. Results do not depend on it.
+    pub learner_threads: usize,
     /// The environment: `kind =` one of `EnvKind`'s names (`nav`, `maze`, `fetch_push`, ...)
     /// and its settings.
     pub env: EnvConfig,
@@ -178,6 +182,7 @@ impl Default for Config {
     fn default() -> Self {
         Self {
             seed: 1,
+            learner_threads: 1,
             env: EnvConfig::default(),
             skills: SkillsConfig::default(),
             collect: CollectConfig::default(),
@@ -843,6 +848,7 @@ impl Config {
             ("collect.num_envs", c.num_envs, l::NUM_ENVS),
             ("collect.actor_batch", c.actor_batch, l::STEPS_PER_EPOCH),
             ("collect.env_threads", c.env_threads, l::ENV_THREADS),
+            ("learner_threads", self.learner_threads, l::ENV_THREADS),
             ("train.epochs", self.train.epochs, l::EPOCHS),
             ("train.patience", self.train.patience, l::EPOCHS),
             (
@@ -878,6 +884,7 @@ impl Config {
         positive("collect.num_envs", self.collect.num_envs)?;
         positive("collect.actor_batch", self.collect.actor_batch)?;
         positive("collect.env_threads", self.collect.env_threads)?;
+        positive("learner_threads", self.learner_threads)?;
         if !self
             .collect
             .steps_per_epoch

@@ -7,12 +7,13 @@
 //! Discrete (DIAYN): the MLP gives `K` logits and `log q(z|x) = log_softmax(logits)[z]`.
 //! Both train by maximising `log q(z|x')` on the most recent transitions.
 
-use crate::adam::{Adam, scalar};
+use crate::adam::Adam;
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError, restore_var};
-use candle_core::{D, Module, Result, Tensor};
+use candle_core::{Module, Result, Tensor};
 use strata_core::run_dir::checkpoint_names;
 use strata_core::{Rng, SkillPrior};
-use strata_nn::{Mlp, matrix};
+use strata_nn::Mlp;
+use strata_nn::dense::Gradients;
 use strata_transport::TransitionBatch;
 
 pub const Z_CLIP: f32 = 1.0 - 1e-6;
@@ -87,49 +88,63 @@ impl Discriminator {
         self.net.forward(x)
     }
 
-    /// `log q(z|x)` per row, `(batch,)`, differentiable in the network's weights.
-    pub fn log_q(&self, x: &Tensor, z: &[f32]) -> Result<Tensor> {
-        let out = self.forward(x)?;
-        let (batch, d) = out.dims2()?;
+    /// One Adam step maximising `log q(z|x')` on a minibatch (`x'` = what the discriminator
+    /// sees of the next state); returns (loss, mean log q). The loss `-mean log q` is
+    /// backpropagated by hand: its gradient in the network's output is, per row,
+    /// `-(atanh z - mu) / (sigma^2 n)` (continuous) or `(softmax - z) / n` (discrete).
+    pub fn train_step(&mut self, batch: &TransitionBatch) -> Result<DiscriminatorMetrics> {
+        let n = batch.len();
+        let tape = self.net.forward_tape(&batch.disc_next, n)?;
+        let d = self.prior.input_dim();
+        let mut d_out = vec![0.0f32; n * d];
+        let mut log_q_sum = 0.0f64;
+        let rows = tape
+            .output
+            .chunks_exact(d)
+            .zip(batch.skill.chunks_exact(d))
+            .zip(d_out.chunks_exact_mut(d));
         match self.prior {
             SkillPrior::Continuous { .. } => {
-                let mut u = Vec::with_capacity(batch * d);
-                let mut log_jac = Vec::with_capacity(batch);
-                for row in z.chunks(d) {
-                    let (ur, j) = squash_terms(row);
-                    u.extend(ur);
-                    log_jac.push(j);
+                let inv_var = (1.0 / (self.sigma * self.sigma)) as f32;
+                for ((mu, z), grad) in rows {
+                    log_q_sum += tanh_gaussian_log_density(z, mu, self.sigma);
+                    let (u, _) = squash_terms(z);
+                    for ((g, &u), &m) in grad.iter_mut().zip(&u).zip(mu) {
+                        *g = -(u - m) * inv_var / n as f32;
+                    }
                 }
-                let quad = ((matrix(u, batch, d)? - &out)? / self.sigma)?
-                    .sqr()?
-                    .sum(D::Minus1)?;
-                let constant = d as f64 * (self.sigma.ln() + HALF_LN_TAU);
-                let log_n = ((quad * -0.5)? - constant)?;
-                log_n - Tensor::from_vec(log_jac, batch, out.device())?
             }
             SkillPrior::Discrete { .. } => {
-                let log_p = candle_nn::ops::log_softmax(&out, D::Minus1)?;
-                (log_p * matrix(z.to_vec(), batch, d)?)?.sum(D::Minus1)
+                for ((logits, z), grad) in rows {
+                    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                    let log_sum = logits.iter().map(|l| (l - max).exp()).sum::<f32>().ln() + max;
+                    let weight: f32 = z.iter().sum();
+                    for ((g, &l), &zk) in grad.iter_mut().zip(logits).zip(z) {
+                        log_q_sum += (zk * (l - log_sum)) as f64;
+                        *g = ((l - log_sum).exp() * weight - zk) / n as f32;
+                    }
+                }
             }
         }
+        let mut grads = Gradients::zeros(&self.net);
+        self.net.backward(&tape, d_out, Some(&mut grads), None)?;
+        self.opt.step(grads.slices())?;
+        let log_q = log_q_sum / n.max(1) as f64;
+        Ok(DiscriminatorMetrics {
+            loss: -log_q,
+            log_q,
+        })
     }
 
-    /// One Adam step maximising `log q(z|x')` on a minibatch (`x'` = what the discriminator
-    /// sees of the next state); returns (loss, mean log q).
-    pub fn train_step(&mut self, batch: &TransitionBatch) -> Result<DiscriminatorMetrics> {
-        let x = matrix(batch.disc_next.clone(), batch.len(), batch.disc_dim)?;
-        let log_q = self.log_q(&x, &batch.skill)?;
-        let loss = log_q.mean_all()?.neg()?;
-        self.opt.step(&loss.backward()?)?;
-        let loss = scalar(&loss)?;
-        Ok(DiscriminatorMetrics { loss, log_q: -loss })
-    }
-
-    /// Host copy of the network output for a batch of observations.
-    pub fn output_rows(&self, x: Vec<f32>, rows: usize, cols: usize) -> Result<Vec<f32>> {
-        self.forward(&matrix(x, rows, cols)?)?
-            .flatten_all()?
-            .to_vec1()
+    /// The network output for `rows` rows of observations (`cols` wide), on the host.
+    pub fn output_rows(&self, x: &[f32], rows: usize, cols: usize) -> Result<Vec<f32>> {
+        if x.len() != rows * cols {
+            candle_core::bail!(
+                "discriminator: {} values for {rows} rows of {cols}",
+                x.len()
+            );
+        }
+        self.net.forward_rows(x, rows)
     }
 }
 
@@ -155,6 +170,8 @@ impl Checkpointable for Discriminator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::D;
+    use strata_nn::matrix;
 
     /// The density integrates to one over (-1, 1) and its CDF matches the Gaussian's
     /// through atanh, also for a mean far past the box edge.
@@ -196,6 +213,104 @@ mod tests {
         if x >= 0.0 { y } else { -y }
     }
 
+    /// `log q(z|x)` per row through candle's tensor ops, differentiable in the weights: the
+    /// oracle for the hand-written pass.
+    fn tensor_log_q(disc: &Discriminator, x: &Tensor, z: &[f32]) -> Tensor {
+        let out = disc.forward(x).unwrap();
+        let (batch, d) = out.dims2().unwrap();
+        match disc.prior {
+            SkillPrior::Continuous { .. } => {
+                let mut u = Vec::with_capacity(batch * d);
+                let mut log_jac = Vec::with_capacity(batch);
+                for row in z.chunks(d) {
+                    let (ur, j) = squash_terms(row);
+                    u.extend(ur);
+                    log_jac.push(j);
+                }
+                let quad = ((matrix(u, batch, d).unwrap() - &out).unwrap() / disc.sigma)
+                    .unwrap()
+                    .sqr()
+                    .unwrap()
+                    .sum(D::Minus1)
+                    .unwrap();
+                let constant = d as f64 * (disc.sigma.ln() + HALF_LN_TAU);
+                let log_n = ((quad * -0.5).unwrap() - constant).unwrap();
+                (log_n - Tensor::from_vec(log_jac, batch, out.device()).unwrap()).unwrap()
+            }
+            SkillPrior::Discrete { .. } => {
+                let log_p = candle_nn::ops::log_softmax(&out, D::Minus1).unwrap();
+                (log_p * matrix(z.to_vec(), batch, d).unwrap())
+                    .unwrap()
+                    .sum(D::Minus1)
+                    .unwrap()
+            }
+        }
+    }
+
+    /// One hand-written training step moves the weights exactly as Adam on candle
+    /// autograd's gradient of `-mean log q` does, for both priors.
+    #[test]
+    fn a_training_step_follows_the_autograd_gradient() {
+        for prior in [
+            SkillPrior::Continuous { dim: 2 },
+            SkillPrior::Discrete { count: 3 },
+        ] {
+            let k = prior.input_dim();
+            let make =
+                || Discriminator::new(prior, 2, &[16, 16], 0.1, 1e-3, &mut Rng::new(6)).unwrap();
+            let (mut mine, mut theirs) = (make(), make());
+            let mut rng = Rng::new(2);
+            let mut batch = TransitionBatch::new(2, k, 2, 2);
+            for _ in 0..32 {
+                let z = prior.sample(&mut rng);
+                let x = [rng.normal(), rng.normal()];
+                batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &[0.0, 0.0], &x, 2);
+            }
+            let m = mine.train_step(&batch).unwrap();
+
+            let x = matrix(batch.disc_next.clone(), 32, 2).unwrap();
+            let lq = tensor_log_q(&theirs, &x, &batch.skill);
+            let loss = lq.mean_all().unwrap().neg().unwrap();
+            assert!(
+                (m.loss - loss.to_scalar::<f32>().unwrap() as f64).abs()
+                    < 1e-3 * m.loss.abs().max(1.0)
+            );
+            let store = loss.backward().unwrap();
+            let grads: Vec<Vec<f32>> = theirs
+                .net
+                .vars()
+                .iter()
+                .map(|v| {
+                    store
+                        .get(v.as_tensor())
+                        .unwrap()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1()
+                        .unwrap()
+                })
+                .collect();
+            theirs.opt.step(grads.iter().map(|g| g.as_slice())).unwrap();
+            for (a, b) in mine.net.vars().iter().zip(theirs.net.vars()) {
+                let (a, b) = (
+                    a.as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap(),
+                    b.as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap(),
+                );
+                for (x, y) in a.iter().zip(&b) {
+                    assert!((x - y).abs() < 1e-6, "{prior:?}: {x} vs {y}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn tensor_log_q_matches_the_host_formula_and_training_raises_it() {
         let mut rng = Rng::new(3);
@@ -217,8 +332,8 @@ mod tests {
             batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &[0.0, 0.0], &x, 2);
         }
         let x = matrix(batch.disc_next.clone(), 128, 2).unwrap();
-        let lq = d.log_q(&x, &batch.skill).unwrap().to_vec1::<f32>().unwrap();
-        let mu = d.output_rows(batch.disc_next.clone(), 128, 2).unwrap();
+        let lq = tensor_log_q(&d, &x, &batch.skill).to_vec1::<f32>().unwrap();
+        let mu = d.output_rows(&batch.disc_next, 128, 2).unwrap();
         for i in 0..4 {
             let host = tanh_gaussian_log_density(
                 &batch.skill[2 * i..2 * i + 2],

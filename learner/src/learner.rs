@@ -8,13 +8,11 @@ use crate::replay::Replay;
 use crate::reward::{PriorSamples, discrete_reward, exact_reward, expected_reward, thesis_reward};
 use crate::sac::{Sac, SacBatch, SacMetrics};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
-use candle_core::{Device, Tensor};
 use std::time::Instant;
 use strata_core::EpochMetrics;
 use strata_core::config::{Config, ConfigError, RewardKind};
 use strata_core::run_dir::checkpoint_names;
 use strata_core::{Rng, SkillPrior};
-use strata_nn::matrix;
 use strata_transport::TransitionBatch;
 use strata_transport::{TransitionSource, TransportError, WeightsSink};
 
@@ -65,6 +63,7 @@ impl Learner {
         action_dim: usize,
         base_steps_per_transition: u64,
     ) -> Result<Self, LearnerError> {
+        strata_nn::dense::set_threads(config.learner_threads);
         let prior = config.skills.prior();
         let skill_dim = prior.input_dim();
         let mut rng = Rng::stream(config.seed, LEARNER_STREAM);
@@ -166,7 +165,7 @@ impl Learner {
             reward_time += tr.elapsed().as_secs_f64();
             let mean_reward = reward.iter().map(|&r| r as f64).sum::<f64>() / reward.len() as f64;
             finite("intrinsic reward", mean_reward, epoch, step)?;
-            let sac_batch = self.sac_batch(&mb, reward)?;
+            let sac_batch = self.sac_batch(&mb, reward);
             let sm = self.sac.update(&sac_batch)?;
             finite("critic loss", sm.critic_loss, epoch, step)?;
             finite("actor loss", sm.actor_loss, epoch, step)?;
@@ -219,7 +218,7 @@ impl Learner {
     fn intrinsic_reward(&mut self, mb: &TransitionBatch) -> candle_core::Result<Vec<f32>> {
         let out = self
             .disc
-            .output_rows(mb.disc_next.clone(), mb.len(), self.disc_dim)?;
+            .output_rows(&mb.disc_next, mb.len(), self.disc_dim)?;
         Ok(match self.disc.prior() {
             SkillPrior::Discrete { count } => discrete_reward(&out, &mb.skill, count),
             SkillPrior::Continuous { dim } => match self.config.reward.kind {
@@ -240,11 +239,7 @@ impl Learner {
         })
     }
 
-    fn sac_batch(
-        &mut self,
-        mb: &TransitionBatch,
-        reward: Vec<f32>,
-    ) -> candle_core::Result<SacBatch> {
+    fn sac_batch(&mut self, mb: &TransitionBatch, reward: Vec<f32>) -> SacBatch {
         let (n, o, z, a) = (mb.len(), mb.obs_dim, mb.skill_dim, mb.action_dim);
         let with_skill = |obs: &[f32]| -> Vec<f32> {
             obs.chunks_exact(o)
@@ -252,42 +247,33 @@ impl Learner {
                 .flat_map(|(x, z)| x.iter().chain(z).copied())
                 .collect()
         };
-        let (input, next_input) = (
-            matrix(with_skill(&mb.obs), n, o + z)?,
-            matrix(with_skill(&mb.next_obs), n, o + z)?,
-        );
+        let (input, next_input) = (with_skill(&mb.obs), with_skill(&mb.next_obs));
         // The critics' time feature: the fraction of the skill left before (x) and after (x')
         // the step.
         let (critic_input, next_critic_input) = if self.config.sac.critic_time {
             let t = self.config.skills.length as f32;
-            let left = Tensor::from_vec(
-                mb.steps_left.iter().map(|s| s / t).collect(),
-                (n, 1),
-                &Device::Cpu,
-            )?;
-            let next_left = Tensor::from_vec(
-                mb.steps_left.iter().map(|s| (s - 1.0) / t).collect(),
-                (n, 1),
-                &Device::Cpu,
-            )?;
-            (
-                Tensor::cat(&[&input, &left], 1)?,
-                Tensor::cat(&[&next_input, &next_left], 1)?,
-            )
+            let with_time = |rows: &[f32], shift: f32| -> Vec<f32> {
+                rows.chunks_exact(o + z)
+                    .zip(&mb.steps_left)
+                    .flat_map(|(row, s)| row.iter().copied().chain([(s - shift) / t]))
+                    .collect()
+            };
+            (with_time(&input, 0.0), with_time(&next_input, 1.0))
         } else {
             (input.clone(), next_input.clone())
         };
-        Ok(SacBatch {
+        SacBatch {
+            rows: n,
             input,
             critic_input,
-            action: matrix(mb.action.clone(), n, a)?,
-            reward: Tensor::from_vec(reward, n, &Device::Cpu)?,
+            action: mb.action.clone(),
+            reward,
             next_input,
             next_critic_input,
-            done: Tensor::from_vec(mb.done.clone(), n, &Device::Cpu)?,
-            noise: matrix(self.rng.normals(n * a), n, a)?,
-            next_noise: matrix(self.rng.normals(n * a), n, a)?,
-        })
+            done: mb.done.clone(),
+            noise: self.rng.normals(n * a),
+            next_noise: self.rng.normals(n * a),
+        }
     }
 }
 

@@ -2,34 +2,36 @@
 //! tanh-Gaussian actor, and a scheduled or learned temperature. [`Sac::update`] is the
 //! whole algorithm, top to bottom.
 
-use crate::adam::{Adam, scalar};
+use crate::adam::Adam;
 use crate::alpha::AlphaSchedule;
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError, restore_var};
-use candle_core::{Device, Module, Result, Tensor, Var};
+use candle_core::{Device, Result, Tensor, Var};
 use strata_core::Rng;
 use strata_core::config::SacConfig;
 use strata_core::run_dir::checkpoint_names;
 use strata_nn::Mlp;
 use strata_nn::Policy;
+use strata_nn::dense::Gradients;
 
-/// One minibatch, already relabelled with intrinsic rewards.
+/// One minibatch, already relabelled with intrinsic rewards, as host rows (row-major).
 pub struct SacBatch {
-    /// The actor's input `[x, z]`, `(batch, obs_dim + skill_dim)`.
-    pub input: Tensor,
+    pub rows: usize,
+    /// The actor's input `[x, z]`, `(rows, obs_dim + skill_dim)`.
+    pub input: Vec<f32>,
     /// The critics' input: `[x, z]`, or `[x, z, time left in the skill]`.
-    pub critic_input: Tensor,
-    /// `(batch, action_dim)`.
-    pub action: Tensor,
-    /// `(batch,)`.
-    pub reward: Tensor,
+    pub critic_input: Vec<f32>,
+    /// `(rows, action_dim)`.
+    pub action: Vec<f32>,
+    /// `(rows,)`.
+    pub reward: Vec<f32>,
     /// `[x', z]` and the critics' `[x', z (, time left)]`.
-    pub next_input: Tensor,
-    pub next_critic_input: Tensor,
-    /// `(batch,)`: 1 at the last step of a skill or episode.
-    pub done: Tensor,
-    /// `eps ~ N(0, I)` for `a ~ pi(.|x)` and for `a' ~ pi(.|x')`, `(batch, action_dim)`.
-    pub noise: Tensor,
-    pub next_noise: Tensor,
+    pub next_input: Vec<f32>,
+    pub next_critic_input: Vec<f32>,
+    /// `(rows,)`: 1 at the last step of a skill or episode.
+    pub done: Vec<f32>,
+    /// `eps ~ N(0, I)` for `a ~ pi(.|x)` and for `a' ~ pi(.|x')`, `(rows, action_dim)`.
+    pub noise: Vec<f32>,
+    pub next_noise: Vec<f32>,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -47,16 +49,34 @@ pub struct SacMetrics {
 /// With `done = 1` at skill ends the target never bootstraps into the next skill, whose
 /// states are measured from a different `s0`.
 pub fn td_target(
-    reward: &Tensor,
-    done: &Tensor,
-    next_q_min: &Tensor,
-    next_log_prob: &Tensor,
+    reward: &[f32],
+    done: &[f32],
+    next_q_min: &[f32],
+    next_log_prob: &[f32],
     gamma: f64,
     alpha: f64,
-) -> Result<Tensor> {
-    let soft_value = (next_q_min - (next_log_prob * alpha)?)?;
-    let not_done = done.affine(-1.0, 1.0)?;
-    reward + ((not_done * soft_value)? * gamma)?
+) -> Vec<f32> {
+    let (gamma, alpha) = (gamma as f32, alpha as f32);
+    reward
+        .iter()
+        .zip(done)
+        .zip(next_q_min.iter().zip(next_log_prob))
+        .map(|((r, d), (q, lp))| r + (1.0 - d) * (q - lp * alpha) * gamma)
+        .collect()
+}
+
+/// Rows `[input, action]` of the critics.
+fn with_actions(input: &[f32], action: &[f32], rows: usize) -> Vec<f32> {
+    let (i, a) = (input.len() / rows.max(1), action.len() / rows.max(1));
+    input
+        .chunks_exact(i.max(1))
+        .zip(action.chunks_exact(a.max(1)))
+        .flat_map(|(x, a)| x.iter().chain(a).copied())
+        .collect()
+}
+
+fn mean(v: &[f32]) -> f64 {
+    v.iter().map(|&x| x as f64).sum::<f64>() / v.len().max(1) as f64
 }
 
 pub struct Sac {
@@ -74,6 +94,9 @@ pub struct Sac {
     tau: f64,
     /// Gradient steps taken; the alpha schedule's clock.
     steps: u64,
+    /// Where the action starts in the critics' input, and its width.
+    critic_input_dim: usize,
+    action_dim: usize,
 }
 
 impl Sac {
@@ -135,6 +158,8 @@ impl Sac {
             gamma: config.gamma,
             tau: config.tau,
             steps: 0,
+            critic_input_dim,
+            action_dim,
         })
     }
 
@@ -154,17 +179,25 @@ impl Sac {
         }
     }
 
+    /// One SAC step. The losses are differentiated by hand (`strata_nn::dense`): each
+    /// network passes back only the gradients an optimiser steps or the actor needs.
     pub fn update(&mut self, b: &SacBatch) -> Result<SacMetrics> {
         let alpha = self.alpha()?;
+        let n = b.rows;
+        let inv_n = 1.0 / n.max(1) as f32;
 
         // 1. TD target from the target critics and a fresh next action, no gradients.
-        let next = self.actor.sample(&b.next_input, &b.next_noise)?;
-        let next_sa = Tensor::cat(&[&b.next_critic_input, &next.action], 1)?;
-        let next_q_min = self
-            .q1_target
-            .forward(&next_sa)?
-            .minimum(&self.q2_target.forward(&next_sa)?)?
-            .squeeze(1)?;
+        let next = self
+            .actor
+            .sample_rows(&b.next_input, n, &b.next_noise, false)?;
+        let next_sa = with_actions(&b.next_critic_input, &next.action, n);
+        let q1_next = self.q1_target.forward_rows(&next_sa, n)?;
+        let q2_next = self.q2_target.forward_rows(&next_sa, n)?;
+        let next_q_min: Vec<f32> = q1_next
+            .iter()
+            .zip(&q2_next)
+            .map(|(a, b)| a.min(*b))
+            .collect();
         let y = td_target(
             &b.reward,
             &b.done,
@@ -172,26 +205,58 @@ impl Sac {
             &next.log_prob,
             self.gamma,
             alpha,
-        )?
-        .detach();
+        );
 
-        // 2. Critics regress on the target.
-        let sa = Tensor::cat(&[&b.critic_input, &b.action], 1)?;
-        let q1 = self.q1.forward(&sa)?.squeeze(1)?;
-        let q2 = self.q2.forward(&sa)?.squeeze(1)?;
-        let critic_loss = ((&q1 - &y)?.sqr()?.mean_all()? + (&q2 - &y)?.sqr()?.mean_all()?)?;
-        self.critic_opt.step(&critic_loss.backward()?)?;
+        // 2. Critics regress on the target: L = mean (Q1 - y)^2 + mean (Q2 - y)^2.
+        let sa = with_actions(&b.critic_input, &b.action, n);
+        let (t1, t2) = (self.q1.forward_tape(&sa, n)?, self.q2.forward_tape(&sa, n)?);
+        let (mut g1, mut g2) = (Gradients::zeros(&self.q1), Gradients::zeros(&self.q2));
+        let mut critic_loss = 0.0;
+        for (net, tape, grads) in [(&self.q1, &t1, &mut g1), (&self.q2, &t2, &mut g2)] {
+            let error: Vec<f32> = tape.output.iter().zip(&y).map(|(q, y)| q - y).collect();
+            critic_loss += error.iter().map(|&e| (e * e) as f64).sum::<f64>() * inv_n as f64;
+            let d_q = error.iter().map(|e| 2.0 * e * inv_n).collect();
+            net.backward(tape, d_q, Some(grads), None)?;
+        }
+        self.critic_opt.step(g1.slices().chain(g2.slices()))?;
 
-        // 3. Actor maximises min_j Q_j(x, a) - alpha log pi(a|x), a ~ pi(.|x) reparameterised.
-        let pi = self.actor.sample(&b.input, &b.noise)?;
-        let pi_sa = Tensor::cat(&[&b.critic_input, &pi.action], 1)?;
-        let q_pi = self
-            .q1
-            .forward(&pi_sa)?
-            .minimum(&self.q2.forward(&pi_sa)?)?
-            .squeeze(1)?;
-        let actor_loss = ((&pi.log_prob * alpha)? - &q_pi)?.mean_all()?;
-        self.actor_opt.step(&actor_loss.backward()?)?;
+        // 3. Actor maximises min_j Q_j(x, a) - alpha log pi(a|x), a ~ pi(.|x) reparameterised:
+        //    L = mean(alpha log pi - min_j Q_j). The critics pass their gradient in `a` on to
+        //    the actor; their own weights are not stepped, so theirs is not computed.
+        let pi = self.actor.sample_rows(&b.input, n, &b.noise, true)?;
+        let pi_sa = with_actions(&b.critic_input, &pi.action, n);
+        let (p1, p2) = (
+            self.q1.forward_tape(&pi_sa, n)?,
+            self.q2.forward_tape(&pi_sa, n)?,
+        );
+        // d L / d Q_j is -1/n for the smaller critic (halved on a tie, as candle's minimum).
+        let (mut d1, mut d2) = (vec![0.0f32; n], vec![0.0f32; n]);
+        let mut actor_loss = 0.0;
+        for i in 0..n {
+            let (a, b) = (p1.output[i], p2.output[i]);
+            let share = if a == b { 0.5 } else { 1.0 };
+            if a <= b {
+                d1[i] = -inv_n * share;
+            }
+            if b <= a {
+                d2[i] = -inv_n * share;
+            }
+            actor_loss += (pi.log_prob[i] * alpha as f32 - a.min(b)) as f64;
+        }
+        actor_loss /= n.max(1) as f64;
+        let actions = self.critic_input_dim..self.critic_input_dim + self.action_dim;
+        let mut d_action = vec![0.0f32; n * self.action_dim];
+        for (net, tape, d_q) in [(&self.q1, &p1, d1), (&self.q2, &p2, d2)] {
+            let Some(d) = net.backward(tape, d_q, None, Some(actions.clone()))? else {
+                candle_core::bail!("critic: no gradient in the action")
+            };
+            d_action.iter_mut().zip(d).for_each(|(acc, g)| *acc += g);
+        }
+        let d_log_prob = vec![alpha as f32 * inv_n; n];
+        let mut grads = self.actor.gradients();
+        self.actor
+            .backward(&pi, &d_action, &d_log_prob, &mut grads)?;
+        self.actor_opt.step(grads.slices())?;
 
         // 4. Temperature, when learned: minimise
         //    J(log alpha) = E[-log(alpha) (log pi(a|x) + target_entropy)]
@@ -199,13 +264,10 @@ impl Sac {
         //    as that of E[-alpha (...)] and keeps alpha positive.
         let mut alpha_loss = 0.0;
         if let AlphaSchedule::Learned { target_entropy, .. } = self.schedule {
-            let gap = (pi.log_prob.detach() + target_entropy)?;
-            let loss = gap
-                .broadcast_mul(self.log_alpha.as_tensor())?
-                .mean_all()?
-                .neg()?;
-            self.alpha_opt.step(&loss.backward()?)?;
-            alpha_loss = scalar(&loss)?;
+            let gap = mean(&pi.log_prob) + target_entropy;
+            let log_alpha = self.log_alpha.as_tensor().to_vec1::<f32>()?[0] as f64;
+            alpha_loss = -log_alpha * gap;
+            self.alpha_opt.step([[-gap as f32].as_slice()])?;
         }
 
         // 5. Targets track the critics.
@@ -214,12 +276,12 @@ impl Sac {
         self.steps += 1;
 
         Ok(SacMetrics {
-            critic_loss: scalar(&critic_loss)?,
-            actor_loss: scalar(&actor_loss)?,
+            critic_loss,
+            actor_loss,
             alpha,
             alpha_loss,
-            entropy: -scalar(&pi.log_prob)?,
-            q: scalar(&q1)?,
+            entropy: -mean(&pi.log_prob),
+            q: mean(&t1.output),
         })
     }
 
@@ -270,29 +332,168 @@ impl Checkpointable for Sac {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use strata_nn::matrix;
-
-    fn t(v: &[f32]) -> Tensor {
-        Tensor::new(v, &Device::Cpu).unwrap()
-    }
 
     #[test]
     fn td_target_stops_at_skill_ends() {
         // y = r + gamma (1 - done) (q' - alpha logp')
         let y = td_target(
-            &t(&[1.0, 1.0, -0.5]),
-            &t(&[0.0, 1.0, 0.0]),
-            &t(&[2.0, 2.0, 4.0]),
-            &t(&[-1.0, -1.0, 0.5]),
+            &[1.0, 1.0, -0.5],
+            &[0.0, 1.0, 0.0],
+            &[2.0, 2.0, 4.0],
+            &[-1.0, -1.0, 0.5],
             0.9,
             0.2,
-        )
-        .unwrap();
-        let y = y.to_vec1::<f32>().unwrap();
+        );
         let expected = [1.0 + 0.9 * (2.0 + 0.2), 1.0, -0.5 + 0.9 * (4.0 - 0.1)];
         for (a, b) in y.iter().zip(expected) {
             assert!((a - b).abs() < 1e-6, "{y:?} vs {expected:?}");
         }
+    }
+
+    /// The update as composed candle ops and autograd: the oracle for the hand-written one.
+    fn reference_update(s: &mut Sac, b: &SacBatch) {
+        use candle_core::Module;
+        use strata_nn::matrix;
+        let n = b.rows;
+        let m = |v: &[f32]| matrix(v.to_vec(), n, v.len() / n).unwrap();
+        let grads_of =
+            |store: &candle_core::backprop::GradStore, vars: Vec<Var>| -> Vec<Vec<f32>> {
+                vars.iter()
+                    .map(|v| {
+                        store
+                            .get(v.as_tensor())
+                            .unwrap()
+                            .flatten_all()
+                            .unwrap()
+                            .to_vec1()
+                            .unwrap()
+                    })
+                    .collect()
+            };
+        let alpha = s.alpha().unwrap();
+        let next = s
+            .actor
+            .sample(&m(&b.next_input), &m(&b.next_noise))
+            .unwrap();
+        let next_sa = Tensor::cat(&[&m(&b.next_critic_input), &next.action], 1).unwrap();
+        let next_q_min = s
+            .q1_target
+            .forward(&next_sa)
+            .unwrap()
+            .minimum(&s.q2_target.forward(&next_sa).unwrap())
+            .unwrap()
+            .squeeze(1)
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let y = td_target(
+            &b.reward,
+            &b.done,
+            &next_q_min,
+            &next.log_prob.to_vec1::<f32>().unwrap(),
+            s.gamma,
+            alpha,
+        );
+        let y = Tensor::new(y.as_slice(), &Device::Cpu).unwrap();
+
+        let sa = Tensor::cat(&[&m(&b.critic_input), &m(&b.action)], 1).unwrap();
+        let q1 = s.q1.forward(&sa).unwrap().squeeze(1).unwrap();
+        let q2 = s.q2.forward(&sa).unwrap().squeeze(1).unwrap();
+        let loss = ((&q1 - &y).unwrap().sqr().unwrap().mean_all().unwrap()
+            + (&q2 - &y).unwrap().sqr().unwrap().mean_all().unwrap())
+        .unwrap();
+        let g = grads_of(
+            &loss.backward().unwrap(),
+            [s.q1.vars(), s.q2.vars()].concat(),
+        );
+        s.critic_opt.step(g.iter().map(|g| g.as_slice())).unwrap();
+
+        let pi = s.actor.sample(&m(&b.input), &m(&b.noise)).unwrap();
+        let pi_sa = Tensor::cat(&[&m(&b.critic_input), &pi.action], 1).unwrap();
+        let q_pi =
+            s.q1.forward(&pi_sa)
+                .unwrap()
+                .minimum(&s.q2.forward(&pi_sa).unwrap())
+                .unwrap()
+                .squeeze(1)
+                .unwrap();
+        let loss = ((&pi.log_prob * alpha).unwrap() - q_pi)
+            .unwrap()
+            .mean_all()
+            .unwrap();
+        let g = grads_of(&loss.backward().unwrap(), s.actor.vars());
+        s.actor_opt.step(g.iter().map(|g| g.as_slice())).unwrap();
+
+        if let AlphaSchedule::Learned { target_entropy, .. } = s.schedule {
+            let gap = (pi.log_prob.detach() + target_entropy).unwrap();
+            let loss = gap
+                .broadcast_mul(s.log_alpha.as_tensor())
+                .unwrap()
+                .mean_all()
+                .unwrap()
+                .neg()
+                .unwrap();
+            let g = grads_of(&loss.backward().unwrap(), vec![s.log_alpha.clone()]);
+            s.alpha_opt.step(g.iter().map(|g| g.as_slice())).unwrap();
+        }
+        s.q1_target.polyak_towards(&s.q1, s.tau).unwrap();
+        s.q2_target.polyak_towards(&s.q2, s.tau).unwrap();
+        s.steps += 1;
+    }
+
+    /// The hand-written update moves every weight as candle autograd's does (the critics
+    /// with a time feature, so the action sits past the actor's input; alpha learned).
+    #[test]
+    fn the_update_matches_candle_autograd() {
+        let config = SacConfig {
+            hidden: vec![24, 16],
+            ..Default::default()
+        };
+        let schedule = AlphaSchedule::Learned {
+            initial: 0.3,
+            target_entropy: -2.0,
+        };
+        let make = || Sac::new(3, 4, 2, &config, schedule.clone(), &mut Rng::new(21)).unwrap();
+        let (mut mine, mut theirs) = (make(), make());
+        let mut rng = Rng::new(4);
+        let n = 16;
+        for _ in 0..3 {
+            let b = SacBatch {
+                rows: n,
+                input: rng.normals(n * 3),
+                critic_input: rng.normals(n * 4),
+                action: (0..n * 2).map(|_| rng.uniform_in(-1.0, 1.0)).collect(),
+                reward: rng.normals(n),
+                next_input: rng.normals(n * 3),
+                next_critic_input: rng.normals(n * 4),
+                done: (0..n).map(|i| (i % 5 == 0) as u8 as f32).collect(),
+                noise: rng.normals(n * 2),
+                next_noise: rng.normals(n * 2),
+            };
+            mine.update(&b).unwrap();
+            reference_update(&mut theirs, &b);
+        }
+        for ((name, a), (_, b)) in mine.named_weights().iter().zip(theirs.named_weights()) {
+            let a = a
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            let b = b
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                assert!(
+                    (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                    "{name}: {x} vs {y}"
+                );
+            }
+        }
+        assert_eq!(mine.steps(), 3);
     }
 
     /// Skills of 4 steps that never move (`x = 0` throughout), reward 1 per step, so the
@@ -317,9 +518,8 @@ mod tests {
         )
         .unwrap();
         let n = 64;
-        let critic_input = |left: &[f32]| -> Tensor {
-            let rows: Vec<f32> = left
-                .iter()
+        let critic_input = |left: &[f32]| -> Vec<f32> {
+            left.iter()
                 .flat_map(|&l| {
                     if critic_time {
                         vec![0.0, l / 4.0]
@@ -327,8 +527,7 @@ mod tests {
                         vec![0.0]
                     }
                 })
-                .collect();
-            matrix(rows, n, critic_dim).unwrap()
+                .collect()
         };
         let mut loss = 0.0;
         for _ in 0..600 {
@@ -338,17 +537,17 @@ mod tests {
                 .iter()
                 .map(|&l| if l == 1.0 { 1.0 } else { 0.0 })
                 .collect();
-            let input = matrix(vec![0.0; n], n, 1).unwrap();
             let batch = SacBatch {
-                input: input.clone(),
+                rows: n,
+                input: vec![0.0; n],
                 critic_input: critic_input(&left),
-                action: matrix(rng.normals(n), n, 1).unwrap(),
-                reward: Tensor::ones(n, candle_core::DType::F32, &Device::Cpu).unwrap(),
-                next_input: input,
+                action: rng.normals(n),
+                reward: vec![1.0; n],
+                next_input: vec![0.0; n],
                 next_critic_input: critic_input(&next_left),
-                done: Tensor::new(done.as_slice(), &Device::Cpu).unwrap(),
-                noise: matrix(rng.normals(n), n, 1).unwrap(),
-                next_noise: matrix(rng.normals(n), n, 1).unwrap(),
+                done,
+                noise: rng.normals(n),
+                next_noise: rng.normals(n),
             };
             loss = sac.update(&batch).unwrap().critic_loss;
         }
@@ -392,22 +591,22 @@ mod tests {
         let alpha0 = sac.alpha().unwrap();
         for _ in 0..600 {
             let n = 64;
-            let input = matrix(vec![0.0; n], n, 1).unwrap();
             let actions: Vec<f32> = (0..n).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
             let reward: Vec<f32> = actions
                 .iter()
                 .map(|a| -(a - 0.5) * (a - 0.5) * 10.0)
                 .collect();
             let batch = SacBatch {
-                input: input.clone(),
-                critic_input: input.clone(),
-                action: matrix(actions, n, 1).unwrap(),
-                reward: Tensor::new(reward.as_slice(), &Device::Cpu).unwrap(),
-                next_input: input.clone(),
-                next_critic_input: input,
-                done: Tensor::ones(n, candle_core::DType::F32, &Device::Cpu).unwrap(),
-                noise: matrix(rng.normals(n), n, 1).unwrap(),
-                next_noise: matrix(rng.normals(n), n, 1).unwrap(),
+                rows: n,
+                input: vec![0.0; n],
+                critic_input: vec![0.0; n],
+                action: actions,
+                reward,
+                next_input: vec![0.0; n],
+                next_critic_input: vec![0.0; n],
+                done: vec![1.0; n],
+                noise: rng.normals(n),
+                next_noise: rng.normals(n),
             };
             sac.update(&batch).unwrap();
         }

@@ -1,7 +1,10 @@
 //! The networks both sides of a run hold: multi-layer perceptrons from named, seedably
 //! initialised candle variables ([`mlp`]), and the skill-conditioned tanh-Gaussian policy
-//! `pi(a | x, z)` ([`policy`]) that actors act with and the learner trains.
+//! `pi(a | x, z)` ([`policy`]) that actors act with and the learner trains, and the in-place
+//! updates and hand-written passes the learner trains them with ([`inplace`], [`dense`]).
 
+pub mod dense;
+pub mod inplace;
 pub mod mlp;
 pub mod policy;
 

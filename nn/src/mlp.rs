@@ -9,8 +9,8 @@ use candle_core::{Device, Module, Result, Tensor, Var};
 use strata_core::Rng;
 
 pub struct Linear {
-    weight: Var,
-    bias: Var,
+    pub(crate) weight: Var,
+    pub(crate) bias: Var,
 }
 
 impl Linear {
@@ -56,6 +56,22 @@ impl Mlp {
         })
     }
 
+    /// `[in, hidden.., out]`.
+    pub fn sizes(&self) -> Vec<usize> {
+        let dims = |l: &Linear| l.weight.as_tensor().dims().to_vec();
+        let mut sizes: Vec<usize> = self.layers.iter().take(1).map(|l| dims(l)[1]).collect();
+        sizes.extend(self.layers.iter().map(|l| dims(l)[0]));
+        sizes
+    }
+
+    pub(crate) fn layers(&self) -> &[Linear] {
+        &self.layers
+    }
+
+    pub(crate) fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
     /// Multiply the last layer's weights and bias by `factor` (small-output initialisation).
     pub fn scale_output_layer(&self, factor: f64) -> Result<()> {
         if let Some(last) = self.layers.last() {
@@ -99,8 +115,7 @@ impl Mlp {
     /// Polyak averaging: `self <- (1 - tau) self + tau source`.
     pub fn polyak_towards(&self, source: &Mlp, tau: f64) -> Result<()> {
         for (dst, src) in self.vars().iter().zip(source.vars()) {
-            let mixed = ((dst.as_tensor() * (1.0 - tau))? + (src.as_tensor() * tau)?)?;
-            dst.set(&mixed)?;
+            crate::inplace::polyak(dst.as_tensor(), src.as_tensor(), tau)?;
         }
         Ok(())
     }

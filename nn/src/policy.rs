@@ -7,7 +7,8 @@
 //! correction uses the stable `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`.
 //! Actions live in `[-1, 1]`; environments scale them.
 
-use crate::mlp::{Mlp, matrix};
+use crate::dense::{Gradients, Tape};
+use crate::mlp::Mlp;
 use candle_core::{D, Module, Result, Tensor, Var};
 use strata_core::Rng;
 
@@ -33,6 +34,22 @@ pub struct Policy {
     log_std_max: f64,
 }
 
+/// A reparameterised sample on host rows, with what its backward pass needs.
+pub struct RowSample {
+    /// `(batch, action_dim)`, in `(-1, 1)`.
+    pub action: Vec<f32>,
+    /// `(batch,)`.
+    pub log_prob: Vec<f32>,
+    tape: Option<Tape>,
+    tanh_raw: Vec<f32>,
+    std: Vec<f32>,
+    noise: Vec<f32>,
+}
+
+fn softplus(x: f32) -> f32 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
 /// A reparameterised sample: gradients reach the policy through both fields.
 pub struct PolicySample {
     /// `(batch, action_dim)`, in `(-1, 1)`.
@@ -41,7 +58,7 @@ pub struct PolicySample {
     pub log_prob: Tensor,
 }
 
-fn softplus(x: &Tensor) -> Result<Tensor> {
+fn softplus_t(x: &Tensor) -> Result<Tensor> {
     // max(x, 0) + log(1 + exp(-|x|)) never overflows.
     x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
 }
@@ -84,39 +101,34 @@ impl Policy {
         Ok((mean, log_std?))
     }
 
-    /// `noise` is `eps ~ N(0, I)` of shape `(batch, action_dim)`, drawn by the caller's Rng.
+    /// The differentiable tensor form of [`Policy::sample_rows`] (what the hand-written
+    /// passes are checked against): `noise` is `eps ~ N(0, I)`, `(batch, action_dim)`.
     pub fn sample(&self, input: &Tensor, noise: &Tensor) -> Result<PolicySample> {
         let (mean, log_std) = self.mean_and_log_std(input)?;
         let u = (mean + (log_std.exp()? * noise)?)?;
         let action = u.tanh()?;
         let gauss = ((noise.sqr()? * -0.5)? - &log_std)? - 0.5 * (2.0 * std::f64::consts::PI).ln();
         let log_one_minus_a2 =
-            ((softplus(&(&u * -2.0)?)? + &u)?.neg()? + std::f64::consts::LN_2)? * 2.0;
+            ((softplus_t(&(&u * -2.0)?)? + &u)?.neg()? + std::f64::consts::LN_2)? * 2.0;
         let log_prob = (gauss? - log_one_minus_a2?)?.sum(D::Minus1)?;
         Ok(PolicySample { action, log_prob })
     }
 
-    /// The deterministic action `tanh(mean)`.
-    pub fn mean_action(&self, input: &Tensor) -> Result<Tensor> {
-        self.mean_and_log_std(input)?.0.tanh()
-    }
-
-    /// Host-side batched inference for actors: `inputs` is `batch` rows of `[x, z]`.
-    /// Stochastic when an Rng is given, the mean action otherwise.
+    /// Batched inference for actors, on the host: `inputs` is `batch` rows of `[x, z]`.
+    /// Stochastic when an Rng is given, the mean action `tanh(mean)` otherwise.
     pub fn act(&self, inputs: Vec<f32>, batch: usize, rng: Option<&mut Rng>) -> Result<Vec<f32>> {
-        let cols = inputs.len() / batch.max(1);
-        let input = matrix(inputs, batch, cols)?;
-        let action = match rng {
-            Some(rng) => {
-                self.sample(
-                    &input,
-                    &matrix(rng.normals(batch * self.action_dim), batch, self.action_dim)?,
-                )?
-                .action
-            }
-            None => self.mean_action(&input)?,
-        };
-        action.flatten_all()?.to_vec1()
+        let a = self.action_dim;
+        match rng {
+            Some(rng) => Ok(self
+                .sample_rows(&inputs, batch, &rng.normals(batch * a), false)?
+                .action),
+            None => Ok(self
+                .net
+                .forward_rows(&inputs, batch)?
+                .chunks_exact(2 * a)
+                .flat_map(|row| row[..a].iter().map(|m| m.tanh()))
+                .collect()),
+        }
     }
 
     pub fn vars(&self) -> Vec<Var> {
@@ -151,6 +163,105 @@ impl Policy {
         Ok(())
     }
 
+    /// A reparameterised sample on host rows (`input` is `batch` rows of `[x, z]`, `noise`
+    /// `batch` rows of `eps`), computed as [`Policy::sample`] computes it, with what
+    /// [`Policy::backward`] needs when `tape` is asked for.
+    pub fn sample_rows(
+        &self,
+        input: &[f32],
+        batch: usize,
+        noise: &[f32],
+        tape: bool,
+    ) -> Result<RowSample> {
+        let a = self.action_dim;
+        if noise.len() != batch * a {
+            candle_core::bail!(
+                "policy: {} noise values for {batch} rows of {a}",
+                noise.len()
+            );
+        }
+        let (out, tape) = if tape {
+            let t = self.net.forward_tape(input, batch)?;
+            (t.output.clone(), Some(t))
+        } else {
+            (self.net.forward_rows(input, batch)?, None)
+        };
+        let half_range = (0.5 * (self.log_std_max - self.log_std_min)) as f32;
+        let (lo, half_ln_tau) = (
+            self.log_std_min as f32,
+            (0.5 * (2.0 * std::f64::consts::PI).ln()) as f32,
+        );
+        let ln2 = std::f32::consts::LN_2;
+        let n = batch * a;
+        let mut s = RowSample {
+            action: Vec::with_capacity(n),
+            log_prob: Vec::with_capacity(batch),
+            tape,
+            tanh_raw: Vec::with_capacity(n),
+            std: Vec::with_capacity(n),
+            noise: noise.to_vec(),
+        };
+        for (row, eps) in out.chunks_exact(2 * a).zip(noise.chunks_exact(a)) {
+            let (mean, raw) = row.split_at(a);
+            let mut log_prob = 0.0f32;
+            for j in 0..a {
+                let tanh_raw = raw[j].tanh();
+                let log_std = (tanh_raw + 1.0) * half_range + lo;
+                let std = log_std.exp();
+                let u = mean[j] + std * eps[j];
+                let gauss = (eps[j] * eps[j] * -0.5 - log_std) - half_ln_tau;
+                // log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for any u.
+                let log_one_minus_a2 = (-(softplus(-2.0 * u) + u) + ln2) * 2.0;
+                log_prob += gauss - log_one_minus_a2;
+                s.action.push(u.tanh());
+                s.tanh_raw.push(tanh_raw);
+                s.std.push(std);
+            }
+            s.log_prob.push(log_prob);
+        }
+        Ok(s)
+    }
+
+    /// Backpropagate a loss's gradients in a sample's actions (`batch` rows) and log
+    /// probabilities (`batch` values) into `grads` (of this policy's network).
+    pub fn backward(
+        &self,
+        sample: &RowSample,
+        d_action: &[f32],
+        d_log_prob: &[f32],
+        grads: &mut Gradients,
+    ) -> Result<()> {
+        let Some(tape) = &sample.tape else {
+            candle_core::bail!("policy: the sample was drawn without a tape")
+        };
+        let a = self.action_dim;
+        if d_action.len() != sample.action.len() || d_log_prob.len() != sample.log_prob.len() {
+            candle_core::bail!("policy: gradients do not match the sample");
+        }
+        let half_range = (0.5 * (self.log_std_max - self.log_std_min)) as f32;
+        let mut d_out = vec![0.0f32; d_log_prob.len() * 2 * a];
+        for (r, row) in d_out.chunks_exact_mut(2 * a).enumerate() {
+            for j in 0..a {
+                let i = r * a + j;
+                let action = sample.action[i];
+                // d log pi / du = 2 tanh(u) (from -log(1 - a^2)); d a / du = 1 - a^2.
+                let du = d_action[i] * (1.0 - action * action) + d_log_prob[r] * 2.0 * action;
+                // u = mean + std eps; d log pi / d log_std = -1.
+                let d_log_std = du * sample.std[i] * sample.noise[i] - d_log_prob[r];
+                let tanh_raw = sample.tanh_raw[i];
+                row[j] = du;
+                row[a + j] = d_log_std * half_range * (1.0 - tanh_raw * tanh_raw);
+            }
+        }
+        self.net.backward(tape, d_out, Some(grads), None)?;
+        Ok(())
+    }
+
+    /// Zero gradients for this policy's network.
+    pub fn gradients(&self) -> Gradients {
+        Gradients::zeros(&self.net)
+    }
+
     /// The current weights, named, for publishing to actors.
     pub fn weights(&self) -> Result<Vec<(String, Tensor)>> {
         self.named_vars()
@@ -163,6 +274,7 @@ impl Policy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mlp::matrix;
 
     /// The log-density matches a direct computation of the change of variables.
     #[test]
@@ -194,6 +306,60 @@ mod tests {
                 (lp[b] as f64 - expected).abs() < 1e-4,
                 "{} vs {expected}",
                 lp[b]
+            );
+        }
+    }
+
+    /// The host sample is the tensor sample, and its backward pass is candle autograd's.
+    #[test]
+    fn row_samples_match_the_tensor_path_and_its_gradients() {
+        let mut rng = Rng::new(8);
+        let policy = Policy::new(3, 2, &[16, 8], (-5.0, 2.0), 1.0, &mut rng).unwrap();
+        let batch = 6;
+        let (x, eps) = (rng.normals(batch * 3), rng.normals(batch * 2));
+        let (wa, wl) = (rng.normals(batch * 2), rng.normals(batch));
+        let s = policy.sample_rows(&x, batch, &eps, true).unwrap();
+        let mut grads = policy.gradients();
+        policy.backward(&s, &wa, &wl, &mut grads).unwrap();
+
+        let t = policy
+            .sample(
+                &matrix(x.clone(), batch, 3).unwrap(),
+                &matrix(eps.clone(), batch, 2).unwrap(),
+            )
+            .unwrap();
+        let close = |a: &[f32], b: &[f32], what: &str| {
+            for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                assert!(
+                    (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                    "{what}[{i}]: {x} vs {y}"
+                );
+            }
+        };
+        let action = t.action.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        close(&s.action, &action, "action");
+        close(
+            &s.log_prob,
+            &t.log_prob.to_vec1::<f32>().unwrap(),
+            "log_prob",
+        );
+        // loss = sum(wa * a) + sum(wl * log pi)
+        let loss = ((t.action * matrix(wa, batch, 2).unwrap())
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            + (t.log_prob * Tensor::new(wl.as_slice(), &candle_core::Device::Cpu).unwrap())
+                .unwrap()
+                .sum_all()
+                .unwrap())
+        .unwrap();
+        let store = loss.backward().unwrap();
+        for (i, (var, mine)) in policy.vars().iter().zip(grads.slices()).enumerate() {
+            let theirs = store.get(var.as_tensor()).unwrap();
+            close(
+                mine,
+                &theirs.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                &format!("gradient {i}"),
             );
         }
     }

@@ -305,7 +305,7 @@ fn discriminator_map(
             states.extend(normalise(&s, &s0, config.skills.state_norm));
         }
     }
-    let out = disc.output_rows(states, n * n, obs_dim)?;
+    let out = disc.output_rows(&states, n * n, obs_dim)?;
     let k = disc.prior().input_dim();
     let panels = match disc.prior() {
         SkillPrior::Continuous { dim } => dim.min(4),
