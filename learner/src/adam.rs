@@ -120,6 +120,23 @@ impl Checkpointable for Adam {
     }
 }
 
+/// The gradient of each var in candle autograd's `store`, flattened, in order: for tests
+/// that hold the hand-written gradients to autograd's.
+#[cfg(test)]
+pub(crate) fn autograd_gradients(
+    store: &candle_core::backprop::GradStore,
+    vars: &[Var],
+) -> Vec<Vec<f32>> {
+    vars.iter()
+        .map(|v| {
+            let g = store.get(v.as_tensor()).expect("autograd reached the var");
+            g.flatten_all()
+                .and_then(|g| g.to_vec1())
+                .expect("an f32 gradient")
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -276,20 +276,7 @@ mod tests {
                     < 1e-3 * m.loss.abs().max(1.0)
             );
             let store = loss.backward().unwrap();
-            let grads: Vec<Vec<f32>> = theirs
-                .net
-                .vars()
-                .iter()
-                .map(|v| {
-                    store
-                        .get(v.as_tensor())
-                        .unwrap()
-                        .flatten_all()
-                        .unwrap()
-                        .to_vec1()
-                        .unwrap()
-                })
-                .collect();
+            let grads = crate::adam::autograd_gradients(&store, &theirs.net.vars());
             theirs.opt.step(grads.iter().map(|g| g.as_slice())).unwrap();
             for (a, b) in mine.net.vars().iter().zip(theirs.net.vars()) {
                 let (a, b) = (

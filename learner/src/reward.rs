@@ -15,6 +15,8 @@ use strata_core::{Rng, SkillPrior};
 /// densities needs (the Gaussian's normalising constant cancels).
 pub struct PriorSamples {
     dim: usize,
+    /// `atanh(z_i)` coordinate by coordinate, `u[j * L + i]`: the reward's inner loop runs
+    /// over the samples, which the compiler then vectorises.
     u: Vec<f32>,
     log_jac: Vec<f32>,
 }
@@ -29,10 +31,12 @@ impl PriorSamples {
 
     pub fn from_skills(zs: &[Vec<f32>]) -> Self {
         let dim = zs.first().map_or(0, |z| z.len());
-        let (mut u, mut log_jac) = (Vec::new(), Vec::new());
-        for z in zs {
+        let (mut u, mut log_jac) = (vec![0.0; dim * zs.len()], Vec::with_capacity(zs.len()));
+        for (i, z) in zs.iter().enumerate() {
             let (uz, j) = squash_terms(z);
-            u.extend(uz);
+            for (k, v) in uz.into_iter().enumerate() {
+                u[k * zs.len() + i] = v;
+            }
             log_jac.push(j);
         }
         Self { dim, u, log_jac }
@@ -49,23 +53,63 @@ fn unnormalised_log_q(u: &[f32], log_jac: f32, mu: &[f32], inv_two_var: f32) -> 
     -quad * inv_two_var - log_jac
 }
 
+/// `e^x` for `x` in `[-50, 50]` (the reward's clipped range), within 2 ulp of `f32::exp`,
+/// without a call, so that a loop of them vectorises: `x = n ln 2 + r`, `|r| <= ln 2 / 2`,
+/// `e^r` by Cephes' `expf` polynomial (degree 7), `2^n` by its exponent bits.
+fn exp_in_clip_range(x: f32) -> f32 {
+    const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer
+    let y = x * std::f32::consts::LOG2_E + ROUND;
+    let n = y - ROUND;
+    // ln 2 in two parts, so that r keeps its precision.
+    let r = (x - n * 0.693_359_4) + n * 2.121_944_4e-4;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 0.5;
+    let e_r = (p * r) * r + r + 1.0;
+    // n sits in y's low mantissa bits: 2^n without a float-to-int conversion.
+    let n_bits = y.to_bits().wrapping_sub(ROUND.to_bits());
+    e_r * f32::from_bits(n_bits.wrapping_add(127) << 23)
+}
+
+/// The sum with eight running totals, so that its additions do not wait on one another.
+fn sum_of(values: &[f32]) -> f32 {
+    let mut totals = [0.0f32; 8];
+    let chunks = values.chunks_exact(8);
+    let rest: f32 = chunks.remainder().iter().sum();
+    for chunk in chunks {
+        for (t, &v) in totals.iter_mut().zip(chunk) {
+            *t += v;
+        }
+    }
+    totals.iter().sum::<f32>() + rest
+}
+
 /// Thesis reward for each row; `mu` and `z` are `(rows, d)` row-major. The same `L`
 /// samples serve every row of a batch (each row's estimate is still unbiased).
 pub fn thesis_reward(mu: &[f32], z: &[f32], sigma: f64, samples: &PriorSamples) -> Vec<f32> {
-    let d = samples.dim;
+    let (d, l) = (samples.dim, samples.len());
     let inv_two_var = (0.5 / (sigma * sigma)) as f32;
-    let log_l1 = ((samples.len() + 1) as f32).ln();
+    let log_l1 = ((l + 1) as f32).ln();
+    let mut other = vec![0.0f32; l];
     mu.chunks(d)
         .zip(z.chunks(d))
         .map(|(m, zr)| {
             let (uz, jz) = squash_terms(zr);
             let own = unnormalised_log_q(&uz, jz, m, inv_two_var);
-            let mut sum = 0.0f32;
-            for (i, ui) in samples.u.chunks(d).enumerate() {
-                let other = unnormalised_log_q(ui, samples.log_jac[i], m, inv_two_var);
-                sum += (other - own).clamp(-50.0, 50.0).exp();
+            // log q(z_i|x') - log q(z|x'), sample by sample, one coordinate at a time.
+            other.copy_from_slice(&samples.log_jac);
+            other.iter_mut().for_each(|o| *o = -*o - own);
+            for (j, &mj) in m.iter().enumerate() {
+                let uj = &samples.u[j * l..(j + 1) * l];
+                for (o, &u) in other.iter_mut().zip(uj) {
+                    *o -= (u - mj) * (u - mj) * inv_two_var;
+                }
             }
-            log_l1 - (1.0 + sum).ln()
+            for o in other.iter_mut() {
+                *o = exp_in_clip_range(o.clamp(-50.0, 50.0));
+            }
+            log_l1 - (1.0 + sum_of(&other)).ln()
         })
         .collect()
 }
@@ -116,6 +160,19 @@ pub fn discrete_reward(logits: &[f32], z: &[f32], k: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_polynomial_exp_is_within_two_ulp_over_the_clip_range() {
+        let mut worst = 0.0f64;
+        for i in 0..=200_000 {
+            let x = -50.0 + 100.0 * i as f32 / 200_000.0;
+            let (mine, libm) = (exp_in_clip_range(x), x.exp());
+            let ulp = (libm.to_bits() as i64 - mine.to_bits() as i64).abs();
+            assert!(ulp <= 2, "e^{x}: {mine} vs {libm}");
+            worst = worst.max((mine as f64 / x.exp() as f64 - 1.0).abs());
+        }
+        assert!(worst < 3e-7, "{worst}");
+    }
 
     #[test]
     fn thesis_reward_matches_a_hand_computed_value() {

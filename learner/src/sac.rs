@@ -356,20 +356,9 @@ mod tests {
         use strata_nn::matrix;
         let n = b.rows;
         let m = |v: &[f32]| matrix(v.to_vec(), n, v.len() / n).unwrap();
-        let grads_of =
-            |store: &candle_core::backprop::GradStore, vars: Vec<Var>| -> Vec<Vec<f32>> {
-                vars.iter()
-                    .map(|v| {
-                        store
-                            .get(v.as_tensor())
-                            .unwrap()
-                            .flatten_all()
-                            .unwrap()
-                            .to_vec1()
-                            .unwrap()
-                    })
-                    .collect()
-            };
+        let grads_of = |store: &candle_core::backprop::GradStore, vars: Vec<Var>| {
+            crate::adam::autograd_gradients(store, &vars)
+        };
         let alpha = s.alpha().unwrap();
         let next = s
             .actor
@@ -474,18 +463,14 @@ mod tests {
             reference_update(&mut theirs, &b);
         }
         for ((name, a), (_, b)) in mine.named_weights().iter().zip(theirs.named_weights()) {
-            let a = a
-                .as_tensor()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap();
-            let b = b
-                .as_tensor()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap();
+            let values = |v: &Var| {
+                v.as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap()
+            };
+            let (a, b) = (values(a), values(&b));
             for (x, y) in a.iter().zip(&b) {
                 assert!(
                     (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
