@@ -6,7 +6,7 @@ use crate::env::{self, EnvError, Environment, select};
 use crate::hierarchy::{FrozenStack, Stepping};
 use crate::state_norm::normalise;
 use serde::{Deserialize, Serialize};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use strata_core::config::{Config, ConfigError};
 use strata_core::env::{EnvConfig, Selector};
 use strata_core::{Rng, SkillPrior};
@@ -327,6 +327,11 @@ pub struct SkillRollouts<'a> {
     pub state_norm: bool,
     /// What a path records of each base state (the coverage part).
     pub part: &'a Selector,
+    /// Environments to reuse, reset for every rollout, instead of building each rollout's
+    /// afresh (a MuJoCo model compiles from its XML in every build).
+    pub pool: Option<&'a Mutex<Vec<Box<dyn Environment>>>>,
+    /// Threads that step the environments (`collect.env_threads`; results do not depend on it).
+    pub threads: usize,
 }
 
 impl SkillRollouts<'_> {
@@ -341,9 +346,17 @@ impl SkillRollouts<'_> {
         mut action_rng: Option<&mut Rng>,
         lower_rng: &mut Rng,
     ) -> Result<Vec<Vec<Vec<f32>>>, RolloutError> {
-        let mut envs = (0..skills.len())
-            .map(|_| env::build(self.env))
-            .collect::<Result<Vec<_>, _>>()?;
+        let mut pooled = self
+            .pool
+            .map(|p| p.lock().unwrap_or_else(|e| e.into_inner()));
+        let mut envs = pooled
+            .as_deref_mut()
+            .map(std::mem::take)
+            .unwrap_or_default();
+        envs.truncate(skills.len());
+        while envs.len() < skills.len() {
+            envs.push(env::build(self.env)?);
+        }
         let mut obs: Vec<Vec<f32>> = match starts {
             Starts::Reset(rng) => envs.iter_mut().map(|e| e.reset(rng)).collect(),
             Starts::States(states) => envs
@@ -381,10 +394,13 @@ impl SkillRollouts<'_> {
                 envs: &mut envs,
                 obs: &mut obs,
                 rng: lower_rng,
-                threads: 1,
+                threads: self.threads,
                 on_base_step: &mut |i, env| paths[i].push(select(part, env)),
             };
             self.stack.step(&mut at, &actions)?;
+        }
+        if let Some(pool) = pooled.as_deref_mut() {
+            *pool = envs;
         }
         Ok(paths)
     }

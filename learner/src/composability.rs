@@ -177,6 +177,8 @@ pub fn evaluate(
         decisions: layer_config.skills.length,
         state_norm: layer_config.skills.state_norm,
         part: &part,
+        pool: None,
+        threads: 1,
     };
     // One rollout per (skill, start) pair, all stepped together.
     let pairs: Vec<(usize, usize)> = (0..skills.len())

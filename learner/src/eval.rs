@@ -8,7 +8,8 @@
 //! of uniformly random base actions, as many base steps long.
 
 use std::collections::HashSet;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
+use strata_actor::env::Environment;
 use strata_actor::rollout::{RolloutError, SkillRollouts, Starts, random_trajectories};
 use strata_actor::{EnvError, FrozenStack};
 use strata_core::Rng;
@@ -49,6 +50,10 @@ pub struct Evaluator {
     cell: f64,
     /// What coverage counts cells of (`eval.part`).
     part: Selector,
+    /// The rollouts' environments, built once and reset for every evaluation.
+    envs: Mutex<Vec<Box<dyn Environment>>>,
+    /// Threads that step them (`collect.env_threads`).
+    threads: usize,
 }
 
 impl Evaluator {
@@ -68,6 +73,8 @@ impl Evaluator {
             seed: config.seed,
             cell: config.eval.cell,
             part,
+            envs: Mutex::new(Vec::new()),
+            threads: config.collect.env_threads,
         })
     }
 
@@ -89,6 +96,8 @@ impl Evaluator {
             decisions: self.decisions,
             state_norm: self.state_norm,
             part: &self.part,
+            pool: Some(&self.envs),
+            threads: self.threads,
         }
     }
 
@@ -150,6 +159,55 @@ pub fn final_position_spread(paths: &[Vec<Vec<f32>>]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Rollouts in reused (reset) environments are those of freshly built ones, for nav and
+    /// for MuJoCo's FetchPush, whose model compiles in every build.
+    #[test]
+    fn evaluation_rollouts_in_reused_environments_equal_fresh_ones() {
+        let fetch = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../configs/fetch-push.toml"
+        ))
+        .unwrap();
+        for (toml, sets) in [
+            ("", vec!["eval.rollouts=6".to_string()]),
+            (
+                fetch.as_str(),
+                vec!["eval.rollouts=3".into(), "skills.length=5".into()],
+            ),
+        ] {
+            let config = Config::from_toml(toml, &sets).unwrap();
+            let stack = Arc::new(
+                FrozenStack::new(
+                    Vec::new(),
+                    config.hierarchy.lower_actions,
+                    config.env.obs_dim(),
+                    config.env.action_dim(),
+                )
+                .unwrap(),
+            );
+            let input = config.env.obs_dim() + config.skills.prior().input_dim();
+            let policy = Policy::new(
+                input,
+                config.env.action_dim(),
+                &[16],
+                (-5.0, 2.0),
+                1.0,
+                &mut Rng::new(3),
+            )
+            .unwrap();
+            let evaluator = Evaluator::new(&config, stack.clone()).unwrap();
+            let first = evaluator.skill_paths(&policy).unwrap();
+            let again = evaluator.skill_paths(&policy).unwrap();
+            let fresh = Evaluator::new(&config, stack)
+                .unwrap()
+                .skill_paths(&policy)
+                .unwrap();
+            assert_eq!(first, again, "{}", config.env.kind().as_str());
+            assert_eq!(first, fresh, "{}", config.env.kind().as_str());
+            assert_eq!(evaluator.envs.lock().unwrap().len(), config.eval.rollouts);
+        }
+    }
 
     #[test]
     fn coverage_counts_distinct_cells() {
