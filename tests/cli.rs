@@ -57,11 +57,7 @@ fn wait_for(url: &str, id: i64, limit: Duration, done: impl Fn(&Value) -> bool) 
 }
 
 fn pid_of(run: &Value, role: &str, slot: u64) -> u64 {
-    run["members"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|m| m["role"] == role && m["slot"] == slot)
+    common::member(run, role, slot)
         .and_then(|m| m["pid"].as_u64())
         .unwrap_or_else(|| panic!("no {role} {slot} in {run}"))
 }

@@ -6,7 +6,7 @@
 //! `w <- w - lr (m / (1-b1^t)) / (sqrt(v / (1-b2^t)) + eps)`, each tensor updated in place
 //! (`strata_nn::inplace`).
 
-use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
+use crate::snapshot::{Checkpointable, Snapshot, SnapshotError, shaped_tensor};
 use candle_core::{Device, Result, Tensor, Var, bail};
 use strata_nn::inplace::{AdamStep, adam_step};
 
@@ -101,17 +101,7 @@ impl Checkpointable for Adam {
         for (i, (name, var)) in self.vars.iter().enumerate() {
             for (which, values) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
                 let key = format!("optim/{}/{name}/{which}", self.name);
-                let t = snap.tensor(&key)?;
-                if t.dims() != var.as_tensor().dims() {
-                    return Err(SnapshotError::Mismatch {
-                        name: key,
-                        message: format!(
-                            "shape {:?}, the model has {:?}",
-                            t.dims(),
-                            var.as_tensor().dims()
-                        ),
-                    });
-                }
+                let t = shaped_tensor(snap, &key, var.as_tensor().dims())?;
                 *values = t.flatten_all()?.to_vec1()?;
             }
         }

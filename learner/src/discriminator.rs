@@ -30,12 +30,23 @@ pub fn squash_terms(z: &[f32]) -> (Vec<f32>, f32) {
 /// Host-side `log q(z|x)` of the tanh-squashed Gaussian with mean `mu`.
 pub fn tanh_gaussian_log_density(z: &[f32], mu: &[f32], sigma: f64) -> f64 {
     let (u, log_jac) = squash_terms(z);
+    log_density_of_terms(&u, log_jac, mu, sigma)
+}
+
+/// The same density from `z`'s [`squash_terms`].
+fn log_density_of_terms(u: &[f32], log_jac: f32, mu: &[f32], sigma: f64) -> f64 {
     let quad: f64 = u
         .iter()
         .zip(mu)
         .map(|(&u, &m)| ((u - m) as f64 / sigma).powi(2))
         .sum();
-    -0.5 * quad - z.len() as f64 * (sigma.ln() + HALF_LN_TAU) - log_jac as f64
+    -0.5 * quad - u.len() as f64 * (sigma.ln() + HALF_LN_TAU) - log_jac as f64
+}
+
+/// `log sum_k exp(l_k)` of a row of logits, without overflow.
+pub fn log_sum_exp(logits: &[f32]) -> f32 {
+    let max = logits.iter().copied().fold(f32::MIN, f32::max);
+    max + logits.iter().map(|v| (v - max).exp()).sum::<f32>().ln()
 }
 
 pub struct Discriminator {
@@ -107,8 +118,8 @@ impl Discriminator {
             SkillPrior::Continuous { .. } => {
                 let inv_var = (1.0 / (self.sigma * self.sigma)) as f32;
                 for ((mu, z), grad) in rows {
-                    log_q_sum += tanh_gaussian_log_density(z, mu, self.sigma);
-                    let (u, _) = squash_terms(z);
+                    let (u, log_jac) = squash_terms(z);
+                    log_q_sum += log_density_of_terms(&u, log_jac, mu, self.sigma);
                     for ((g, &u), &m) in grad.iter_mut().zip(&u).zip(mu) {
                         *g = -(u - m) * inv_var / n as f32;
                     }
@@ -116,8 +127,7 @@ impl Discriminator {
             }
             SkillPrior::Discrete { .. } => {
                 for ((logits, z), grad) in rows {
-                    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                    let log_sum = logits.iter().map(|l| (l - max).exp()).sum::<f32>().ln() + max;
+                    let log_sum = log_sum_exp(logits);
                     let weight: f32 = z.iter().sum();
                     for ((g, &l), &zk) in grad.iter_mut().zip(logits).zip(z) {
                         log_q_sum += (zk * (l - log_sum)) as f64;

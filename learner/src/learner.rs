@@ -6,7 +6,7 @@ use crate::alpha::AlphaSchedule;
 use crate::discriminator::{Discriminator, DiscriminatorMetrics};
 use crate::replay::Replay;
 use crate::reward::{PriorSamples, discrete_reward, exact_reward, expected_reward, thesis_reward};
-use crate::sac::{Sac, SacBatch, SacMetrics};
+use crate::sac::{Sac, SacBatch, SacMetrics, concat_rows};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
 use std::time::Instant;
 use strata_core::EpochMetrics;
@@ -241,13 +241,10 @@ impl Learner {
 
     fn sac_batch(&mut self, mb: &TransitionBatch, reward: Vec<f32>) -> SacBatch {
         let (n, o, z, a) = (mb.len(), mb.obs_dim, mb.skill_dim, mb.action_dim);
-        let with_skill = |obs: &[f32]| -> Vec<f32> {
-            obs.chunks_exact(o)
-                .zip(mb.skill.chunks_exact(z))
-                .flat_map(|(x, z)| x.iter().chain(z).copied())
-                .collect()
-        };
-        let (input, next_input) = (with_skill(&mb.obs), with_skill(&mb.next_obs));
+        let (input, next_input) = (
+            concat_rows(&mb.obs, &mb.skill, n),
+            concat_rows(&mb.next_obs, &mb.skill, n),
+        );
         // The critics' time feature: the fraction of the skill left before (x) and after (x')
         // the step.
         let (critic_input, next_critic_input) = if self.config.sac.critic_time {

@@ -8,7 +8,7 @@
 //! prior's box), so `r = log q(z|x') + d log 2`.
 //! Discrete DIAYN: `r = log softmax(logits(x'))[z] - log(1/K)`.
 
-use crate::discriminator::{squash_terms, tanh_gaussian_log_density};
+use crate::discriminator::{log_sum_exp, squash_terms, tanh_gaussian_log_density};
 use strata_core::{Rng, SkillPrior};
 
 /// `L` prior samples, kept as `atanh(z_i)` and `sum log(1 - z_i^2)`: all a ratio of
@@ -149,11 +149,7 @@ pub fn discrete_reward(logits: &[f32], z: &[f32], k: usize) -> Vec<f32> {
     logits
         .chunks(k)
         .zip(z.chunks(k))
-        .map(|(l, zr)| {
-            let max = l.iter().copied().fold(f32::MIN, f32::max);
-            let log_sum = max + l.iter().map(|v| (v - max).exp()).sum::<f32>().ln();
-            l[SkillPrior::index_of(zr)] - log_sum + (k as f32).ln()
-        })
+        .map(|(l, zr)| l[SkillPrior::index_of(zr)] - log_sum_exp(l) + (k as f32).ln())
         .collect()
 }
 

@@ -65,13 +65,13 @@ pub fn td_target(
         .collect()
 }
 
-/// Rows `[input, action]` of the critics.
-fn with_actions(input: &[f32], action: &[f32], rows: usize) -> Vec<f32> {
-    let (i, a) = (input.len() / rows.max(1), action.len() / rows.max(1));
-    input
-        .chunks_exact(i.max(1))
-        .zip(action.chunks_exact(a.max(1)))
-        .flat_map(|(x, a)| x.iter().chain(a).copied())
+/// Rows `[left, right]` from `rows` rows of each (`[input, action]` of the critics,
+/// `[x, z]` of the actor).
+pub(crate) fn concat_rows(left: &[f32], right: &[f32], rows: usize) -> Vec<f32> {
+    let (l, r) = (left.len() / rows.max(1), right.len() / rows.max(1));
+    left.chunks_exact(l.max(1))
+        .zip(right.chunks_exact(r.max(1)))
+        .flat_map(|(x, y)| x.iter().chain(y).copied())
         .collect()
 }
 
@@ -190,7 +190,7 @@ impl Sac {
         let next = self
             .actor
             .sample_rows(&b.next_input, n, &b.next_noise, false)?;
-        let next_sa = with_actions(&b.next_critic_input, &next.action, n);
+        let next_sa = concat_rows(&b.next_critic_input, &next.action, n);
         let q1_next = self.q1_target.forward_rows(&next_sa, n)?;
         let q2_next = self.q2_target.forward_rows(&next_sa, n)?;
         let next_q_min: Vec<f32> = q1_next
@@ -208,7 +208,7 @@ impl Sac {
         );
 
         // 2. Critics regress on the target: L = mean (Q1 - y)^2 + mean (Q2 - y)^2.
-        let sa = with_actions(&b.critic_input, &b.action, n);
+        let sa = concat_rows(&b.critic_input, &b.action, n);
         let (t1, t2) = (self.q1.forward_tape(&sa, n)?, self.q2.forward_tape(&sa, n)?);
         let (mut g1, mut g2) = (Gradients::zeros(&self.q1), Gradients::zeros(&self.q2));
         let mut critic_loss = 0.0;
@@ -224,7 +224,7 @@ impl Sac {
         //    L = mean(alpha log pi - min_j Q_j). The critics pass their gradient in `a` on to
         //    the actor; their own weights are not stepped, so theirs is not computed.
         let pi = self.actor.sample_rows(&b.input, n, &b.noise, true)?;
-        let pi_sa = with_actions(&b.critic_input, &pi.action, n);
+        let pi_sa = concat_rows(&b.critic_input, &pi.action, n);
         let (p1, p2) = (
             self.q1.forward_tape(&pi_sa, n)?,
             self.q2.forward_tape(&pi_sa, n)?,

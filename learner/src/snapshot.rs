@@ -155,23 +155,28 @@ fn all_finite(t: &Tensor) -> Result<bool, SnapshotError> {
     })
 }
 
+/// A saved tensor, after checking it has the shape `dims` the model has.
+pub fn shaped_tensor<'a>(
+    snap: &'a Snapshot,
+    name: &str,
+    dims: &[usize],
+) -> Result<&'a Tensor, SnapshotError> {
+    let t = snap.tensor(name)?;
+    if t.dims() != dims {
+        return Err(SnapshotError::Mismatch {
+            name: name.into(),
+            message: format!("shape {:?}, the model has {dims:?}", t.dims()),
+        });
+    }
+    Ok(t)
+}
+
 /// Copy a saved tensor into a var after checking its shape.
 pub fn restore_var(
     snap: &Snapshot,
     name: &str,
     var: &candle_core::Var,
 ) -> Result<(), SnapshotError> {
-    let t = snap.tensor(name)?;
-    if t.dims() != var.as_tensor().dims() {
-        return Err(SnapshotError::Mismatch {
-            name: name.into(),
-            message: format!(
-                "shape {:?}, the model has {:?}",
-                t.dims(),
-                var.as_tensor().dims()
-            ),
-        });
-    }
-    var.set(t)?;
+    var.set(shaped_tensor(snap, name, var.as_tensor().dims())?)?;
     Ok(())
 }

@@ -8,7 +8,7 @@
 //! Row-major throughout: `x` is `(batch, in)`, a layer's `W` is `(out, in)`, `b` is `(out,)`.
 
 use crate::mlp::Mlp;
-use candle_core::{CpuStorage, Result, Storage, Tensor, bail};
+use candle_core::{Result, Storage, Tensor, bail};
 use gemm::Parallelism;
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -50,13 +50,10 @@ impl Gradients {
 /// Runs `f` on the values of a contiguous f32 CPU tensor, without copying them.
 pub fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     let (storage, layout) = t.storage_and_layout();
-    let Storage::Cpu(CpuStorage::F32(data)) = &*storage else {
-        bail!("dense passes need f32 tensors on the CPU")
+    let Storage::Cpu(cpu) = &*storage else {
+        bail!("dense passes need tensors on the CPU")
     };
-    let Some((start, end)) = layout.contiguous_offsets() else {
-        bail!("dense passes need contiguous weights")
-    };
-    Ok(f(&data[start..end]))
+    Ok(f(crate::inplace::values("dense passes", cpu, layout)?))
 }
 
 /// A matrix operand: its values and its row and column strides.

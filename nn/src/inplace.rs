@@ -8,7 +8,8 @@
 use candle_core::{CpuStorage, InplaceOp1, InplaceOp2, Layout, Result, Tensor, bail};
 use std::cell::RefCell;
 
-fn values<'a>(name: &str, s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+/// The values of a contiguous f32 operand, or an error naming `name`'s need.
+pub(crate) fn values<'a>(name: &str, s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = s else {
         bail!("{name}: f32 tensors only")
     };

@@ -92,12 +92,16 @@ impl Policy {
         self.action_dim
     }
 
+    /// The log-std is `log_std_min + half_range (tanh(raw) + 1)`.
+    fn log_std_half_range(&self) -> f64 {
+        0.5 * (self.log_std_max - self.log_std_min)
+    }
+
     fn mean_and_log_std(&self, input: &Tensor) -> Result<(Tensor, Tensor)> {
         let out = self.net.forward(input)?;
         let mean = out.narrow(1, 0, self.action_dim)?;
         let raw = out.narrow(1, self.action_dim, self.action_dim)?;
-        let half_range = 0.5 * (self.log_std_max - self.log_std_min);
-        let log_std = ((raw.tanh()? + 1.0)? * half_range)? + self.log_std_min;
+        let log_std = ((raw.tanh()? + 1.0)? * self.log_std_half_range())? + self.log_std_min;
         Ok((mean, log_std?))
     }
 
@@ -180,13 +184,15 @@ impl Policy {
                 noise.len()
             );
         }
-        let (out, tape) = if tape {
-            let t = self.net.forward_tape(input, batch)?;
-            (t.output.clone(), Some(t))
+        let (tape, rows) = if tape {
+            (Some(self.net.forward_tape(input, batch)?), Vec::new())
         } else {
-            (self.net.forward_rows(input, batch)?, None)
+            (None, self.net.forward_rows(input, batch)?)
         };
-        let half_range = (0.5 * (self.log_std_max - self.log_std_min)) as f32;
+        let out = tape
+            .as_ref()
+            .map_or(rows.as_slice(), |t| t.output.as_slice());
+        let half_range = self.log_std_half_range() as f32;
         let (lo, half_ln_tau) = (
             self.log_std_min as f32,
             (0.5 * (2.0 * std::f64::consts::PI).ln()) as f32,
@@ -196,7 +202,7 @@ impl Policy {
         let mut s = RowSample {
             action: Vec::with_capacity(n),
             log_prob: Vec::with_capacity(batch),
-            tape,
+            tape: None,
             tanh_raw: Vec::with_capacity(n),
             std: Vec::with_capacity(n),
             noise: noise.to_vec(),
@@ -219,6 +225,7 @@ impl Policy {
             }
             s.log_prob.push(log_prob);
         }
+        s.tape = tape;
         Ok(s)
     }
 
@@ -238,7 +245,7 @@ impl Policy {
         if d_action.len() != sample.action.len() || d_log_prob.len() != sample.log_prob.len() {
             candle_core::bail!("policy: gradients do not match the sample");
         }
-        let half_range = (0.5 * (self.log_std_max - self.log_std_min)) as f32;
+        let half_range = self.log_std_half_range() as f32;
         let mut d_out = vec![0.0f32; d_log_prob.len() * 2 * a];
         for (r, row) in d_out.chunks_exact_mut(2 * a).enumerate() {
             for j in 0..a {

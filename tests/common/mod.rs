@@ -224,14 +224,23 @@ pub fn assert_in_proportion(run: &serde_json::Value) {
     }
 }
 
+/// The process in (`role`, `slot`) of `run`'s status, if its members list one.
+pub fn member<'a>(
+    run: &'a serde_json::Value,
+    role: &str,
+    slot: u64,
+) -> Option<&'a serde_json::Value> {
+    run["members"]
+        .as_array()
+        .unwrap_or_else(|| panic!("a status without members: {run}"))
+        .iter()
+        .find(|m| m["role"] == role && m["slot"] == slot)
+}
+
 /// Where the process in (`role`, `slot`) of `run` runs (a worker's name, a container's id;
 /// empty when it waits for a worker).
 pub fn host_of(run: &serde_json::Value, role: &str, slot: u64) -> String {
-    run["members"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|m| m["role"] == role && m["slot"] == slot)
+    member(run, role, slot)
         .and_then(|m| m["host"].as_str())
         .unwrap_or_default()
         .to_string()
