@@ -195,6 +195,7 @@ fn epoch(args: EpochArgs) -> Result<()> {
         Some(p) => Config::load(p, &set)?,
         None => Config::from_toml("", &set)?,
     };
+    let learner_threads = config.learner_threads;
     let dir = std::env::temp_dir().join(format!("strata-bench-{}", std::process::id()));
     let opts = RunOptions::new(dir.clone());
     let mut rows = Vec::new();
@@ -209,7 +210,7 @@ fn epoch(args: EpochArgs) -> Result<()> {
         "benchmark": "nav2d_epoch",
         "config": args.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "built-in defaults".into()),
         "epochs": rows.len(),
-        "threads": std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
+        "learner_threads": learner_threads,
         "median_epoch_s": col(|m| m.time_epoch),
         "median_collect_s": col(|m| m.time_collect),
         "median_discriminator_s": col(|m| m.time_disc),

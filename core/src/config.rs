@@ -155,9 +155,11 @@ impl From<EnvConfigError> for ConfigError {
 pub struct Config {
     /// Seed of every random stream in the run.
     pub seed: u64,
-    /// Threads the learner's matrix products use: 1 (the default) keeps it to one core,
-    /// 2 or more pay where the learner has cores to itself (actors in other processes or on
-    /// other hosts) and the networks are wide. Results do not depend on it.
+    /// Threads of the learner: its updates run independent pieces (the twin critics, the two
+    /// target critics, the optimisers' tensors) side by side on this many threads. 1 (the
+    /// default) keeps it to one core; 2 pays where the learner has a second core (between
+    /// collections in `strata train`, or with actors in other processes). Results do not
+    /// depend on it.
     pub learner_threads: usize,
     /// The environment: `kind =` one of `EnvKind`'s names (`nav`, `maze`, `fetch_push`, ...)
     /// and its settings.

@@ -9,6 +9,7 @@
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError, shaped_tensor};
 use candle_core::{Device, Result, Tensor, Var, bail};
 use strata_nn::inplace::{AdamStep, adam_step};
+use strata_nn::threads;
 
 pub struct Adam {
     name: String,
@@ -43,6 +44,15 @@ impl Adam {
 
     /// One update from the gradient of each var, in the order the vars were given.
     pub fn step<'a>(&mut self, grads: impl IntoIterator<Item = &'a [f32]>) -> Result<()> {
+        let grads: Vec<&[f32]> = grads.into_iter().collect();
+        if grads.len() != self.vars.len() {
+            bail!(
+                "optimiser {}: {} gradients for {} vars",
+                self.name,
+                grads.len(),
+                self.vars.len()
+            );
+        }
         self.step += 1;
         let t = self.step as i32;
         let coefficients = AdamStep {
@@ -53,32 +63,19 @@ impl Adam {
             eps: EPS,
             lr: self.lr,
         };
-        let mut given = 0;
-        for (i, g) in grads.into_iter().enumerate() {
-            let Some((_, var)) = self.vars.get(i) else {
-                bail!(
-                    "optimiser {}: more gradients than its {} vars",
-                    self.name,
-                    self.vars.len()
-                )
-            };
-            adam_step(
-                var.as_tensor(),
-                &mut self.m[i],
-                &mut self.v[i],
-                g,
-                coefficients,
-            )?;
-            given += 1;
-        }
-        if given != self.vars.len() {
-            bail!(
-                "optimiser {}: {given} gradients for {} vars",
-                self.name,
-                self.vars.len()
-            );
-        }
-        Ok(())
+        // Each tensor's sweep is independent of the others': side by side on the learner's
+        // threads, with the same result.
+        let work: Vec<_> = self
+            .vars
+            .iter()
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+            .zip(grads)
+            .collect();
+        threads::map(work, |(((_, var), (m, v)), g)| {
+            adam_step(var.as_tensor(), m, v, g, coefficients)
+        })
+        .into_iter()
+        .collect()
     }
 
     pub fn steps(&self) -> u64 {

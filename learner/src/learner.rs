@@ -13,6 +13,7 @@ use strata_core::EpochMetrics;
 use strata_core::config::{Config, ConfigError, RewardKind};
 use strata_core::run_dir::checkpoint_names;
 use strata_core::{Rng, SkillPrior};
+use strata_nn::threads::Threads;
 use strata_transport::TransitionBatch;
 use strata_transport::{TransitionSource, TransportError, WeightsSink};
 
@@ -33,6 +34,11 @@ pub enum LearnerError {
     Transport(#[from] TransportError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
+    #[error("learner_threads = {threads}: could not start the learner's threads: {source}")]
+    Threads {
+        threads: usize,
+        source: std::io::Error,
+    },
 }
 
 /// Seed-stream id of the learner's own randomness (minibatches, SAC noise, prior samples).
@@ -52,6 +58,8 @@ pub struct Learner {
     env_steps: u64,
     base_steps_per_transition: u64,
     version: u64,
+    /// `learner_threads`: the updates' independent pieces run side by side on them.
+    threads: Threads,
 }
 
 impl Learner {
@@ -63,7 +71,11 @@ impl Learner {
         action_dim: usize,
         base_steps_per_transition: u64,
     ) -> Result<Self, LearnerError> {
-        strata_nn::dense::set_threads(config.learner_threads);
+        let threads =
+            Threads::new(config.learner_threads).map_err(|source| LearnerError::Threads {
+                threads: config.learner_threads,
+                source,
+            })?;
         let prior = config.skills.prior();
         let skill_dim = prior.input_dim();
         let mut rng = Rng::stream(config.seed, LEARNER_STREAM);
@@ -93,6 +105,7 @@ impl Learner {
             env_steps: 0,
             base_steps_per_transition,
             version: 0,
+            threads,
         })
     }
 
@@ -140,15 +153,20 @@ impl Learner {
         let t = Instant::now();
         let disc_steps = self.config.discriminator.steps;
         let mut d_sum = DiscriminatorMetrics::default();
-        for step in 0..disc_steps {
-            let mb = self
-                .fifo
-                .sample(self.config.discriminator.batch_size, &mut self.rng);
-            let dm = self.disc.train_step(&mb)?;
-            finite("discriminator loss", dm.loss, epoch, step)?;
-            d_sum.loss += dm.loss;
-            d_sum.log_q += dm.log_q;
-        }
+        // The learner's helper threads stay ready through each loop (`Threads::busy`).
+        let threads = self.threads.clone();
+        threads.busy(|| -> Result<(), LearnerError> {
+            for step in 0..disc_steps {
+                let mb = self
+                    .fifo
+                    .sample(self.config.discriminator.batch_size, &mut self.rng);
+                let dm = self.disc.train_step(&mb)?;
+                finite("discriminator loss", dm.loss, epoch, step)?;
+                d_sum.loss += dm.loss;
+                d_sum.log_q += dm.log_q;
+            }
+            Ok(())
+        })?;
         m.disc_loss = d_sum.loss / disc_steps.max(1) as f64;
         m.log_q = d_sum.log_q / disc_steps.max(1) as f64;
         m.time_disc = t.elapsed().as_secs_f64();
@@ -156,36 +174,40 @@ impl Learner {
         let t = Instant::now();
         let sac_steps = self.config.sac.steps;
         let (mut s_sum, mut reward_sum, mut reward_time) = (SacMetrics::default(), 0.0, 0.0);
-        for step in 0..sac_steps {
-            let mb = self
-                .replay
-                .sample(self.config.sac.batch_size, &mut self.rng);
-            let tr = Instant::now();
-            let reward = self.intrinsic_reward(&mb)?;
-            reward_time += tr.elapsed().as_secs_f64();
-            let mean_reward = reward.iter().map(|&r| r as f64).sum::<f64>() / reward.len() as f64;
-            finite("intrinsic reward", mean_reward, epoch, step)?;
-            let sac_batch = self.sac_batch(&mb, reward);
-            let sm = self.sac.update(&sac_batch)?;
-            finite("critic loss", sm.critic_loss, epoch, step)?;
-            finite("actor loss", sm.actor_loss, epoch, step)?;
-            reward_sum += mean_reward;
-            let every = self.config.sac.publish_every;
-            if every > 0 && (step + 1) % every == 0 && step + 1 < sac_steps {
-                self.version += 1;
-                self.publish(actors)?;
+        threads.busy(|| -> Result<(), LearnerError> {
+            for step in 0..sac_steps {
+                let mb = self
+                    .replay
+                    .sample(self.config.sac.batch_size, &mut self.rng);
+                let tr = Instant::now();
+                let reward = self.intrinsic_reward(&mb)?;
+                reward_time += tr.elapsed().as_secs_f64();
+                let mean_reward =
+                    reward.iter().map(|&r| r as f64).sum::<f64>() / reward.len() as f64;
+                finite("intrinsic reward", mean_reward, epoch, step)?;
+                let sac_batch = self.sac_batch(&mb, reward);
+                let sm = self.sac.update(&sac_batch)?;
+                finite("critic loss", sm.critic_loss, epoch, step)?;
+                finite("actor loss", sm.actor_loss, epoch, step)?;
+                reward_sum += mean_reward;
+                let every = self.config.sac.publish_every;
+                if every > 0 && (step + 1) % every == 0 && step + 1 < sac_steps {
+                    self.version += 1;
+                    self.publish(actors)?;
+                }
+                for (acc, v) in [
+                    (&mut s_sum.critic_loss, sm.critic_loss),
+                    (&mut s_sum.actor_loss, sm.actor_loss),
+                    (&mut s_sum.alpha, sm.alpha),
+                    (&mut s_sum.alpha_loss, sm.alpha_loss),
+                    (&mut s_sum.entropy, sm.entropy),
+                    (&mut s_sum.q, sm.q),
+                ] {
+                    *acc += v;
+                }
             }
-            for (acc, v) in [
-                (&mut s_sum.critic_loss, sm.critic_loss),
-                (&mut s_sum.actor_loss, sm.actor_loss),
-                (&mut s_sum.alpha, sm.alpha),
-                (&mut s_sum.alpha_loss, sm.alpha_loss),
-                (&mut s_sum.entropy, sm.entropy),
-                (&mut s_sum.q, sm.q),
-            ] {
-                *acc += v;
-            }
-        }
+            Ok(())
+        })?;
         let n = sac_steps.max(1) as f64;
         (
             m.critic_loss,

@@ -10,6 +10,7 @@
 
 use crate::discriminator::{log_sum_exp, squash_terms, tanh_gaussian_log_density};
 use strata_core::{Rng, SkillPrior};
+use strata_nn::{threads, vectorised};
 
 /// `L` prior samples, kept as `atanh(z_i)` and `sum log(1 - z_i^2)`: all a ratio of
 /// densities needs (the Gaussian's normalising constant cancels).
@@ -56,6 +57,7 @@ fn unnormalised_log_q(u: &[f32], log_jac: f32, mu: &[f32], inv_two_var: f32) -> 
 /// `e^x` for `x` in `[-50, 50]` (the reward's clipped range), within 2 ulp of `f32::exp`,
 /// without a call, so that a loop of them vectorises: `x = n ln 2 + r`, `|r| <= ln 2 / 2`,
 /// `e^r` by Cephes' `expf` polynomial (degree 7), `2^n` by its exponent bits.
+#[inline(always)]
 fn exp_in_clip_range(x: f32) -> f32 {
     const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer
     let y = x * std::f32::consts::LOG2_E + ROUND;
@@ -73,6 +75,7 @@ fn exp_in_clip_range(x: f32) -> f32 {
 }
 
 /// The sum with eight running totals, so that its additions do not wait on one another.
+#[inline(always)]
 fn sum_of(values: &[f32]) -> f32 {
     let mut totals = [0.0f32; 8];
     let chunks = values.chunks_exact(8);
@@ -85,33 +88,46 @@ fn sum_of(values: &[f32]) -> f32 {
     totals.iter().sum::<f32>() + rest
 }
 
+vectorised! {
+    /// `log(1 + sum_i exp(clip(log q(z_i|x') - log q(z|x'))))` for one row, `own` being
+    /// `log q(z|x')` and `mu` the row's discriminator output; `other` is scratch of length L.
+    fn log_one_plus_ratios(
+        other: &mut [f32],
+        samples: &PriorSamples,
+        mu: &[f32],
+        own: f32,
+        inv_two_var: f32,
+    ) -> f32 {
+        let l = other.len();
+        // log q(z_i|x') - log q(z|x'), sample by sample, one coordinate at a time.
+        other.copy_from_slice(&samples.log_jac);
+        other.iter_mut().for_each(|o| *o = -*o - own);
+        for (j, &mj) in mu.iter().enumerate() {
+            let uj = &samples.u[j * l..(j + 1) * l];
+            for (o, &u) in other.iter_mut().zip(uj) {
+                *o -= (u - mj) * (u - mj) * inv_two_var;
+            }
+        }
+        for o in other.iter_mut() {
+            *o = exp_in_clip_range(o.clamp(-50.0, 50.0));
+        }
+        (1.0 + sum_of(other)).ln()
+    }
+}
+
 /// Thesis reward for each row; `mu` and `z` are `(rows, d)` row-major. The same `L`
-/// samples serve every row of a batch (each row's estimate is still unbiased).
+/// samples serve every row of a batch (each row's estimate is still unbiased). Rows are
+/// independent: they are shared out over the learner's threads.
 pub fn thesis_reward(mu: &[f32], z: &[f32], sigma: f64, samples: &PriorSamples) -> Vec<f32> {
-    let (d, l) = (samples.dim, samples.len());
+    let (d, l) = (samples.dim.max(1), samples.len());
     let inv_two_var = (0.5 / (sigma * sigma)) as f32;
     let log_l1 = ((l + 1) as f32).ln();
-    let mut other = vec![0.0f32; l];
-    mu.chunks(d)
-        .zip(z.chunks(d))
-        .map(|(m, zr)| {
-            let (uz, jz) = squash_terms(zr);
-            let own = unnormalised_log_q(&uz, jz, m, inv_two_var);
-            // log q(z_i|x') - log q(z|x'), sample by sample, one coordinate at a time.
-            other.copy_from_slice(&samples.log_jac);
-            other.iter_mut().for_each(|o| *o = -*o - own);
-            for (j, &mj) in m.iter().enumerate() {
-                let uj = &samples.u[j * l..(j + 1) * l];
-                for (o, &u) in other.iter_mut().zip(uj) {
-                    *o -= (u - mj) * (u - mj) * inv_two_var;
-                }
-            }
-            for o in other.iter_mut() {
-                *o = exp_in_clip_range(o.clamp(-50.0, 50.0));
-            }
-            log_l1 - (1.0 + sum_of(&other)).ln()
-        })
-        .collect()
+    let rows: Vec<(&[f32], &[f32])> = mu.chunks(d).zip(z.chunks(d)).collect();
+    threads::map(rows, |(m, zr)| {
+        let (uz, jz) = squash_terms(zr);
+        let own = unnormalised_log_q(&uz, jz, m, inv_two_var);
+        log_l1 - log_one_plus_ratios(&mut vec![0.0; l], samples, m, own, inv_two_var)
+    })
 }
 
 /// Exact-denominator reward: `log q(z|x') - log p(z)`, `p(z) = 2^-d`.

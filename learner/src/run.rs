@@ -9,9 +9,12 @@ use crate::learner::{Learner, LearnerError};
 use crate::local::LocalActor;
 use crate::metrics::{MetricsError, MetricsLog};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
+use std::panic::resume_unwind;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::ScopedJoinHandle;
+use std::time::Instant;
 use strata_actor::rollout::RolloutError;
 use strata_actor::{
     Collector, EnvError, FrozenLayer, FrozenLayerError, FrozenStack, RolloutConfig, acting_policy,
@@ -20,7 +23,8 @@ use strata_actor::{
 use strata_core::config::{Config, ConfigError, StopRule, TrainConfig};
 use strata_core::frozen::{FrozenError, FrozenMeta};
 use strata_core::summary::SummaryError;
-use strata_core::{EpochMetrics, LayerDir, LayerSummary, Rng, RunDir, SkillPrior, Summary};
+use strata_core::{EpochMetrics, LayerSummary, Rng, RunDir, SkillPrior, Summary};
+use strata_nn::Policy;
 use strata_transport::{TransitionSource, TransportError, WeightsSink};
 
 #[derive(Debug, thiserror::Error)]
@@ -245,12 +249,12 @@ fn build(
     })
 }
 
-fn save(parts: &Parts, out: &LayerDir, keep: usize) -> Result<(), RunError> {
+/// The learner's and the actors' state, for a checkpoint.
+fn snapshot(learner: &Learner, actors: &dyn Actors) -> Result<Snapshot, RunError> {
     let mut snap = Snapshot::default();
-    parts.learner.save(&mut snap)?;
-    parts.actor.save(&mut snap)?;
-    checkpoint::save(&out.checkpoints(), parts.learner.epoch(), &snap, keep)?;
-    Ok(())
+    learner.save(&mut snap)?;
+    actors.save(&mut snap)?;
+    Ok(snap)
 }
 
 /// Train (or resume) a run with the in-process actor; `on_epoch` sees every epoch's metrics.
@@ -380,39 +384,84 @@ fn train_layer(
     let log_q = |rows: &[EpochMetrics]| rows.iter().map(|r| r.log_q).collect::<Vec<_>>();
     let mut done =
         parts.learner.epoch() >= total || patience_exhausted(&log_q(metrics.rows()), &layer.train);
-    while !done {
-        let mut m = parts.learner.train_epoch(parts.actor.as_mut())?;
-        parts.learner.publish(parts.actor.as_mut())?;
-        done = m.epoch >= total
-            || patience_exhausted(
-                &[log_q(metrics.rows()), vec![m.log_q]].concat(),
-                &layer.train,
-            );
-        if m.epoch % layer.eval.every == 0 || done {
-            let t = std::time::Instant::now();
-            let _span = tracing::info_span!("eval", epoch = m.epoch).entered();
-            m.coverage = Some(
-                parts
-                    .evaluator
-                    .coverage(&parts.evaluator.skill_paths(parts.learner.policy())?),
-            );
-            m.time_eval = t.elapsed().as_secs_f64();
-        }
+    // An epoch is finished in order: its metrics row, then its checkpoint (taken when it
+    // ended), so that a resumed run finds the row of every checkpointed epoch.
+    let mut finish = |metrics: &mut MetricsLog,
+                      m: EpochMetrics,
+                      snapshot: Option<Snapshot>|
+     -> Result<(), RunError> {
         metrics.append(&m)?;
         on_epoch(&m, progress);
-        let stop_now =
-            opts.stop_after.is_some_and(|n| m.epoch >= n) || opts.stop.load(Ordering::SeqCst);
-        if m.epoch % layer.checkpoint.every == 0 || done || stop_now {
+        if let Some(snap) = snapshot {
             let _span = tracing::info_span!("checkpoint", epoch = m.epoch).entered();
-            save(&parts, &out, layer.checkpoint.keep)?;
+            checkpoint::save(&out.checkpoints(), m.epoch, &snap, layer.checkpoint.keep)?;
         }
-        if stop_now && !done {
-            return Ok(RunOutcome::Stopped { epoch: m.epoch });
+        Ok(())
+    };
+    let evaluator = &parts.evaluator;
+    let evaluate = |policy: &Policy| -> Result<(Paths, f64), RunError> {
+        let _span = tracing::info_span!("eval").entered();
+        let t = Instant::now();
+        let paths = evaluator.skill_paths(policy)?;
+        Ok((paths, t.elapsed().as_secs_f64()))
+    };
+    let mut final_paths = None;
+    let stopped = std::thread::scope(|scope| -> Result<Option<usize>, RunError> {
+        // The previous epoch, its evaluation running beside this epoch's training on a copy
+        // of the policy it ended with (evaluation never changes training, nor the converse).
+        let mut pending: Option<(EpochMetrics, Option<Snapshot>, ScopedJoinHandle<'_, _>)> = None;
+        while !done {
+            let trained = parts.learner.train_epoch(parts.actor.as_mut());
+            // The previous epoch is finished even when this one failed: its row and
+            // checkpoint are not lost to a NaN here.
+            if let Some((mut previous, snapshot, evaluation)) = pending.take() {
+                let (paths, seconds) = evaluation.join().unwrap_or_else(|p| resume_unwind(p))?;
+                previous.coverage = Some(evaluator.coverage(&paths));
+                previous.time_eval = seconds;
+                finish(&mut metrics, previous, snapshot)?;
+            }
+            let mut m = trained?;
+            let epoch = m.epoch;
+            parts.learner.publish(parts.actor.as_mut())?;
+            done = m.epoch >= total
+                || patience_exhausted(
+                    &[log_q(metrics.rows()), vec![m.log_q]].concat(),
+                    &layer.train,
+                );
+            let stop_now =
+                opts.stop_after.is_some_and(|n| m.epoch >= n) || opts.stop.load(Ordering::SeqCst);
+            let snapshot = (m.epoch % layer.checkpoint.every == 0 || done || stop_now)
+                .then(|| snapshot(&parts.learner, parts.actor.as_ref()))
+                .transpose()?;
+            if m.epoch % layer.eval.every != 0 && !done {
+                finish(&mut metrics, m, snapshot)?;
+            } else if done || stop_now {
+                // Nothing left to overlap with: evaluate now.
+                let (paths, seconds) = evaluate(parts.learner.policy())?;
+                m.coverage = Some(evaluator.coverage(&paths));
+                m.time_eval = seconds;
+                finish(&mut metrics, m, snapshot)?;
+                final_paths = Some(paths);
+            } else {
+                let policy = parts.learner.policy().detached()?;
+                let evaluation = scope.spawn(move || evaluate(&policy));
+                pending = Some((m, snapshot, evaluation));
+            }
+            if stop_now && !done {
+                return Ok(Some(epoch));
+            }
         }
+        Ok(None)
+    })?;
+    if let Some(epoch) = stopped {
+        return Ok(RunOutcome::Stopped { epoch });
     }
 
     // The final policy's evaluation rollouts serve the summary and the figures.
-    let learned = parts.evaluator.skill_paths(parts.learner.policy())?;
+    let learned = match final_paths {
+        Some(paths) => paths,
+        None => parts.evaluator.skill_paths(parts.learner.policy())?,
+    };
     let summary = summarise(&layer, k, &parts, metrics.rows(), &learned)?;
     summary.write(&out.summary())?;
     figures::write_all(
@@ -542,6 +591,56 @@ fn summarise(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Evaluations run beside the next epoch's training, on a copy of the policy: every
+    /// row's coverage is that of the policy its epoch ended with (its checkpoint), not of
+    /// one trained further.
+    #[test]
+    fn every_epochs_coverage_is_that_of_the_policy_it_ended_with() {
+        let tmp = tempfile::tempdir().unwrap();
+        let sets = [
+            "train.epochs=4",
+            "checkpoint.every=1",
+            "checkpoint.keep=4",
+            "collect.steps_per_epoch=200",
+            "sac.steps=32",
+            "discriminator.steps=8",
+        ];
+        let config = Config::from_toml("", &sets.map(String::from)).unwrap();
+        let opts = RunOptions::new(tmp.path().join("run"));
+        train(Some(config.clone()), &opts, &mut |_, _| {}).unwrap();
+
+        let out = RunDir::new(&opts.out).layer(1, 1);
+        let rows = MetricsLog::open(&out, true).unwrap().rows().to_vec();
+        let stack = frozen_stack(&config, &opts.out, 1).unwrap();
+        let evaluator = Evaluator::new(&config, stack.clone()).unwrap();
+        let mut learner = Learner::new(
+            &config,
+            config.env.obs_dim(),
+            stack.action_dim(config.env.action_dim()),
+            1,
+        )
+        .unwrap();
+        let mut coverages = Vec::new();
+        for row in rows.iter().filter(|r| r.epoch >= 1) {
+            let snap = Snapshot::read(&out.checkpoints().epoch(row.epoch)).unwrap();
+            learner.restore(&snap).unwrap();
+            let paths = evaluator.skill_paths(learner.policy()).unwrap();
+            assert_eq!(
+                row.coverage,
+                Some(evaluator.coverage(&paths)),
+                "epoch {}",
+                row.epoch
+            );
+            coverages.extend(row.coverage);
+        }
+        assert_eq!(coverages.len(), 4, "{rows:?}");
+        coverages.dedup();
+        assert!(
+            coverages.len() > 1,
+            "the epochs' coverages differ, so a later policy's would be caught"
+        );
+    }
 
     #[test]
     fn patience_stops_once_log_q_has_not_improved_for_that_many_epochs() {

@@ -11,7 +11,8 @@ use strata_core::config::SacConfig;
 use strata_core::run_dir::checkpoint_names;
 use strata_nn::Mlp;
 use strata_nn::Policy;
-use strata_nn::dense::Gradients;
+use strata_nn::dense::{Gradients, Tape};
+use strata_nn::threads;
 
 /// One minibatch, already relabelled with intrinsic rewards, as host rows (row-major).
 pub struct SacBatch {
@@ -97,6 +98,10 @@ pub struct Sac {
     /// Where the action starts in the critics' input, and its width.
     critic_input_dim: usize,
     action_dim: usize,
+    /// Gradient buffers, written afresh by every update.
+    q1_grads: Gradients,
+    q2_grads: Gradients,
+    actor_grads: Gradients,
 }
 
 impl Sac {
@@ -144,6 +149,11 @@ impl Sac {
             vec![("log_alpha".into(), log_alpha.clone())],
             config.lr,
         )?;
+        let (q1_grads, q2_grads, actor_grads) = (
+            Gradients::zeros(&q1),
+            Gradients::zeros(&q2),
+            actor.gradients(),
+        );
         Ok(Self {
             actor,
             q1,
@@ -160,6 +170,9 @@ impl Sac {
             steps: 0,
             critic_input_dim,
             action_dim,
+            q1_grads,
+            q2_grads,
+            actor_grads,
         })
     }
 
@@ -180,22 +193,35 @@ impl Sac {
     }
 
     /// One SAC step. The losses are differentiated by hand (`strata_nn::dense`): each
-    /// network passes back only the gradients an optimiser steps or the actor needs.
+    /// network passes back only the gradients an optimiser steps or the actor needs. Where
+    /// two pieces do not depend on each other (the twin critics, the two actor samples) they
+    /// run side by side inside the learner's `Threads::busy` (`strata_nn::threads`), with
+    /// the result of one thread.
     pub fn update(&mut self, b: &SacBatch) -> Result<SacMetrics> {
         let alpha = self.alpha()?;
         let n = b.rows;
         let inv_n = 1.0 / n.max(1) as f32;
 
-        // 1. TD target from the target critics and a fresh next action, no gradients.
-        let next = self
-            .actor
-            .sample_rows(&b.next_input, n, &b.next_noise, false)?;
+        // The actor's two samples, a' ~ pi(.|x') for the target and a ~ pi(.|x) for its own
+        // loss, come from the same weights (the actor is stepped last).
+        let (next, pi) = threads::join(
+            || {
+                self.actor
+                    .sample_rows(&b.next_input, n, &b.next_noise, false)
+            },
+            || self.actor.sample_rows(&b.input, n, &b.noise, true),
+        );
+        let (next, pi) = (next?, pi?);
+
+        // 1. TD target from the target critics and the fresh next action, no gradients.
         let next_sa = concat_rows(&b.next_critic_input, &next.action, n);
-        let q1_next = self.q1_target.forward_rows(&next_sa, n)?;
-        let q2_next = self.q2_target.forward_rows(&next_sa, n)?;
-        let next_q_min: Vec<f32> = q1_next
+        let (q1_next, q2_next) = threads::join(
+            || self.q1_target.forward_rows(&next_sa, n),
+            || self.q2_target.forward_rows(&next_sa, n),
+        );
+        let next_q_min: Vec<f32> = q1_next?
             .iter()
-            .zip(&q2_next)
+            .zip(&q2_next?)
             .map(|(a, b)| a.min(*b))
             .collect();
         let y = td_target(
@@ -209,26 +235,32 @@ impl Sac {
 
         // 2. Critics regress on the target: L = mean (Q1 - y)^2 + mean (Q2 - y)^2.
         let sa = concat_rows(&b.critic_input, &b.action, n);
-        let (t1, t2) = (self.q1.forward_tape(&sa, n)?, self.q2.forward_tape(&sa, n)?);
-        let (mut g1, mut g2) = (Gradients::zeros(&self.q1), Gradients::zeros(&self.q2));
-        let mut critic_loss = 0.0;
-        for (net, tape, grads) in [(&self.q1, &t1, &mut g1), (&self.q2, &t2, &mut g2)] {
+        let regress = |net: &Mlp, grads: &mut Gradients| -> Result<(Vec<f32>, f64)> {
+            let tape = net.forward_tape(&sa, n)?;
             let error: Vec<f32> = tape.output.iter().zip(&y).map(|(q, y)| q - y).collect();
-            critic_loss += error.iter().map(|&e| (e * e) as f64).sum::<f64>() * inv_n as f64;
+            let loss = error.iter().map(|&e| (e * e) as f64).sum::<f64>() * inv_n as f64;
             let d_q = error.iter().map(|e| 2.0 * e * inv_n).collect();
-            net.backward(tape, d_q, Some(grads), None)?;
-        }
-        self.critic_opt.step(g1.slices().chain(g2.slices()))?;
+            net.backward(&tape, d_q, Some(grads), None)?;
+            Ok((tape.output, loss))
+        };
+        let (r1, r2) = threads::join(
+            || regress(&self.q1, &mut self.q1_grads),
+            || regress(&self.q2, &mut self.q2_grads),
+        );
+        let ((q1, loss1), (_, loss2)) = (r1?, r2?);
+        let critic_loss = loss1 + loss2;
+        self.critic_opt
+            .step(self.q1_grads.slices().chain(self.q2_grads.slices()))?;
 
         // 3. Actor maximises min_j Q_j(x, a) - alpha log pi(a|x), a ~ pi(.|x) reparameterised:
         //    L = mean(alpha log pi - min_j Q_j). The critics pass their gradient in `a` on to
         //    the actor; their own weights are not stepped, so theirs is not computed.
-        let pi = self.actor.sample_rows(&b.input, n, &b.noise, true)?;
         let pi_sa = concat_rows(&b.critic_input, &pi.action, n);
-        let (p1, p2) = (
-            self.q1.forward_tape(&pi_sa, n)?,
-            self.q2.forward_tape(&pi_sa, n)?,
+        let (p1, p2) = threads::join(
+            || self.q1.forward_tape(&pi_sa, n),
+            || self.q2.forward_tape(&pi_sa, n),
         );
+        let (p1, p2) = (p1?, p2?);
         // d L / d Q_j is -1/n for the smaller critic (halved on a tie, as candle's minimum).
         let (mut d1, mut d2) = (vec![0.0f32; n], vec![0.0f32; n]);
         let mut actor_loss = 0.0;
@@ -245,18 +277,27 @@ impl Sac {
         }
         actor_loss /= n.max(1) as f64;
         let actions = self.critic_input_dim..self.critic_input_dim + self.action_dim;
+        let action_gradient = |net: &Mlp, tape: &Tape, d_q| match net.backward(
+            tape,
+            d_q,
+            None,
+            Some(actions.clone()),
+        )? {
+            Some(d) => Ok(d),
+            None => candle_core::bail!("critic: no gradient in the action"),
+        };
+        let (da1, da2) = threads::join(
+            || action_gradient(&self.q1, &p1, d1),
+            || action_gradient(&self.q2, &p2, d2),
+        );
         let mut d_action = vec![0.0f32; n * self.action_dim];
-        for (net, tape, d_q) in [(&self.q1, &p1, d1), (&self.q2, &p2, d2)] {
-            let Some(d) = net.backward(tape, d_q, None, Some(actions.clone()))? else {
-                candle_core::bail!("critic: no gradient in the action")
-            };
+        for d in [da1?, da2?] {
             d_action.iter_mut().zip(d).for_each(|(acc, g)| *acc += g);
         }
         let d_log_prob = vec![alpha as f32 * inv_n; n];
-        let mut grads = self.actor.gradients();
         self.actor
-            .backward(&pi, &d_action, &d_log_prob, &mut grads)?;
-        self.actor_opt.step(grads.slices())?;
+            .backward(&pi, &d_action, &d_log_prob, &mut self.actor_grads)?;
+        self.actor_opt.step(self.actor_grads.slices())?;
 
         // 4. Temperature, when learned: minimise
         //    J(log alpha) = E[-log(alpha) (log pi(a|x) + target_entropy)]
@@ -271,8 +312,12 @@ impl Sac {
         }
 
         // 5. Targets track the critics.
-        self.q1_target.polyak_towards(&self.q1, self.tau)?;
-        self.q2_target.polyak_towards(&self.q2, self.tau)?;
+        let (t1, t2) = threads::join(
+            || self.q1_target.polyak_towards(&self.q1, self.tau),
+            || self.q2_target.polyak_towards(&self.q2, self.tau),
+        );
+        t1?;
+        t2?;
         self.steps += 1;
 
         Ok(SacMetrics {
@@ -281,7 +326,7 @@ impl Sac {
             alpha,
             alpha_loss,
             entropy: -mean(&pi.log_prob),
-            q: mean(&t1.output),
+            q: mean(&q1),
         })
     }
 
@@ -332,6 +377,7 @@ impl Checkpointable for Sac {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use strata_nn::threads::Threads;
 
     #[test]
     fn td_target_stops_at_skill_ends() {
@@ -430,35 +476,75 @@ mod tests {
         s.steps += 1;
     }
 
-    /// The hand-written update moves every weight as candle autograd's does (the critics
-    /// with a time feature, so the action sits past the actor's input; alpha learned).
-    #[test]
-    fn the_update_matches_candle_autograd() {
+    /// A batch for `Sac::new(3, 4, 2, ..)`: actor input 3, critic input 4, actions 2.
+    fn random_batch(rng: &mut Rng, n: usize) -> SacBatch {
+        SacBatch {
+            rows: n,
+            input: rng.normals(n * 3),
+            critic_input: rng.normals(n * 4),
+            action: (0..n * 2).map(|_| rng.uniform_in(-1.0, 1.0)).collect(),
+            reward: rng.normals(n),
+            next_input: rng.normals(n * 3),
+            next_critic_input: rng.normals(n * 4),
+            done: (0..n).map(|i| (i % 5 == 0) as u8 as f32).collect(),
+            noise: rng.normals(n * 2),
+            next_noise: rng.normals(n * 2),
+        }
+    }
+
+    /// A SAC for [`random_batch`]'s sizes, its alpha learned.
+    fn small_sac(hidden: Vec<usize>, seed: u64) -> Sac {
         let config = SacConfig {
-            hidden: vec![24, 16],
+            hidden,
             ..Default::default()
         };
         let schedule = AlphaSchedule::Learned {
             initial: 0.3,
             target_entropy: -2.0,
         };
-        let make = || Sac::new(3, 4, 2, &config, schedule.clone(), &mut Rng::new(21)).unwrap();
+        Sac::new(3, 4, 2, &config, schedule, &mut Rng::new(seed)).unwrap()
+    }
+
+    /// Each piece of an update runs whole on one thread, so two threads give one's bits.
+    #[test]
+    fn an_update_gives_the_same_bits_on_one_thread_or_two() {
+        let run = |threads: usize| {
+            let mut sac = small_sac(vec![64, 48], 8);
+            let threads = Threads::new(threads).unwrap();
+            let mut rng = Rng::new(2);
+            let losses: Vec<f64> = (0..4)
+                .map(|_| {
+                    let b = random_batch(&mut rng, 32);
+                    threads.busy(|| sac.update(&b)).unwrap().critic_loss
+                })
+                .collect();
+            let weights: Vec<Vec<u32>> = sac
+                .named_weights()
+                .iter()
+                .map(|(_, v)| {
+                    let t = v.as_tensor().flatten_all().unwrap();
+                    t.to_vec1::<f32>()
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.to_bits())
+                        .collect()
+                })
+                .collect();
+            (losses, weights)
+        };
+        assert_eq!(run(1), run(2));
+    }
+
+    /// The hand-written update moves every weight as candle autograd's does (the critics
+    /// with a time feature, so the action sits past the actor's input; alpha learned).
+    #[test]
+    fn the_update_matches_candle_autograd() {
+        let make = || small_sac(vec![24, 16], 21);
         let (mut mine, mut theirs) = (make(), make());
         let mut rng = Rng::new(4);
         let n = 16;
         for _ in 0..3 {
-            let b = SacBatch {
-                rows: n,
-                input: rng.normals(n * 3),
-                critic_input: rng.normals(n * 4),
-                action: (0..n * 2).map(|_| rng.uniform_in(-1.0, 1.0)).collect(),
-                reward: rng.normals(n),
-                next_input: rng.normals(n * 3),
-                next_critic_input: rng.normals(n * 4),
-                done: (0..n).map(|i| (i % 5 == 0) as u8 as f32).collect(),
-                noise: rng.normals(n * 2),
-                next_noise: rng.normals(n * 2),
-            };
+            let b = random_batch(&mut rng, n);
             mine.update(&b).unwrap();
             reference_update(&mut theirs, &b);
         }

@@ -8,10 +8,10 @@
 //! Row-major throughout: `x` is `(batch, in)`, a layer's `W` is `(out, in)`, `b` is `(out,)`.
 
 use crate::mlp::Mlp;
+use crate::{threads, vectorised};
 use candle_core::{Result, Storage, Tensor, bail};
 use gemm::Parallelism;
 use std::ops::Range;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// The activations of one forward pass, kept for its backward pass.
 pub struct Tape {
@@ -89,23 +89,6 @@ impl<'a> Operand<'a> {
     }
 }
 
-/// Threads of the passes' matrix products (gemm splits the output, never a sum, so the
-/// results are the same for any count).
-static THREADS: AtomicUsize = AtomicUsize::new(1);
-
-/// Set how many threads the matrix products of this process's passes use (the config's
-/// `learner_threads`).
-pub fn set_threads(threads: usize) {
-    THREADS.store(threads.max(1), Ordering::Relaxed);
-}
-
-fn parallelism() -> Parallelism {
-    match THREADS.load(Ordering::Relaxed) {
-        0 | 1 => Parallelism::None,
-        n => Parallelism::Rayon(n),
-    }
-}
-
 /// `dst (m x n, row-major) = [dst +] lhs (m x k) . rhs (k x n)`.
 fn matmul(
     (m, n, k): (usize, usize, usize),
@@ -149,10 +132,55 @@ fn matmul(
             false,
             false,
             false,
-            parallelism(),
+            // One product per thread: `crate::threads` runs whole passes side by side.
+            Parallelism::None,
         );
     }
     Ok(())
+}
+
+vectorised! {
+    /// `row += b` for every row of `out`, then the ReLU where `relu`.
+    fn add_bias(out: &mut [f32], b: &[f32], relu: bool) {
+        if b.is_empty() {
+            return;
+        }
+        for row in out.chunks_exact_mut(b.len()) {
+            for (v, &b) in row.iter_mut().zip(b) {
+                *v += b;
+            }
+            if relu {
+                for v in row {
+                    *v = v.max(0.0);
+                }
+            }
+        }
+    }
+}
+
+vectorised! {
+    /// `sums += ` the column sums of `rows` (rows as wide as `sums`).
+    fn add_column_sums(sums: &mut [f32], rows: &[f32]) {
+        if sums.is_empty() {
+            return;
+        }
+        for row in rows.chunks_exact(sums.len()) {
+            for (s, &r) in sums.iter_mut().zip(row) {
+                *s += r;
+            }
+        }
+    }
+}
+
+vectorised! {
+    /// A gradient through a ReLU: 0 where the ReLU's output `h` was 0.
+    fn mask_by_relu(d: &mut [f32], h: &[f32]) {
+        for (d, &h) in d.iter_mut().zip(h) {
+            if h <= 0.0 {
+                *d = 0.0;
+            }
+        }
+    }
 }
 
 impl Mlp {
@@ -186,16 +214,7 @@ impl Mlp {
                     Operand::transposed(w, inputs),
                 )
             })??;
-            with_values(layer.bias.as_tensor(), |b| {
-                for row in out.chunks_exact_mut(outputs) {
-                    for (v, &b) in row.iter_mut().zip(b) {
-                        *v += b;
-                        if i < last {
-                            *v = v.max(0.0);
-                        }
-                    }
-                }
-            })?;
+            with_values(layer.bias.as_tensor(), |b| add_bias(&mut out, b, i < last))?;
             let input = std::mem::replace(&mut h, out);
             if let Some(keep) = keep.as_deref_mut() {
                 keep.push(input);
@@ -221,8 +240,11 @@ impl Mlp {
     }
 
     /// Backpropagate `d_output` (the loss's gradient in the output, `(batch, out)`) through
-    /// the pass `tape` recorded. Adds the weight and bias gradients into `grads` when given;
+    /// the pass `tape` recorded. Writes the weight and bias gradients into `grads` when given
+    /// (whatever it held before is overwritten, so its buffers can serve every update);
     /// returns the gradient in the input's `input_columns` (`(batch, columns)`) when given.
+    /// A layer's weight gradient and the gradient it passes down are two independent
+    /// products: side by side on the learner's threads.
     pub fn backward(
         &self,
         tape: &Tape,
@@ -235,57 +257,74 @@ impl Mlp {
         if d_output.len() != batch * sizes[sizes.len() - 1] {
             bail!("{}: output gradient of the wrong size", self.prefix());
         }
+        if let Some(g) = &grads
+            && g.layers.len() != self.layers().len()
+        {
+            bail!("{}: gradients of another network", self.prefix());
+        }
         let mut delta = d_output;
         for i in (0..self.layers().len()).rev() {
             let (inputs, outputs) = (sizes[i], sizes[i + 1]);
             let layer = &self.layers()[i];
             let x = &tape.activations[i];
-            if let Some(grads) = grads.as_deref_mut() {
-                let (dw, db) = &mut grads.layers[i];
-                // dW (out x in) += delta^T (out x batch) . x (batch x in)
+            let columns = match (i, &input_columns) {
+                (0, None) => None,
+                (0, Some(c)) => Some(c.clone()),
+                _ => Some(0..inputs),
+            };
+            if let Some(c) = &columns
+                && (c.end > inputs || c.start > c.end)
+            {
+                bail!("{}: input columns {c:?} of {inputs}", self.prefix());
+            }
+            let weight_gradient = |layer_grads: Option<&mut (Vec<f32>, Vec<f32>)>| -> Result<()> {
+                let Some((dw, db)) = layer_grads else {
+                    return Ok(());
+                };
+                // dW (out x in) = delta^T (out x batch) . x (batch x in)
                 matmul(
                     (outputs, inputs, batch),
                     dw,
-                    true,
+                    false,
                     Operand::transposed(&delta, outputs),
                     Operand::row_major(x, inputs),
                 )?;
-                for row in delta.chunks_exact(outputs) {
-                    for (g, &d) in db.iter_mut().zip(row) {
-                        *g += d;
-                    }
-                }
-            }
-            let columns = match (i, &input_columns) {
-                (0, None) => return Ok(None),
-                (0, Some(c)) => c.clone(),
-                _ => 0..inputs,
+                db.fill(0.0);
+                add_column_sums(db, &delta);
+                Ok(())
             };
-            if columns.end > inputs || columns.start > columns.end {
-                bail!("{}: input columns {columns:?} of {inputs}", self.prefix());
-            }
-            // dx (batch x columns) = delta (batch x out) . W[:, columns] (out x columns)
-            let width = columns.len();
-            let mut dx = vec![0.0f32; batch * width];
-            with_values(layer.weight.as_tensor(), |w| {
-                matmul(
-                    (batch, width, outputs),
-                    &mut dx,
-                    false,
-                    Operand::row_major(&delta, outputs),
-                    Operand::row_major(&w[columns.start.min(w.len())..], inputs),
-                )
-            })??;
-            if i == 0 {
-                return Ok(Some(dx));
-            }
-            // Through the ReLU below: its gradient is 1 where it let the value through.
-            for (d, &h) in dx.iter_mut().zip(x) {
-                if h <= 0.0 {
-                    *d = 0.0;
+            let input_gradient = || -> Result<Option<Vec<f32>>> {
+                let Some(columns) = columns else {
+                    return Ok(None);
+                };
+                // dx (batch x columns) = delta (batch x out) . W[:, columns] (out x columns)
+                let width = columns.len();
+                let mut dx = vec![0.0f32; batch * width];
+                with_values(layer.weight.as_tensor(), |w| {
+                    matmul(
+                        (batch, width, outputs),
+                        &mut dx,
+                        false,
+                        Operand::row_major(&delta, outputs),
+                        Operand::row_major(&w[columns.start.min(w.len())..], inputs),
+                    )
+                })??;
+                Ok(Some(dx))
+            };
+            let (stepped, passed) = threads::join(
+                || weight_gradient(grads.as_deref_mut().map(|g| &mut g.layers[i])),
+                input_gradient,
+            );
+            stepped?;
+            match passed? {
+                None => return Ok(None),
+                Some(dx) if i == 0 => return Ok(Some(dx)),
+                Some(mut dx) => {
+                    // Through the ReLU below: its gradient is 1 where it let the value through.
+                    mask_by_relu(&mut dx, x);
+                    delta = dx;
                 }
             }
-            delta = dx;
         }
         Ok(None)
     }

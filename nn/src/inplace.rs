@@ -5,6 +5,7 @@
 //! ops did (`t * c` is candle's `affine(c, 0)`, i.e. `t * c + 0`; `t / c` multiplies by
 //! `1 / c` rounded to f32), so results are bit for bit what they were.
 
+use crate::vectorised;
 use candle_core::{CpuStorage, InplaceOp1, InplaceOp2, Layout, Result, Tensor, bail};
 use std::cell::RefCell;
 
@@ -47,6 +48,54 @@ pub struct AdamStep {
     pub lr: f64,
 }
 
+/// [`AdamStep`] as the f32 factors the sweep multiplies by.
+#[derive(Clone, Copy)]
+struct AdamFactors {
+    b1: f32,
+    b1c: f32,
+    b2: f32,
+    b2c: f32,
+    inv_c1: f32,
+    inv_c2: f32,
+    eps: f32,
+    lr: f32,
+}
+
+impl AdamFactors {
+    fn of(s: AdamStep) -> Self {
+        Self {
+            b1: s.beta1 as f32,
+            b1c: (1.0 - s.beta1) as f32,
+            b2: s.beta2 as f32,
+            b2c: (1.0 - s.beta2) as f32,
+            inv_c1: (1.0 / s.c1) as f32,
+            inv_c2: (1.0 / s.c2) as f32,
+            eps: s.eps as f32,
+            lr: s.lr as f32,
+        }
+    }
+}
+
+vectorised! {
+    fn adam_sweep(w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], f: AdamFactors) {
+        for (((w, m), v), &g) in w.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+            *m = (*m * f.b1 + 0.0) + (g * f.b1c + 0.0);
+            *v = (*v * f.b2 + 0.0) + (g * g * f.b2c + 0.0);
+            let denominator = (*v * f.inv_c2 + 0.0).sqrt() * 1.0 + f.eps;
+            let update = (*m * f.inv_c1 + 0.0) / denominator;
+            *w -= update * f.lr + 0.0;
+        }
+    }
+}
+
+vectorised! {
+    fn polyak_sweep(dst: &mut [f32], src: &[f32], keep: f32, take: f32) {
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = (*d * keep + 0.0) + (s * take + 0.0);
+        }
+    }
+}
+
 /// `m <- beta1 m + (1 - beta1) g`, `v <- beta2 v + (1 - beta2) g^2`, then
 /// `w <- w - lr (m / c1) / (sqrt(v / c2) + eps)`, in one sweep.
 struct Adam<'a> {
@@ -66,18 +115,7 @@ impl InplaceOp1 for Adam<'_> {
         same_len(self.name(), w.len(), self.g.len())?;
         same_len(self.name(), w.len(), m.len())?;
         same_len(self.name(), w.len(), v.len())?;
-        let s = self.step;
-        let (b1, b1c) = (s.beta1 as f32, (1.0 - s.beta1) as f32);
-        let (b2, b2c) = (s.beta2 as f32, (1.0 - s.beta2) as f32);
-        let (inv_c1, inv_c2) = ((1.0 / s.c1) as f32, (1.0 / s.c2) as f32);
-        let (eps, lr) = (s.eps as f32, s.lr as f32);
-        for (((w, m), v), &g) in w.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(self.g) {
-            *m = (*m * b1 + 0.0) + (g * b1c + 0.0);
-            *v = (*v * b2 + 0.0) + (g * g * b2c + 0.0);
-            let denominator = (*v * inv_c2 + 0.0).sqrt() * 1.0 + eps;
-            let update = (*m * inv_c1 + 0.0) / denominator;
-            *w -= update * lr + 0.0;
-        }
+        adam_sweep(w, m, v, self.g, AdamFactors::of(self.step));
         Ok(())
     }
 }
@@ -118,9 +156,7 @@ impl InplaceOp2 for Polyak {
         let src = values(self.name(), s2, l2)?;
         let dst = values_mut(self.name(), s1, l1)?;
         same_len(self.name(), dst.len(), src.len())?;
-        for (d, &s) in dst.iter_mut().zip(src) {
-            *d = (*d * self.keep + 0.0) + (s * self.take + 0.0);
-        }
+        polyak_sweep(dst, src, self.keep, self.take);
         Ok(())
     }
 }

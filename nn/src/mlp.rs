@@ -104,6 +104,25 @@ impl Mlp {
             .collect()
     }
 
+    /// A copy with weights of its own: updates to this network leave it as it is.
+    pub fn detached(&self) -> Result<Self> {
+        let own = |v: &Var| Var::from_tensor(&v.as_tensor().copy()?);
+        let layers = self
+            .layers
+            .iter()
+            .map(|l| {
+                Ok(Linear {
+                    weight: own(&l.weight)?,
+                    bias: own(&l.bias)?,
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            prefix: self.prefix.clone(),
+            layers,
+        })
+    }
+
     /// Overwrite every weight with `other`'s (same shapes).
     pub fn copy_from(&self, other: &Mlp) -> Result<()> {
         for (dst, src) in self.vars().iter().zip(other.vars()) {

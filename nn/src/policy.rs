@@ -135,6 +135,14 @@ impl Policy {
         }
     }
 
+    /// A copy with weights of its own: updates to this policy leave it as it is.
+    pub fn detached(&self) -> Result<Self> {
+        Ok(Self {
+            net: self.net.detached()?,
+            ..*self
+        })
+    }
+
     pub fn vars(&self) -> Vec<Var> {
         self.net.vars()
     }
@@ -230,7 +238,7 @@ impl Policy {
     }
 
     /// Backpropagate a loss's gradients in a sample's actions (`batch` rows) and log
-    /// probabilities (`batch` values) into `grads` (of this policy's network).
+    /// probabilities (`batch` values) into `grads` (of this policy's network; overwritten).
     pub fn backward(
         &self,
         sample: &RowSample,
@@ -264,7 +272,7 @@ impl Policy {
         Ok(())
     }
 
-    /// Zero gradients for this policy's network.
+    /// Gradient buffers for this policy's network.
     pub fn gradients(&self) -> Gradients {
         Gradients::zeros(&self.net)
     }

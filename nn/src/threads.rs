@@ -1,0 +1,339 @@
+//! The learner's threads (the config's `learner_threads`): inside [`Threads::busy`], an
+//! update's independent pieces ([`join`], [`map`]: the twin critics, the two target critics,
+//! a layer's weight and input gradients, the optimisers' tensors) run side by side. Each
+//! piece runs whole on one thread, doing what it does on one, so the results do not depend
+//! on the count. Matrix products are never split: at a few hundred rows splitting one costs
+//! more than the second core gives.
+//!
+//! The pieces take 0.1 to 1 ms, and waking a sleeping thread costs about 0.1 ms on these
+//! virtual machines (rayon's workers sleep between pieces: two threads were slower than
+//! one). So the helpers spin while the caller is inside [`busy`] and for a moment after a
+//! piece, and sleep otherwise.
+
+use std::any::Any;
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex, PoisonError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How long a helper spins after its last piece before it sleeps.
+const SPIN: Duration = Duration::from_millis(1);
+
+/// A piece handed to a helper; its borrows outlive it (see [`Team::run`]).
+type Job = Box<dyn FnOnce() + Send + 'static>;
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+#[derive(Default)]
+struct Shared {
+    queue: Mutex<VecDeque<Job>>,
+    queued: AtomicUsize,
+    /// Callers inside [`busy`].
+    busy: AtomicUsize,
+    sleepers: AtomicUsize,
+    park: Mutex<()>,
+    wake: Condvar,
+    shutdown: AtomicBool,
+}
+
+impl Shared {
+    fn pop(&self) -> Option<Job> {
+        if self.queued.load(Ordering::SeqCst) == 0 {
+            return None;
+        }
+        let job = lock(&self.queue).pop_front();
+        if job.is_some() {
+            self.queued.fetch_sub(1, Ordering::SeqCst);
+        }
+        job
+    }
+
+    fn push(&self, job: Job) {
+        lock(&self.queue).push_back(job);
+        self.queued.fetch_add(1, Ordering::SeqCst);
+        self.wake_sleepers();
+    }
+
+    fn wake_sleepers(&self) {
+        if self.sleepers.load(Ordering::SeqCst) > 0 {
+            let _guard = lock(&self.park);
+            self.wake.notify_all();
+        }
+    }
+
+    fn helper(&self) {
+        let mut last = Instant::now();
+        let mut spins = 0u32;
+        while !self.shutdown.load(Ordering::SeqCst) {
+            if let Some(job) = self.pop() {
+                job();
+                last = Instant::now();
+                continue;
+            }
+            spins = spins.wrapping_add(1);
+            // Reading the clock every spin would cost more than the spin.
+            if self.busy.load(Ordering::SeqCst) > 0
+                || !spins.is_multiple_of(64)
+                || last.elapsed() < SPIN
+            {
+                std::hint::spin_loop();
+                continue;
+            }
+            let mut guard = lock(&self.park);
+            self.sleepers.fetch_add(1, Ordering::SeqCst);
+            while self.queued.load(Ordering::SeqCst) == 0
+                && self.busy.load(Ordering::SeqCst) == 0
+                && !self.shutdown.load(Ordering::SeqCst)
+            {
+                guard = self
+                    .wake
+                    .wait(guard)
+                    .unwrap_or_else(PoisonError::into_inner);
+            }
+            self.sleepers.fetch_sub(1, Ordering::SeqCst);
+            last = Instant::now();
+        }
+    }
+}
+
+/// A piece's completion, and its panic if it had one.
+#[derive(Default)]
+struct Done {
+    finished: AtomicBool,
+    panic: Mutex<Option<Box<dyn Any + Send>>>,
+}
+
+struct Team {
+    shared: Arc<Shared>,
+    helpers: Vec<JoinHandle<()>>,
+}
+
+impl Team {
+    fn new(threads: usize) -> std::io::Result<Self> {
+        let shared = Arc::new(Shared::default());
+        let mut team = Self {
+            shared: shared.clone(),
+            helpers: Vec::new(),
+        };
+        for i in 1..threads {
+            let shared = shared.clone();
+            let helper = std::thread::Builder::new()
+                .name(format!("strata-learner-{i}"))
+                .spawn(move || shared.helper())?;
+            team.helpers.push(helper);
+        }
+        Ok(team)
+    }
+
+    fn threads(&self) -> usize {
+        self.helpers.len() + 1
+    }
+
+    /// Runs `local` here and each of `remote` here or on a helper; returns once all are done.
+    fn run<'a, R>(
+        &self,
+        local: impl FnOnce() -> R,
+        remote: Vec<Box<dyn FnOnce() + Send + 'a>>,
+    ) -> R {
+        let done: Vec<Done> = remote.iter().map(|_| Done::default()).collect();
+        for (piece, done) in remote.into_iter().zip(&done) {
+            let job: Box<dyn FnOnce() + Send + '_> = Box::new(move || {
+                if let Err(panic) = catch_unwind(AssertUnwindSafe(piece)) {
+                    *lock(&done.panic) = Some(panic);
+                }
+                done.finished.store(true, Ordering::Release);
+            });
+            // SAFETY: the job borrows `done` and what `piece` borrows, all of which outlive
+            // this call, and this call does not return (nor unwind: `local` runs under
+            // catch_unwind) before every job has finished, whoever ran it. The job touches
+            // nothing of this frame after it sets `finished`.
+            let job: Job =
+                unsafe { std::mem::transmute::<Box<dyn FnOnce() + Send + '_>, Job>(job) };
+            self.shared.push(job);
+        }
+        let local = catch_unwind(AssertUnwindSafe(local));
+        for d in &done {
+            while !d.finished.load(Ordering::Acquire) {
+                // Run what no helper has taken yet (ours or anyone's) rather than wait for it.
+                match self.shared.pop() {
+                    Some(job) => job(),
+                    None => std::hint::spin_loop(),
+                }
+            }
+        }
+        for d in &done {
+            if let Some(panic) = lock(&d.panic).take() {
+                resume_unwind(panic);
+            }
+        }
+        local.unwrap_or_else(|panic| resume_unwind(panic))
+    }
+}
+
+impl Drop for Team {
+    fn drop(&mut self) {
+        self.shared.shutdown.store(true, Ordering::SeqCst);
+        {
+            let _guard = lock(&self.shared.park);
+            self.shared.wake.notify_all();
+        }
+        for helper in self.helpers.drain(..) {
+            let _ = helper.join();
+        }
+    }
+}
+
+/// A learner's threads: `Threads::new(n)` starts `n - 1` helpers (none for 1), which wait
+/// for the pieces of the work [`Threads::busy`] runs. Clones share them; the last one to go
+/// stops them.
+#[derive(Clone, Default)]
+pub struct Threads {
+    team: Option<Arc<Team>>,
+}
+
+impl Threads {
+    pub fn new(threads: usize) -> std::io::Result<Self> {
+        Ok(Self {
+            team: (threads > 1)
+                .then(|| Team::new(threads).map(Arc::new))
+                .transpose()?,
+        })
+    }
+
+    pub fn count(&self) -> usize {
+        self.team.as_ref().map_or(1, |t| t.threads())
+    }
+
+    /// Runs `f` here with the helpers spinning, ready for its pieces at once: the [`join`]s
+    /// and [`map`]s on this thread inside `f` use them.
+    pub fn busy<R>(&self, f: impl FnOnce() -> R) -> R {
+        let Some(team) = &self.team else { return f() };
+        struct Leave<'a>(&'a Shared, Option<Arc<Team>>);
+        impl Drop for Leave<'_> {
+            fn drop(&mut self) {
+                CURRENT.with(|c| *c.borrow_mut() = self.1.take());
+                self.0.busy.fetch_sub(1, Ordering::SeqCst);
+            }
+        }
+        team.shared.busy.fetch_add(1, Ordering::SeqCst);
+        team.shared.wake_sleepers();
+        let previous = CURRENT.with(|c| c.borrow_mut().replace(team.clone()));
+        let _leave = Leave(&team.shared, previous);
+        f()
+    }
+}
+
+thread_local! {
+    /// The team of the [`Threads::busy`] this thread is in, if any.
+    static CURRENT: RefCell<Option<Arc<Team>>> = const { RefCell::new(None) };
+}
+
+fn team() -> Option<Arc<Team>> {
+    CURRENT.with(|c| c.borrow().clone())
+}
+
+/// `(a(), b())`, side by side inside [`Threads::busy`] (on a helper, `b` runs here).
+pub fn join<A, B: Send>(a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send) -> (A, B) {
+    let Some(team) = team() else {
+        return (a(), b());
+    };
+    let mut b_result = None;
+    let a_result = team.run(a, vec![Box::new(|| b_result = Some(b()))]);
+    (a_result, b_result.expect("the second half ran"))
+}
+
+/// `f` of every item, the items split evenly over the threads inside [`Threads::busy`], the
+/// results in order.
+pub fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync) -> Vec<R> {
+    let team = match team() {
+        Some(team) if items.len() > 1 => team,
+        _ => return items.into_iter().map(f).collect(),
+    };
+    let per = items.len().div_ceil(team.threads()).max(1);
+    let mut chunks: Vec<Vec<T>> = Vec::new();
+    let mut items = items.into_iter().peekable();
+    while items.peek().is_some() {
+        chunks.push(items.by_ref().take(per).collect());
+    }
+    let mut results: Vec<Vec<R>> = chunks.iter().map(|_| Vec::new()).collect();
+    let f = &f;
+    let mut chunks = chunks.into_iter();
+    let first = chunks.next().unwrap_or_default();
+    let (first_result, rest) = results.split_first_mut().expect("at least one chunk slot");
+    let remote: Vec<Box<dyn FnOnce() + Send + '_>> = chunks
+        .zip(rest.iter_mut())
+        .map(|(chunk, out)| {
+            Box::new(move || *out = chunk.into_iter().map(f).collect())
+                as Box<dyn FnOnce() + Send + '_>
+        })
+        .collect();
+    *first_result = team.run(|| first.into_iter().map(f).collect(), remote);
+    results.into_iter().flatten().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn results_come_back_in_order_for_any_count() {
+        for count in [1, 2, 3] {
+            let threads = Threads::new(count).unwrap();
+            assert_eq!(threads.count(), count);
+            for len in [0, 1, 2, 5, 100] {
+                let squares = threads.busy(|| map((0..len).collect(), |i: u64| i * i));
+                assert_eq!(squares, (0..len).map(|i| i * i).collect::<Vec<_>>());
+            }
+            assert_eq!(threads.busy(|| join(|| 1, || "two")), (1, "two"));
+        }
+    }
+
+    #[test]
+    fn the_second_half_runs_on_a_helper_inside_busy_only() {
+        let threads = Threads::new(2).unwrap();
+        let here = std::thread::current().id();
+        let elsewhere = |wait: bool| {
+            // The first half waits until the second has been taken, so a spinning helper
+            // takes it (the caller would run it only after its own half).
+            let taken = AtomicBool::new(false);
+            let (_, id) = join(
+                || {
+                    let until = Instant::now() + Duration::from_secs(10);
+                    while wait && !taken.load(Ordering::SeqCst) && Instant::now() < until {
+                        std::hint::spin_loop();
+                    }
+                },
+                || {
+                    taken.store(true, Ordering::SeqCst);
+                    std::thread::current().id()
+                },
+            );
+            id != here
+        };
+        assert!(threads.busy(|| elsewhere(true)));
+        assert!(!elsewhere(false), "outside busy everything runs here");
+    }
+
+    #[test]
+    fn a_panic_in_either_half_reaches_the_caller() {
+        let threads = Threads::new(2).unwrap();
+        for second in [false, true] {
+            let caught = catch_unwind(AssertUnwindSafe(|| {
+                threads.busy(|| {
+                    join(
+                        || assert!(second, "first half"),
+                        || assert!(!second, "second half"),
+                    )
+                })
+            }));
+            assert!(caught.is_err());
+        }
+        // The team still works after a panic.
+        assert_eq!(threads.busy(|| join(|| 1, || 2)), (1, 2));
+    }
+}
