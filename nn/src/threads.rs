@@ -7,8 +7,8 @@
 //!
 //! The pieces take 0.1 to 1 ms, and waking a sleeping thread costs about 0.1 ms on these
 //! virtual machines (rayon's workers sleep between pieces: two threads were slower than
-//! one). So the helpers spin while the caller is inside [`busy`] and for a moment after a
-//! piece, and sleep otherwise.
+//! one). So the helpers spin while the caller is inside [`Threads::busy`] and for a moment
+//! after a piece, and sleep otherwise.
 
 use std::any::Any;
 use std::cell::RefCell;
@@ -33,7 +33,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 struct Shared {
     queue: Mutex<VecDeque<Job>>,
     queued: AtomicUsize,
-    /// Callers inside [`busy`].
+    /// Callers inside [`Threads::busy`].
     busy: AtomicUsize,
     sleepers: AtomicUsize,
     park: Mutex<()>,
@@ -237,7 +237,8 @@ fn team() -> Option<Arc<Team>> {
     CURRENT.with(|c| c.borrow().clone())
 }
 
-/// `(a(), b())`, side by side inside [`Threads::busy`] (on a helper, `b` runs here).
+/// `(a(), b())`: inside [`Threads::busy`] `b` runs on a helper while `a` runs here (or here
+/// after `a`, when no helper took it); elsewhere both run here.
 pub fn join<A, B: Send>(a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send) -> (A, B) {
     let Some(team) = team() else {
         return (a(), b());

@@ -147,6 +147,7 @@ impl From<EnvKind> for v1::EnvironmentKind {
             EnvKind::HandReach => Self::HandReach,
             EnvKind::Ant => Self::Ant,
             EnvKind::HalfCheetah => Self::HalfCheetah,
+            EnvKind::Pendulum => Self::Pendulum,
         }
     }
 }

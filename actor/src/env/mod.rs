@@ -13,10 +13,12 @@
 mod maze;
 pub mod mujoco;
 mod nav;
+mod pendulum;
 
 pub use maze::Maze;
 pub use mujoco::{Fetch, HandReach, Locomotion};
 pub use nav::Nav;
+pub use pendulum::Pendulum;
 
 use std::path::PathBuf;
 use strata_core::Rng;
@@ -92,6 +94,7 @@ pub fn build(config: &EnvConfig) -> Result<Box<dyn Environment>, EnvError> {
         EnvConfig::HandReach(_) => Box::new(HandReach::new()?),
         EnvConfig::Ant(c) => Box::new(Locomotion::ant(c)?),
         EnvConfig::HalfCheetah(c) => Box::new(Locomotion::half_cheetah(c)?),
+        EnvConfig::Pendulum(c) => Box::new(Pendulum::new(c)?),
     })
 }
 

@@ -6,11 +6,13 @@
 mod maze;
 mod mujoco;
 mod nav;
+mod pendulum;
 mod select;
 
 pub use maze::{MazeConfig, MazeLayout, Wall};
 pub use mujoco::{AntConfig, FetchConfig, FetchTask, HalfCheetahConfig, HandReachConfig};
 pub use nav::NavConfig;
+pub use pendulum::PendulumConfig;
 pub use select::{Part, PartSpec, Selector};
 
 use serde::{Deserialize, Serialize};
@@ -55,6 +57,7 @@ pub enum EnvConfig {
     HandReach(HandReachConfig),
     Ant(AntConfig),
     HalfCheetah(HalfCheetahConfig),
+    Pendulum(PendulumConfig),
 }
 
 impl Default for EnvConfig {
@@ -75,10 +78,11 @@ pub enum EnvKind {
     HandReach,
     Ant,
     HalfCheetah,
+    Pendulum,
 }
 
 impl EnvKind {
-    pub const ALL: [EnvKind; 9] = [
+    pub const ALL: [EnvKind; 10] = [
         Self::Nav,
         Self::Maze,
         Self::FetchReach,
@@ -88,6 +92,7 @@ impl EnvKind {
         Self::HandReach,
         Self::Ant,
         Self::HalfCheetah,
+        Self::Pendulum,
     ];
 
     /// The name `kind =` takes.
@@ -102,6 +107,7 @@ impl EnvKind {
             Self::HandReach => "hand_reach",
             Self::Ant => "ant",
             Self::HalfCheetah => "half_cheetah",
+            Self::Pendulum => "pendulum",
         }
     }
 
@@ -111,7 +117,7 @@ impl EnvKind {
 
     /// Stepped by MuJoCo (its model files must be present to build it).
     pub fn is_mujoco(self) -> bool {
-        !matches!(self, Self::Nav | Self::Maze)
+        !matches!(self, Self::Nav | Self::Maze | Self::Pendulum)
     }
 
     /// The environment with every setting at its default.
@@ -126,6 +132,7 @@ impl EnvKind {
             Self::HandReach => EnvConfig::HandReach(HandReachConfig::default()),
             Self::Ant => EnvConfig::Ant(AntConfig::default()),
             Self::HalfCheetah => EnvConfig::HalfCheetah(HalfCheetahConfig::default()),
+            Self::Pendulum => EnvConfig::Pendulum(PendulumConfig::default()),
         }
     }
 }
@@ -148,6 +155,7 @@ impl EnvConfig {
             EnvConfig::HandReach(_) => EnvKind::HandReach,
             EnvConfig::Ant(_) => EnvKind::Ant,
             EnvConfig::HalfCheetah(_) => EnvKind::HalfCheetah,
+            EnvConfig::Pendulum(_) => EnvKind::Pendulum,
         }
     }
 
@@ -167,6 +175,7 @@ impl EnvConfig {
             EnvConfig::Maze(c) => c.validate().and_then(|_| c.load_layout().map(|_| ())),
             EnvConfig::Ant(c) => c.validate(),
             EnvConfig::HalfCheetah(c) => c.validate(),
+            EnvConfig::Pendulum(c) => c.validate(),
             EnvConfig::FetchReach(_)
             | EnvConfig::FetchPush(_)
             | EnvConfig::FetchSlide(_)
@@ -198,6 +207,7 @@ impl EnvConfig {
             EnvConfig::HandReach(_) => mujoco::HAND_REACH_OBS_DIM,
             EnvConfig::Ant(c) => mujoco::ant_obs_dim(c.contact_forces),
             EnvConfig::HalfCheetah(_) => mujoco::HALF_CHEETAH_OBS_DIM,
+            EnvConfig::Pendulum(_) => 3,
         }
     }
 
@@ -213,6 +223,7 @@ impl EnvConfig {
             EnvConfig::HandReach(_) => mujoco::HAND_REACH_ACTION_DIM,
             EnvConfig::Ant(_) => mujoco::ANT_ACTION_DIM,
             EnvConfig::HalfCheetah(_) => mujoco::HALF_CHEETAH_ACTION_DIM,
+            EnvConfig::Pendulum(_) => 1,
         }
     }
 
@@ -236,6 +247,8 @@ impl EnvConfig {
             EnvConfig::HandReach(_) => vec![part("fingertips", 15)],
             EnvConfig::Ant(_) => vec![part("xy", 2)],
             EnvConfig::HalfCheetah(_) => vec![part("x", 1)],
+            // The angle in [-pi, pi) and the angular velocity.
+            EnvConfig::Pendulum(_) => vec![part("state", 2)],
         }
     }
 }

@@ -268,7 +268,7 @@ impl Sim {
 /// Physics steps per environment step, for the MuJoCo environments.
 pub fn substeps(config: &EnvConfig) -> Option<usize> {
     match config {
-        EnvConfig::Nav(_) | EnvConfig::Maze(_) => None,
+        EnvConfig::Nav(_) | EnvConfig::Maze(_) | EnvConfig::Pendulum(_) => None,
         EnvConfig::Ant(_) | EnvConfig::HalfCheetah(_) => Some(locomotion::SUBSTEPS),
         EnvConfig::HandReach(_) => Some(hand::SUBSTEPS),
         _ => Some(fetch::SUBSTEPS),
