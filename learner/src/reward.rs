@@ -90,18 +90,11 @@ fn sum_of(values: &[f32]) -> f32 {
 
 vectorised! {
     /// `log(1 + sum_i exp(clip(log q(z_i|x') - log q(z|x'))))` for one row, `own` being
-    /// `log q(z|x')` and `mu` the row's discriminator output; `other` is scratch of length L.
-    fn log_one_plus_ratios(
-        other: &mut [f32],
-        samples: &PriorSamples,
-        mu: &[f32],
-        own: f32,
-        inv_two_var: f32,
-    ) -> f32 {
-        let l = other.len();
+    /// `log q(z|x')` and `mu` the row's discriminator output.
+    fn log_one_plus_ratios(samples: &PriorSamples, mu: &[f32], own: f32, inv_two_var: f32) -> f32 {
+        let l = samples.len();
         // log q(z_i|x') - log q(z|x'), sample by sample, one coordinate at a time.
-        other.copy_from_slice(&samples.log_jac);
-        other.iter_mut().for_each(|o| *o = -*o - own);
+        let mut other: Vec<f32> = samples.log_jac.iter().map(|j| -j - own).collect();
         for (j, &mj) in mu.iter().enumerate() {
             let uj = &samples.u[j * l..(j + 1) * l];
             for (o, &u) in other.iter_mut().zip(uj) {
@@ -111,7 +104,7 @@ vectorised! {
         for o in other.iter_mut() {
             *o = exp_in_clip_range(o.clamp(-50.0, 50.0));
         }
-        (1.0 + sum_of(other)).ln()
+        (1.0 + sum_of(&other)).ln()
     }
 }
 
@@ -126,7 +119,7 @@ pub fn thesis_reward(mu: &[f32], z: &[f32], sigma: f64, samples: &PriorSamples) 
     threads::map(rows, |(m, zr)| {
         let (uz, jz) = squash_terms(zr);
         let own = unnormalised_log_q(&uz, jz, m, inv_two_var);
-        log_l1 - log_one_plus_ratios(&mut vec![0.0; l], samples, m, own, inv_two_var)
+        log_l1 - log_one_plus_ratios(samples, m, own, inv_two_var)
     })
 }
 

@@ -399,25 +399,26 @@ fn train_layer(
         Ok(())
     };
     let evaluator = &parts.evaluator;
-    let evaluate = |policy: &Policy| -> Result<(Paths, f64), RunError> {
-        let _span = tracing::info_span!("eval").entered();
+    // Writes the epoch's coverage and evaluation time into `m`; the paths serve the figures.
+    let evaluate = |policy: &Policy, m: &mut EpochMetrics| -> Result<Paths, RunError> {
+        let _span = tracing::info_span!("eval", epoch = m.epoch).entered();
         let t = Instant::now();
         let paths = evaluator.skill_paths(policy)?;
-        Ok((paths, t.elapsed().as_secs_f64()))
+        m.coverage = Some(evaluator.coverage(&paths));
+        m.time_eval = t.elapsed().as_secs_f64();
+        Ok(paths)
     };
     let mut final_paths = None;
     let stopped = std::thread::scope(|scope| -> Result<Option<usize>, RunError> {
         // The previous epoch, its evaluation running beside this epoch's training on a copy
         // of the policy it ended with (evaluation never changes training, nor the converse).
-        let mut pending: Option<(EpochMetrics, Option<Snapshot>, ScopedJoinHandle<'_, _>)> = None;
+        let mut pending: Option<(Option<Snapshot>, ScopedJoinHandle<'_, _>)> = None;
         while !done {
             let trained = parts.learner.train_epoch(parts.actor.as_mut());
             // The previous epoch is finished even when this one failed: its row and
             // checkpoint are not lost to a NaN here.
-            if let Some((mut previous, snapshot, evaluation)) = pending.take() {
-                let (paths, seconds) = evaluation.join().unwrap_or_else(|p| resume_unwind(p))?;
-                previous.coverage = Some(evaluator.coverage(&paths));
-                previous.time_eval = seconds;
+            if let Some((snapshot, evaluation)) = pending.take() {
+                let previous = evaluation.join().unwrap_or_else(|p| resume_unwind(p))?;
                 finish(&mut metrics, previous, snapshot)?;
             }
             let mut m = trained?;
@@ -437,15 +438,12 @@ fn train_layer(
                 finish(&mut metrics, m, snapshot)?;
             } else if done || stop_now {
                 // Nothing left to overlap with: evaluate now.
-                let (paths, seconds) = evaluate(parts.learner.policy())?;
-                m.coverage = Some(evaluator.coverage(&paths));
-                m.time_eval = seconds;
+                final_paths = Some(evaluate(parts.learner.policy(), &mut m)?);
                 finish(&mut metrics, m, snapshot)?;
-                final_paths = Some(paths);
             } else {
                 let policy = parts.learner.policy().detached()?;
-                let evaluation = scope.spawn(move || evaluate(&policy));
-                pending = Some((m, snapshot, evaluation));
+                let evaluation = scope.spawn(move || evaluate(&policy, &mut m).map(|_| m));
+                pending = Some((snapshot, evaluation));
             }
             if stop_now && !done {
                 return Ok(Some(epoch));

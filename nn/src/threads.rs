@@ -255,26 +255,27 @@ pub fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync) -> Vec<R>
         Some(team) if items.len() > 1 => team,
         _ => return items.into_iter().map(f).collect(),
     };
-    let per = items.len().div_ceil(team.threads()).max(1);
+    let per = items.len().div_ceil(team.threads());
     let mut chunks: Vec<Vec<T>> = Vec::new();
     let mut items = items.into_iter().peekable();
     while items.peek().is_some() {
         chunks.push(items.by_ref().take(per).collect());
     }
-    let mut results: Vec<Vec<R>> = chunks.iter().map(|_| Vec::new()).collect();
+    // At least two items, so at least one chunk: the first runs here.
+    let first = chunks.remove(0);
     let f = &f;
-    let mut chunks = chunks.into_iter();
-    let first = chunks.next().unwrap_or_default();
-    let (first_result, rest) = results.split_first_mut().expect("at least one chunk slot");
+    let mut rest: Vec<Vec<R>> = chunks.iter().map(|_| Vec::new()).collect();
     let remote: Vec<Box<dyn FnOnce() + Send + '_>> = chunks
+        .into_iter()
         .zip(rest.iter_mut())
         .map(|(chunk, out)| {
             Box::new(move || *out = chunk.into_iter().map(f).collect())
                 as Box<dyn FnOnce() + Send + '_>
         })
         .collect();
-    *first_result = team.run(|| first.into_iter().map(f).collect(), remote);
-    results.into_iter().flatten().collect()
+    let mut results: Vec<R> = team.run(|| first.into_iter().map(f).collect(), remote);
+    results.extend(rest.into_iter().flatten());
+    results
 }
 
 #[cfg(test)]
