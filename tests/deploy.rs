@@ -126,14 +126,15 @@ fn free_port() -> u16 {
 }
 
 /// A nav2d run of 15 epochs with 2 actors and a checkpoint every epoch; its id.
-fn start_run(url: &str, name: &str) -> String {
+fn start_run(url: &str, name: &str, epochs: usize) -> String {
+    let epochs = format!("train.epochs={epochs}");
     let run = json(
         url,
         &[
             "start",
             "configs/nav2d.toml",
             "--set",
-            "train.epochs=15",
+            &epochs,
             "--set",
             "checkpoint.every=1",
             "--actors",
@@ -298,7 +299,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     // A run with 2 actors, each in a container of its own, as the core test trains it: one
     // over shared memory, the other (which finds itself in another shared-memory domain)
     // over gRPC, both in proportion to what they produce.
-    let id = start_run(&url, "clean");
+    let id = start_run(&url, "clean", 15);
     let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(12));
     let mut transports = actor_transports(&running);
     transports.sort();
@@ -323,14 +324,17 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     let s = summary(copied.path());
     assert_eq!(s["coverage_ratio"], done["summary"]["coverage_ratio"]);
     assert!(
-        s["coverage_ratio"].as_f64().unwrap() >= 1.8,
-        "the bar of tests/train.rs at 15 epochs: {s}"
+        s["coverage_ratio"].as_f64().unwrap() >= 1.5,
+        "the bar of tests/cli.rs's run with two actors (ahead of the learner by up to their \
+         buffers): {s}"
     );
 
     // Containers die mid-run: an actor's, then the learner's. A spare worker takes each job;
     // the learner resumes from its checkpoint in the volume.
     succeeded("compose scale", &d.scale(2, 2, 1));
-    let id = start_run(&url, "faults");
+    // Long enough that both kills land mid-run (an epoch takes about 0.5 s on a fast
+    // machine; a lost container is noticed only when its worker stops answering).
+    let id = start_run(&url, "faults", 60);
     let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(3));
     let actor = host_of(&running, "actor", 0);
     succeeded("docker kill actor", &docker_kill(&actor));
@@ -349,7 +353,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
             done["env_steps"].as_u64(),
             done["learner_restarts"].as_u64()
         ),
-        (Some(15), Some(15_000), Some(1)),
+        (Some(60), Some(60_000), Some(1)),
         "{done}"
     );
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();

@@ -125,6 +125,9 @@ pub fn load_frozen(dir: &FrozenDir, count: usize) -> Result<Vec<FrozenLayer>, Fr
         .collect()
 }
 
+/// Sees environment `i` and the base action it took after each of its base steps.
+pub type OnBaseStep<'a> = dyn FnMut(usize, &[f32], &dyn Environment) + 'a;
+
 /// What one decision of the layer above a stack acts on.
 pub struct Stepping<'a> {
     /// The environments stepped together.
@@ -136,8 +139,7 @@ pub struct Stepping<'a> {
     /// Threads that step the base environments (the policy forwards stay on this one; the
     /// result does not depend on it).
     pub threads: usize,
-    /// Sees environment `i` after each of its base steps.
-    pub on_base_step: &'a mut dyn FnMut(usize, &dyn Environment),
+    pub on_base_step: &'a mut OnBaseStep<'a>,
 }
 
 /// The frozen layers below the one being trained, bottom first (empty: a flat run).
@@ -214,8 +216,9 @@ impl FrozenStack {
         let n = at.obs.len();
         if level == 0 {
             step_base(&mut at.envs[..n], at.obs, actions, at.threads);
+            let m = actions.len() / n.max(1);
             for (i, env) in at.envs[..n].iter().enumerate() {
-                (at.on_base_step)(i, env.as_ref());
+                (at.on_base_step)(i, &actions[i * m..(i + 1) * m], env.as_ref());
             }
             return Ok(());
         }
@@ -378,7 +381,7 @@ mod tests {
         let mut obs = vec![vec![0.0, 0.0]; 3];
         let mut seen = vec![0usize; 3];
         let mut rng = Rng::new(3);
-        let mut count_steps = |i: usize, _: &dyn Environment| seen[i] += 1;
+        let mut count_steps = |i: usize, _: &[f32], _: &dyn Environment| seen[i] += 1;
         let mut at = Stepping {
             envs: &mut envs,
             obs: &mut obs,
@@ -468,7 +471,7 @@ mod tests {
                 obs: &mut obs,
                 rng: &mut Rng::new(seed),
                 threads: 1,
-                on_base_step: &mut |_, _| {},
+                on_base_step: &mut |_, _, _| {},
             };
             stack.step(&mut at, &[0.3, -0.6]).unwrap();
             obs[0].clone()

@@ -11,6 +11,7 @@ pub mod env;
 pub mod hierarchy;
 pub mod rollout;
 pub mod state_norm;
+pub mod task;
 pub mod worker;
 
 pub use env::{EnvError, Environment};

@@ -189,7 +189,7 @@ impl Collector {
                 obs: &mut next,
                 rng: &mut self.rng,
                 threads: self.config.env_threads,
-                on_base_step: &mut |_, _| {},
+                on_base_step: &mut |_, _, _| {},
             };
             self.stack.step(&mut at, &actions)?;
             for (i, (next, slot)) in next.into_iter().zip(self.slots.iter_mut()).enumerate() {
@@ -395,7 +395,7 @@ impl SkillRollouts<'_> {
                 obs: &mut obs,
                 rng: lower_rng,
                 threads: self.threads,
-                on_base_step: &mut |i, env| paths[i].push(select(part, env)),
+                on_base_step: &mut |i, _, env| paths[i].push(select(part, env)),
             };
             self.stack.step(&mut at, &actions)?;
         }

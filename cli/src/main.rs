@@ -6,6 +6,7 @@
 
 mod bench;
 mod cluster;
+mod task;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -20,6 +21,7 @@ use strata_cli::process::{self, ENVIRONMENT, EXIT_CODES, Ended};
 use strata_cli::up::{UpArgs, up};
 use strata_core::{Config, EpochMetrics, RunDir};
 use strata_learner::composability;
+use strata_learner::goals::{self, Goals};
 use strata_learner::run::Progress;
 use strata_learner::{RunOptions, RunOutcome};
 
@@ -53,6 +55,9 @@ enum Command {
     /// Time one default epoch's phases, or the transport (`strata bench transport`); print
     /// JSON.
     Bench(bench::BenchArgs),
+    /// Learn a task with a reward (`[task]`) on a run's frozen skills, or flat SAC.
+    #[command(after_help = format!("{ENVIRONMENT}\n\n{EXIT_CODES}"))]
+    Task(task::TaskArgs),
     /// Evaluate a finished run's frozen skills.
     #[command(subcommand)]
     Eval(EvalCommand),
@@ -101,12 +106,36 @@ enum EvalCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Zero-shot goal reaching: for each goal, run the skill the discriminator names for it
+    /// from the start, beside a random skill and the best of 64 sampled skills.
+    Goals {
+        /// The run directory (`strata train --out`, or a cluster run's directory).
+        run_dir: PathBuf,
+        /// The frozen layer to evaluate (default: the top one).
+        #[arg(long)]
+        layer: Option<usize>,
+        /// Goals, one per line, whitespace-separated coordinates of what the discriminator
+        /// sees (default: --sample 64).
+        #[arg(long, value_name = "FILE", conflicts_with = "sample")]
+        goals: Option<PathBuf>,
+        /// Sample this many goals uniformly in the nav or maze box.
+        #[arg(long, value_name = "N")]
+        sample: Option<usize>,
+        /// A goal is reached when the skill ends within this distance of it.
+        #[arg(long, default_value_t = 0.1)]
+        radius: f64,
+        /// Print JSON: {"discriminator": {"success_rate", "mean_final_distance"}, "random",
+        /// "oracle", "goals": [...], ...}.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
     process::init();
     process::exit(match Cli::parse().command {
         Command::Train(args) => train(args),
+        Command::Task(args) => task::task(args),
         Command::Up(args) => up(args),
         Command::Worker(args) => strata_cli::worker::worker(args),
         Command::Run(args) => cluster::run(args),
@@ -118,7 +147,65 @@ fn main() -> ExitCode {
             starts,
             json,
         }) => evaluate_composability(&run_dir, layer, starts, json).map(|()| Ended::Finished),
+        Command::Eval(EvalCommand::Goals {
+            run_dir,
+            layer,
+            goals,
+            sample,
+            radius,
+            json,
+        }) => {
+            evaluate_goals(&run_dir, layer, goals, sample, radius, json).map(|()| Ended::Finished)
+        }
     })
+}
+
+fn evaluate_goals(
+    run_dir: &Path,
+    layer: Option<usize>,
+    file: Option<PathBuf>,
+    sample: Option<usize>,
+    radius: f64,
+    json: bool,
+) -> Result<()> {
+    let goals = match file {
+        Some(path) => {
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let config = Config::load(&RunDir::new(run_dir).config(), &[])
+                .with_context(|| format!("{} is not a run directory", run_dir.display()))?;
+            let dim = config.disc_selector()?.dim();
+            Goals::Given(
+                composability::read_points(&text, dim)
+                    .with_context(|| path.display().to_string())?,
+            )
+        }
+        None => Goals::Sample(sample.unwrap_or(64)),
+    };
+    let report = goals::evaluate(run_dir, layer, goals, radius)
+        .with_context(|| format!("goals of {}", run_dir.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!(
+        "layer {}: {} goals, reached within {} after {} base steps from the start",
+        report.layer,
+        report.goals.len(),
+        report.radius,
+        report.base_steps
+    );
+    for (name, r) in [
+        ("the discriminator's skill", &report.discriminator),
+        ("a random skill", &report.random),
+        ("the best of 64 skills", &report.oracle),
+    ] {
+        println!(
+            "  {name:<26} success {:.2}  mean final distance {:.3}",
+            r.success_rate, r.mean_final_distance
+        );
+    }
+    Ok(())
 }
 
 fn evaluate_composability(
@@ -135,7 +222,7 @@ fn evaluate_composability(
                 .with_context(|| format!("{} is not a run directory", run_dir.display()))?;
             let dim = env::build(&config.env)?.state().len();
             Some(
-                composability::read_starts(&text, dim)
+                composability::read_points(&text, dim)
                     .with_context(|| path.display().to_string())?,
             )
         }
@@ -180,6 +267,25 @@ fn evaluate_composability(
     Ok(())
 }
 
+/// A flag the first Ctrl-C sets (the run stops after its current `unit`, with a checkpoint);
+/// a second one exits at once.
+fn stop_on_ctrl_c(unit: &'static str) -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        // Ignore write errors: stderr may be a pipe that the same Ctrl-C just closed.
+        let _ = writeln!(
+            std::io::stderr(),
+            "\nstopping after this {unit} (checkpoint kept; Ctrl-C again to abort now)"
+        );
+    })
+    .context("installing the Ctrl-C handler")?;
+    Ok(stop)
+}
+
 fn train(args: TrainArgs) -> Result<Ended> {
     let TrainArgs {
         config,
@@ -210,19 +316,7 @@ fn train(args: TrainArgs) -> Result<Ended> {
         // clap requires --config unless --resume.
         (None, None) => anyhow::bail!("strata train needs --config FILE or --resume DIR"),
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    ctrlc::set_handler(move || {
-        if flag.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-        // Ignore write errors: stderr may be a pipe that the same Ctrl-C just closed.
-        let _ = writeln!(
-            std::io::stderr(),
-            "\nstopping after this epoch (checkpoint kept; Ctrl-C again to abort now)"
-        );
-    })
-    .context("installing the Ctrl-C handler")?;
+    let stop = stop_on_ctrl_c("epoch")?;
     let opts = RunOptions {
         out: out.clone(),
         resume: resuming,

@@ -35,7 +35,7 @@ pub enum ConfigError {
     },
 }
 
-fn invalid(key: &str, message: impl Into<String>) -> ConfigError {
+pub(crate) fn invalid(key: &str, message: impl Into<String>) -> ConfigError {
     ConfigError::Invalid {
         key: key.into(),
         message: message.into(),
@@ -73,6 +73,8 @@ pub mod limits {
     /// `skills.length`, `skills.episode_length` (in a layer's decisions).
     pub const SKILL_LENGTH: usize = 1_000_000;
     pub const EVAL_ROLLOUTS: usize = 100_000;
+    /// A task learner's `train.steps`, in base-environment steps.
+    pub const TASK_STEPS: u64 = 100_000_000;
     pub const CHECKPOINTS_KEPT: usize = 1000;
     /// Layers of a hierarchy.
     pub const LAYERS: usize = 16;
@@ -469,6 +471,47 @@ impl Default for SacConfig {
     }
 }
 
+impl SacConfig {
+    /// Impossible values, named by key (`sac.*`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        hidden("sac.hidden", &self.hidden)?;
+        rate("sac.lr", self.lr)?;
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return Err(invalid(
+                "sac.gamma",
+                format!("must be in [0, 1], got {}", self.gamma),
+            ));
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return Err(invalid(
+                "sac.tau",
+                format!("must be in (0, 1], got {}", self.tau),
+            ));
+        }
+        positive("sac.batch_size", self.batch_size)?;
+        positive("sac.buffer_size", self.buffer_size)?;
+        if self.batch_size > self.buffer_size {
+            return Err(invalid(
+                "sac.batch_size",
+                format!(
+                    "{} is larger than sac.buffer_size ({})",
+                    self.batch_size, self.buffer_size
+                ),
+            ));
+        }
+        if !(self.actor_init_scale >= 0.0 && self.actor_init_scale.is_finite()) {
+            return Err(invalid(
+                "sac.actor_init_scale",
+                format!("must be >= 0 and finite, got {}", self.actor_init_scale),
+            ));
+        }
+        if self.log_std_min.partial_cmp(&self.log_std_max) != Some(std::cmp::Ordering::Less) {
+            return Err(invalid("sac.log_std_min", "must be below sac.log_std_max"));
+        }
+        Ok(())
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AlphaScheduleKind {
@@ -504,6 +547,36 @@ impl Default for AlphaConfig {
             period: 4000,
             target_entropy: None,
         }
+    }
+}
+
+impl AlphaConfig {
+    /// Impossible values, named by key (`alpha.*`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.initial > 0.0 && self.initial.is_finite()) {
+            return Err(invalid(
+                "alpha.initial",
+                format!("must be positive, got {}", self.initial),
+            ));
+        }
+        if matches!(
+            self.schedule,
+            AlphaScheduleKind::Linear | AlphaScheduleKind::Cyclical
+        ) {
+            if !(self.final_value >= 0.0 && self.final_value.is_finite()) {
+                return Err(invalid(
+                    "alpha.final_value",
+                    format!("must be >= 0, got {}", self.final_value),
+                ));
+            }
+            if self.anneal_steps == 0 {
+                return Err(invalid("alpha.anneal_steps", "must be at least 1"));
+            }
+        }
+        if self.schedule == AlphaScheduleKind::Cyclical && self.period == 0 {
+            return Err(invalid("alpha.period", "must be at least 1"));
+        }
+        Ok(())
     }
 }
 
@@ -604,47 +677,64 @@ pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<
     Ok(())
 }
 
+/// TOML text with `--set` overrides applied, checked for non-finite numbers and read into
+/// `T` (a skill or a task config; unknown keys are `T`'s to refuse).
+pub(crate) fn parse_with_overrides<T: serde::de::DeserializeOwned>(
+    text: &str,
+    overrides: &[String],
+) -> Result<T, ConfigError> {
+    toml::Value::Table(table_with_overrides(text, overrides)?)
+        .try_into()
+        .map_err(ConfigError::Parse)
+}
+
+/// The TOML tree of `text` with `--set` overrides applied, every number finite.
+pub(crate) fn table_with_overrides(
+    text: &str,
+    overrides: &[String],
+) -> Result<toml::Table, ConfigError> {
+    if text.len() > limits::CONFIG_BYTES {
+        return Err(ConfigError::TooLarge(format!(
+            "{} bytes of config, more than {}",
+            text.len(),
+            limits::CONFIG_BYTES
+        )));
+    }
+    let mut table: toml::Table = toml::from_str(text)?;
+    apply_overrides(&mut table, overrides)?;
+    check_finite("", &toml::Value::Table(table.clone()))?;
+    // `env.kind` defaults to nav, like every other key defaults (serde cannot default a tag).
+    if let Some(env) = table.get_mut("env").and_then(|e| e.as_table_mut()) {
+        env.entry("kind")
+            .or_insert_with(|| toml::Value::String("nav".into()));
+    }
+    Ok(table)
+}
+
+/// A config file's text (a regular file, at most [`limits::CONFIG_BYTES`]).
+pub(crate) fn read_config_file(path: &std::path::Path) -> Result<String, ConfigError> {
+    crate::fs::read_regular_text(path, limits::CONFIG_BYTES as u64).map_err(|source| {
+        ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        }
+    })
+}
+
 impl Config {
     /// Parse TOML text with overrides, then validate. Reads no file: a maze layout must be
     /// built in or inline (see [`Self::load`]).
     pub fn from_toml(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
-        let config = Self::parse(text, overrides)?;
+        let config = parse_with_overrides::<Self>(text, overrides)?;
         config.validate()?;
         Ok(config)
-    }
-
-    fn parse(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
-        if text.len() > limits::CONFIG_BYTES {
-            return Err(ConfigError::TooLarge(format!(
-                "{} bytes of config, more than {}",
-                text.len(),
-                limits::CONFIG_BYTES
-            )));
-        }
-        let mut table: toml::Table = toml::from_str(text)?;
-        apply_overrides(&mut table, overrides)?;
-        check_finite("", &toml::Value::Table(table.clone()))?;
-        // `env.kind` defaults to nav, like every other key defaults (serde cannot default a tag).
-        if let Some(env) = table.get_mut("env").and_then(|e| e.as_table_mut()) {
-            env.entry("kind")
-                .or_insert_with(|| toml::Value::String("nav".into()));
-        }
-        toml::Value::Table(table)
-            .try_into()
-            .map_err(ConfigError::Parse)
     }
 
     /// A config file with overrides: the files it names (a maze layout) are read into it,
     /// then it is validated.
     pub fn load(path: &std::path::Path, overrides: &[String]) -> Result<Self, ConfigError> {
-        let text =
-            crate::fs::read_regular_text(path, limits::CONFIG_BYTES as u64).map_err(|source| {
-                ConfigError::Io {
-                    path: path.display().to_string(),
-                    source,
-                }
-            })?;
-        let mut config = Self::parse(&text, overrides)?;
+        let text = read_config_file(path)?;
+        let mut config = parse_with_overrides::<Self>(&text, overrides)?;
         config.env.inline_files()?;
         config.validate()?;
         Ok(config)
@@ -933,65 +1023,8 @@ impl Config {
         if matches!(self.reward.kind, RewardKind::Thesis | RewardKind::Expected) {
             positive("reward.prior_samples", self.reward.prior_samples)?;
         }
-        let q = &self.sac;
-        hidden("sac.hidden", &q.hidden)?;
-        rate("sac.lr", q.lr)?;
-        if !(0.0..=1.0).contains(&q.gamma) {
-            return Err(invalid(
-                "sac.gamma",
-                format!("must be in [0, 1], got {}", q.gamma),
-            ));
-        }
-        if !(q.tau > 0.0 && q.tau <= 1.0) {
-            return Err(invalid(
-                "sac.tau",
-                format!("must be in (0, 1], got {}", q.tau),
-            ));
-        }
-        positive("sac.batch_size", q.batch_size)?;
-        positive("sac.buffer_size", q.buffer_size)?;
-        if q.batch_size > q.buffer_size {
-            return Err(invalid(
-                "sac.batch_size",
-                format!(
-                    "{} is larger than sac.buffer_size ({})",
-                    q.batch_size, q.buffer_size
-                ),
-            ));
-        }
-        if !(q.actor_init_scale >= 0.0 && q.actor_init_scale.is_finite()) {
-            return Err(invalid(
-                "sac.actor_init_scale",
-                format!("must be >= 0 and finite, got {}", q.actor_init_scale),
-            ));
-        }
-        if q.log_std_min.partial_cmp(&q.log_std_max) != Some(std::cmp::Ordering::Less) {
-            return Err(invalid("sac.log_std_min", "must be below sac.log_std_max"));
-        }
-        let a = &self.alpha;
-        if !(a.initial > 0.0 && a.initial.is_finite()) {
-            return Err(invalid(
-                "alpha.initial",
-                format!("must be positive, got {}", a.initial),
-            ));
-        }
-        if matches!(
-            a.schedule,
-            AlphaScheduleKind::Linear | AlphaScheduleKind::Cyclical
-        ) {
-            if !(a.final_value >= 0.0 && a.final_value.is_finite()) {
-                return Err(invalid(
-                    "alpha.final_value",
-                    format!("must be >= 0, got {}", a.final_value),
-                ));
-            }
-            if a.anneal_steps == 0 {
-                return Err(invalid("alpha.anneal_steps", "must be at least 1"));
-            }
-        }
-        if a.schedule == AlphaScheduleKind::Cyclical && a.period == 0 {
-            return Err(invalid("alpha.period", "must be at least 1"));
-        }
+        self.sac.validate()?;
+        self.alpha.validate()?;
         positive("eval.rollouts", self.eval.rollouts)?;
         if !(self.eval.cell > 0.0 && self.eval.cell.is_finite()) {
             return Err(invalid(
@@ -1095,7 +1128,7 @@ fn at_most(key: &str, v: usize, max: usize) -> Result<(), ConfigError> {
     }
 }
 
-fn positive(key: &str, v: usize) -> Result<(), ConfigError> {
+pub(crate) fn positive(key: &str, v: usize) -> Result<(), ConfigError> {
     if v == 0 {
         Err(invalid(key, "must be at least 1, got 0"))
     } else {

@@ -1,5 +1,5 @@
 //! What every strata process shares, and nothing that needs MuJoCo, candle or shared memory:
-//! the run configuration ([`config`]), what each environment is ([`env`]: its settings,
+//! the run configuration ([`config`]) and a task's ([`task`]), what each environment is ([`env`]: its settings,
 //! shapes and named parts, known without building it), the skill prior ([`skill`]), the
 //! seedable random streams ([`rng`]), the run directory's layout ([`run_dir`]) and the files
 //! in it ([`metrics`], [`summary`], [`frozen`]), and the checksum strata's blobs carry
@@ -15,6 +15,7 @@ pub mod rng;
 pub mod run_dir;
 pub mod skill;
 pub mod summary;
+pub mod task;
 
 pub use config::{Config, ConfigError};
 pub use env::{EnvConfig, EnvKind};

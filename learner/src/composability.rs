@@ -6,19 +6,19 @@
 //! `sqrt(mean_s |d_s - mean d|^2)`. The score is the mean of that over skills divided by
 //! the mean displacement length: 0 when every start gives the same displacement.
 
-use crate::run::{RunError, frozen_layer};
+use crate::run::{RunError, frozen_skills};
 use serde::Serialize;
 use std::path::Path;
 use strata_actor::rollout::{SkillRollouts, Starts};
 use strata_actor::{Environment, env};
 use strata_core::{Config, EnvConfig, Rng, RunDir};
 
-/// A start-states file that cannot be read as one.
+/// A file of points (start states, goals) that cannot be read as one.
 #[derive(Debug, PartialEq, thiserror::Error)]
-pub enum StartsError {
+pub enum PointsError {
     #[error("line {line}: `{token}` is not a number")]
     NotANumber { line: usize, token: String },
-    #[error("line {line}: {found} numbers, the environment's state has {dim}")]
+    #[error("line {line}: {found} numbers, expected {dim}")]
     Length {
         line: usize,
         found: usize,
@@ -26,7 +26,7 @@ pub enum StartsError {
     },
     #[error("line {line}: not finite")]
     NotFinite { line: usize },
-    #[error("no start states")]
+    #[error("no points in the file")]
     Empty,
 }
 
@@ -87,8 +87,9 @@ pub fn default_starts(env: &mut dyn Environment, seed: u64) -> Vec<Vec<f64>> {
     starts
 }
 
-/// Read start states, one per line, whitespace-separated numbers; `#` starts a comment.
-pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, StartsError> {
+/// Read points (start states, goals), one per line, whitespace-separated numbers; `#` starts
+/// a comment.
+pub fn read_points(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, PointsError> {
     let mut starts = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line_no = i + 1;
@@ -99,26 +100,26 @@ pub fn read_starts(text: &str, dim: usize) -> Result<Vec<Vec<f64>>, StartsError>
         let s = line
             .split_whitespace()
             .map(|t| {
-                t.parse::<f64>().map_err(|_| StartsError::NotANumber {
+                t.parse::<f64>().map_err(|_| PointsError::NotANumber {
                     line: line_no,
                     token: t.into(),
                 })
             })
             .collect::<Result<Vec<_>, _>>()?;
         if s.len() != dim {
-            return Err(StartsError::Length {
+            return Err(PointsError::Length {
                 line: line_no,
                 found: s.len(),
                 dim,
             });
         }
         if s.iter().any(|v| !v.is_finite()) {
-            return Err(StartsError::NotFinite { line: line_no });
+            return Err(PointsError::NotFinite { line: line_no });
         }
         starts.push(s);
     }
     if starts.is_empty() {
-        return Err(StartsError::Empty);
+        return Err(PointsError::Empty);
     }
     Ok(starts)
 }
@@ -135,21 +136,7 @@ pub fn evaluate(
         return Err(RunError::NotARun(run_dir.to_path_buf()));
     }
     let config = Config::load(&config_path, &[])?;
-    let k = layer.unwrap_or(config.num_layers());
-    if k == 0 || k > config.num_layers() {
-        return Err(RunError::Layer(format!(
-            "layer {k} does not exist; the run has {}",
-            config.num_layers()
-        )));
-    }
-    let frozen = run.frozen();
-    if !frozen.entries()?.iter().any(|e| e.layer == k) {
-        return Err(RunError::Layer(format!(
-            "layer {k} of {} is not frozen yet (finish training it first)",
-            run_dir.display()
-        )));
-    }
-    let (top, stack) = frozen_layer(&config, run_dir, k)?;
+    let (k, top, stack) = frozen_skills(&config, run_dir, layer)?;
     let layer_config = config.layer(k);
     let mut env = env::build(&config.env)?;
     let starts = match starts {
@@ -262,13 +249,13 @@ mod tests {
         assert_eq!(starts.len(), 9, "{starts:?}");
         assert!(starts.contains(&vec![0.0, 0.0]) && starts.contains(&vec![-0.5, 0.5]));
         assert_eq!(
-            read_starts("0 0\n# far away\n0.9 -0.9  \n\n", 2).unwrap(),
+            read_points("0 0\n# far away\n0.9 -0.9  \n\n", 2).unwrap(),
             vec![vec![0.0, 0.0], vec![0.9, -0.9]]
         );
-        let e = read_starts("0 0 0\n", 2).unwrap_err().to_string();
+        let e = read_points("0 0 0\n", 2).unwrap_err().to_string();
         assert!(e.contains("line 1: 3 numbers"), "{e}");
-        let e = read_starts("0 x\n", 2).unwrap_err().to_string();
+        let e = read_points("0 x\n", 2).unwrap_err().to_string();
         assert!(e.contains("`x`"), "{e}");
-        assert_eq!(read_starts("", 2), Err(StartsError::Empty));
+        assert_eq!(read_points("", 2), Err(PointsError::Empty));
     }
 }

@@ -43,6 +43,22 @@ fn log_density_of_terms(u: &[f32], log_jac: f32, mu: &[f32], sigma: f64) -> f64 
     -0.5 * quad - u.len() as f64 * (sigma.ln() + HALF_LN_TAU) - log_jac as f64
 }
 
+/// `E[tanh(u)]`, `u ~ N(mu, sigma^2)`, by 5-point Gauss-Hermite quadrature.
+pub fn tanh_gaussian_mean(mu: f64, sigma: f64) -> f64 {
+    const NODES: [(f64, f64); 5] = [
+        (0.0, 0.945_308_720_482_942),
+        (0.958_572_464_613_819, 0.393_619_323_152_241),
+        (-0.958_572_464_613_819, 0.393_619_323_152_241),
+        (2.020_182_870_456_086, 0.019_953_242_059_046),
+        (-2.020_182_870_456_086, 0.019_953_242_059_046),
+    ];
+    NODES
+        .iter()
+        .map(|(x, w)| w * (mu + std::f64::consts::SQRT_2 * sigma * x).tanh())
+        .sum::<f64>()
+        / std::f64::consts::PI.sqrt()
+}
+
 /// `log sum_k exp(l_k)` of a row of logits, without overflow.
 pub fn log_sum_exp(logits: &[f32]) -> f32 {
     let max = logits.iter().copied().fold(f32::MIN, f32::max);
@@ -180,6 +196,15 @@ impl Checkpointable for Discriminator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gauss_hermite_mean_of_tanh() {
+        assert!(tanh_gaussian_mean(0.0, 0.1).abs() < 1e-12);
+        // Small sigma: close to tanh(mu); large mu: close to 1.
+        assert!((tanh_gaussian_mean(0.5, 0.01) - 0.5f64.tanh()).abs() < 1e-4);
+        assert!(tanh_gaussian_mean(5.0, 0.1) > 0.999);
+    }
+
     use candle_core::D;
     use strata_nn::matrix;
 

@@ -5,7 +5,7 @@
 //! [`reward`] (the intrinsic reward), [`learner`] (one cDIAYN epoch), [`run`] (the
 //! layers of a run, each layer's epoch loop, checkpoints and freezing), [`local`] and
 //! [`remote`] (the in-process actor of `strata train`, and actor processes over shared
-//! memory).
+//! memory), [`task`] (SAC on a task's reward, flat or choosing frozen skills: `strata task`).
 
 pub mod adam;
 pub mod alpha;
@@ -14,6 +14,7 @@ pub mod composability;
 pub mod discriminator;
 pub mod eval;
 pub mod figures;
+pub mod goals;
 pub mod learner;
 pub mod local;
 pub mod metrics;
@@ -23,6 +24,7 @@ pub mod reward;
 pub mod run;
 pub mod sac;
 pub mod snapshot;
+pub mod task;
 pub mod tensorboard;
 
 pub use learner::Learner;

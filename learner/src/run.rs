@@ -206,6 +206,36 @@ pub fn frozen_layer(
     Ok((top, stack_of(config, layers)?))
 }
 
+/// Frozen layer `layer` (default: the top one) of the run in `run_dir` that `config` describes,
+/// with the stack below it; refused, naming the layer, where the run has no such layer or has
+/// not frozen it yet.
+pub fn frozen_skills(
+    config: &Config,
+    run_dir: &Path,
+    layer: Option<usize>,
+) -> Result<(usize, FrozenLayer, Arc<FrozenStack>), RunError> {
+    let count = config.num_layers();
+    let k = layer.unwrap_or(count);
+    if k == 0 || k > count {
+        return Err(RunError::Layer(format!(
+            "layer {k} does not exist; the run has {count}"
+        )));
+    }
+    if !RunDir::new(run_dir)
+        .frozen()
+        .entries()?
+        .iter()
+        .any(|e| e.layer == k)
+    {
+        return Err(RunError::Layer(format!(
+            "layer {k} of {} is not frozen yet (finish training it first)",
+            run_dir.display()
+        )));
+    }
+    let (top, stack) = frozen_layer(config, run_dir, k)?;
+    Ok((k, top, stack))
+}
+
 fn stack_of(config: &Config, layers: Vec<FrozenLayer>) -> Result<Arc<FrozenStack>, RunError> {
     for l in &layers {
         l.meta.check_against(config)?;
@@ -284,7 +314,8 @@ fn open_run(config: Option<Config>, run: &RunDir, fresh: bool) -> Result<Config,
     Ok(config)
 }
 
-fn create_empty(dir: &Path) -> Result<(), RunError> {
+/// `dir`, created if absent; refused if it holds anything.
+pub(crate) fn create_empty(dir: &Path) -> Result<(), RunError> {
     if dir.exists()
         && std::fs::read_dir(dir)
             .map_err(io_err(dir))?

@@ -3,6 +3,7 @@
 
 mod canvas;
 
+use crate::discriminator::tanh_gaussian_mean;
 use crate::eval::{Evaluator, Paths};
 use crate::learner::Learner;
 use canvas::{BLACK, Canvas, GREY, LIGHT, Panel, diverging, fmt, hue};
@@ -13,6 +14,7 @@ use strata_actor::{EnvError, env};
 use strata_core::config::{Config, ConfigError};
 use strata_core::env::{EnvConfig, Selector, Wall};
 use strata_core::run_dir::{Figure, LayerDir};
+use strata_core::task::TaskMetrics;
 use strata_core::{EpochMetrics, Rng, SkillPrior};
 
 #[derive(Debug, thiserror::Error)]
@@ -340,22 +342,6 @@ fn discriminator_map(
     Ok(c.save(&layer.figure(Figure::Discriminator))?)
 }
 
-/// `E[tanh(u)]`, `u ~ N(mu, sigma^2)`, by 5-point Gauss-Hermite quadrature.
-fn tanh_gaussian_mean(mu: f64, sigma: f64) -> f64 {
-    const NODES: [(f64, f64); 5] = [
-        (0.0, 0.945_308_720_482_942),
-        (0.958_572_464_613_819, 0.393_619_323_152_241),
-        (-0.958_572_464_613_819, 0.393_619_323_152_241),
-        (2.020_182_870_456_086, 0.019_953_242_059_046),
-        (-2.020_182_870_456_086, 0.019_953_242_059_046),
-    ];
-    NODES
-        .iter()
-        .map(|(x, w)| w * (mu + std::f64::consts::SQRT_2 * sigma * x).tanh())
-        .sum::<f64>()
-        / std::f64::consts::PI.sqrt()
-}
-
 fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), FigureError> {
     type Get = fn(&EpochMetrics) -> Option<f64>;
     let series: [(&str, Get); 8] = [
@@ -368,12 +354,59 @@ fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), FigureError> {
         ("actor loss", |m| Some(m.actor_loss)),
         ("policy entropy", |m| Some(m.entropy)),
     ];
+    panels(path, "epoch", &points(rows, |m| m.epoch as f64, &series))
+}
+
+/// A task run's learning curves against base-environment steps.
+pub fn task_curves(path: &Path, rows: &[TaskMetrics]) -> Result<(), FigureError> {
+    type Get = fn(&TaskMetrics) -> Option<f64>;
+    let series: [(&str, Get); 8] = [
+        ("success rate", |m| m.success_rate),
+        ("evaluation return", |m| Some(m.eval_return)),
+        ("training return", |m| m.train_return),
+        ("final distance to goal", |m| m.final_distance),
+        ("alpha", |m| Some(m.alpha)),
+        ("critic loss", |m| Some(m.critic_loss)),
+        ("actor loss", |m| Some(m.actor_loss)),
+        ("policy entropy", |m| Some(m.entropy)),
+    ];
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|source| FigureError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    let series = points(rows, |m| m.env_steps as f64, &series);
+    panels(path, "env steps", &series)
+}
+
+/// Each named series as `(x, y)` points of the rows that have a value.
+#[allow(clippy::type_complexity)]
+fn points<'a, T>(
+    rows: &[T],
+    x: fn(&T) -> f64,
+    series: &[(&'a str, fn(&T) -> Option<f64>)],
+) -> Vec<(&'a str, Vec<(f64, f64)>)> {
+    series
+        .iter()
+        .map(|(name, get)| {
+            let pts = rows
+                .iter()
+                .filter_map(|m| get(m).map(|v| (x(m), v)))
+                .collect();
+            (*name, pts)
+        })
+        .collect()
+}
+
+/// Up to eight line plots, four to a row, each against `x_label`.
+fn panels(
+    path: &Path,
+    x_label: &str,
+    series: &[(&str, Vec<(f64, f64)>)],
+) -> Result<(), FigureError> {
     let mut c = Canvas::new(1400, 680);
-    for (i, (name, get)) in series.iter().enumerate() {
-        let pts: Vec<(f64, f64)> = rows
-            .iter()
-            .filter_map(|m| get(m).map(|v| (m.epoch as f64, v)))
-            .collect();
+    for (i, (name, pts)) in series.iter().enumerate() {
         let (col, row) = (i % 4, i / 4);
         let (left, top, w, h) = (
             70.0 + col as f64 * 340.0,
@@ -414,7 +447,7 @@ fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), FigureError> {
             c.line((x0, y0), (x1, y1), 2.0, [30, 90, 180], 1.0);
         }
         p.axes(&mut c, name);
-        c.text(left + w / 2.0 - 20.0, top + h + 16.0, "epoch", 1, GREY);
+        c.text(left + w / 2.0 - 20.0, top + h + 16.0, x_label, 1, GREY);
         if let Some(last) = pts.last() {
             c.text(
                 left + 4.0,
@@ -426,17 +459,4 @@ fn curves(path: &Path, rows: &[EpochMetrics]) -> Result<(), FigureError> {
         }
     }
     Ok(c.save(path)?)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn gauss_hermite_mean_of_tanh() {
-        assert!(tanh_gaussian_mean(0.0, 0.1).abs() < 1e-12);
-        // Small sigma: close to tanh(mu); large mu: close to 1.
-        assert!((tanh_gaussian_mean(0.5, 0.01) - 0.5f64.tanh()).abs() < 1e-4);
-        assert!(tanh_gaussian_mean(5.0, 0.1) > 0.999);
-    }
 }

@@ -1,0 +1,115 @@
+//! `strata task`: learn a task with a reward, on frozen skills or flat.
+
+use anyhow::{Context, Result};
+use std::io::Write;
+use std::path::PathBuf;
+use strata_cli::process::Ended;
+use strata_core::task::TaskConfig;
+use strata_learner::task::{NewTaskRun, TaskOptions, TaskOutcome, run_task};
+
+#[derive(clap::Args)]
+pub struct TaskArgs {
+    /// The task's TOML config (`[env]`, `[task]`, `[train]`, `[sac]`, ...).
+    #[arg(long, required_unless_present = "resume")]
+    config: Option<PathBuf>,
+    /// Act with the frozen skills of this run directory (`strata train --out`): a SAC
+    /// manager chooses a skill, held for its skill length.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "flat")]
+    skills: Option<PathBuf>,
+    /// The frozen layer whose skills the manager chooses (default: the top one).
+    #[arg(long, requires = "skills")]
+    layer: Option<usize>,
+    /// Plain SAC on the environment's own actions, with the same budget (the baseline).
+    #[arg(long, required_unless_present_any = ["skills", "resume"])]
+    flat: bool,
+    /// Override a config key, e.g. --set train.steps=20000 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Seed of the run (same as --set seed=N).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Run directory; default runs/task-<config name>-<flat|skills>-seed<N>.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the task run in this directory from its latest checkpoint.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "set", "seed", "out", "skills", "flat"])]
+    resume: Option<PathBuf>,
+    /// Stop, resumably, once this many evaluations are done in total (exit code 3).
+    #[arg(long, value_name = "EPOCHS")]
+    stop_after: Option<usize>,
+    /// No line per evaluation.
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn task(args: TaskArgs) -> Result<Ended> {
+    let TaskArgs {
+        config,
+        skills,
+        layer,
+        flat: _,
+        mut set,
+        seed,
+        out,
+        resume,
+        stop_after,
+        quiet,
+    } = args;
+    let (new, out) = match (resume, config) {
+        (Some(dir), _) => (None, dir),
+        (None, Some(path)) => {
+            if let Some(s) = seed {
+                set.push(format!("seed={s}"));
+            }
+            let config = TaskConfig::load(&path, &set)
+                .with_context(|| format!("loading {}", path.display()))?;
+            let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("task");
+            let how = if skills.is_some() { "skills" } else { "flat" };
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from("runs").join(format!("task-{name}-{how}-seed{}", config.seed))
+            });
+            let skills = skills.map(|dir| (dir, layer));
+            (Some(NewTaskRun { config, skills }), out)
+        }
+        (None, None) => anyhow::bail!("strata task needs --config FILE or --resume DIR"),
+    };
+    let stop = crate::stop_on_ctrl_c("evaluation")?;
+    let opts = TaskOptions {
+        out: out.clone(),
+        stop_after,
+        stop,
+    };
+    let mut on_epoch = |m: &strata_core::task::TaskMetrics, epochs: usize| {
+        if quiet {
+            return;
+        }
+        let success = m
+            .success_rate
+            .map(|s| format!(" success {s:.2}"))
+            .unwrap_or_default();
+        let _ = writeln!(
+            std::io::stderr(),
+            "epoch {}/{epochs} env steps {} return {:.2}{success} ({:.2} s)",
+            m.epoch,
+            m.env_steps,
+            m.eval_return,
+            m.time_s
+        );
+    };
+    match run_task(new, &opts, &mut on_epoch)
+        .with_context(|| format!("task run {}", out.display()))?
+    {
+        TaskOutcome::Finished(summary) => {
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            eprintln!("task run finished: {}", out.display());
+            Ok(Ended::Finished)
+        }
+        TaskOutcome::Stopped { epoch } => {
+            eprintln!(
+                "stopped after evaluation {epoch}; continue with: strata task --resume {}",
+                out.display()
+            );
+            Ok(Ended::Stopped)
+        }
+    }
+}

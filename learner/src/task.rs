@@ -1,0 +1,785 @@
+//! The task learner (`strata task`): SAC on a task's extrinsic reward, acting with base
+//! actions (flat) or choosing skills of a frozen stack (a manager), one decision at a time as
+//! CleanRL's and Stable-Baselines3's SAC do:
+//!
+//! ```text
+//! obs <- env.reset()
+//! until train.steps base-environment steps:
+//!     a <- uniform in [-1, 1]^m            for the first learning_starts decisions
+//!          ~ pi(.|obs)                     after
+//!     (obs', r, terminated, truncated) <- env.step(a)    // r summed over a skill's steps
+//!     replay.add(obs, a, r, obs', terminated)           // a time limit still bootstraps
+//!     after every train_every decisions past learning_starts: sac.steps SAC updates
+//!     obs <- obs', or env.reset() where the episode ended
+//!     every eval_every base steps: an epoch ends with eval_episodes episodes of the
+//!         deterministic policy (return, success rate, final distance to the goal)
+//! ```
+//!
+//! The run directory is `strata train`'s: `config.toml` (the task config), `metrics.csv`,
+//! `tensorboard/`, `checkpoints/`, `figures/curves.png`, `summary.json`; and `learner.json`
+//! (flat, or which skills), with the skills' frozen layers copied under `skills/` so that a
+//! resume needs nothing outside the directory.
+
+use crate::alpha::AlphaSchedule;
+use crate::checkpoint::{self, CheckpointError};
+use crate::figures::{self, FigureError};
+use crate::run::{RunError, create_empty, frozen_stack};
+use crate::sac::{Sac, SacBatch, SacMetrics};
+use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
+use crate::tensorboard::EventWriter;
+use candle_core::{Device, Tensor};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+use strata_actor::FrozenStack;
+use strata_actor::task::{TaskEnv, TaskEnvState, TaskError};
+use strata_core::Rng;
+use strata_core::config::{Config, ConfigError};
+use strata_core::run_dir::{Figure, RunDir};
+use strata_core::task::{TaskConfig, TaskKind, TaskLearnerKind, TaskMetrics, TaskSummary};
+use strata_nn::threads::Threads;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TaskRunError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{0} is not a task run directory (no config.toml and learner.json)")]
+    NotATaskRun(PathBuf),
+    #[error("--skills {}: {message}", run.display())]
+    Skills { run: PathBuf, message: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {source}")]
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    #[error(transparent)]
+    Run(Box<RunError>),
+    #[error(transparent)]
+    Snapshot(Box<SnapshotError>),
+    #[error(transparent)]
+    Checkpoint(Box<CheckpointError>),
+    #[error("figures: {0}")]
+    Figures(Box<FigureError>),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    #[error(
+        "{what} is {value} at decision {decision}; the run stops and the last good checkpoint is kept"
+    )]
+    NonFinite {
+        what: &'static str,
+        value: f64,
+        decision: u64,
+    },
+    #[error("learner_threads = {threads}: could not start the learner's threads: {source}")]
+    Threads {
+        threads: usize,
+        source: std::io::Error,
+    },
+}
+
+macro_rules! boxed_from {
+    ($($variant:ident($error:ty)),* $(,)?) => {
+        $(impl From<$error> for TaskRunError {
+            fn from(e: $error) -> Self {
+                TaskRunError::$variant(Box::new(e))
+            }
+        })*
+    };
+}
+
+boxed_from!(
+    Run(RunError),
+    Snapshot(SnapshotError),
+    Checkpoint(CheckpointError),
+    Figures(FigureError),
+);
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> TaskRunError + '_ {
+    move |source| TaskRunError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Seed streams of the task learner, apart from the skill learner's (1 to 201); a task run
+/// is a process of its own, so that `strata eval composability`'s 301 is no concern.
+const LEARNER_STREAM: u64 = 301;
+const ENV_STREAM: u64 = 302;
+const LOWER_STREAM: u64 = 303;
+const EVAL_STREAM: u64 = 304;
+
+/// A FIFO ring of `(obs, action, reward, obs', terminal)` rows.
+struct TaskReplay {
+    capacity: usize,
+    obs_dim: usize,
+    action_dim: usize,
+    head: usize,
+    len: usize,
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    next_obs: Vec<f32>,
+    terminal: Vec<f32>,
+}
+
+impl TaskReplay {
+    fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
+        Self {
+            capacity,
+            obs_dim,
+            action_dim,
+            head: 0,
+            len: 0,
+            obs: Vec::new(),
+            action: Vec::new(),
+            reward: Vec::new(),
+            next_obs: Vec::new(),
+            terminal: Vec::new(),
+        }
+    }
+
+    fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminal: bool) {
+        let terminal = f32::from(u8::from(terminal));
+        if self.len < self.capacity {
+            self.obs.extend_from_slice(obs);
+            self.action.extend_from_slice(action);
+            self.reward.push(reward);
+            self.next_obs.extend_from_slice(next_obs);
+            self.terminal.push(terminal);
+            self.len += 1;
+            return;
+        }
+        let (i, o, a) = (self.head, self.obs_dim, self.action_dim);
+        self.obs[i * o..(i + 1) * o].copy_from_slice(obs);
+        self.action[i * a..(i + 1) * a].copy_from_slice(action);
+        self.reward[i] = reward;
+        self.next_obs[i * o..(i + 1) * o].copy_from_slice(next_obs);
+        self.terminal[i] = terminal;
+        self.head = (self.head + 1) % self.capacity;
+    }
+
+    /// `n` rows drawn uniformly with replacement, with the actor's noise, as a SAC batch.
+    fn sample(&self, n: usize, rng: &mut Rng) -> SacBatch {
+        let (o, a) = (self.obs_dim, self.action_dim);
+        let mut b = SacBatch {
+            rows: n,
+            input: Vec::with_capacity(n * o),
+            critic_input: Vec::new(),
+            action: Vec::with_capacity(n * a),
+            reward: Vec::with_capacity(n),
+            next_input: Vec::with_capacity(n * o),
+            next_critic_input: Vec::new(),
+            done: Vec::with_capacity(n),
+            noise: Vec::new(),
+            next_noise: Vec::new(),
+        };
+        for _ in 0..n {
+            let i = rng.below(self.len);
+            b.input.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
+            b.action.extend_from_slice(&self.action[i * a..(i + 1) * a]);
+            b.reward.push(self.reward[i]);
+            b.next_input
+                .extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
+            b.done.push(self.terminal[i]);
+        }
+        // The critics see what the actor sees: no skill clock in a task.
+        b.critic_input = b.input.clone();
+        b.next_critic_input = b.next_input.clone();
+        b.noise = rng.normals(n * a);
+        b.next_noise = rng.normals(n * a);
+        b
+    }
+
+    fn columns(&mut self) -> [(&'static str, &mut Vec<f32>, usize); 5] {
+        let (o, a) = (self.obs_dim, self.action_dim);
+        [
+            ("obs", &mut self.obs, o),
+            ("action", &mut self.action, a),
+            ("reward", &mut self.reward, 1),
+            ("next_obs", &mut self.next_obs, o),
+            ("terminal", &mut self.terminal, 1),
+        ]
+    }
+}
+
+impl Checkpointable for TaskReplay {
+    fn save(&self, snap: &mut Snapshot) -> Result<(), SnapshotError> {
+        snap.put("task_replay/len", &self.len)?;
+        snap.put("task_replay/head", &self.head)?;
+        if self.len == 0 {
+            return Ok(());
+        }
+        let (o, a, n) = (self.obs_dim, self.action_dim, self.len);
+        for (name, v, w) in [
+            ("obs", &self.obs, o),
+            ("action", &self.action, a),
+            ("reward", &self.reward, 1),
+            ("next_obs", &self.next_obs, o),
+            ("terminal", &self.terminal, 1),
+        ] {
+            let t = Tensor::from_slice(v, (n, w), &Device::Cpu)?;
+            snap.put_tensor(format!("task_replay/{name}"), &t)?;
+        }
+        Ok(())
+    }
+
+    fn restore(&mut self, snap: &Snapshot) -> Result<(), SnapshotError> {
+        let n: usize = snap.get("task_replay/len")?;
+        let head: usize = snap.get("task_replay/head")?;
+        if n > self.capacity || head >= self.capacity.max(1) {
+            return Err(SnapshotError::Mismatch {
+                name: "task_replay".into(),
+                message: format!(
+                    "{n} transitions (head {head}) do not fit sac.buffer_size {}",
+                    self.capacity
+                ),
+            });
+        }
+        (self.len, self.head) = (n, head);
+        for (name, v, w) in self.columns() {
+            v.clear();
+            if n == 0 {
+                continue;
+            }
+            let name = format!("task_replay/{name}");
+            let t = snap.tensor(&name)?;
+            if t.dims() != [n, w] {
+                return Err(SnapshotError::Mismatch {
+                    name,
+                    message: format!("shape {:?}, expected [{n}, {w}]", t.dims()),
+                });
+            }
+            *v = t.flatten_all()?.to_vec1()?;
+        }
+        Ok(())
+    }
+}
+
+/// Where a task run lives and when it stops early.
+pub struct TaskOptions {
+    pub out: PathBuf,
+    /// Stop (resumably) once this many epochs (evaluations) are done.
+    pub stop_after: Option<usize>,
+    /// Set from a signal handler: checkpoint at the end of the current epoch and stop.
+    pub stop: Arc<AtomicBool>,
+}
+
+pub enum TaskOutcome {
+    Finished(TaskSummary),
+    Stopped { epoch: usize },
+}
+
+/// A new task run: the config, and the skills to act with (`None`: flat SAC).
+pub struct NewTaskRun {
+    pub config: TaskConfig,
+    pub skills: Option<(PathBuf, Option<usize>)>,
+}
+
+/// The episode in progress and the finished ones since the last evaluation.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+struct Episodes {
+    obs: Vec<f32>,
+    ret: f64,
+    finished: u64,
+    finished_return: f64,
+}
+
+/// Everything of a task run that changes as it trains.
+struct TaskLearner {
+    config: TaskConfig,
+    env: TaskEnv,
+    eval_env: TaskEnv,
+    sac: Sac,
+    replay: TaskReplay,
+    threads: Threads,
+    /// Actions, minibatches and SAC noise.
+    rng: Rng,
+    /// Episode starts and goals.
+    env_rng: Rng,
+    /// The frozen layers' action noise, where they sample.
+    lower_rng: Rng,
+    episodes: Episodes,
+    decisions: u64,
+    env_steps: u64,
+    rows: Vec<TaskMetrics>,
+}
+
+/// Means of the SAC metrics over an epoch's updates.
+#[derive(Default)]
+struct UpdateSums {
+    sum: SacMetrics,
+    count: usize,
+}
+
+impl UpdateSums {
+    fn add(&mut self, m: &SacMetrics) {
+        let s = &mut self.sum;
+        s.critic_loss += m.critic_loss;
+        s.actor_loss += m.actor_loss;
+        s.alpha += m.alpha;
+        s.entropy += m.entropy;
+        s.q += m.q;
+        self.count += 1;
+    }
+
+    fn mean(&self) -> SacMetrics {
+        let n = self.count.max(1) as f64;
+        let s = &self.sum;
+        SacMetrics {
+            critic_loss: s.critic_loss / n,
+            actor_loss: s.actor_loss / n,
+            alpha: s.alpha / n,
+            alpha_loss: 0.0,
+            entropy: s.entropy / n,
+            q: s.q / n,
+        }
+    }
+}
+
+impl TaskLearner {
+    fn new(config: &TaskConfig, stack: Arc<FrozenStack>) -> Result<Self, TaskRunError> {
+        let threads =
+            Threads::new(config.learner_threads).map_err(|source| TaskRunError::Threads {
+                threads: config.learner_threads,
+                source,
+            })?;
+        let mut env = TaskEnv::new(config, stack.clone())?;
+        let eval_env = TaskEnv::new(config, stack)?;
+        let (obs_dim, action_dim) = (env.obs_dim(), env.action_dim());
+        let mut rng = Rng::stream(config.seed, LEARNER_STREAM);
+        let schedule = AlphaSchedule::from_config(&config.alpha, action_dim);
+        let sac = Sac::new(
+            obs_dim,
+            obs_dim,
+            action_dim,
+            &config.sac,
+            schedule,
+            &mut rng,
+        )?;
+        let mut env_rng = Rng::stream(config.seed, ENV_STREAM);
+        let obs = env.reset(&mut env_rng);
+        // The replay never holds more than the budget's decisions.
+        let capacity = config.sac.buffer_size.min(config.train.steps as usize);
+        Ok(Self {
+            config: config.clone(),
+            env,
+            eval_env,
+            sac,
+            replay: TaskReplay::new(capacity, obs_dim, action_dim),
+            threads,
+            rng,
+            env_rng,
+            lower_rng: Rng::stream(config.seed, LOWER_STREAM),
+            episodes: Episodes {
+                obs,
+                ..Episodes::default()
+            },
+            decisions: 0,
+            env_steps: 0,
+            rows: Vec::new(),
+        })
+    }
+
+    /// Train up to the next evaluation (or the end of the budget), then evaluate.
+    #[tracing::instrument(skip_all, fields(epoch = self.rows.len() + 1))]
+    fn epoch(&mut self) -> Result<TaskMetrics, TaskRunError> {
+        let start = Instant::now();
+        let t = &self.config.train;
+        let epoch = self.rows.len() + 1;
+        let end = (epoch as u64 * t.eval_every).min(t.steps);
+        let (learning_starts, train_every) = (t.learning_starts as u64, t.train_every as u64);
+        let m = self.env.action_dim();
+        let mut sums = UpdateSums::default();
+        let (finished_before, return_before) =
+            (self.episodes.finished, self.episodes.finished_return);
+        tracing::info_span!("train").in_scope(|| -> Result<(), TaskRunError> {
+            while self.env_steps < end {
+                let obs = &self.episodes.obs;
+                let action = if self.decisions < learning_starts {
+                    (0..m).map(|_| self.rng.uniform_in(-1.0, 1.0)).collect()
+                } else {
+                    self.sac.actor().act(obs.clone(), 1, Some(&mut self.rng))?
+                };
+                let (next, step) = self.env.step(&action, &mut self.lower_rng)?;
+                self.decisions += 1;
+                self.env_steps += step.base_steps as u64;
+                if !step.reward.is_finite() {
+                    return Err(TaskRunError::NonFinite {
+                        what: "task reward",
+                        value: step.reward,
+                        decision: self.decisions,
+                    });
+                }
+                // A diverged step's transition does not follow from its action: dropped.
+                if next.iter().all(|v| v.is_finite()) {
+                    self.replay
+                        .push(obs, &action, step.reward as f32, &next, step.terminated);
+                }
+                self.episodes.ret += step.reward;
+                self.episodes.obs = if step.terminated || step.truncated {
+                    self.episodes.finished += 1;
+                    self.episodes.finished_return += std::mem::take(&mut self.episodes.ret);
+                    self.env.reset(&mut self.env_rng)
+                } else {
+                    next
+                };
+                if self.decisions > learning_starts && self.decisions.is_multiple_of(train_every) {
+                    self.train_round(&mut sums)?;
+                }
+            }
+            Ok(())
+        })?;
+        let eval_start = Instant::now();
+        let eval = tracing::info_span!("eval").in_scope(|| self.evaluate())?;
+        tracing::debug!(seconds = eval_start.elapsed().as_secs_f64(), "evaluated");
+        let s = sums.mean();
+        let finished = self.episodes.finished - finished_before;
+        let row = TaskMetrics {
+            epoch,
+            env_steps: self.env_steps,
+            decisions: self.decisions,
+            sac_steps: self.sac.steps(),
+            eval_return: eval.ret,
+            success_rate: eval.success_rate,
+            final_distance: eval.final_distance,
+            train_return: (finished > 0)
+                .then(|| (self.episodes.finished_return - return_before) / finished as f64),
+            train_episodes: finished,
+            critic_loss: s.critic_loss,
+            actor_loss: s.actor_loss,
+            alpha: if sums.count > 0 {
+                s.alpha
+            } else {
+                self.sac.alpha()?
+            },
+            entropy: s.entropy,
+            q: s.q,
+            time_s: start.elapsed().as_secs_f64(),
+        };
+        self.rows.push(row.clone());
+        Ok(row)
+    }
+
+    /// `sac.steps` updates on replay minibatches.
+    fn train_round(&mut self, sums: &mut UpdateSums) -> Result<(), TaskRunError> {
+        let threads = self.threads.clone();
+        threads.busy(|| {
+            for _ in 0..self.config.sac.steps {
+                let batch = self
+                    .replay
+                    .sample(self.config.sac.batch_size, &mut self.rng);
+                let m = self.sac.update(&batch)?;
+                for (what, value) in [("critic loss", m.critic_loss), ("actor loss", m.actor_loss)]
+                {
+                    if !value.is_finite() {
+                        return Err(TaskRunError::NonFinite {
+                            what,
+                            value,
+                            decision: self.decisions,
+                        });
+                    }
+                }
+                sums.add(&m);
+            }
+            Ok(())
+        })
+    }
+
+    /// `eval_episodes` episodes of the deterministic policy from the same starts (and goals)
+    /// every time.
+    fn evaluate(&mut self) -> Result<Evaluation, TaskRunError> {
+        let c = &self.config;
+        let (mut rng, mut lower) = (
+            Rng::stream(c.seed, EVAL_STREAM),
+            Rng::stream(c.seed, EVAL_STREAM + 1),
+        );
+        let goal_task = c.task.kind == TaskKind::Goal;
+        let episodes = c.train.eval_episodes;
+        let (mut ret, mut successes, mut distance) = (0.0, 0usize, 0.0);
+        for _ in 0..episodes {
+            let mut obs = self.eval_env.reset(&mut rng);
+            let mut success = false;
+            loop {
+                let action = self.sac.actor().act(obs, 1, None)?;
+                let (next, step) = self.eval_env.step(&action, &mut lower)?;
+                ret += step.reward;
+                success |= step.success;
+                obs = next;
+                if step.terminated || step.truncated {
+                    break;
+                }
+            }
+            successes += usize::from(success);
+            let (at, goal) = (self.eval_env.achieved(), self.eval_env.goal());
+            distance += at
+                .iter()
+                .zip(goal)
+                .map(|(a, g)| ((a - g) as f64).powi(2))
+                .sum::<f64>()
+                .sqrt();
+        }
+        let n = episodes as f64;
+        Ok(Evaluation {
+            ret: ret / n,
+            success_rate: goal_task.then_some(successes as f64 / n),
+            final_distance: goal_task.then_some(distance / n),
+        })
+    }
+}
+
+struct Evaluation {
+    ret: f64,
+    success_rate: Option<f64>,
+    final_distance: Option<f64>,
+}
+
+impl Checkpointable for TaskLearner {
+    fn save(&self, snap: &mut Snapshot) -> Result<(), SnapshotError> {
+        self.sac.save(snap)?;
+        self.replay.save(snap)?;
+        snap.put("task/rng", &self.rng)?;
+        snap.put("task/env_rng", &self.env_rng)?;
+        snap.put("task/lower_rng", &self.lower_rng)?;
+        snap.put("task/env", &self.env.state())?;
+        snap.put("task/episodes", &self.episodes)?;
+        snap.put("task/decisions", &self.decisions)?;
+        snap.put("task/env_steps", &self.env_steps)?;
+        snap.put("task/rows", &self.rows)
+    }
+
+    fn restore(&mut self, snap: &Snapshot) -> Result<(), SnapshotError> {
+        self.sac.restore(snap)?;
+        self.replay.restore(snap)?;
+        self.rng = snap.get("task/rng")?;
+        self.env_rng = snap.get("task/env_rng")?;
+        self.lower_rng = snap.get("task/lower_rng")?;
+        let env: TaskEnvState = snap.get("task/env")?;
+        self.env.restore(env).map_err(|e| SnapshotError::Mismatch {
+            name: "task/env".into(),
+            message: e.to_string(),
+        })?;
+        self.episodes = snap.get("task/episodes")?;
+        self.decisions = snap.get("task/decisions")?;
+        self.env_steps = snap.get("task/env_steps")?;
+        self.rows = snap.get("task/rows")?;
+        Ok(())
+    }
+}
+
+/// The run directory's extra files.
+fn learner_file(run: &RunDir) -> PathBuf {
+    run.root().join("learner.json")
+}
+
+fn skills_dir(run: &RunDir) -> RunDir {
+    RunDir::new(run.root().join("skills"))
+}
+
+/// The frozen stack of layers `1..=layer` of the skills run in `dir`, for `task`'s
+/// environment.
+fn skills_stack(
+    task: &TaskConfig,
+    dir: &Path,
+    layer: Option<usize>,
+) -> Result<(Arc<FrozenStack>, usize), TaskRunError> {
+    let fail = |message: String| TaskRunError::Skills {
+        run: dir.to_path_buf(),
+        message,
+    };
+    let skills = RunDir::new(dir);
+    if !skills.config().exists() {
+        return Err(fail("not a strata run directory (no config.toml)".into()));
+    }
+    let config =
+        Config::load(&skills.config(), &[]).map_err(|e| fail(format!("its config.toml: {e}")))?;
+    if config.env != task.env {
+        return Err(fail(format!(
+            "its skills were trained on env.kind = \"{}\" with other settings than the task's \
+             [env] (\"{}\"); a manager acts in the environment its skills know",
+            config.env.kind(),
+            task.env.kind()
+        )));
+    }
+    let frozen = skills.frozen().entries().map_err(|e| fail(e.to_string()))?;
+    let top = frozen.iter().map(|e| e.layer).max().unwrap_or(0);
+    if top == 0 {
+        return Err(fail(
+            "the run has no frozen layers yet (a layer is frozen when it finishes training)".into(),
+        ));
+    }
+    let k = layer.unwrap_or(top);
+    if k == 0 || k > top {
+        return Err(fail(format!(
+            "--layer {k} does not exist; the run's frozen layers are 1 to {top}"
+        )));
+    }
+    Ok((frozen_stack(&config, dir, k + 1)?, k))
+}
+
+fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), TaskRunError> {
+    let text = serde_json::to_string_pretty(value).map_err(|source| TaskRunError::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    std::fs::write(path, text + "\n").map_err(io_err(path))
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, TaskRunError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    serde_json::from_str(&text).map_err(|source| TaskRunError::Json {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Copy the skills run's config and frozen layers `1..=k` into the task run's `skills/`.
+fn copy_skills(from: &Path, to: &RunDir, k: usize) -> Result<(), TaskRunError> {
+    let (from, to) = (RunDir::new(from), skills_dir(to));
+    std::fs::create_dir_all(to.root()).map_err(io_err(to.root()))?;
+    std::fs::copy(from.config(), to.config()).map_err(io_err(&to.config()))?;
+    let (source, target) = (from.frozen(), to.frozen());
+    let entries = source.entries().map_err(RunError::from)?;
+    for layer in 1..=k {
+        let entry = source.entry(&entries, layer).map_err(RunError::from)?;
+        let blob = source.blob(entry).map_err(RunError::from)?;
+        target
+            .add(layer, &blob, entry.checksum)
+            .map_err(RunError::from)?;
+    }
+    Ok(())
+}
+
+/// A new task run's directory, written once everything is checked, or an existing one read
+/// back: its config, what it acts with and the frozen skills below it.
+fn open(
+    new: Option<NewTaskRun>,
+    run: &RunDir,
+) -> Result<(TaskConfig, TaskLearnerKind, Arc<FrozenStack>), TaskRunError> {
+    Ok(match new {
+        Some(NewTaskRun { config, skills }) => {
+            config.validate()?;
+            let (kind, stack) = match &skills {
+                None => (TaskLearnerKind::Flat, Arc::default()),
+                Some((dir, layer)) => {
+                    let (stack, k) = skills_stack(&config, dir, *layer)?;
+                    let kind = TaskLearnerKind::Skills {
+                        run: dir.display().to_string(),
+                        layer: k,
+                    };
+                    (kind, stack)
+                }
+            };
+            // Everything is checked before the run directory exists.
+            TaskEnv::new(&config, stack.clone())?;
+            create_empty(run.root())?;
+            std::fs::write(run.config(), config.to_toml()?).map_err(io_err(&run.config()))?;
+            if let (Some((dir, _)), TaskLearnerKind::Skills { layer, .. }) = (&skills, &kind) {
+                copy_skills(dir, run, *layer)?;
+            }
+            write_json(&learner_file(run), &kind)?;
+            (config, kind, stack)
+        }
+        None => {
+            if !run.config().exists() || !learner_file(run).exists() {
+                return Err(TaskRunError::NotATaskRun(run.root().to_path_buf()));
+            }
+            let config = TaskConfig::load(&run.config(), &[])?;
+            let kind: TaskLearnerKind = read_json(&learner_file(run))?;
+            let stack = match &kind {
+                TaskLearnerKind::Flat => Arc::default(),
+                TaskLearnerKind::Skills { layer, .. } => {
+                    skills_stack(&config, skills_dir(run).root(), Some(*layer))?.0
+                }
+            };
+            (config, kind, stack)
+        }
+    })
+}
+
+/// Start a task run (`new`) in `opts.out`, or continue the one there from its latest
+/// checkpoint (`None`); `on_epoch` sees every evaluation.
+pub fn run_task(
+    new: Option<NewTaskRun>,
+    opts: &TaskOptions,
+    on_epoch: &mut dyn FnMut(&TaskMetrics, usize),
+) -> Result<TaskOutcome, TaskRunError> {
+    let run = RunDir::new(&opts.out);
+    let resume = new.is_none();
+    let (config, kind, stack) = open(new, &run)?;
+    let layer = run.layer(1, 1);
+    let mut learner = TaskLearner::new(&config, stack)?;
+    if resume {
+        let (_, snap) = checkpoint::load_latest(&layer.checkpoints())?;
+        learner.restore(&snap)?;
+    }
+    let epochs = config.train.steps.div_ceil(config.train.eval_every) as usize;
+    let metrics = layer.metrics();
+    let mut tensorboard =
+        EventWriter::create(&layer.tensorboard()).map_err(io_err(&layer.tensorboard()))?;
+    rewrite_metrics(&metrics, &learner.rows)?;
+    while learner.rows.len() < epochs {
+        let row = learner.epoch()?;
+        append_metrics(&metrics, &row)?;
+        let mut scalars = vec![
+            ("task/return", row.eval_return),
+            ("sac/critic_loss", row.critic_loss),
+            ("sac/actor_loss", row.actor_loss),
+            ("sac/alpha", row.alpha),
+            ("sac/entropy", row.entropy),
+        ];
+        scalars.extend(row.success_rate.map(|s| ("task/success_rate", s)));
+        scalars.extend(row.final_distance.map(|d| ("task/final_distance", d)));
+        scalars.extend(row.train_return.map(|r| ("task/train_return", r)));
+        tensorboard
+            .scalars(row.env_steps as i64, &scalars)
+            .map_err(io_err(&layer.tensorboard()))?;
+        on_epoch(&row, epochs);
+        let done = row.epoch == epochs;
+        let stop =
+            opts.stop.load(Ordering::SeqCst) || opts.stop_after.is_some_and(|n| row.epoch >= n);
+        if done || stop || row.epoch.is_multiple_of(config.checkpoint.every) {
+            let mut snap = Snapshot::default();
+            learner.save(&mut snap)?;
+            tracing::info_span!("checkpoint").in_scope(|| {
+                checkpoint::save(
+                    &layer.checkpoints(),
+                    row.epoch,
+                    &snap,
+                    config.checkpoint.keep,
+                )
+            })?;
+        }
+        if stop && !done {
+            return Ok(TaskOutcome::Stopped { epoch: row.epoch });
+        }
+    }
+    figures::task_curves(&layer.figure(Figure::Curves), &learner.rows)?;
+    let summary = TaskSummary::new(kind, config.seed, &learner.rows);
+    write_json(&layer.summary(), &summary)?;
+    Ok(TaskOutcome::Finished(summary))
+}
+
+fn rewrite_metrics(path: &Path, rows: &[TaskMetrics]) -> Result<(), TaskRunError> {
+    let mut text = TaskMetrics::csv_header() + "\n";
+    for r in rows {
+        text += &(r.to_csv_row() + "\n");
+    }
+    std::fs::write(path, text).map_err(io_err(path))
+}
+
+fn append_metrics(path: &Path, row: &TaskMetrics) -> Result<(), TaskRunError> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .map_err(io_err(path))?;
+    writeln!(f, "{}", row.to_csv_row()).map_err(io_err(path))
+}
