@@ -1,7 +1,8 @@
 """Records episodes of the Python originals for strata's replay example (scripts/parity.sh).
 
 Per environment: reset(seed=0), the MuJoCo state (mjSTATE_INTEGRATION) after the reset, 40
-fixed pseudo-random actions and every observation. gymnasium-robotics 1.4.2 gets mujoco
+fixed pseudo-random actions, every observation, every step's reward and termination, and the
+goal of a goal environment (its `desired_goal`). gymnasium-robotics 1.4.2 gets mujoco
 3.17's joint-type enums as plain ints (its comparison with numpy ints fails otherwise).
 """
 import json
@@ -41,10 +42,14 @@ for kind, name, kwargs, config in ENVS:
     # float32 values, as strata's actions are: chaotic bodies amplify any rounding difference.
     actions = rng.uniform(-1, 1, (40, env.action_space.shape[0])).astype(np.float32).astype(np.float64)
     flat = lambda o: (o["observation"] if isinstance(o, dict) else o).tolist()
-    observations = [flat(obs)]
+    observations, rewards, terminated = [flat(obs)], [], []
+    goal = obs["desired_goal"].tolist() if isinstance(obs, dict) else None
     for a in actions:
-        observations.append(flat(env.step(a)[0]))
-    episodes.append({"env": kind, "python": name, "config": config, "state": state.tolist(), "actions": actions.tolist(), "obs": observations})
+        o, r, done, _, _ = env.step(a)
+        observations.append(flat(o))
+        rewards.append(float(r))
+        terminated.append(bool(done))
+    episodes.append({"env": kind, "python": name, "config": config, "state": state.tolist(), "actions": actions.tolist(), "obs": observations, "rewards": rewards, "terminated": terminated, "goal": goal})
 
 with open(sys.argv[1], "w") as f:
     json.dump(episodes, f)

@@ -378,7 +378,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
         done["last_checkpoint"]
             .as_str()
             .unwrap()
-            .ends_with("epoch-000015"),
+            .ends_with("epoch-000060"),
         "{done}"
     );
 

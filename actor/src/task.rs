@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use strata_core::Rng;
 use strata_core::config::ConfigError;
+use strata_core::env::FetchTask;
 use strata_core::task::{GoalReward, GoalSource, TaskConfig, TaskKind};
 
 #[derive(Debug, thiserror::Error)]
@@ -30,15 +31,19 @@ pub enum TaskError {
 pub struct TaskStep {
     /// The task's reward, summed over the decision's base steps.
     pub reward: f64,
-    /// The goal was reached during the decision.
+    /// A goal task's goal was reached during the decision; a Fetch task's decision ended
+    /// within the threshold.
     pub success: bool,
-    /// The episode ended in a terminal state (arrival): the critics do not bootstrap.
+    /// The episode ended in a terminal state (a goal task's arrival, an unhealthy Ant): the
+    /// critics do not bootstrap.
     pub terminated: bool,
     /// The episode hit its time limit (or its physics diverged): it ends, but the critics
     /// bootstrap through it.
     pub truncated: bool,
     /// Base-environment steps the decision took.
     pub base_steps: usize,
+    /// An Ant left its healthy height during the decision: the episode terminates.
+    pub unhealthy: bool,
 }
 
 /// gymnasium's `Pendulum-v1` reward from the state before a step (`features`: the angle in
@@ -55,6 +60,48 @@ pub fn half_cheetah_reward(x_before: f32, x_after: f32, action: &[f32]) -> f64 {
     const DT: f64 = 0.05;
     let ctrl: f64 = action.iter().map(|&a| (a as f64).powi(2)).sum();
     (x_after as f64 - x_before as f64) / DT - 0.1 * ctrl
+}
+
+/// gymnasium's `Ant-v5` reward and health from the torso body's x (the `body_xy` part) before
+/// and after a step, the observation after it (`qpos[2..]`, `qvel`, the clipped contact forces
+/// of bodies 1.., as `ant` observes with `contact_forces`) and the action.
+pub fn ant_reward(x_before: f32, x_after: f32, obs: &[f32], action: &[f32]) -> (f64, bool) {
+    const DT: f64 = 0.05;
+    let z = obs[0] as f64;
+    let healthy = obs.iter().all(|v| v.is_finite()) && (0.2..=1.0).contains(&z);
+    let square = |v: &[f32]| v.iter().map(|&x| (x as f64).powi(2)).sum::<f64>();
+    let forward = (x_after as f64 - x_before as f64) / DT;
+    let reward =
+        forward + f64::from(u8::from(healthy)) - 0.5 * square(action) - 5e-4 * square(&obs[27..]);
+    (reward, healthy)
+}
+
+/// gymnasium-robotics's `distance_threshold` for every Fetch task.
+pub const FETCH_THRESHOLD: f64 = 0.05;
+
+/// gymnasium-robotics's `_sample_goal` of `task`, from the features of a freshly reset Fetch
+/// (achieved goal, gripper, object): the initial gripper plus `U(-target_range,
+/// target_range)^3` and the target offset; with an object, on the table at the object's
+/// height, or (PickAndPlace, half the time) up to 0.45 m above it.
+pub fn fetch_goal(task: FetchTask, features: &[f32], rng: &mut Rng) -> Vec<f32> {
+    let (range, offset_x, in_air) = match task {
+        FetchTask::Reach | FetchTask::Push => (0.15, 0.0, false),
+        FetchTask::Slide => (0.3, 0.4, false),
+        FetchTask::PickAndPlace => (0.15, 0.0, true),
+    };
+    let grip = &features[3..6];
+    let mut goal: Vec<f32> = grip
+        .iter()
+        .map(|&g| g + rng.uniform_in(-range, range))
+        .collect();
+    goal[0] += offset_x;
+    if task != FetchTask::Reach {
+        goal[2] = features[8];
+        if in_air && rng.uniform() < 0.5 {
+            goal[2] += rng.uniform_in(0.0, 0.45);
+        }
+    }
+    goal
 }
 
 fn distance(a: &[f32], b: &[f32]) -> f64 {
@@ -95,7 +142,7 @@ impl TaskEnv {
         let goal_dim = config.goal_dim();
         let goals = match config.task.kind {
             TaskKind::Goal => Some(config.task.goal_source(goal_dim)?),
-            TaskKind::Pendulum | TaskKind::HalfCheetah => None,
+            TaskKind::Pendulum | TaskKind::HalfCheetah | TaskKind::Ant | TaskKind::Fetch => None,
         };
         let obs = env.observe();
         Ok(Self {
@@ -110,9 +157,14 @@ impl TaskEnv {
         })
     }
 
-    /// What the learner sees: the base observation, and the goal for goal tasks.
+    /// Whether episodes have a goal the learner is shown.
+    fn has_goal(&self) -> bool {
+        matches!(self.config.task.kind, TaskKind::Goal | TaskKind::Fetch)
+    }
+
+    /// What the learner sees: the base observation, and the goal for goal and Fetch tasks.
     pub fn obs_dim(&self) -> usize {
-        self.envs[0].obs_dim() + self.goals.as_ref().map_or(0, |_| self.goal_dim)
+        self.envs[0].obs_dim() + if self.has_goal() { self.goal_dim } else { 0 }
     }
 
     /// A base action, or the skill of the top frozen layer.
@@ -142,7 +194,12 @@ impl TaskEnv {
     pub fn reset(&mut self, rng: &mut Rng) -> Vec<f32> {
         self.obs = self.envs[0].reset(rng);
         self.goal = match &self.goals {
-            None => Vec::new(),
+            None => match self.config.env.fetch_task() {
+                Some(task) if self.config.task.kind == TaskKind::Fetch => {
+                    fetch_goal(task, &self.envs[0].features(), rng)
+                }
+                _ => Vec::new(),
+            },
             Some(GoalSource::Fixed(g)) => g.iter().map(|&x| x as f32).collect(),
             Some(GoalSource::List(list)) => list[rng.below(list.len())]
                 .iter()
@@ -175,6 +232,21 @@ impl TaskEnv {
             step.reward += match (task.kind, task.reward) {
                 (TaskKind::Pendulum, _) => pendulum_reward(&before, base_action),
                 (TaskKind::HalfCheetah, _) => half_cheetah_reward(before[0], after[0], base_action),
+                (TaskKind::Ant, _) => {
+                    let (reward, healthy) =
+                        ant_reward(before[2], after[2], &env.observe(), base_action);
+                    step.unhealthy |= !healthy;
+                    reward
+                }
+                (TaskKind::Fetch, reward) => {
+                    let d = distance(&after[..goal.len()], goal);
+                    // Judged where the decision ends, as gymnasium-robotics's is_success.
+                    step.success = d < FETCH_THRESHOLD;
+                    match reward {
+                        GoalReward::Sparse => -f64::from(u8::from(d > FETCH_THRESHOLD)),
+                        GoalReward::Dense => -d,
+                    }
+                }
                 (TaskKind::Goal, reward) => {
                     let d = distance(&after[..goal.len()], goal);
                     // Arrival counts once; later base steps of the same skill add nothing.
@@ -201,7 +273,8 @@ impl TaskEnv {
         let [obs] = obs;
         self.obs = obs;
         self.t += step.base_steps;
-        step.terminated = step.success;
+        // Arrival ends a goal task's episode; a Fetch episode runs to its time limit.
+        step.terminated = step.success && task.kind == TaskKind::Goal || step.unhealthy;
         let diverged = self.envs[0].diverged() || self.obs.iter().any(|v| !v.is_finite());
         step.truncated = !step.terminated && (self.t >= task.episode_length || diverged);
         Ok((self.observation(), step))
@@ -265,6 +338,84 @@ mod tests {
         assert!(!a.truncated);
         let (_, b) = env.step(&[0.0, 1.0], &mut rng).unwrap();
         assert_eq!((b.truncated, b.terminated), (true, false));
+    }
+
+    #[test]
+    fn fetch_goals_and_rewards_are_gymnasium_roboticss() {
+        let config = |env: &str| {
+            TaskConfig::from_toml(
+                &format!(
+                    "[env]\nkind = \"{env}\"\n[task]\nkind = \"fetch\"\nepisode_length = 50\n"
+                ),
+                &[],
+            )
+            .unwrap()
+        };
+        let mut rng = Rng::new(3);
+        let mut push = TaskEnv::new(&config("fetch_push"), Arc::default()).unwrap();
+        let (mut in_air, mut pick) = (
+            0,
+            TaskEnv::new(&config("fetch_pick_and_place"), Arc::default()).unwrap(),
+        );
+        for _ in 0..20 {
+            let obs = push.reset(&mut rng);
+            let f = push.envs[0].features();
+            let goal = push.goal().to_vec();
+            assert_eq!(obs.len(), 25 + 3);
+            assert_eq!(&obs[25..], &goal[..]);
+            assert!(
+                (0..2).all(|i| (goal[i] - f[3 + i]).abs() <= 0.15),
+                "{goal:?} {f:?}"
+            );
+            assert_eq!(goal[2], f[8], "on the table, at the object's height");
+            pick.reset(&mut rng);
+            let (g, f) = (pick.goal().to_vec(), pick.envs[0].features());
+            assert!(g[2] >= f[8] && g[2] <= f[8] + 0.45);
+            in_air += usize::from(g[2] > f[8]);
+        }
+        assert!(
+            (3..=17).contains(&in_air),
+            "half in the air: {in_air} of 20"
+        );
+        // The object does not move by itself: -1 per step (sparse), no success, no terminal.
+        push.reset(&mut rng);
+        let (_, step) = push.step(&[0.0; 4], &mut rng).unwrap();
+        let d = distance(&push.achieved(), push.goal());
+        assert_eq!(
+            (step.reward, step.success, step.terminated),
+            (-f64::from(u8::from(d > 0.05)), d < 0.05, false)
+        );
+    }
+
+    #[test]
+    fn the_ant_reward_is_v5s_and_a_fallen_ant_is_unhealthy() {
+        // Forward 0.1 m in 0.05 s, healthy, |a|^2 = 0.5, contact forces all 0.5 (78 of them).
+        let mut obs = vec![0.0f32; 105];
+        obs[0] = 0.55;
+        obs[27..].fill(0.5);
+        let (r, healthy) = ant_reward(1.0, 1.1, &obs, &[0.5; 2]);
+        assert!(healthy);
+        assert!(
+            (r - (2.0 + 1.0 - 0.25 - 5e-4 * 78.0 * 0.25)).abs() < 1e-5,
+            "{r}"
+        );
+        obs[0] = 0.15;
+        assert!(!ant_reward(1.0, 1.0, &obs, &[0.0; 8]).1);
+
+        let config = TaskConfig::from_toml(
+            "[env]\nkind = \"ant\"\n[task]\nkind = \"ant\"\nepisode_length = 1000\n",
+            &[],
+        )
+        .unwrap();
+        let mut env = TaskEnv::new(&config, Arc::default()).unwrap();
+        let mut rng = Rng::new(1);
+        assert_eq!(env.reset(&mut rng).len(), 105);
+        let (_, step) = env.step(&[0.0; 8], &mut rng).unwrap();
+        // Standing still, healthy: about the healthy reward.
+        assert!(
+            !step.terminated && (0.5..1.5).contains(&step.reward),
+            "{step:?}"
+        );
     }
 
     #[test]

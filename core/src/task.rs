@@ -91,6 +91,15 @@ pub enum TaskKind {
     /// gymnasium's `HalfCheetah-v5` reward: the forward velocity of the torso's x over a step
     /// (`dt = 0.05` s) minus `0.1 |a|^2`; no success, no termination.
     HalfCheetah,
+    /// gymnasium's `Ant-v5` reward: the torso's forward x velocity, 1 while healthy (torso
+    /// height in `[0.2, 1.0]`), minus `0.5 |a|^2` and `5e-4 |contact forces|^2`; the episode
+    /// terminates when the Ant is unhealthy. Needs `env.contact_forces` (v5's default).
+    Ant,
+    /// gymnasium-robotics's Fetch tasks: its goal sampling (around the initial gripper, on
+    /// the table or, for PickAndPlace, in the air half the time), `distance_threshold = 0.05`
+    /// (`radius` is not used), sparse `-(d > 0.05)` or dense `-d` per step, success when the
+    /// episode ends within the threshold; no termination (50-step episodes there).
+    Fetch,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -315,19 +324,34 @@ impl TaskConfig {
                     ));
                 }
             }
-            TaskKind::Pendulum | TaskKind::HalfCheetah => {
-                let (name, fits) = match t.kind {
-                    TaskKind::Pendulum => ("pendulum", matches!(self.env, EnvConfig::Pendulum(_))),
-                    _ => (
+            TaskKind::Pendulum | TaskKind::HalfCheetah | TaskKind::Ant | TaskKind::Fetch => {
+                let (name, wanted, fits) = match t.kind {
+                    TaskKind::Pendulum => (
+                        "pendulum",
+                        "\"pendulum\"",
+                        matches!(self.env, EnvConfig::Pendulum(_)),
+                    ),
+                    TaskKind::HalfCheetah => (
                         "half_cheetah",
+                        "\"half_cheetah\"",
                         matches!(self.env, EnvConfig::HalfCheetah(_)),
+                    ),
+                    TaskKind::Ant => (
+                        "ant",
+                        "\"ant\" with contact_forces = true",
+                        matches!(&self.env, EnvConfig::Ant(a) if a.contact_forces),
+                    ),
+                    _ => (
+                        "fetch",
+                        "one of the fetch_* kinds",
+                        self.env.fetch_task().is_some(),
                     ),
                 };
                 if !fits {
                     return Err(invalid(
                         "task.kind",
                         format!(
-                            "the {name} task needs env.kind = \"{name}\", not \"{}\"",
+                            "the {name} task needs env.kind = {wanted}, not \"{}\"",
                             self.env.kind()
                         ),
                     ));
@@ -546,6 +570,21 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_task_configs_load() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let mut count = 0;
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_string_lossy().to_string();
+            if name.starts_with("task-") && name.ends_with(".toml") {
+                TaskConfig::load(&path, &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
+                count += 1;
+            }
+        }
+        assert!(count >= 6, "{count} task configs");
+    }
+
+    #[test]
     fn bad_tasks_are_refused_by_key() {
         for (text, key) in [
             ("[task]\n", "task.goal"),
@@ -562,6 +601,7 @@ mod tests {
             ),
             ("[task]\ngoal = [0.5, 0.5]\nradius = 0\n", "task.radius"),
             ("[task]\nkind = \"pendulum\"\n", "task.kind"),
+            ("[task]\nkind = \"fetch\"\n", "task.kind"),
             (
                 "[task]\ngoal = [0.5, 0.5]\n[train]\nsteps = 0\n",
                 "train.steps",

@@ -501,22 +501,22 @@ impl TaskLearner {
             Rng::stream(c.seed, EVAL_STREAM),
             Rng::stream(c.seed, EVAL_STREAM + 1),
         );
-        let goal_task = c.task.kind == TaskKind::Goal;
+        let goal_task = matches!(c.task.kind, TaskKind::Goal | TaskKind::Fetch);
         let episodes = c.train.eval_episodes;
         let (mut ret, mut successes, mut distance) = (0.0, 0usize, 0.0);
         for _ in 0..episodes {
             let mut obs = self.eval_env.reset(&mut rng);
-            let mut success = false;
-            loop {
+            // The last decision's success: a goal task's arrival ends its episode, and a Fetch
+            // episode succeeds where it ends (gymnasium-robotics's is_success).
+            let success = loop {
                 let action = self.sac.actor().act(obs, 1, None)?;
                 let (next, step) = self.eval_env.step(&action, &mut lower)?;
                 ret += step.reward;
-                success |= step.success;
                 obs = next;
                 if step.terminated || step.truncated {
-                    break;
+                    break step.success;
                 }
-            }
+            };
             successes += usize::from(success);
             let (at, goal) = (self.eval_env.achieved(), self.eval_env.goal());
             distance += at

@@ -245,7 +245,9 @@ impl EnvConfig {
                 ]
             }
             EnvConfig::HandReach(_) => vec![part("fingertips", 15)],
-            EnvConfig::Ant(_) => vec![part("xy", 2)],
+            // The torso's x-y (its free joint), and its body frame's as MuJoCo last computed
+            // it (a substep behind: what gymnasium's Ant-v5 measures its velocity with).
+            EnvConfig::Ant(_) => vec![part("xy", 2), part("body_xy", 2)],
             EnvConfig::HalfCheetah(_) => vec![part("x", 1)],
             // The angle in [-pi, pi) and the angular velocity.
             EnvConfig::Pendulum(_) => vec![part("state", 2)],

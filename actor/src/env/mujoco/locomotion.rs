@@ -6,7 +6,8 @@
 //!
 //! - `ant`: observation `qpos[2..]` (13), `qvel` (14) and, with `contact_forces` (v5's
 //!   default), the external contact forces `cfrc_ext` of bodies 1.. clipped to `[-1, 1]` (78) =
-//!   105. The torso x-y (`qpos[0..2]`) is left out of it, as in v5, and is the part `xy`.
+//!   105. The torso x-y (`qpos[0..2]`) is left out of it, as in v5, and is the part `xy`;
+//!   `body_xy` is the torso body's frame (a substep behind), for the Ant-v5 reward.
 //! - `half_cheetah`: observation `qpos[1..]` (8) and `qvel` (9) = 17; the x position is `x`.
 
 use super::{Assets, Sim, load_model};
@@ -122,14 +123,20 @@ impl Environment for Locomotion {
         obs.into_iter().map(|v| v as f32).collect()
     }
 
-    /// Ant: the torso's x-y; HalfCheetah: its x.
+    /// Ant: the torso's x-y, then its body frame's x-y (`xpos`, computed at the start of the
+    /// last substep, which gymnasium's Ant-v5 reward differentiates); HalfCheetah: its x.
     fn features(&self) -> Vec<f32> {
         let q = self.sim.data.qpos();
-        let n = match self.body {
-            Body::Ant { .. } => 2,
-            Body::HalfCheetah => 1,
-        };
-        q[..n].iter().map(|&v| v as f32).collect()
+        match self.body {
+            Body::Ant { .. } => {
+                let torso = self.sim.data.xpos()[1];
+                [q[0], q[1], torso[0], torso[1]]
+                    .iter()
+                    .map(|&v| v as f32)
+                    .collect()
+            }
+            Body::HalfCheetah => vec![q[0] as f32],
+        }
     }
 
     fn diverged(&self) -> bool {

@@ -204,14 +204,20 @@ fn ant_reports_its_torso_xy_outside_the_observation() {
     let sim = &env.sim;
     let root = sim.qpos_adr(sim.joint("root").unwrap());
     let qpos = &sim.data.qpos()[root..root + 3];
-    let xy = env.features();
+    let features = env.features();
+    let xy = &features[..2];
     assert!(
-        close(&xy, &qpos[..2], 1e-6),
+        close(xy, &qpos[..2], 1e-6),
         "xy {xy:?} vs the torso's free joint {qpos:?}"
     );
-    // The torso body's frame, computed one substep earlier, agrees to within that substep.
+    // `body_xy`: the torso body's frame, computed one substep earlier, which agrees with the
+    // free joint to within that substep.
     let xpos = sim.data.xpos()[sim.body("torso").unwrap()];
-    assert!(close(&xy, &xpos[..2], 1e-3), "xy {xy:?} vs torso {xpos:?}");
+    assert!(
+        close(&features[2..], &xpos[..2], 1e-6),
+        "{features:?} vs torso {xpos:?}"
+    );
+    assert!(close(xy, &xpos[..2], 1e-3), "xy {xy:?} vs torso {xpos:?}");
     assert!(xy[0].abs() + xy[1].abs() > 0.01, "the ant moved: {xy:?}");
     let obs = env.observe();
     assert!(

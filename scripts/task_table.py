@@ -1,0 +1,83 @@
+"""The table and figure of a task experiment (scripts/tasks.sh): per learner (flat SAC, a
+manager on layer 1, on layer 2) and seed, the success rate at every evaluation, the final one
+and the env steps to a success rate of 0.5; the mean success rate against env steps as an SVG
+(OUT_DIR/WHICH-success.svg, plain SVG, no plotting library).
+
+usage: python3 scripts/task_table.py OUT_DIR nav|maze
+"""
+import csv
+import json
+import pathlib
+import statistics
+import sys
+
+LEARNERS = [("flat", "flat SAC"), ("1", "manager on layer 1"), ("2", "manager on layer 2")]
+COLOURS = {"flat": "#555555", "1": "#1f77b4", "2": "#d62728"}
+
+
+def runs(out, which, how):
+    found = []
+    for d in sorted(out.glob(f"{which}-{how}-seed*")):
+        if not (d / "summary.json").exists():
+            continue
+        with open(d / "metrics.csv") as f:
+            rows = list(csv.DictReader(f))
+        summary = json.loads((d / "summary.json").read_text())
+        seed = summary["seed"]
+        curve = [(int(r["env_steps"]), float(r["success_rate"])) for r in rows]
+        found.append((seed, curve, summary))
+    return found
+
+
+def svg(curves, path, title):
+    w, h, left, top, pw, ph = 640, 400, 60, 30, 540, 300
+    xmax = max((x for c in curves.values() for x, _ in c), default=1)
+    px = lambda x: left + pw * x / xmax
+    py = lambda y: top + ph * (1 - y)
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
+             f'<rect width="{w}" height="{h}" fill="white"/>',
+             f'<text x="{left}" y="18">{title}</text>',
+             f'<line x1="{left}" y1="{top + ph}" x2="{left + pw}" y2="{top + ph}" stroke="black"/>',
+             f'<line x1="{left}" y1="{top}" x2="{left}" y2="{top + ph}" stroke="black"/>']
+    for y in (0.0, 0.5, 1.0):
+        parts.append(f'<text x="{left - 30}" y="{py(y) + 4}">{y:.1f}</text>')
+    for i in range(5):
+        x = xmax * i / 4
+        parts.append(f'<text x="{px(x) - 15}" y="{top + ph + 16}">{int(x):,}</text>')
+    parts.append(f'<text x="{left + pw / 2 - 30}" y="{top + ph + 34}">env steps</text>')
+    for k, (how, name) in enumerate(LEARNERS):
+        c = curves.get(how)
+        if not c:
+            continue
+        pts = " ".join(f"{px(x):.1f},{py(y):.1f}" for x, y in c)
+        parts.append(f'<polyline points="{pts}" fill="none" stroke="{COLOURS[how]}" stroke-width="2"/>')
+        parts.append(f'<text x="{left + 10}" y="{top + 16 + 16 * k}" fill="{COLOURS[how]}">{name}</text>')
+    parts.append("</svg>")
+    path.write_text("\n".join(parts) + "\n")
+
+
+def main():
+    out, which = pathlib.Path(sys.argv[1]), sys.argv[2]
+    print("| learner | seed | success rate at each evaluation | final | env steps to 0.5 |")
+    print("| --- | --- | --- | --- | --- |")
+    means = {}
+    for how, name in LEARNERS:
+        found = runs(out, which, how)
+        for seed, curve, summary in found:
+            rates = " ".join(f"{y:.1f}" for _, y in curve)
+            to50 = summary["env_steps_to_success_50"]
+            print(f"| {name} | {seed} | {rates} | {summary['final_success_rate']:.2f} | "
+                  f"{'-' if to50 is None else f'{to50:,}'} |")
+        if found:
+            steps = [x for x, _ in found[0][1]]
+            means[how] = [(x, statistics.fmean(c[1][i][1] for c in found))
+                          for i, x in enumerate(steps)]
+            final = [s["final_success_rate"] for _, _, s in found]
+            print(f"| {name} | mean | | {statistics.fmean(final):.2f} | |")
+    path = out / f"{which}-success.svg"
+    svg(means, path, f"{which}: mean success rate over seeds")
+    print(f"\nfigure: {path}")
+
+
+if __name__ == "__main__":
+    main()
