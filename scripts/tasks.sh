@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The task experiments of README "Tasks": for each seed (SEEDS, default 1 2 3), train a
 # 2-layer hierarchy of skills, then learn the far-goal task with a manager on its layer 1,
-# one on its layer 2, and flat SAC, on the same env-step budget; then print the table and
-# write the figure (scripts/task_table.py). Finished runs are kept and skipped.
+# one on its layer 2, and flat SAC, on the same env-step budget and the same number of SAC
+# updates (one per base step: a manager whose decision is T base steps makes T updates per
+# decision); then print the table and write the figure (scripts/task_table.py). Finished
+# runs are kept and skipped.
 # Usage: scripts/tasks.sh nav|maze [OUT_DIR (default runs/tasks)]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,7 +22,7 @@ for seed in ${SEEDS:-1 2 3}; do
   s=$out/$which-skills-seed$seed
   if [ ! -f "$s/summary.json" ]; then
     rm -rf "$s"
-    "$bin" train --config "$skills" --seed "$seed" --out "$s" --quiet > /dev/null
+    "$bin" train --config "$skills" --seed "$seed" --out "$s" --quiet > /dev/null 2>&1
   fi
   for how in flat 1 2; do
     d=$out/$which-$how-seed$seed
@@ -29,7 +31,9 @@ for seed in ${SEEDS:-1 2 3}; do
     if [ "$how" = flat ]; then
       "$bin" task --config "$task" --flat --seed "$seed" --out "$d" --quiet > /dev/null
     else
-      "$bin" task --config "$task" --skills "$s" --layer "$how" --seed "$seed" --out "$d" --quiet > /dev/null
+      # Both hierarchies have T = (10, 10): a layer-k decision is 10^k base steps.
+      "$bin" task --config "$task" --skills "$s" --layer "$how" --seed "$seed" --out "$d" \
+        --set "sac.steps=$((10 ** how))" --quiet > /dev/null
     fi
   done
 done
