@@ -160,6 +160,20 @@ fn main() -> ExitCode {
     })
 }
 
+/// The points (start states, goals) of a file a user named, each as wide as `dim` says for
+/// the run in `run_dir`.
+fn read_points(
+    path: &Path,
+    run_dir: &Path,
+    dim: impl Fn(&Config) -> Result<usize>,
+) -> Result<Vec<Vec<f64>>> {
+    let text = strata_core::fs::read_regular_text(path, 16 << 20)
+        .with_context(|| format!("reading {}", path.display()))?;
+    let config = Config::load(&RunDir::new(run_dir).config(), &[])
+        .with_context(|| format!("{} is not a run directory", run_dir.display()))?;
+    composability::read_points(&text, dim(&config)?).with_context(|| path.display().to_string())
+}
+
 fn evaluate_goals(
     run_dir: &Path,
     layer: Option<usize>,
@@ -169,17 +183,9 @@ fn evaluate_goals(
     json: bool,
 ) -> Result<()> {
     let goals = match file {
-        Some(path) => {
-            let text = std::fs::read_to_string(&path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let config = Config::load(&RunDir::new(run_dir).config(), &[])
-                .with_context(|| format!("{} is not a run directory", run_dir.display()))?;
-            let dim = config.disc_selector()?.dim();
-            Goals::Given(
-                composability::read_points(&text, dim)
-                    .with_context(|| path.display().to_string())?,
-            )
-        }
+        Some(path) => Goals::Given(read_points(&path, run_dir, |c| {
+            Ok(c.disc_selector()?.dim())
+        })?),
         None => Goals::Sample(sample.unwrap_or(64)),
     };
     let report = goals::evaluate(run_dir, layer, goals, radius)
@@ -215,17 +221,9 @@ fn evaluate_composability(
     json: bool,
 ) -> Result<()> {
     let starts = match starts {
-        Some(path) => {
-            let text = std::fs::read_to_string(&path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let config = Config::load(&RunDir::new(run_dir).config(), &[])
-                .with_context(|| format!("{} is not a run directory", run_dir.display()))?;
-            let dim = env::build(&config.env)?.state().len();
-            Some(
-                composability::read_points(&text, dim)
-                    .with_context(|| path.display().to_string())?,
-            )
-        }
+        Some(path) => Some(read_points(&path, run_dir, |c| {
+            Ok(env::build(&c.env)?.state().len())
+        })?),
         None => None,
     };
     let report = composability::evaluate(run_dir, layer, starts)
