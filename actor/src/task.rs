@@ -172,11 +172,6 @@ impl TaskEnv {
         self.stack.action_dim(self.envs[0].action_dim())
     }
 
-    /// Base steps one decision takes.
-    pub fn steps_per_decision(&self) -> usize {
-        self.stack.base_steps_per_decision()
-    }
-
     pub fn goal(&self) -> &[f32] {
         &self.goal
     }
