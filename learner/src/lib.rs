@@ -7,6 +7,18 @@
 //! [`remote`] (the in-process actor of `strata train`, and actor processes over shared
 //! memory), [`task`] (SAC on a task's reward, flat or choosing frozen skills: `strata task`).
 
+/// `From` each error type into the variant of `$enum` that holds it boxed, so that a
+/// `Result<_, $enum>` stays small (`RunError`, `TaskRunError`).
+macro_rules! boxed_from {
+    ($enum:ident: $($variant:ident($error:ty)),* $(,)?) => {
+        $(impl From<$error> for $enum {
+            fn from(e: $error) -> Self {
+                $enum::$variant(Box::new(e))
+            }
+        })*
+    };
+}
+
 pub mod adam;
 pub mod alpha;
 pub mod checkpoint;

@@ -71,18 +71,8 @@ pub enum RunError {
     Layer(String),
 }
 
-/// The larger errors travel boxed, so that a `Result<_, RunError>` stays small.
-macro_rules! boxed_from {
-    ($($variant:ident($error:ty)),* $(,)?) => {
-        $(impl From<$error> for RunError {
-            fn from(e: $error) -> Self {
-                RunError::$variant(Box::new(e))
-            }
-        })*
-    };
-}
-
 boxed_from!(
+    RunError:
     Learner(LearnerError),
     Snapshot(SnapshotError),
     Checkpoint(CheckpointError),

@@ -85,17 +85,8 @@ pub enum TaskRunError {
     },
 }
 
-macro_rules! boxed_from {
-    ($($variant:ident($error:ty)),* $(,)?) => {
-        $(impl From<$error> for TaskRunError {
-            fn from(e: $error) -> Self {
-                TaskRunError::$variant(Box::new(e))
-            }
-        })*
-    };
-}
-
 boxed_from!(
+    TaskRunError:
     Run(RunError),
     Snapshot(SnapshotError),
     Checkpoint(CheckpointError),
