@@ -64,7 +64,7 @@ impl FrozenLayer {
             meta.obs_dim + meta.skill_dim,
             meta.action_dim,
             &meta.hidden,
-            (meta.log_std_min, meta.log_std_max),
+            meta.log_std(),
             1.0,
             &mut Rng::new(0),
         )
@@ -287,6 +287,7 @@ mod tests {
     use crate::env::{EnvError, Nav};
     use std::sync::Arc;
     use strata_core::checksum::fnv1a;
+    use strata_core::config::{LogStd, LogStdBound};
     use strata_core::env::{EnvConfig, NavConfig, Selector};
     use strata_core::run_dir::RunDir;
 
@@ -307,13 +308,14 @@ mod tests {
             hidden: vec![8],
             log_std_min: -5.0,
             log_std_max: 2.0,
+            log_std_bound: LogStdBound::Tanh,
             policy_version: 7,
         };
         let policy = Policy::new(
             2 + skill_dim,
             action_dim,
             &[8],
-            (-5.0, 2.0),
+            LogStd::default(),
             1.0,
             &mut Rng::new(seed),
         )
@@ -444,7 +446,7 @@ mod tests {
             rollout,
             Rng::new(5),
         );
-        let policy = Policy::new(4, 2, &[8], (-5.0, 2.0), 1.0, &mut Rng::new(6)).unwrap();
+        let policy = Policy::new(4, 2, &[8], LogStd::default(), 1.0, &mut Rng::new(6)).unwrap();
         assert_eq!(collector.action_dim(), 2);
         let batch = collector.collect(&policy, 36, 0).unwrap();
         assert_eq!(batch.len(), 36);

@@ -295,7 +295,7 @@ pub fn acting_policy(
         obs_dim + config.skills.prior().input_dim(),
         action_dim,
         &sac.hidden,
-        (sac.log_std_min, sac.log_std_max),
+        sac.log_std(),
         1.0,
         &mut Rng::new(0),
     )
@@ -332,6 +332,28 @@ pub struct SkillRollouts<'a> {
     pub pool: Option<&'a Mutex<Vec<Box<dyn Environment>>>>,
     /// Threads that step the environments (`collect.env_threads`; results do not depend on it).
     pub threads: usize,
+}
+
+impl<'a> SkillRollouts<'a> {
+    /// One rollout per skill of `layer` (a layer's own config, [`Config::layer`]): its skill
+    /// length and state normalisation, fresh environments, one thread.
+    pub fn of_layer(
+        layer: &'a Config,
+        stack: &'a FrozenStack,
+        policy: &'a Policy,
+        part: &'a Selector,
+    ) -> Self {
+        Self {
+            env: &layer.env,
+            stack,
+            policy,
+            decisions: layer.skills.length,
+            state_norm: layer.skills.state_norm,
+            part,
+            pool: None,
+            threads: 1,
+        }
+    }
 }
 
 impl SkillRollouts<'_> {
@@ -435,11 +457,12 @@ pub fn random_trajectories(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use strata_core::config::LogStd;
     use strata_core::env::NavConfig;
 
     fn collector(state_norm: bool, t: usize, h: usize, n: usize) -> (Collector, Policy) {
         let mut rng = Rng::new(9);
-        let policy = Policy::new(4, 2, &[16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
+        let policy = Policy::new(4, 2, &[16], LogStd::default(), 1.0, &mut rng).unwrap();
         let env = EnvConfig::Nav(NavConfig::default());
         let cfg = RolloutConfig {
             skill_length: t,

@@ -437,9 +437,10 @@ pub struct SacConfig {
     pub batch_size: usize,
     /// Replay buffer (FIFO) capacity.
     pub buffer_size: usize,
-    /// Range the actor's log-std is squashed into.
+    /// Range of the actor's log-std, and how its raw output is kept in it.
     pub log_std_min: f64,
     pub log_std_max: f64,
+    pub log_std_bound: LogStdBound,
     /// Factor on the actor's initial last-layer weights (1: PyTorch's default init).
     pub actor_init_scale: f64,
     /// The critics also see the fraction of the skill left. With `gamma = 1` the target is
@@ -464,6 +465,7 @@ impl Default for SacConfig {
             buffer_size: 1000,
             log_std_min: -5.0,
             log_std_max: 2.0,
+            log_std_bound: LogStdBound::Tanh,
             actor_init_scale: 1.0,
             critic_time: true,
             publish_every: 0,
@@ -471,7 +473,46 @@ impl Default for SacConfig {
     }
 }
 
+/// How the actor keeps its raw log-std output inside `[log_std_min, log_std_max]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LogStdBound {
+    /// `min + (max - min) (tanh(raw) + 1) / 2`, smooth (CleanRL); a zero output is the
+    /// middle of the range.
+    #[default]
+    Tanh,
+    /// `clamp(raw, min, max)` (Stable-Baselines3, with `[-20, 2]`); a zero output is std 1.
+    Clip,
+}
+
+/// The actor's log-std range and bound, as the policy needs them.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogStd {
+    pub min: f64,
+    pub max: f64,
+    pub bound: LogStdBound,
+}
+
+impl Default for LogStd {
+    /// CleanRL's: `[-5, 2]` through a tanh.
+    fn default() -> Self {
+        Self {
+            min: -5.0,
+            max: 2.0,
+            bound: LogStdBound::Tanh,
+        }
+    }
+}
+
 impl SacConfig {
+    pub fn log_std(&self) -> LogStd {
+        LogStd {
+            min: self.log_std_min,
+            max: self.log_std_max,
+            bound: self.log_std_bound,
+        }
+    }
+
     /// Impossible values, named by key (`sac.*`).
     pub fn validate(&self) -> Result<(), ConfigError> {
         hidden("sac.hidden", &self.hidden)?;
@@ -1189,6 +1230,11 @@ mod tests {
         assert!(err("bogus = 1\n", &[]).contains("bogus"));
         assert!(err("[env]\nkind = \"nav\"\nspeed = 2\n", &[]).contains("speed"));
         assert!(err("", &["sac.nope=3"]).contains("nope"));
+        let e = err("", &["sac.log_std_bound=\"squash\""]);
+        assert!(
+            e.contains("squash") && e.contains("tanh") && e.contains("clip"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! a policy that acts is `strata-actor`'s (`FrozenLayer`).
 
 use crate::checksum::fnv1a;
-use crate::config::Config;
+use crate::config::{Config, LogStd, LogStdBound};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -53,11 +53,22 @@ pub struct FrozenMeta {
     pub hidden: Vec<usize>,
     pub log_std_min: f64,
     pub log_std_max: f64,
+    /// Absent in layers frozen before the bound could be chosen: those squashed with tanh.
+    #[serde(default)]
+    pub log_std_bound: LogStdBound,
     /// The policy version the layer was frozen at.
     pub policy_version: u64,
 }
 
 impl FrozenMeta {
+    pub fn log_std(&self) -> LogStd {
+        LogStd {
+            min: self.log_std_min,
+            max: self.log_std_max,
+            bound: self.log_std_bound,
+        }
+    }
+
     /// Whether this frozen layer is the one `config` describes at its position: the same skill
     /// dimension, skill length and state normalisation.
     pub fn check_against(&self, config: &Config) -> Result<(), FrozenError> {
@@ -314,6 +325,7 @@ mod tests {
             hidden: vec![2],
             log_std_min: -5.0,
             log_std_max: 2.0,
+            log_std_bound: LogStdBound::Tanh,
             policy_version: 7,
         }
     }

@@ -20,8 +20,8 @@
 //! base steps for flat SAC, skills for a manager on frozen skills (`--skills`).
 
 use crate::config::{
-    AlphaConfig, AlphaScheduleKind, CheckpointConfig, ConfigError, SacConfig, invalid, limits,
-    positive, read_config_file, table_with_overrides,
+    AlphaConfig, AlphaScheduleKind, CheckpointConfig, ConfigError, LogStdBound, SacConfig, invalid,
+    limits, positive, read_config_file, table_with_overrides,
 };
 use crate::env::EnvConfig;
 use serde::{Deserialize, Serialize};
@@ -37,8 +37,8 @@ pub struct TaskConfig {
     pub task: TaskSpec,
     pub train: TaskTrainConfig,
     /// The learner's SAC; the defaults are Stable-Baselines3's (gamma 0.99, (256, 256),
-    /// batch 256, a buffer of 1M, learning rate 3e-4; the log-std squashed into [-5, 2] as
-    /// CleanRL's, where SB3 clips it to [-20, 2]). `sac.steps` is the gradient steps of
+    /// batch 256, a buffer of 1M, learning rate 3e-4, the log-std clipped to [-20, 2], so that
+    /// the untrained actor's std is near 1). `sac.steps` is the gradient steps of
     /// each training round (SB3's `gradient_steps`); the critics see no skill clock
     /// (`critic_time` must be false) and the policy is not published (`publish_every` 0).
     pub sac: SacConfig,
@@ -64,8 +64,9 @@ impl Default for TaskConfig {
                 steps: 1,
                 batch_size: 256,
                 buffer_size: 1_000_000,
-                log_std_min: -5.0,
+                log_std_min: -20.0,
                 log_std_max: 2.0,
+                log_std_bound: LogStdBound::Clip,
                 actor_init_scale: 1.0,
                 critic_time: false,
                 publish_every: 0,
@@ -557,6 +558,11 @@ mod tests {
             GoalSource::Fixed(vec![0.5, 0.5])
         );
         assert_eq!((c.sac.gamma, c.sac.batch_size), (0.99, 256));
+        let log_std = c.sac.log_std();
+        assert_eq!(
+            (log_std.min, log_std.max, log_std.bound),
+            (-20.0, 2.0, LogStdBound::Clip)
+        );
         assert_eq!(c.alpha.schedule, AlphaScheduleKind::Learned);
         let back = TaskConfig::from_toml(&c.to_toml().unwrap(), &[]).unwrap();
         assert_eq!(back, c);

@@ -157,16 +157,7 @@ pub fn evaluate(
     if skills.is_empty() {
         skills = prior.evaluation_set(16, &mut Rng::stream(config.seed, COMPOSABILITY_STREAM));
     }
-    let rollouts = SkillRollouts {
-        env: &config.env,
-        stack: &stack,
-        policy: top.policy(),
-        decisions: layer_config.skills.length,
-        state_norm: layer_config.skills.state_norm,
-        part: &part,
-        pool: None,
-        threads: 1,
-    };
+    let rollouts = SkillRollouts::of_layer(&layer_config, &stack, top.policy(), &part);
     // One rollout per (skill, start) pair, all stepped together.
     let pairs: Vec<(usize, usize)> = (0..skills.len())
         .flat_map(|z| (0..starts.len()).map(move |s| (z, s)))

@@ -159,6 +159,7 @@ pub fn final_position_spread(paths: &[Vec<Vec<f32>>]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use strata_core::config::LogStd;
 
     /// Rollouts in reused (reset) environments are those of freshly built ones, for nav and
     /// for MuJoCo's FetchPush, whose model compiles in every build.
@@ -191,7 +192,7 @@ mod tests {
                 input,
                 config.env.action_dim(),
                 &[16],
-                (-5.0, 2.0),
+                LogStd::default(),
                 1.0,
                 &mut Rng::new(3),
             )

@@ -155,16 +155,7 @@ pub fn evaluate(
     let random: Vec<Vec<f32>> = goals.iter().map(|_| prior.sample(&mut rng)).collect();
     let oracle = prior.evaluation_set(ORACLE_SKILLS, &mut rng);
 
-    let rollouts = SkillRollouts {
-        env: &config.env,
-        stack: &stack,
-        policy: top.policy(),
-        decisions: layer_config.skills.length,
-        state_norm: layer_config.skills.state_norm,
-        part: &sees,
-        pool: None,
-        threads: 1,
-    };
+    let rollouts = SkillRollouts::of_layer(&layer_config, &stack, top.policy(), &sees);
     let skills: Vec<Vec<f32>> = named
         .iter()
         .chain(&random)

@@ -533,6 +533,7 @@ fn freeze(
         hidden: layer.sac.hidden.clone(),
         log_std_min: layer.sac.log_std_min,
         log_std_max: layer.sac.log_std_max,
+        log_std_bound: layer.sac.log_std_bound,
         policy_version: rows.last().map_or(0, |r| r.policy_version),
     };
     let entry =

@@ -117,7 +117,7 @@ impl Sac {
             input_dim,
             action_dim,
             &config.hidden,
-            (config.log_std_min, config.log_std_max),
+            config.log_std(),
             config.actor_init_scale,
             rng,
         )?;

@@ -649,11 +649,11 @@ fn copy_skills(from: &Path, to: &RunDir, k: usize) -> Result<(), TaskRunError> {
 }
 
 /// A new task run's directory, written once everything is checked, or an existing one read
-/// back: its config, what it acts with and the frozen skills below it.
+/// back: its config, what it acts with and its learner (not yet restored from a checkpoint).
 fn open(
     new: Option<NewTaskRun>,
     run: &RunDir,
-) -> Result<(TaskConfig, TaskLearnerKind, Arc<FrozenStack>), TaskRunError> {
+) -> Result<(TaskConfig, TaskLearnerKind, TaskLearner), TaskRunError> {
     Ok(match new {
         Some(NewTaskRun { config, skills }) => {
             config.validate()?;
@@ -668,15 +668,15 @@ fn open(
                     (kind, stack)
                 }
             };
-            // Everything is checked before the run directory exists.
-            TaskEnv::new(&config, stack.clone())?;
+            // Everything is checked (the environments built) before the run directory exists.
+            let learner = TaskLearner::new(&config, stack)?;
             create_empty(run.root())?;
             std::fs::write(run.config(), config.to_toml()?).map_err(io_err(&run.config()))?;
             if let (Some((dir, _)), TaskLearnerKind::Skills { layer, .. }) = (&skills, &kind) {
                 copy_skills(dir, run, *layer)?;
             }
             write_json(&learner_file(run), &kind)?;
-            (config, kind, stack)
+            (config, kind, learner)
         }
         None => {
             if !run.config().exists() || !learner_file(run).exists() {
@@ -690,7 +690,8 @@ fn open(
                     skills_stack(&config, skills_dir(run).root(), Some(*layer))?.0
                 }
             };
-            (config, kind, stack)
+            let learner = TaskLearner::new(&config, stack)?;
+            (config, kind, learner)
         }
     })
 }
@@ -704,9 +705,8 @@ pub fn run_task(
 ) -> Result<TaskOutcome, TaskRunError> {
     let run = RunDir::new(&opts.out);
     let resume = new.is_none();
-    let (config, kind, stack) = open(new, &run)?;
+    let (config, kind, mut learner) = open(new, &run)?;
     let layer = run.layer(1, 1);
-    let mut learner = TaskLearner::new(&config, stack)?;
     if resume {
         let (_, snap) = checkpoint::load_latest(&layer.checkpoints())?;
         learner.restore(&snap)?;

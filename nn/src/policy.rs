@@ -1,7 +1,8 @@
 //! The skill-conditioned tanh-Gaussian policy `pi(a | x, z)`.
 //!
 //! Input `[x, z]` of shape `(batch, obs_dim + skill_dim)`; the MLP outputs a mean `m`
-//! and a raw log-std, squashed smoothly into `[log_std_min, log_std_max]` as in CleanRL.
+//! and a raw log-std, kept in `[log_std_min, log_std_max]` by a tanh (CleanRL) or a clip
+//! (Stable-Baselines3).
 //! A sample is `a = tanh(m + exp(log_std) * eps)`, `eps ~ N(0, I)`, and
 //! `log pi(a) = sum_j [ log N(eps_j) - log_std_j - log(1 - a_j^2) ]`, where the tanh
 //! correction uses the stable `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`.
@@ -11,6 +12,7 @@ use crate::dense::{Gradients, Tape};
 use crate::mlp::Mlp;
 use candle_core::{D, Module, Result, Tensor, Var};
 use strata_core::Rng;
+use strata_core::config::{LogStd, LogStdBound};
 
 /// Weights that do not fit a policy.
 #[derive(Debug, thiserror::Error)]
@@ -30,8 +32,7 @@ pub enum WeightsError {
 pub struct Policy {
     net: Mlp,
     action_dim: usize,
-    log_std_min: f64,
-    log_std_max: f64,
+    log_std: LogStd,
 }
 
 /// A reparameterised sample on host rows, with what its backward pass needs.
@@ -41,7 +42,8 @@ pub struct RowSample {
     /// `(batch,)`.
     pub log_prob: Vec<f32>,
     tape: Option<Tape>,
-    tanh_raw: Vec<f32>,
+    /// `d log_std / d raw` of each action entry, over [`Policy::log_std_scale`].
+    log_std_slope: Vec<f32>,
     std: Vec<f32>,
     noise: Vec<f32>,
 }
@@ -70,7 +72,7 @@ impl Policy {
         input_dim: usize,
         action_dim: usize,
         hidden: &[usize],
-        log_std_range: (f64, f64),
+        log_std: LogStd,
         output_init_scale: f64,
         rng: &mut Rng,
     ) -> Result<Self> {
@@ -83,8 +85,7 @@ impl Policy {
         Ok(Self {
             net,
             action_dim,
-            log_std_min: log_std_range.0,
-            log_std_max: log_std_range.1,
+            log_std,
         })
     }
 
@@ -92,16 +93,40 @@ impl Policy {
         self.action_dim
     }
 
-    /// The log-std is `log_std_min + half_range (tanh(raw) + 1)`.
-    fn log_std_half_range(&self) -> f64 {
-        0.5 * (self.log_std_max - self.log_std_min)
+    /// `d log_std / d raw` is this scale times the slope [`Policy::log_std_of`] gives.
+    fn log_std_scale(&self) -> f32 {
+        match self.log_std.bound {
+            LogStdBound::Tanh => (0.5 * (self.log_std.max - self.log_std.min)) as f32,
+            LogStdBound::Clip => 1.0,
+        }
+    }
+
+    /// The log-std of a raw output, and its slope (see [`Policy::log_std_scale`]).
+    fn log_std_of(&self, raw: f32) -> (f32, f32) {
+        let lo = self.log_std.min as f32;
+        match self.log_std.bound {
+            LogStdBound::Tanh => {
+                let t = raw.tanh();
+                ((t + 1.0) * self.log_std_scale() + lo, 1.0 - t * t)
+            }
+            // As torch's clamp: the gradient passes where the bounds are not exceeded.
+            LogStdBound::Clip => {
+                let hi = self.log_std.max as f32;
+                // max/min, not clamp: a frozen layer's bounds are not trusted to be ordered.
+                (raw.max(lo).min(hi), f32::from(lo <= raw && raw <= hi))
+            }
+        }
     }
 
     fn mean_and_log_std(&self, input: &Tensor) -> Result<(Tensor, Tensor)> {
         let out = self.net.forward(input)?;
         let mean = out.narrow(1, 0, self.action_dim)?;
         let raw = out.narrow(1, self.action_dim, self.action_dim)?;
-        let log_std = ((raw.tanh()? + 1.0)? * self.log_std_half_range())? + self.log_std_min;
+        let LogStd { min, max, bound } = self.log_std;
+        let log_std = match bound {
+            LogStdBound::Tanh => ((raw.tanh()? + 1.0)? * (0.5 * (max - min)))? + min,
+            LogStdBound::Clip => raw.clamp(min, max),
+        };
         Ok((mean, log_std?))
     }
 
@@ -200,18 +225,14 @@ impl Policy {
         let out = tape
             .as_ref()
             .map_or(rows.as_slice(), |t| t.output.as_slice());
-        let half_range = self.log_std_half_range() as f32;
-        let (lo, half_ln_tau) = (
-            self.log_std_min as f32,
-            (0.5 * (2.0 * std::f64::consts::PI).ln()) as f32,
-        );
+        let half_ln_tau = (0.5 * (2.0 * std::f64::consts::PI).ln()) as f32;
         let ln2 = std::f32::consts::LN_2;
         let n = batch * a;
         let mut s = RowSample {
             action: Vec::with_capacity(n),
             log_prob: Vec::with_capacity(batch),
             tape: None,
-            tanh_raw: Vec::with_capacity(n),
+            log_std_slope: Vec::with_capacity(n),
             std: Vec::with_capacity(n),
             noise: noise.to_vec(),
         };
@@ -219,8 +240,7 @@ impl Policy {
             let (mean, raw) = row.split_at(a);
             let mut log_prob = 0.0f32;
             for j in 0..a {
-                let tanh_raw = raw[j].tanh();
-                let log_std = (tanh_raw + 1.0) * half_range + lo;
+                let (log_std, slope) = self.log_std_of(raw[j]);
                 let std = log_std.exp();
                 let u = mean[j] + std * eps[j];
                 let gauss = (eps[j] * eps[j] * -0.5 - log_std) - half_ln_tau;
@@ -228,7 +248,7 @@ impl Policy {
                 let log_one_minus_a2 = (-(softplus(-2.0 * u) + u) + ln2) * 2.0;
                 log_prob += gauss - log_one_minus_a2;
                 s.action.push(u.tanh());
-                s.tanh_raw.push(tanh_raw);
+                s.log_std_slope.push(slope);
                 s.std.push(std);
             }
             s.log_prob.push(log_prob);
@@ -253,7 +273,7 @@ impl Policy {
         if d_action.len() != sample.action.len() || d_log_prob.len() != sample.log_prob.len() {
             candle_core::bail!("policy: gradients do not match the sample");
         }
-        let half_range = self.log_std_half_range() as f32;
+        let scale = self.log_std_scale();
         let mut d_out = vec![0.0f32; d_log_prob.len() * 2 * a];
         for (r, row) in d_out.chunks_exact_mut(2 * a).enumerate() {
             for j in 0..a {
@@ -263,9 +283,8 @@ impl Policy {
                 let du = d_action[i] * (1.0 - action * action) + d_log_prob[r] * 2.0 * action;
                 // u = mean + std eps; d log pi / d log_std = -1.
                 let d_log_std = du * sample.std[i] * sample.noise[i] - d_log_prob[r];
-                let tanh_raw = sample.tanh_raw[i];
                 row[j] = du;
-                row[a + j] = d_log_std * half_range * (1.0 - tanh_raw * tanh_raw);
+                row[a + j] = d_log_std * scale * sample.log_std_slope[i];
             }
         }
         self.net.backward(tape, d_out, Some(grads), None)?;
@@ -295,7 +314,7 @@ mod tests {
     #[test]
     fn log_prob_matches_the_change_of_variables() {
         let mut rng = Rng::new(4);
-        let policy = Policy::new(3, 2, &[8], (-5.0, 2.0), 1.0, &mut rng).unwrap();
+        let policy = Policy::new(3, 2, &[8], LogStd::default(), 1.0, &mut rng).unwrap();
         let input = matrix(vec![0.1, -0.2, 0.3, 0.5, 0.5, -0.9], 2, 3).unwrap();
         let noise = matrix(vec![0.3, -1.2, 2.0, 0.1], 2, 2).unwrap();
         let s = policy.sample(&input, &noise).unwrap();
@@ -325,15 +344,31 @@ mod tests {
         }
     }
 
-    /// The host sample is the tensor sample, and its backward pass is candle autograd's.
+    /// The host sample is the tensor sample, and its backward pass is candle autograd's,
+    /// for both bounds (the clip's range is narrow enough that some raw outputs leave it).
     #[test]
     fn row_samples_match_the_tensor_path_and_its_gradients() {
+        let clip = LogStd {
+            min: -0.2,
+            max: 0.2,
+            bound: LogStdBound::Clip,
+        };
+        for log_std in [LogStd::default(), clip] {
+            check_row_sample(log_std);
+        }
+    }
+
+    fn check_row_sample(log_std: LogStd) {
         let mut rng = Rng::new(8);
-        let policy = Policy::new(3, 2, &[16, 8], (-5.0, 2.0), 1.0, &mut rng).unwrap();
+        let policy = Policy::new(3, 2, &[16, 8], log_std, 1.0, &mut rng).unwrap();
         let batch = 6;
         let (x, eps) = (rng.normals(batch * 3), rng.normals(batch * 2));
         let (wa, wl) = (rng.normals(batch * 2), rng.normals(batch));
         let s = policy.sample_rows(&x, batch, &eps, true).unwrap();
+        if log_std.bound == LogStdBound::Clip {
+            let slopes = &s.log_std_slope;
+            assert!(slopes.contains(&0.0) && slopes.contains(&1.0), "{slopes:?}");
+        }
         let mut grads = policy.gradients();
         policy.backward(&s, &wa, &wl, &mut grads).unwrap();
 
@@ -382,7 +417,7 @@ mod tests {
     #[test]
     fn actions_are_squashed_and_deterministic_without_rng() {
         let mut rng = Rng::new(4);
-        let policy = Policy::new(4, 2, &[16, 16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
+        let policy = Policy::new(4, 2, &[16, 16], LogStd::default(), 1.0, &mut rng).unwrap();
         let inputs: Vec<f32> = (0..12).map(|i| i as f32 * 0.7 - 3.0).collect();
         let a = policy.act(inputs.clone(), 3, Some(&mut rng)).unwrap();
         assert_eq!(a.len(), 6);

@@ -4,6 +4,7 @@
 use super::*;
 use crate::env::Environment;
 use crate::rollout::{Collector, RolloutConfig};
+use strata_core::config::LogStd;
 use strata_core::env::{AntConfig, EnvConfig, FetchConfig, FetchTask, HalfCheetahConfig, Selector};
 use strata_core::{Rng, SkillPrior};
 use strata_nn::Policy;
@@ -302,7 +303,7 @@ fn diverged_physics_ends_the_episode_and_never_reaches_the_batch() {
         Rng::new(1),
     );
     let mut rng = Rng::new(2);
-    let policy = Policy::new(25 + 2, 4, &[16], (-5.0, 2.0), 1.0, &mut rng).unwrap();
+    let policy = Policy::new(25 + 2, 4, &[16], LogStd::default(), 1.0, &mut rng).unwrap();
     // Poison env 0's first position (after the step flag and the time): MuJoCo meets the
     // NaN in its next step.
     let env = collector.env_mut(0);
@@ -344,7 +345,8 @@ fn environment_threads_do_not_change_what_is_collected() {
             Rng::new(3),
         )
         .unwrap();
-        let policy = Policy::new(25 + 2, 4, &[16], (-5.0, 2.0), 1.0, &mut Rng::new(4)).unwrap();
+        let policy =
+            Policy::new(25 + 2, 4, &[16], LogStd::default(), 1.0, &mut Rng::new(4)).unwrap();
         c.collect(&policy, 30, 0).unwrap()
     };
     let one = collect(1);
