@@ -64,7 +64,7 @@ impl FrozenLayer {
             meta.obs_dim + meta.skill_dim,
             meta.action_dim,
             &meta.hidden,
-            meta.log_std(),
+            meta.log_std,
             1.0,
             &mut Rng::new(0),
         )
@@ -287,7 +287,7 @@ mod tests {
     use crate::env::{EnvError, Nav};
     use std::sync::Arc;
     use strata_core::checksum::fnv1a;
-    use strata_core::config::{LogStd, LogStdBound};
+    use strata_core::config::LogStd;
     use strata_core::env::{EnvConfig, NavConfig, Selector};
     use strata_core::run_dir::RunDir;
 
@@ -306,9 +306,7 @@ mod tests {
             skill_length,
             state_norm: true,
             hidden: vec![8],
-            log_std_min: -5.0,
-            log_std_max: 2.0,
-            log_std_bound: LogStdBound::Tanh,
+            log_std: LogStd::default(),
             policy_version: 7,
         };
         let policy = Policy::new(

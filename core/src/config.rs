@@ -485,11 +485,16 @@ pub enum LogStdBound {
     Clip,
 }
 
-/// The actor's log-std range and bound, as the policy needs them.
+/// The actor's log-std range and bound, as the policy needs them. Serialised (in a frozen
+/// layer's metadata) under `SacConfig`'s key names.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LogStd {
+    #[serde(rename = "log_std_min")]
     pub min: f64,
+    #[serde(rename = "log_std_max")]
     pub max: f64,
+    /// Absent in layers frozen before the bound could be chosen: those squashed with tanh.
+    #[serde(rename = "log_std_bound", default)]
     pub bound: LogStdBound,
 }
 

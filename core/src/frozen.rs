@@ -8,7 +8,7 @@
 //! a policy that acts is `strata-actor`'s (`FrozenLayer`).
 
 use crate::checksum::fnv1a;
-use crate::config::{Config, LogStd, LogStdBound};
+use crate::config::{Config, LogStd};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -51,24 +51,15 @@ pub struct FrozenMeta {
     pub skill_length: usize,
     pub state_norm: bool,
     pub hidden: Vec<usize>,
-    pub log_std_min: f64,
-    pub log_std_max: f64,
-    /// Absent in layers frozen before the bound could be chosen: those squashed with tanh.
-    #[serde(default)]
-    pub log_std_bound: LogStdBound,
+    /// Its policy's log-std range and bound (keys `log_std_min`, `log_std_max`,
+    /// `log_std_bound`).
+    #[serde(flatten)]
+    pub log_std: LogStd,
     /// The policy version the layer was frozen at.
     pub policy_version: u64,
 }
 
 impl FrozenMeta {
-    pub fn log_std(&self) -> LogStd {
-        LogStd {
-            min: self.log_std_min,
-            max: self.log_std_max,
-            bound: self.log_std_bound,
-        }
-    }
-
     /// Whether this frozen layer is the one `config` describes at its position: the same skill
     /// dimension, skill length and state normalisation.
     pub fn check_against(&self, config: &Config) -> Result<(), FrozenError> {
@@ -323,11 +314,36 @@ mod tests {
             skill_length: 5,
             state_norm: true,
             hidden: vec![2],
-            log_std_min: -5.0,
-            log_std_max: 2.0,
-            log_std_bound: LogStdBound::Tanh,
+            log_std: LogStd::default(),
             policy_version: 7,
         }
+    }
+
+    /// The metadata keeps its flat keys, and a layer frozen before `log_std_bound` existed
+    /// reads as tanh-squashed.
+    #[test]
+    fn log_std_metadata_keys_are_flat_and_the_bound_defaults_to_tanh() {
+        let json = serde_json::to_value(meta(1)).unwrap();
+        assert_eq!(
+            (
+                &json["log_std_min"],
+                &json["log_std_max"],
+                &json["log_std_bound"]
+            ),
+            (&(-5.0).into(), &2.0.into(), &"tanh".into())
+        );
+        let mut old = json.clone();
+        old.as_object_mut().unwrap().remove("log_std_bound");
+        old["log_std_min"] = (-20.0).into();
+        let back: FrozenMeta = serde_json::from_value(old).unwrap();
+        assert_eq!(
+            back.log_std,
+            LogStd {
+                min: -20.0,
+                max: 2.0,
+                bound: crate::config::LogStdBound::Tanh
+            }
+        );
     }
 
     /// A blob as the actor crate writes it, from plain f32 tensors.

@@ -531,9 +531,7 @@ fn freeze(
         skill_length: layer.skills.length,
         state_norm: layer.skills.state_norm,
         hidden: layer.sac.hidden.clone(),
-        log_std_min: layer.sac.log_std_min,
-        log_std_max: layer.sac.log_std_max,
-        log_std_bound: layer.sac.log_std_bound,
+        log_std: layer.sac.log_std(),
         policy_version: rows.last().map_or(0, |r| r.policy_version),
     };
     let entry =
