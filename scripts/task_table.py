@@ -1,9 +1,11 @@
 """The table and figure of a task experiment (scripts/tasks.sh): per learner (flat SAC, a
 manager on layer 1, on layer 2) and seed, the success rate at every evaluation, the final one
-and the env steps to a success rate of 0.5; the mean success rate against env steps as an SVG
-(OUT_DIR/WHICH-success.svg, plain SVG, no plotting library).
+and the env steps to a success rate of 0.5; the success rate against env steps as an SVG, each
+seed thin and the mean over seeds bold (plain SVG, no plotting library; default
+docs/figures/task-WHICH-success.svg). RESULTS_DIR holds WHICH-LEARNER-seedN/ directories with
+a run's metrics.csv and summary.json (scripts/tasks.sh keeps them in docs/results/tasks).
 
-usage: python3 scripts/task_table.py OUT_DIR nav|maze
+usage: python3 scripts/task_table.py RESULTS_DIR nav|maze|fetch [FIGURE]
 """
 import csv
 import json
@@ -29,9 +31,11 @@ def runs(out, which, how):
     return found
 
 
-def svg(curves, path, title):
+def svg(curves, seeds, path, title):
     w, h, left, top, pw, ph = 640, 400, 60, 30, 540, 300
     xmax = max((x for c in curves.values() for x, _ in c), default=1)
+    # Curves that coincide (all zeros) are told apart by a small vertical offset per learner.
+    nudge = {how: 2 * k for k, (how, _) in enumerate(LEARNERS)}
     px = lambda x: left + pw * x / xmax
     py = lambda y: top + ph * (1 - y)
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
@@ -49,8 +53,11 @@ def svg(curves, path, title):
         c = curves.get(how)
         if not c:
             continue
-        pts = " ".join(f"{px(x):.1f},{py(y):.1f}" for x, y in c)
-        parts.append(f'<polyline points="{pts}" fill="none" stroke="{COLOURS[how]}" stroke-width="2"/>')
+        line = lambda c, width, opacity: (
+            f'<polyline points="{" ".join(f"{px(x):.1f},{py(y) - nudge[how]:.1f}" for x, y in c)}" '
+            f'fill="none" stroke="{COLOURS[how]}" stroke-width="{width}" stroke-opacity="{opacity}"/>')
+        parts += [line(s, 1, 0.35) for s in seeds.get(how, [])]
+        parts.append(line(c, 2.5, 1))
         parts.append(f'<text x="{left + 10}" y="{top + 16 + 16 * k}" fill="{COLOURS[how]}">{name}</text>')
     parts.append("</svg>")
     path.write_text("\n".join(parts) + "\n")
@@ -58,9 +65,10 @@ def svg(curves, path, title):
 
 def main():
     out, which = pathlib.Path(sys.argv[1]), sys.argv[2]
+    path = pathlib.Path(sys.argv[3] if len(sys.argv) > 3 else f"docs/figures/task-{which}-success.svg")
     print("| learner | seed | success rate at each evaluation | final | env steps to 0.5 |")
     print("| --- | --- | --- | --- | --- |")
-    means = {}
+    means, seeds = {}, {}
     for how, name in LEARNERS:
         found = runs(out, which, how)
         for seed, curve, summary in found:
@@ -72,10 +80,11 @@ def main():
             steps = [x for x, _ in found[0][1]]
             means[how] = [(x, statistics.fmean(c[1][i][1] for c in found))
                           for i, x in enumerate(steps)]
+            seeds[how] = [c for _, c, _ in found]
             final = [s["final_success_rate"] for _, _, s in found]
             print(f"| {name} | mean | | {statistics.fmean(final):.2f} | |")
-    path = out / f"{which}-success.svg"
-    svg(means, path, f"{which}: mean success rate over seeds")
+    n = max((len(c) for c in seeds.values()), default=0)
+    svg(means, seeds, path, f"{which}: success rate against env steps ({n} seeds, mean bold)")
     print(f"\nfigure: {path}")
 
 
