@@ -1,6 +1,7 @@
 """The table and figure of a task experiment (scripts/tasks.sh): per learner (flat SAC, a
-manager on layer 1, on layer 2) and seed, the success rate at every evaluation, the final one
-and the env steps to a success rate of 0.5; the success rate against env steps as an SVG, each
+manager on layer 1, on layer 2) and seed, the success rate at every evaluation, the final one,
+the env steps to a success rate of 0.5 and (nav, maze: a sparse reward of 1 on arrival) how
+many training episodes reached the goal; the success rate against env steps as an SVG, each
 seed thin and the mean over seeds bold (plain SVG, no plotting library; default
 docs/figures/task-WHICH-success.svg). RESULTS_DIR holds WHICH-LEARNER-seedN/ directories with
 a run's metrics.csv and summary.json (scripts/tasks.sh keeps them in docs/results/tasks).
@@ -27,7 +28,11 @@ def runs(out, which, how):
         summary = json.loads((d / "summary.json").read_text())
         seed = summary["seed"]
         curve = [(int(r["env_steps"]), float(r["success_rate"])) for r in rows]
-        found.append((seed, curve, summary))
+        # Each row's train_return is the mean over its finished episodes; with a reward of 1
+        # on arrival and nothing else, times their count it is how many arrived.
+        arrived = sum(round(float(r["train_return"] or 0) * int(r["train_episodes"])) for r in rows)
+        episodes = sum(int(r["train_episodes"]) for r in rows)
+        found.append((seed, curve, summary, (arrived, episodes)))
     return found
 
 
@@ -66,23 +71,26 @@ def svg(curves, seeds, path, title):
 def main():
     out, which = pathlib.Path(sys.argv[1]), sys.argv[2]
     path = pathlib.Path(sys.argv[3] if len(sys.argv) > 3 else f"docs/figures/task-{which}-success.svg")
-    print("| learner | seed | success rate at each evaluation | final | env steps to 0.5 |")
-    print("| --- | --- | --- | --- | --- |")
+    arrivals = which in ("nav", "maze")
+    print("| learner | seed | success rate at each evaluation | final | env steps to 0.5 |"
+          + (" training episodes that arrived |" if arrivals else ""))
+    print("| --- | --- | --- | --- | --- |" + (" --- |" if arrivals else ""))
     means, seeds = {}, {}
     for how, name in LEARNERS:
         found = runs(out, which, how)
-        for seed, curve, summary in found:
+        for seed, curve, summary, (arrived, episodes) in found:
             rates = " ".join(f"{y:.1f}" for _, y in curve)
             to50 = summary["env_steps_to_success_50"]
             print(f"| {name} | {seed} | {rates} | {summary['final_success_rate']:.2f} | "
-                  f"{'-' if to50 is None else f'{to50:,}'} |")
+                  f"{'-' if to50 is None else f'{to50:,}'} |"
+                  + (f" {arrived} of {episodes} |" if arrivals else ""))
         if found:
             steps = [x for x, _ in found[0][1]]
             means[how] = [(x, statistics.fmean(c[1][i][1] for c in found))
                           for i, x in enumerate(steps)]
-            seeds[how] = [c for _, c, _ in found]
-            final = [s["final_success_rate"] for _, _, s in found]
-            print(f"| {name} | mean | | {statistics.fmean(final):.2f} | |")
+            seeds[how] = [c for _, c, _, _ in found]
+            final = [s["final_success_rate"] for _, _, s, _ in found]
+            print(f"| {name} | mean | | {statistics.fmean(final):.2f} | |" + (" |" if arrivals else ""))
     n = max((len(c) for c in seeds.values()), default=0)
     svg(means, seeds, path, f"{which}: success rate against env steps ({n} seeds, mean bold)")
     print(f"\nfigure: {path}")
