@@ -35,7 +35,7 @@ for seed in ${SEEDS:-1 2 3}; do
       s=$out/$which-skills-seed$seed
       if [ ! -f "$s/summary.json" ]; then
         rm -rf "$s"
-        "$bin" train --config "$skills" --seed "$seed" --out "$s" --quiet > /dev/null 2>&1
+        "$bin" train --config "$skills" --seed "$seed" --out "$s" --quiet > /dev/null
       fi
       "$bin" task --config "$task" --skills "$s" --layer "$how" --seed "$seed" --out "$d" \
         --set "sac.steps=${learner##*:}" --quiet > /dev/null
