@@ -63,7 +63,7 @@ def svg(curves, seeds, path, title):
             f'fill="none" stroke="{COLOURS[how]}" stroke-width="{width}" stroke-opacity="{opacity}"/>')
         parts += [line(s, 1, 0.35) for s in seeds.get(how, [])]
         parts.append(line(c, 2.5, 1))
-        parts.append(f'<text x="{left + 10}" y="{top + 16 + 16 * k}" fill="{COLOURS[how]}">{name}</text>')
+        parts.append(f'<text x="{left + 10}" y="{top + 16 + 16 * k}" fill="{COLOURS[how]}">{name} ({len(seeds[how])} seeds)</text>')
     parts.append("</svg>")
     path.write_text("\n".join(parts) + "\n")
 
@@ -91,8 +91,7 @@ def main():
             seeds[how] = [c for _, c, _, _ in found]
             final = [s["final_success_rate"] for _, _, s, _ in found]
             print(f"| {name} | mean | | {statistics.fmean(final):.2f} | |" + (" |" if arrivals else ""))
-    n = max((len(c) for c in seeds.values()), default=0)
-    svg(means, seeds, path, f"{which}: success rate against env steps ({n} seeds, mean bold)")
+    svg(means, seeds, path, f"{which}: success rate against env steps (each seed thin, mean bold)")
     print(f"\nfigure: {path}")
 
 
