@@ -79,7 +79,7 @@ def main():
     for how, name in LEARNERS:
         found = runs(out, which, how)
         for seed, curve, summary, (arrived, episodes) in found:
-            rates = " ".join(f"{y:.1f}" for _, y in curve)
+            rates = " ".join(f"{y:.2g}" for _, y in curve)
             to50 = summary["env_steps_to_success_50"]
             print(f"| {name} | {seed} | {rates} | {summary['final_success_rate']:.2f} | "
                   f"{'-' if to50 is None else f'{to50:,}'} |"
