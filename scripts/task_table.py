@@ -14,8 +14,10 @@ import pathlib
 import statistics
 import sys
 
-LEARNERS = [("flat", "flat SAC"), ("1", "manager on layer 1"), ("2", "manager on layer 2")]
-COLOURS = {"flat": "#555555", "1": "#1f77b4", "2": "#d62728"}
+# "1-bootstrap": FetchPush's first managers, which bootstrapped through the time limit.
+LEARNERS = [("flat", "flat SAC"), ("1", "manager on layer 1"), ("2", "manager on layer 2"),
+            ("1-bootstrap", "manager on layer 1, bootstrapped")]
+COLOURS = {"flat": "#555555", "1": "#1f77b4", "2": "#d62728", "1-bootstrap": "#2ca02c"}
 
 
 def runs(out, which, how):

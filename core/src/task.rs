@@ -239,6 +239,11 @@ pub struct TaskTrainConfig {
     /// A training round (`sac.steps` gradient steps) after every this many decisions (SB3's
     /// `train_freq`).
     pub train_every: usize,
+    /// Whether the critics bootstrap through `task.episode_length` (SB3's
+    /// `handle_timeout_termination`); off, the time limit ends the return as a terminal does,
+    /// which a manager needs where its episode is a single decision: the state its skill
+    /// ends in is then never one it acts from, and nothing anchors a bootstrap there.
+    pub bootstrap_time_limit: bool,
     /// Evaluate (and count an epoch) every this many base-environment steps.
     pub eval_every: u64,
     /// Episodes of the deterministic policy per evaluation.
@@ -251,6 +256,7 @@ impl Default for TaskTrainConfig {
             steps: 100_000,
             learning_starts: 100,
             train_every: 1,
+            bootstrap_time_limit: true,
             eval_every: 5_000,
             eval_episodes: 10,
         }

@@ -8,7 +8,8 @@
 //!     a <- uniform in [-1, 1]^m            for the first learning_starts decisions
 //!          ~ pi(.|obs)                     after
 //!     (obs', r, terminated, truncated) <- env.step(a)    // r summed over a skill's steps
-//!     replay.add(obs, a, r, obs', terminated)           // a time limit still bootstraps
+//!     replay.add(obs, a, r, obs', terminated)           // a time limit bootstraps, unless
+//!                                                       // train.bootstrap_time_limit = false
 //!     after every train_every decisions past learning_starts: sac.steps SAC updates
 //!     obs <- obs', or env.reset() where the episode ended
 //!     every eval_every base steps: an epoch ends with eval_episodes episodes of the
@@ -387,6 +388,7 @@ impl TaskLearner {
         let epoch = self.rows.len() + 1;
         let end = (epoch as u64 * t.eval_every).min(t.steps);
         let (learning_starts, train_every) = (t.learning_starts as u64, t.train_every as u64);
+        let bootstrap_time_limit = t.bootstrap_time_limit;
         let m = self.env.action_dim();
         let mut sums = UpdateSums::default();
         let (finished_before, return_before) =
@@ -411,8 +413,9 @@ impl TaskLearner {
                 }
                 // A diverged step's transition does not follow from its action: dropped.
                 if next.iter().all(|v| v.is_finite()) {
+                    let ends_return = step.terminated || (step.truncated && !bootstrap_time_limit);
                     self.replay
-                        .push(obs, &action, step.reward as f32, &next, step.terminated);
+                        .push(obs, &action, step.reward as f32, &next, ends_return);
                 }
                 self.episodes.ret += step.reward;
                 self.episodes.obs = if step.terminated || step.truncated {
@@ -773,4 +776,34 @@ fn append_metrics(path: &Path, row: &TaskMetrics) -> Result<(), TaskRunError> {
         .open(path)
         .map_err(io_err(path))?;
     writeln!(f, "{}", row.to_csv_row()).map_err(io_err(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The terminal flags in the replay and the episodes finished after 100 random steps
+    /// towards a goal that no 10-step episode reaches (at most 1.4 units a 10-step episode):
+    /// every episode ends at its time limit.
+    fn terminals_and_episodes(bootstrap_time_limit: bool) -> (f32, u64) {
+        let text = format!(
+            "[env]\nkind = \"nav\"\nbox = 10.0\n\
+             [task]\nkind = \"goal\"\ngoal = [6.0, 6.0]\nradius = 0.5\nepisode_length = 10\n\
+             [train]\nsteps = 100\nlearning_starts = 100\neval_every = 100\neval_episodes = 1\n\
+             bootstrap_time_limit = {bootstrap_time_limit}\n"
+        );
+        let config = TaskConfig::from_toml(&text, &[]).unwrap();
+        let mut learner = TaskLearner::new(&config, Arc::default()).unwrap();
+        learner.epoch().unwrap();
+        (
+            learner.replay.terminal.iter().sum(),
+            learner.episodes.finished,
+        )
+    }
+
+    #[test]
+    fn a_time_limit_ends_the_return_only_where_bootstrapping_through_it_is_off() {
+        assert_eq!(terminals_and_episodes(true), (0.0, 10));
+        assert_eq!(terminals_and_episodes(false), (10.0, 10));
+    }
 }
