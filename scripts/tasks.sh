@@ -7,9 +7,9 @@
 # per decision). fetch: a FetchPush episode is one manager decision, so the manager does not
 # bootstrap through the time limit (train.bootstrap_time_limit = false), makes one update per
 # decision and learns from its 21st decision (1000 base steps, as flat SAC): bootstrapped, its
-# critic diverged (README "FetchPush"). Every finished run's metrics.csv and summary.json are kept under
-# docs/results/tasks/, which the table is made from, with the summary.json of the skills the
-# managers used (WHICH-skills-seedN); a run found there is not run again.
+# critic diverged (README "FetchPush"). Every finished run's metrics.csv and summary.json are
+# kept under docs/results/tasks/, which the table is made from, with the summary.json of the
+# skills the managers used (WHICH-skills-seedN); a run found there is not run again.
 # Usage: scripts/tasks.sh nav|maze|fetch [OUT_DIR for the run directories (default runs/tasks)]
 set -euo pipefail
 cd "$(dirname "$0")/.."
