@@ -14,6 +14,22 @@ fn summary(dir: &Path) -> serde_json::Value {
         .expect("summary is JSON")
 }
 
+/// `strata train ARGS --out DIR/NAME --quiet`; with `--stop-after` it must stop, otherwise
+/// finish.
+fn train_into(dir: &Path, name: &str, args: &[&str]) -> std::path::PathBuf {
+    let out = dir.join(name);
+    let mut all = vec!["train"];
+    all.extend_from_slice(args);
+    all.extend(["--out", out.to_str().unwrap(), "--quiet"]);
+    let o = strata(&all);
+    if args.contains(&"--stop-after") {
+        stopped(&o);
+    } else {
+        ok(&o);
+    }
+    out
+}
+
 const SMALL: [&str; 6] = [
     "--set",
     "collect.steps_per_epoch=200",
@@ -114,28 +130,17 @@ fn discrete_diayn_learns_eight_skills_that_end_apart() {
 fn same_seed_gives_identical_metrics_and_resume_continues_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let run = |name: &str, extra: &[&str]| {
-        let dir = tmp.path().join(name);
         let mut args = vec![
-            "train",
             "--config",
             "configs/nav2d.toml",
             "--seed",
             "7",
             "--set",
             "train.epochs=6",
-            "--out",
-            dir.to_str().unwrap(),
-            "--quiet",
         ];
         args.extend_from_slice(&SMALL);
         args.extend_from_slice(extra);
-        let out = strata(&args);
-        if extra.contains(&"--stop-after") {
-            stopped(&out);
-        } else {
-            ok(&out);
-        }
-        dir
+        train_into(tmp.path(), name, &args)
     };
     let a = run("a", &[]);
     let b = run("b", &[]);
@@ -337,4 +342,72 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_is_lost() {
         "{}",
         stderr(&o)
     );
+}
+
+/// The column of `metrics.csv` named `name`, row by row.
+fn column(dir: &Path, name: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(layer(dir).metrics()).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let i = header.iter().position(|h| *h == name).expect("the column");
+    lines
+        .map(|l| l.split(',').nth(i).unwrap_or("").to_string())
+        .collect()
+}
+
+#[test]
+fn metra_on_2dnav_beats_the_random_policy_keeps_its_constraint_and_resumes_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let mut args = vec![
+            "--config",
+            "configs/nav2d-metra.toml",
+            "--set",
+            "train.epochs=15",
+        ];
+        args.extend_from_slice(extra);
+        train_into(tmp.path(), name, &args)
+    };
+    let a = run("a", &[]);
+    let s = summary(&a);
+    let ratio = s["coverage_ratio"].as_f64().unwrap();
+    assert!(ratio >= 2.0, "coverage ratio {ratio}: {s}");
+    // 2.76 at 15 epochs, 3.03 at 50 (README). The dual keeps phi's step at 1 or below (a little above while lambda catches up).
+    let distance: Vec<f64> = column(&a, "phi_distance")
+        .iter()
+        .map(|v| v.parse().expect("METRA writes phi_distance every epoch"))
+        .collect();
+    let last = distance[distance.len() - 1];
+    assert!(
+        last <= 1.05 && last > 0.5,
+        "mean |phi(s') - phi(s)| {distance:?}"
+    );
+    assert!(
+        column(&a, "dual_lambda")
+            .iter()
+            .all(|v| v.parse::<f64>().is_ok())
+    );
+    // Zero-shot goals: z = the direction of phi(g) - phi(s0). The skills run the whole T
+    // steps, so they pass their goal (0.65 m off against 1.24 for random z at 15 epochs).
+    let o = strata(&[
+        "eval",
+        "goals",
+        a.to_str().unwrap(),
+        "--sample",
+        "32",
+        "--json",
+    ]);
+    ok(&o);
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let distance = |who: &str| r[who]["mean_final_distance"].as_f64().unwrap();
+    assert!(distance("discriminator") < 0.75 * distance("random"), "{r}");
+
+    let c = run("c", &["--stop-after", "3"]);
+    ok(&strata(&[
+        "train",
+        "--resume",
+        c.to_str().unwrap(),
+        "--quiet",
+    ]));
+    assert_eq!(deterministic_metrics(&a), deterministic_metrics(&c));
 }

@@ -19,9 +19,9 @@ use crate::env::Environment;
 use crate::state_norm::normalise;
 use candle_core::{Device, Tensor};
 use std::collections::HashMap;
-use strata_core::Rng;
 use strata_core::config::LowerActions;
 use strata_core::frozen::{FrozenDir, FrozenError, FrozenMeta, META_KEY};
+use strata_core::{Rng, SkillPrior};
 use strata_nn::{Policy, WeightsError};
 
 #[derive(Debug, thiserror::Error)]
@@ -226,12 +226,22 @@ impl FrozenStack {
         let d = layer.meta.skill_dim;
         let s0 = at.obs.to_vec();
         let sample = matches!(self.lower_actions, LowerActions::Sample);
+        // A unit-sphere layer follows the direction of the action it is given.
+        let skills: Vec<f32> = if layer.meta.unit_skills {
+            let sphere = SkillPrior::Sphere { dim: d };
+            actions
+                .chunks_exact(d)
+                .flat_map(|a| sphere.skill_of_action(a))
+                .collect()
+        } else {
+            actions.to_vec()
+        };
         for _ in 0..layer.meta.skill_length {
             let inputs: Vec<f32> = at
                 .obs
                 .iter()
                 .zip(&s0)
-                .zip(actions.chunks_exact(d))
+                .zip(skills.chunks_exact(d))
                 .flat_map(|((o, s0), z)| {
                     normalise(o, s0, layer.meta.state_norm)
                         .into_iter()
@@ -305,6 +315,7 @@ mod tests {
             action_dim,
             skill_length,
             state_norm: true,
+            unit_skills: false,
             hidden: vec![8],
             log_std: LogStd::default(),
             policy_version: 7,
@@ -479,6 +490,32 @@ mod tests {
         assert_eq!(run(LowerActions::Mean, 1), run(LowerActions::Mean, 2));
         assert_ne!(run(LowerActions::Sample, 1), run(LowerActions::Sample, 2));
         assert_eq!(run(LowerActions::Sample, 1), run(LowerActions::Sample, 1));
+    }
+
+    /// A unit-sphere (METRA) layer follows the direction of the action it is given: `a` and
+    /// `2a` run the same skill; a box layer tells them apart.
+    #[test]
+    fn a_unit_sphere_layer_follows_the_direction_of_its_action() {
+        let run = |unit_skills: bool, action: [f32; 2]| {
+            let mut lower = layer(1, 2, 2, 5, 1);
+            lower.meta.unit_skills = unit_skills;
+            let stack = FrozenStack::new(vec![lower], LowerActions::Mean, 2, 2).unwrap();
+            let mut envs: Vec<Box<dyn Environment>> =
+                vec![Box::new(Nav::new(NavConfig::default()).unwrap())];
+            let mut obs = vec![vec![0.0, 0.0]];
+            let mut at = Stepping {
+                envs: &mut envs,
+                obs: &mut obs,
+                rng: &mut Rng::new(1),
+                threads: 1,
+                on_base_step: &mut |_, _, _| {},
+            };
+            stack.step(&mut at, &action).unwrap();
+            obs[0].clone()
+        };
+        assert_eq!(run(true, [0.3, -0.4]), run(true, [0.6, -0.8]));
+        assert_ne!(run(false, [0.3, -0.4]), run(false, [0.6, -0.8]));
+        assert_eq!(run(true, [0.6, -0.8]), run(false, [0.6, -0.8]));
     }
 
     #[test]

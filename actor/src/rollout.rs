@@ -49,8 +49,9 @@ fn finite(values: &[f32]) -> bool {
 struct Slot {
     obs: Vec<f32>,
     s0: Vec<f32>,
-    /// What the discriminator sees of `s0`.
+    /// What the discriminator sees of `s0` and of `obs`.
     s0_disc: Vec<f32>,
+    disc: Vec<f32>,
     z: Vec<f32>,
     t_skill: usize,
     t_episode: usize,
@@ -108,6 +109,7 @@ impl Collector {
                 Slot {
                     s0: obs.clone(),
                     s0_disc: select(&config.disc, e.as_ref()),
+                    disc: select(&config.disc, e.as_ref()),
                     obs,
                     z: prior.sample(&mut rng),
                     t_skill: 0,
@@ -219,25 +221,23 @@ impl Collector {
                         &slot.z,
                         &actions[i * m..(i + 1) * m],
                         &normalise(&next, &slot.s0, state_norm),
-                        &normalise(&disc, &slot.s0_disc, state_norm),
+                        [
+                            &normalise(&slot.disc, &slot.s0_disc, state_norm),
+                            &normalise(&disc, &slot.s0_disc, state_norm),
+                        ],
                         steps_left,
                     );
                 }
-                slot.obs = if episode_end {
-                    env.reset(&mut self.rng)
-                } else {
-                    next
-                };
                 if episode_end {
+                    slot.obs = env.reset(&mut self.rng);
+                    slot.disc = select(&self.config.disc, env.as_ref());
                     slot.t_episode = 0;
+                } else {
+                    (slot.obs, slot.disc) = (next, disc);
                 }
                 if skill_end || episode_end {
                     slot.z = self.prior.sample(&mut self.rng);
-                    slot.s0_disc = if episode_end {
-                        select(&self.config.disc, env.as_ref())
-                    } else {
-                        disc
-                    };
+                    slot.s0_disc = slot.disc.clone();
                     slot.s0 = slot.obs.clone();
                     slot.t_skill = 0;
                 }
@@ -265,10 +265,10 @@ impl Collector {
         if let Some(slot) = state
             .slots
             .iter()
-            .find(|s| s.s0_disc.len() != self.config.disc.dim())
+            .find(|s| s.s0_disc.len() != self.config.disc.dim() || s.disc.len() != s.s0_disc.len())
         {
             return Err(EnvError::State {
-                got: slot.s0_disc.len(),
+                got: slot.disc.len().min(slot.s0_disc.len()),
                 expected: self.config.disc.dim(),
             });
         }
@@ -506,13 +506,20 @@ mod tests {
                 "transition {i} starts a skill"
             );
         }
-        // Within a skill z is constant and x' of one step is x of the next.
+        // Within a skill z is constant and x' of one step is x of the next; so is what the
+        // discriminator sees (here the whole observation).
         for i in 0..23 {
             if b.done[i] == 0.0 {
                 assert_eq!(&b.skill[2 * i..2 * i + 2], &b.skill[2 * i + 2..2 * i + 4]);
                 assert_eq!(&b.next_obs[2 * i..2 * i + 2], &b.obs[2 * i + 2..2 * i + 4]);
+                assert_eq!(
+                    &b.disc_next[2 * i..2 * i + 2],
+                    &b.disc_obs[2 * i + 2..2 * i + 4]
+                );
             }
         }
+        assert_eq!(b.disc_obs, b.obs);
+        assert_eq!(b.disc_next, b.next_obs);
     }
 
     #[test]

@@ -228,13 +228,13 @@ fn synthetic_batch(args: &TransportArgs) -> TransitionBatch {
     let mut b = TransitionBatch::new(args.obs_dim, args.skill_dim, args.action_dim, args.obs_dim);
     for i in 0..args.batch {
         let v = i as f32 * 1e-3;
-        let next = vec![v + 1e-3; args.obs_dim];
+        let (obs, next) = (vec![v; args.obs_dim], vec![v + 1e-3; args.obs_dim]);
         b.push(
-            &vec![v; args.obs_dim],
+            &obs,
             &vec![0.5; args.skill_dim],
             &vec![-0.5; args.action_dim],
             &next,
-            &next,
+            [&obs, &next],
             20 - i % 20,
         );
     }

@@ -163,6 +163,11 @@ pub struct Config {
     /// collections in `strata train`, or with actors in other processes). Results do not
     /// depend on it.
     pub learner_threads: usize,
+    /// What the skills maximise, in every layer: `"cdiayn"` (the thesis: a discriminator
+    /// `q(z|x)` and the DADS-form reward) or `"metra"` (Park et al. 2024: a representation
+    /// `phi` and the reward `(phi(s') - phi(s))^T z` under `|phi(s) - phi(s')| <= 1`; needs
+    /// `skills.kind = "sphere"`; settings in `[metra]`).
+    pub objective: Objective,
     /// The environment: `kind =` one of `EnvKind`'s names (`nav`, `maze`, `fetch_push`, ...)
     /// and its settings.
     pub env: EnvConfig,
@@ -171,6 +176,7 @@ pub struct Config {
     pub train: TrainConfig,
     pub discriminator: DiscriminatorConfig,
     pub reward: RewardConfig,
+    pub metra: MetraConfig,
     pub sac: SacConfig,
     pub alpha: AlphaConfig,
     pub eval: EvalConfig,
@@ -187,12 +193,14 @@ impl Default for Config {
         Self {
             seed: 1,
             learner_threads: 1,
+            objective: Objective::Cdiayn,
             env: EnvConfig::default(),
             skills: SkillsConfig::default(),
             collect: CollectConfig::default(),
             train: TrainConfig::default(),
             discriminator: DiscriminatorConfig::default(),
             reward: RewardConfig::default(),
+            metra: MetraConfig::default(),
             sac: SacConfig::default(),
             alpha: AlphaConfig::default(),
             eval: EvalConfig::default(),
@@ -205,9 +213,43 @@ impl Default for Config {
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+pub enum Objective {
+    Cdiayn,
+    Metra,
+}
+
+/// METRA's representation objective (Park et al. 2024, eq. 11 with its dual): `phi` (the
+/// `[discriminator]` network, its lr, steps, batch and buffer) maximises
+/// `E[(phi(s') - phi(s))^T z + lambda min(slack, 1 - |phi(s) - phi(s')|^2)]` and
+/// `log lambda` descends `log lambda * E[min(slack, 1 - |phi(s) - phi(s')|^2)]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MetraConfig {
+    /// The dual variable lambda's starting value (the paper: 30).
+    pub dual_init: f64,
+    /// Adam learning rate of `log lambda` (the paper: 1e-4, as its networks').
+    pub dual_lr: f64,
+    /// The constraint's slack epsilon (the paper: 1e-3).
+    pub slack: f64,
+}
+
+impl Default for MetraConfig {
+    fn default() -> Self {
+        Self {
+            dual_init: 30.0,
+            dual_lr: 1e-4,
+            slack: 1e-3,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum SkillKind {
     /// cDIAYN: `z ~ U([-1, 1]^dim)`.
     Continuous,
+    /// METRA: `z` uniform on the unit sphere of `R^dim`.
+    Sphere,
     /// DIAYN: one of `count` skills, one-hot.
     Discrete,
 }
@@ -245,6 +287,7 @@ impl SkillsConfig {
     pub fn prior(&self) -> SkillPrior {
         match self.kind {
             SkillKind::Continuous => SkillPrior::Continuous { dim: self.dim },
+            SkillKind::Sphere => SkillPrior::Sphere { dim: self.dim },
             SkillKind::Discrete => SkillPrior::Discrete { count: self.count },
         }
     }
@@ -638,6 +681,10 @@ pub struct EvalConfig {
     /// What coverage counts cells of (written like `discriminator.obs`); absent: the
     /// environment's first part (a nav or maze position, Fetch's achieved goal, Ant's x-y).
     pub part: Option<PartSpec>,
+    /// More parts whose coverage (cells of `cell`) and final distance from the start
+    /// `summary.json` reports beside `part`'s, from the same final rollouts (Fetch:
+    /// `["object_pos"]`, whether the skills move the block).
+    pub also: Vec<PartSpec>,
 }
 
 impl Default for EvalConfig {
@@ -647,6 +694,7 @@ impl Default for EvalConfig {
             cell: 0.1,
             every: 1,
             part: None,
+            also: Vec::new(),
         }
     }
 }
@@ -903,7 +951,7 @@ impl Config {
                 ));
             }
             let flat = self.layer(k);
-            if k < layers.len() && flat.skills.kind != SkillKind::Continuous {
+            if k < layers.len() && !flat.skills.prior().is_continuous() {
                 return Err(err(
                     "skills.kind",
                     format!(
@@ -952,13 +1000,28 @@ impl Config {
         }
     }
 
+    /// The further parts `summary.json` reports (`eval.also`), each with its name.
+    pub fn also_selectors(&self) -> Result<Vec<(String, Selector)>, ConfigError> {
+        self.eval
+            .also
+            .iter()
+            .map(|spec| {
+                Ok((
+                    spec.names().join("+"),
+                    Selector::new("eval.also", spec, &self.env)?,
+                ))
+            })
+            .collect()
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.env.validate()?;
         self.disc_selector()?;
         self.coverage_selector()?;
+        self.also_selectors()?;
         let s = &self.skills;
         match s.kind {
-            SkillKind::Continuous if s.dim == 0 => {
+            SkillKind::Continuous | SkillKind::Sphere if s.dim == 0 => {
                 return Err(invalid("skills.dim", "must be at least 1"));
             }
             SkillKind::Discrete if s.count < 2 => {
@@ -1066,8 +1129,44 @@ impl Config {
                 format!("must be positive, got {}", d.sigma),
             ));
         }
-        if matches!(self.reward.kind, RewardKind::Thesis | RewardKind::Expected) {
-            positive("reward.prior_samples", self.reward.prior_samples)?;
+        match (self.objective, s.kind) {
+            (Objective::Metra, SkillKind::Sphere) => {
+                let m = &self.metra;
+                if !(m.dual_init > 0.0 && m.dual_init.is_finite()) {
+                    return Err(invalid(
+                        "metra.dual_init",
+                        format!("must be positive, got {}", m.dual_init),
+                    ));
+                }
+                rate("metra.dual_lr", m.dual_lr)?;
+                if !(m.slack >= 0.0 && m.slack < 1.0) {
+                    return Err(invalid(
+                        "metra.slack",
+                        format!("must be in [0, 1), got {}", m.slack),
+                    ));
+                }
+            }
+            (Objective::Metra, kind) => {
+                return Err(invalid(
+                    "skills.kind",
+                    format!(
+                        "objective = \"metra\" needs \"sphere\" (unit-length z, as its reward \
+                         (phi(s') - phi(s))^T z assumes), got {kind:?}"
+                    ),
+                ));
+            }
+            (Objective::Cdiayn, SkillKind::Sphere) => {
+                return Err(invalid(
+                    "skills.kind",
+                    "\"sphere\" is METRA's prior (objective = \"metra\"); cDIAYN's \
+                     discriminator is a density on [-1, 1]^d: use \"continuous\"",
+                ));
+            }
+            (Objective::Cdiayn, _) => {
+                if matches!(self.reward.kind, RewardKind::Thesis | RewardKind::Expected) {
+                    positive("reward.prior_samples", self.reward.prior_samples)?;
+                }
+            }
         }
         self.sac.validate()?;
         self.alpha.validate()?;
@@ -1317,6 +1416,27 @@ mod tests {
             e.contains("`sac.buffer_size`") && e.contains("buffers"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn metra_needs_unit_skills_and_cdiayn_refuses_them() {
+        let e = err("objective = \"metra\"", &[]);
+        assert!(e.contains("skills.kind") && e.contains("sphere"), "{e}");
+        let e = err("", &["skills.kind=sphere"]);
+        assert!(e.contains("skills.kind") && e.contains("metra"), "{e}");
+        let metra = ["objective=metra", "skills.kind=sphere"];
+        let c = Config::from_toml("", &metra.map(String::from)).unwrap();
+        assert_eq!(c.objective, Objective::Metra);
+        assert_eq!(c.skills.prior(), SkillPrior::Sphere { dim: 2 });
+        for (set, key) in [
+            ("metra.dual_init=0", "metra.dual_init"),
+            ("metra.dual_lr=-1", "metra.dual_lr"),
+            ("metra.slack=1.5", "metra.slack"),
+        ] {
+            let e = err("", &[metra[0], metra[1], set]);
+            assert!(e.contains(key), "{set}: {e}");
+        }
+        assert!(err("", &["eval.also=nowhere"]).contains("eval.also"));
     }
 
     #[test]

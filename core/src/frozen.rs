@@ -9,6 +9,7 @@
 
 use crate::checksum::fnv1a;
 use crate::config::{Config, LogStd};
+use crate::skill::SkillPrior;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -50,6 +51,10 @@ pub struct FrozenMeta {
     pub action_dim: usize,
     pub skill_length: usize,
     pub state_norm: bool,
+    /// Its skills lie on the unit sphere (METRA): it follows the direction of the action the
+    /// layer above gives it. Absent (layers frozen before it existed): false.
+    #[serde(default)]
+    pub unit_skills: bool,
     pub hidden: Vec<usize>,
     /// Its policy's log-std range and bound (keys `log_std_min`, `log_std_max`,
     /// `log_std_bound`).
@@ -81,6 +86,20 @@ impl FrozenMeta {
                 wanted.0,
                 wanted.1,
                 wanted.2
+            )));
+        }
+        let unit = matches!(c.skills.prior(), SkillPrior::Sphere { .. });
+        if self.unit_skills != unit {
+            return Err(FrozenError::Stack(format!(
+                "frozen layer {} has {} skills; the config's layer {} has skills.kind = {:?}",
+                self.layer,
+                if self.unit_skills {
+                    "unit-sphere"
+                } else {
+                    "box"
+                },
+                self.layer,
+                c.skills.kind
             )));
         }
         Ok(())
@@ -307,6 +326,7 @@ mod tests {
 
     fn meta(layer: usize) -> FrozenMeta {
         FrozenMeta {
+            unit_skills: false,
             layer,
             obs_dim: 2,
             skill_dim: 1,

@@ -16,7 +16,8 @@ pub struct EpochMetrics {
     /// transitions (0 in-process; actor processes run ahead by up to their buffer).
     pub policy_lag: u64,
     pub disc_loss: f64,
-    /// Mean `log q(z|x')` of the discriminator's training batches.
+    /// Mean `log q(z|x')` of the discriminator's training batches; METRA: mean
+    /// `(phi(s') - phi(s))^T z` of its representation's batches.
     pub log_q: f64,
     /// Mean over the SAC batches.
     pub intrinsic_reward: f64,
@@ -43,10 +44,15 @@ pub struct EpochMetrics {
     pub time_eval: f64,
     #[serde(rename = "time_epoch_s")]
     pub time_epoch: f64,
+    /// METRA only: the dual variable lambda at the epoch's end, and the mean
+    /// `|phi(s') - phi(s)|` of its batches (the constraint keeps it at 1 or below).
+    pub dual_lambda: Option<f64>,
+    pub phi_distance: Option<f64>,
 }
 
-/// The columns of `metrics.csv`, in order.
-pub const COLUMNS: [&str; 21] = [
+/// The columns of `metrics.csv`, in order (the METRA columns last, so that a file written
+/// before they existed still reads).
+pub const COLUMNS: [&str; 23] = [
     "epoch",
     "env_steps",
     "sac_steps",
@@ -68,6 +74,8 @@ pub const COLUMNS: [&str; 21] = [
     "time_sac_s",
     "time_eval_s",
     "time_epoch_s",
+    "dual_lambda",
+    "phi_distance",
 ];
 
 impl EpochMetrics {
@@ -79,6 +87,7 @@ impl EpochMetrics {
     /// This epoch's `metrics.csv` line (an epoch that did not evaluate has no coverage).
     pub fn to_csv_row(&self) -> String {
         let cov = self.coverage.map(|c| c.to_string()).unwrap_or_default();
+        let optional = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
         let fields = [
             self.epoch.to_string(),
             self.env_steps.to_string(),
@@ -101,16 +110,20 @@ impl EpochMetrics {
             format!("{:.6}", self.time_sac),
             format!("{:.6}", self.time_eval),
             format!("{:.6}", self.time_epoch),
+            optional(self.dual_lambda),
+            optional(self.phi_distance),
         ];
         fields.join(",")
     }
 
-    /// Reads a line [`Self::to_csv_row`] wrote; `None` for anything else.
+    /// Reads a line [`Self::to_csv_row`] wrote (or one without the METRA columns); `None`
+    /// for anything else.
     pub fn from_csv_row(line: &str) -> Option<Self> {
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != COLUMNS.len() {
+        if f.len() != COLUMNS.len() && f.len() != COLUMNS.len() - 2 {
             return None;
         }
+        let optional = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok());
         let n = |i: usize| f[i].parse::<f64>().ok();
         Some(Self {
             epoch: f[0].parse().ok()?,
@@ -134,6 +147,8 @@ impl EpochMetrics {
             time_sac: n(18)?,
             time_eval: n(19)?,
             time_epoch: n(20)?,
+            dual_lambda: optional(21),
+            phi_distance: optional(22),
         })
     }
 
@@ -175,6 +190,19 @@ mod tests {
             None
         );
         assert_eq!(EpochMetrics::csv_header().split(',').count(), COLUMNS.len());
+        let metra = EpochMetrics {
+            dual_lambda: Some(29.5),
+            phi_distance: Some(0.75),
+            ..m.clone()
+        };
+        assert_eq!(
+            EpochMetrics::from_csv_row(&metra.to_csv_row()).unwrap(),
+            metra
+        );
+        // A row written before the METRA columns existed.
+        let row = m.to_csv_row();
+        let old = row.trim_end_matches(',');
+        assert_eq!(EpochMetrics::from_csv_row(old).unwrap(), m);
     }
 
     #[test]

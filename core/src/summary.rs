@@ -42,9 +42,42 @@ pub struct Summary {
     pub grid_final_mean_distance: Option<f64>,
     /// Minimum pairwise distance of the final positions of every discrete skill.
     pub skills_final_min_distance: Option<f64>,
+    /// Mean distance from its start of every evaluation rollout's final point (of what
+    /// coverage counts: the torso's x-y for Ant), for the skills and for the random policy.
+    #[serde(default)]
+    pub mean_final_distance: Option<f64>,
+    #[serde(default)]
+    pub random_mean_final_distance: Option<f64>,
+    /// Coverage and mean final distance of the same skills acting with sampled actions
+    /// rather than their mean.
+    #[serde(default)]
+    pub sampled_coverage: Option<usize>,
+    #[serde(default)]
+    pub sampled_mean_final_distance: Option<f64>,
+    /// Mean pairwise distance of the final points of every evaluation rollout, skills and
+    /// random policy (HandReach: how different the end poses of the 15 fingertip
+    /// coordinates are).
+    #[serde(default)]
+    pub final_spread: Option<f64>,
+    #[serde(default)]
+    pub random_final_spread: Option<f64>,
+    /// The same numbers for each part of `eval.also`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub also: Vec<PartCoverage>,
     /// Every layer of the run, bottom first (only in the run's own summary).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub layers: Vec<LayerSummary>,
+}
+
+/// Coverage and travel of one further part (`eval.also`) in the final evaluation.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct PartCoverage {
+    pub part: String,
+    pub coverage: usize,
+    pub random_coverage: usize,
+    pub coverage_ratio: f64,
+    pub mean_final_distance: f64,
+    pub random_mean_final_distance: f64,
 }
 
 fn first_layer() -> usize {

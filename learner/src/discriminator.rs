@@ -6,10 +6,14 @@
 //! clipped to `+-(1 - 1e-6)` before `atanh`.
 //! Discrete (DIAYN): the MLP gives `K` logits and `log q(z|x) = log_softmax(logits)[z]`.
 //! Both train by maximising `log q(z|x')` on the most recent transitions.
+//! METRA (`objective = "metra"`): the same network is the representation `phi(x)`, trained
+//! by [`crate::metra`]'s dual objective.
 
 use crate::adam::Adam;
+use crate::metra::{self, Dual};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError, restore_var};
 use candle_core::{Module, Result, Tensor};
+use strata_core::config::{Config, Objective};
 use strata_core::run_dir::checkpoint_names;
 use strata_core::{Rng, SkillPrior};
 use strata_nn::Mlp;
@@ -70,13 +74,19 @@ pub struct Discriminator {
     net: Mlp,
     sigma: f64,
     opt: Adam,
+    /// METRA's dual variable; `None` for cDIAYN.
+    metra: Option<Dual>,
 }
 
 /// What one round of discriminator training did.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct DiscriminatorMetrics {
     pub loss: f64,
+    /// METRA: the mean `(phi(s') - phi(s))^T z`.
     pub log_q: f64,
+    /// METRA only: lambda after the step and the mean `|phi(s') - phi(s)|`.
+    pub dual_lambda: Option<f64>,
+    pub phi_distance: Option<f64>,
 }
 
 impl Discriminator {
@@ -99,7 +109,28 @@ impl Discriminator {
             net,
             sigma,
             opt,
+            metra: None,
         })
+    }
+
+    /// The network of `config`'s objective (its layer's `[discriminator]`, and for METRA its
+    /// dual variable), seeing `obs_dim` numbers.
+    pub fn of_config(config: &Config, obs_dim: usize, rng: &mut Rng) -> Result<Self> {
+        let d = &config.discriminator;
+        let prior = config.skills.prior();
+        let mut disc = Self::new(prior, obs_dim, &d.hidden, d.sigma, d.lr, rng)?;
+        if config.objective == Objective::Metra {
+            disc.metra = Some(Dual::new(&config.metra)?);
+        }
+        Ok(disc)
+    }
+
+    pub fn objective(&self) -> Objective {
+        if self.metra.is_some() {
+            Objective::Metra
+        } else {
+            Objective::Cdiayn
+        }
     }
 
     pub fn prior(&self) -> SkillPrior {
@@ -120,6 +151,15 @@ impl Discriminator {
     /// backpropagated by hand: its gradient in the network's output is, per row,
     /// `-(atanh z - mu) / (sigma^2 n)` (continuous) or `(softmax - z) / n` (discrete).
     pub fn train_step(&mut self, batch: &TransitionBatch) -> Result<DiscriminatorMetrics> {
+        if let Some(dual) = &mut self.metra {
+            let m = metra::train_step(&self.net, &mut self.opt, dual, batch)?;
+            return Ok(DiscriminatorMetrics {
+                loss: m.loss,
+                log_q: m.reward,
+                dual_lambda: Some(m.lambda),
+                phi_distance: Some(m.distance),
+            });
+        }
         let n = batch.len();
         let tape = self.net.forward_tape(&batch.disc_next, n)?;
         let d = self.prior.input_dim();
@@ -131,7 +171,7 @@ impl Discriminator {
             .zip(batch.skill.chunks_exact(d))
             .zip(d_out.chunks_exact_mut(d));
         match self.prior {
-            SkillPrior::Continuous { .. } => {
+            SkillPrior::Continuous { .. } | SkillPrior::Sphere { .. } => {
                 let inv_var = (1.0 / (self.sigma * self.sigma)) as f32;
                 for ((mu, z), grad) in rows {
                     let (u, log_jac) = squash_terms(z);
@@ -159,6 +199,7 @@ impl Discriminator {
         Ok(DiscriminatorMetrics {
             loss: -log_q,
             log_q,
+            ..Default::default()
         })
     }
 
@@ -182,12 +223,18 @@ impl Checkpointable for Discriminator {
                 var.as_tensor(),
             )?;
         }
+        if let Some(dual) = &self.metra {
+            dual.save(snap)?;
+        }
         self.opt.save(snap)
     }
 
     fn restore(&mut self, snap: &Snapshot) -> std::result::Result<(), SnapshotError> {
         for (name, var) in self.net.named_vars() {
             restore_var(snap, &format!("{}{name}", checkpoint_names::WEIGHTS), &var)?;
+        }
+        if let Some(dual) = &mut self.metra {
+            dual.restore(snap)?;
         }
         self.opt.restore(snap)
     }
@@ -254,7 +301,7 @@ mod tests {
         let out = disc.forward(x).unwrap();
         let (batch, d) = out.dims2().unwrap();
         match disc.prior {
-            SkillPrior::Continuous { .. } => {
+            SkillPrior::Continuous { .. } | SkillPrior::Sphere { .. } => {
                 let mut u = Vec::with_capacity(batch * d);
                 let mut log_jac = Vec::with_capacity(batch);
                 for row in z.chunks(d) {
@@ -299,7 +346,14 @@ mod tests {
             for _ in 0..32 {
                 let z = prior.sample(&mut rng);
                 let x = [rng.normal(), rng.normal()];
-                batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &[0.0, 0.0], &x, 2);
+                batch.push(
+                    &[0.0, 0.0],
+                    &z,
+                    &[0.0, 0.0],
+                    &[0.0, 0.0],
+                    [&[0.0, 0.0], &x],
+                    2,
+                );
             }
             let m = mine.train_step(&batch).unwrap();
 
@@ -351,7 +405,14 @@ mod tests {
             let z = SkillPrior::Continuous { dim: 2 }.sample(&mut rng);
             // States that encode the skill: x' = 0.5 z plus a little noise.
             let x: Vec<f32> = z.iter().map(|v| 0.5 * v + 0.01 * rng.normal()).collect();
-            batch.push(&[0.0, 0.0], &z, &[0.0, 0.0], &[0.0, 0.0], &x, 2);
+            batch.push(
+                &[0.0, 0.0],
+                &z,
+                &[0.0, 0.0],
+                &[0.0, 0.0],
+                [&[0.0, 0.0], &x],
+                2,
+            );
         }
         let x = matrix(batch.disc_next.clone(), 128, 2).unwrap();
         let lq = tensor_log_q(&d, &x, &batch.skill).to_vec1::<f32>().unwrap();

@@ -22,6 +22,7 @@ const EVAL_SKILLS: u64 = 101;
 const EVAL_STARTS: u64 = 102;
 const RANDOM_POLICY: u64 = 103;
 const EVAL_LOWER: u64 = 104;
+const EVAL_SAMPLED: u64 = 105;
 
 pub type Paths = Vec<Vec<Vec<f32>>>;
 
@@ -82,6 +83,22 @@ impl Evaluator {
         &self.skills
     }
 
+    /// The same evaluation (skills, starts, streams) recording another part of the states.
+    pub fn for_part(&self, part: Selector) -> Self {
+        Self {
+            env: self.env.clone(),
+            stack: self.stack.clone(),
+            skills: self.skills.clone(),
+            decisions: self.decisions,
+            state_norm: self.state_norm,
+            seed: self.seed,
+            cell: self.cell,
+            part,
+            envs: Mutex::new(Vec::new()),
+            threads: self.threads,
+        }
+    }
+
     /// Base steps of one rollout: the layer's skill length times what each decision costs.
     pub fn base_steps(&self) -> usize {
         self.decisions * self.stack.base_steps_per_decision()
@@ -116,6 +133,17 @@ impl Evaluator {
         )
     }
 
+    /// The same rollouts with actions sampled from the policy instead of its mean (what
+    /// the skills do while they collect).
+    pub fn sampled_skill_paths(&self, policy: &Policy) -> Result<Paths, RolloutError> {
+        self.rollouts(policy).paths(
+            &self.skills,
+            Starts::Reset(&mut Rng::stream(self.seed, EVAL_STARTS)),
+            Some(&mut Rng::stream(self.seed, EVAL_SAMPLED)),
+            &mut self.lower_rng(),
+        )
+    }
+
     /// Uniformly random base actions for as many base steps as a skill takes.
     pub fn random_paths(&self) -> Result<Paths, EnvError> {
         random_trajectories(
@@ -133,6 +161,22 @@ impl Evaluator {
 }
 
 /// Mean and minimum pairwise distance between the final positions of some paths.
+/// Mean distance of each path's last point from its first.
+pub fn mean_final_distance(paths: &[Vec<Vec<f32>>]) -> f64 {
+    let distances: Vec<f64> = paths
+        .iter()
+        .filter_map(|p| Some((p.first()?, p.last()?)))
+        .map(|(a, b)| {
+            a.iter()
+                .zip(b)
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    distances.iter().sum::<f64>() / distances.len().max(1) as f64
+}
+
 pub fn final_position_spread(paths: &[Vec<Vec<f32>>]) -> (f64, f64) {
     let ends: Vec<&Vec<f32>> = paths.iter().filter_map(|p| p.last()).collect();
     let (mut sum, mut min, mut n) = (0.0, f64::INFINITY, 0usize);

@@ -3,7 +3,8 @@
 //! start state (its mean actions, lower layers as configured); it succeeds when it ends
 //! within `radius` of `g`. Continuous skills: `z = E[tanh(u)]`, `u ~ N(mu(x_g), sigma^2 I)`,
 //! with `x_g = g - s0` under state normalisation (`g` otherwise); discrete: the argmax of
-//! the logits. Two baselines on the same goals and start: a random `z ~ p(z)` per goal, and
+//! the logits; METRA (unit skills): `z = (phi(x_g) - phi(x_0)) / |phi(x_g) - phi(x_0)|`, the
+//! direction in which the skill's reward grows fastest toward the goal. Two baselines on the same goals and start: a random `z ~ p(z)` per goal, and
 //! the best of 64 sampled `z` per goal (an oracle that tries every one and keeps the closest).
 
 use crate::checkpoint;
@@ -14,6 +15,7 @@ use serde::Serialize;
 use std::path::Path;
 use strata_actor::env;
 use strata_actor::rollout::{SkillRollouts, Starts};
+use strata_actor::state_norm::normalise;
 use strata_core::env::EnvConfig;
 use strata_core::{Config, Rng, RunDir, SkillPrior};
 
@@ -101,7 +103,7 @@ pub fn evaluate(
     // The discriminator at the layer's last checkpoint (the one it was frozen with).
     let d = &layer_config.discriminator;
     let prior = layer_config.skills.prior();
-    let mut disc = Discriminator::new(prior, dim, &d.hidden, d.sigma, d.lr, &mut Rng::new(0))?;
+    let mut disc = Discriminator::of_config(&layer_config, dim, &mut Rng::new(0))?;
     let (_, snap) = checkpoint::load_latest(&run.layer(k, config.num_layers()).checkpoints())?;
     disc.restore(&snap)?;
 
@@ -121,23 +123,23 @@ pub fn evaluate(
         )));
     }
 
-    // The discriminator's skill for each goal.
+    // The discriminator's skill for each goal; the last row is the start itself.
+    let norm = layer_config.skills.state_norm;
     let inputs: Vec<f32> = goals
         .iter()
-        .flat_map(|g| {
-            g.iter().zip(&start).map(|(&g, &s)| {
-                if layer_config.skills.state_norm {
-                    g as f32 - s
-                } else {
-                    g as f32
-                }
-            })
-        })
+        .map(|g| g.iter().map(|&g| g as f32).collect::<Vec<f32>>())
+        .chain([start.clone()])
+        .flat_map(|g| normalise(&g, &start, norm))
         .collect();
-    let out = disc.output_rows(&inputs, goals.len(), dim)?;
+    let out = disc.output_rows(&inputs, goals.len() + 1, dim)?;
+    let (out, phi_start) = out.split_at(goals.len() * prior.input_dim());
     let named: Vec<Vec<f32>> = out
         .chunks_exact(prior.input_dim())
         .map(|row| match prior {
+            SkillPrior::Sphere { .. } => {
+                let toward: Vec<f32> = row.iter().zip(phi_start).map(|(g, s)| g - s).collect();
+                prior.skill_of_action(&toward)
+            }
             SkillPrior::Continuous { .. } => row
                 .iter()
                 .map(|&mu| tanh_gaussian_mean(mu as f64, d.sigma) as f32)

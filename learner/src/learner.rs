@@ -1,16 +1,18 @@
 //! One cDIAYN epoch (thesis Algorithm 3): collect `M` transitions, train the
 //! discriminator on the most recent ones, then SAC on replay batches relabelled with the
-//! current discriminator's intrinsic reward. The caller publishes the new policy.
+//! current discriminator's intrinsic reward. The caller publishes the new policy. A METRA
+//! epoch is the same with `phi` in the discriminator's place and its reward.
 
 use crate::alpha::AlphaSchedule;
 use crate::discriminator::{Discriminator, DiscriminatorMetrics};
+use crate::metra;
 use crate::replay::Replay;
 use crate::reward::{PriorSamples, discrete_reward, exact_reward, expected_reward, thesis_reward};
 use crate::sac::{Sac, SacBatch, SacMetrics, concat_rows};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
 use std::time::Instant;
 use strata_core::EpochMetrics;
-use strata_core::config::{Config, ConfigError, RewardKind};
+use strata_core::config::{Config, ConfigError, Objective, RewardKind};
 use strata_core::run_dir::checkpoint_names;
 use strata_core::{Rng, SkillPrior};
 use strata_nn::threads::Threads;
@@ -91,7 +93,7 @@ impl Learner {
         )?;
         let d = &config.discriminator;
         let disc_dim = config.disc_selector()?.dim();
-        let disc = Discriminator::new(prior, disc_dim, &d.hidden, d.sigma, d.lr, &mut rng)?;
+        let disc = Discriminator::of_config(config, disc_dim, &mut rng)?;
         let empty = TransitionBatch::new(obs_dim, skill_dim, action_dim, disc_dim);
         Ok(Self {
             config: config.clone(),
@@ -164,6 +166,10 @@ impl Learner {
                 finite("discriminator loss", dm.loss, epoch, step)?;
                 d_sum.loss += dm.loss;
                 d_sum.log_q += dm.log_q;
+                m.dual_lambda = dm.dual_lambda;
+                if let Some(distance) = dm.phi_distance {
+                    *m.phi_distance.get_or_insert(0.0) += distance / disc_steps as f64;
+                }
             }
             Ok(())
         })?;
@@ -236,14 +242,25 @@ impl Learner {
         Ok(m)
     }
 
-    /// The reward of each transition under the current discriminator, from `x'`.
+    /// The reward of each transition under the current discriminator, from `x'` (METRA:
+    /// from `x` and `x'`).
     fn intrinsic_reward(&mut self, mb: &TransitionBatch) -> candle_core::Result<Vec<f32>> {
+        if self.disc.objective() == Objective::Metra {
+            let both: Vec<f32> = mb.disc_obs.iter().chain(&mb.disc_next).copied().collect();
+            let phi = self.disc.output_rows(&both, 2 * mb.len(), self.disc_dim)?;
+            let (now, next) = phi.split_at(mb.len() * mb.skill_dim);
+            return Ok(metra::reward(now, next, &mb.skill, mb.skill_dim));
+        }
         let out = self
             .disc
             .output_rows(&mb.disc_next, mb.len(), self.disc_dim)?;
         Ok(match self.disc.prior() {
             SkillPrior::Discrete { count } => discrete_reward(&out, &mb.skill, count),
-            SkillPrior::Continuous { dim } => match self.config.reward.kind {
+            SkillPrior::Continuous { dim } | SkillPrior::Sphere { dim } => match self
+                .config
+                .reward
+                .kind
+            {
                 RewardKind::Exact => exact_reward(&out, &mb.skill, dim, self.disc.sigma()),
                 RewardKind::Expected => expected_reward(
                     &out,
@@ -403,5 +420,42 @@ mod tests {
             (m.critic_loss, m.actor_loss, m.log_q),
             (plain.critic_loss, plain.actor_loss, plain.log_q)
         );
+    }
+}
+
+#[cfg(test)]
+mod metra_tests {
+    use super::*;
+    use strata_nn::matrix;
+
+    /// The learner's METRA reward is `(phi(s') - phi(s))^T z` of its current `phi`, computed
+    /// here through candle's own forward pass.
+    #[test]
+    fn the_metra_reward_is_the_inner_product_of_the_skill_and_the_change_of_phi() {
+        let config =
+            Config::from_toml("objective = \"metra\"\n[skills]\nkind = \"sphere\"\n", &[]).unwrap();
+        let mut learner = Learner::new(&config, 2, 2, 1).unwrap();
+        let mut rng = Rng::new(9);
+        let mut mb = TransitionBatch::new(2, 2, 2, 2);
+        for _ in 0..16 {
+            let z = config.skills.prior().sample(&mut rng);
+            let (s, next) = ([rng.normal(), rng.normal()], [rng.normal(), rng.normal()]);
+            mb.push(&s, &z, &[0.0, 0.0], &next, [&s, &next], 3);
+        }
+        let reward = learner.intrinsic_reward(&mb).unwrap();
+        let phi = |rows: &[f32]| {
+            learner
+                .disc
+                .forward(&matrix(rows.to_vec(), 16, 2).unwrap())
+                .unwrap()
+                .to_vec2::<f32>()
+                .unwrap()
+        };
+        let (now, next) = (phi(&mb.disc_obs), phi(&mb.disc_next));
+        for (i, r) in reward.iter().enumerate() {
+            let z = &mb.skill[2 * i..2 * i + 2];
+            let expected: f32 = (0..2).map(|j| (next[i][j] - now[i][j]) * z[j]).sum();
+            assert!((r - expected).abs() < 1e-5, "row {i}: {r} vs {expected}");
+        }
     }
 }

@@ -1,8 +1,9 @@
 //! The learner side of strata: it holds the replay data, the discriminator and SAC,
 //! computes intrinsic rewards, trains, and publishes policy weights.
 //!
-//! Where to look: [`sac`] (the whole SAC update), [`discriminator`] (q(z|x)),
-//! [`reward`] (the intrinsic reward), [`learner`] (one cDIAYN epoch), [`run`] (the
+//! Where to look: [`sac`] (the whole SAC update), [`discriminator`] (q(z|x), or METRA's
+//! phi(s)), [`reward`] (the intrinsic reward), [`metra`] (METRA's objective, its dual and
+//! reward), [`learner`] (one epoch), [`run`] (the
 //! layers of a run, each layer's epoch loop, checkpoints and freezing), [`local`] and
 //! [`remote`] (the in-process actor of `strata train`, and actor processes over shared
 //! memory), [`task`] (SAC on a task's reward, flat or choosing frozen skills: `strata task`).
@@ -29,6 +30,7 @@ pub mod figures;
 pub mod goals;
 pub mod learner;
 pub mod local;
+pub mod metra;
 pub mod metrics;
 pub mod remote;
 pub mod replay;

@@ -99,6 +99,12 @@ impl MetricsLog {
         if let Some(c) = m.coverage {
             scalars.push(("eval/coverage", c as f64));
         }
+        for (tag, value) in [
+            ("metra/dual_lambda", m.dual_lambda),
+            ("metra/phi_distance", m.phi_distance),
+        ] {
+            scalars.extend(value.map(|v| (tag, v)));
+        }
         self.tensorboard
             .scalars(m.epoch as i64, &scalars)
             .map_err(io_err(&self.tensorboard_dir))?;

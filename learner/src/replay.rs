@@ -74,6 +74,10 @@ impl Checkpointable for Replay {
                 &t(&d.next_obs, d.obs_dim)?,
             )?;
             snap.put_tensor(
+                format!("{}/disc_obs", self.name),
+                &t(&d.disc_obs, d.disc_dim)?,
+            )?;
+            snap.put_tensor(
                 format!("{}/disc_next", self.name),
                 &t(&d.disc_next, d.disc_dim)?,
             )?;
@@ -118,6 +122,7 @@ impl Checkpointable for Replay {
             d.skill = read("skill", d.skill_dim)?;
             d.action = read("action", d.action_dim)?;
             d.next_obs = read("next_obs", d.obs_dim)?;
+            d.disc_obs = read("disc_obs", d.disc_dim)?;
             d.disc_next = read("disc_next", d.disc_dim)?;
             d.done = read("done", 1)?;
             d.steps_left = read("steps_left", 1)?;
@@ -140,7 +145,7 @@ mod tests {
                 &[v],
                 &[v],
                 &[v],
-                &[v, -v],
+                [&[-v, v], &[v, -v]],
                 if i % 2 == 0 { 1 } else { 2 },
             );
         }

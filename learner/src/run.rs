@@ -3,7 +3,7 @@
 //! (`strata_core::run_dir` is its layout).
 
 use crate::checkpoint::{self, CheckpointError};
-use crate::eval::{Evaluator, Paths, final_position_spread};
+use crate::eval::{Evaluator, Paths, final_position_spread, mean_final_distance};
 use crate::figures::{self, FigureError};
 use crate::learner::{Learner, LearnerError};
 use crate::local::LocalActor;
@@ -22,7 +22,7 @@ use strata_actor::{
 };
 use strata_core::config::{Config, ConfigError, StopRule, TrainConfig};
 use strata_core::frozen::{FrozenError, FrozenMeta};
-use strata_core::summary::SummaryError;
+use strata_core::summary::{PartCoverage, SummaryError};
 use strata_core::{EpochMetrics, LayerSummary, Rng, RunDir, SkillPrior, Summary};
 use strata_nn::Policy;
 use strata_transport::{TransitionSource, TransportError, WeightsSink};
@@ -113,8 +113,11 @@ impl RunOptions {
 }
 
 pub enum RunOutcome {
-    Finished(Summary),
-    Stopped { epoch: usize },
+    /// Boxed: the summary is much larger than a stop's epoch.
+    Finished(Box<Summary>),
+    Stopped {
+        epoch: usize,
+    },
 }
 
 /// Where an epoch sits in the run, for progress displays.
@@ -355,7 +358,9 @@ pub fn train_with(
             .map(RunOutcome::Finished)
             .ok_or_else(|| RunError::Layer("no layer trained".into()));
     }
-    Ok(RunOutcome::Finished(write_run_summary(&run, count)?))
+    Ok(RunOutcome::Finished(Box::new(write_run_summary(
+        &run, count,
+    )?)))
 }
 
 /// Train layer `k`: resume it from its latest checkpoint when `opts.resume` finds one, else
@@ -493,7 +498,7 @@ fn train_layer(
         metrics.rows(),
     )?;
     freeze(&layer, k, &opts.out, &parts, metrics.rows())?;
-    Ok(RunOutcome::Finished(summary))
+    Ok(RunOutcome::Finished(Box::new(summary)))
 }
 
 /// Whether the discriminator's mean `log q` (one value per epoch so far) has not improved by
@@ -530,6 +535,7 @@ fn freeze(
         action_dim: policy.action_dim(),
         skill_length: layer.skills.length,
         state_norm: layer.skills.state_norm,
+        unit_skills: matches!(layer.skills.prior(), SkillPrior::Sphere { .. }),
         hidden: layer.sac.hidden.clone(),
         log_std: layer.sac.log_std(),
         policy_version: rows.last().map_or(0, |r| r.policy_version),
@@ -577,8 +583,29 @@ fn summarise(
     };
     let prior = config.skills.prior();
     let random_coverage = parts.evaluator.coverage(&parts.random_paths);
+    let sampled = parts
+        .evaluator
+        .sampled_skill_paths(parts.learner.policy())?;
+    let mut also = Vec::new();
+    for (part, selector) in config.also_selectors()? {
+        let evaluator = parts.evaluator.for_part(selector);
+        let (skills, random) = (
+            evaluator.skill_paths(parts.learner.policy())?,
+            evaluator.random_paths()?,
+        );
+        let (coverage, random_coverage) =
+            (evaluator.coverage(&skills), evaluator.coverage(&random));
+        also.push(PartCoverage {
+            part,
+            coverage,
+            random_coverage,
+            coverage_ratio: coverage as f64 / random_coverage.max(1) as f64,
+            mean_final_distance: mean_final_distance(&skills),
+            random_mean_final_distance: mean_final_distance(&random),
+        });
+    }
     let (grid, discrete) = match prior {
-        SkillPrior::Continuous { .. } => {
+        SkillPrior::Continuous { .. } | SkillPrior::Sphere { .. } => {
             let n = prior.grid().len().min(paths.len());
             ((n > 1).then(|| final_position_spread(&paths[..n]).0), None)
         }
@@ -601,6 +628,13 @@ fn summarise(
         epoch_seconds_median: median,
         seed: config.seed,
         grid_final_mean_distance: grid,
+        mean_final_distance: Some(mean_final_distance(paths)),
+        random_mean_final_distance: Some(mean_final_distance(&parts.random_paths)),
+        sampled_coverage: Some(parts.evaluator.coverage(&sampled)),
+        sampled_mean_final_distance: Some(mean_final_distance(&sampled)),
+        final_spread: Some(final_position_spread(paths).0),
+        random_final_spread: Some(final_position_spread(&parts.random_paths).0),
+        also,
         skills_final_min_distance: discrete,
         layers: Vec::new(),
     })

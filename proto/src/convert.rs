@@ -1,6 +1,7 @@
 //! The API's messages from and to `strata-core`'s types, field by field in one place.
 
 use crate::v1;
+use strata_core::summary::PartCoverage;
 use strata_core::{EnvKind, EpochMetrics, LayerSummary, Summary};
 
 impl From<&EpochMetrics> for v1::EpochMetrics {
@@ -27,6 +28,8 @@ impl From<&EpochMetrics> for v1::EpochMetrics {
             time_sac_s: m.time_sac,
             time_eval_s: m.time_eval,
             time_epoch_s: m.time_epoch,
+            dual_lambda: m.dual_lambda,
+            phi_distance: m.phi_distance,
         }
     }
 }
@@ -55,6 +58,8 @@ impl From<&v1::EpochMetrics> for EpochMetrics {
             time_sac: m.time_sac_s,
             time_eval: m.time_eval_s,
             time_epoch: m.time_epoch_s,
+            dual_lambda: m.dual_lambda,
+            phi_distance: m.phi_distance,
         }
     }
 }
@@ -108,6 +113,24 @@ impl From<&Summary> for v1::Summary {
             seed: s.seed,
             grid_final_mean_distance: s.grid_final_mean_distance,
             skills_final_min_distance: s.skills_final_min_distance,
+            mean_final_distance: s.mean_final_distance,
+            random_mean_final_distance: s.random_mean_final_distance,
+            sampled_coverage: s.sampled_coverage.map(|c| c as u64),
+            sampled_mean_final_distance: s.sampled_mean_final_distance,
+            final_spread: s.final_spread,
+            random_final_spread: s.random_final_spread,
+            also: s
+                .also
+                .iter()
+                .map(|p| v1::PartCoverage {
+                    part: p.part.clone(),
+                    coverage: p.coverage as u64,
+                    random_coverage: p.random_coverage as u64,
+                    coverage_ratio: p.coverage_ratio,
+                    mean_final_distance: p.mean_final_distance,
+                    random_mean_final_distance: p.random_mean_final_distance,
+                })
+                .collect(),
             layers: s.layers.iter().map(v1::LayerSummary::from).collect(),
         }
     }
@@ -130,6 +153,24 @@ impl From<&v1::Summary> for Summary {
             seed: s.seed,
             grid_final_mean_distance: s.grid_final_mean_distance,
             skills_final_min_distance: s.skills_final_min_distance,
+            mean_final_distance: s.mean_final_distance,
+            random_mean_final_distance: s.random_mean_final_distance,
+            sampled_coverage: s.sampled_coverage.map(|c| c as usize),
+            sampled_mean_final_distance: s.sampled_mean_final_distance,
+            final_spread: s.final_spread,
+            random_final_spread: s.random_final_spread,
+            also: s
+                .also
+                .iter()
+                .map(|p| PartCoverage {
+                    part: p.part.clone(),
+                    coverage: p.coverage as usize,
+                    random_coverage: p.random_coverage as usize,
+                    coverage_ratio: p.coverage_ratio,
+                    mean_final_distance: p.mean_final_distance,
+                    random_mean_final_distance: p.random_mean_final_distance,
+                })
+                .collect(),
             layers: s.layers.iter().map(LayerSummary::from).collect(),
         }
     }
@@ -177,6 +218,7 @@ mod tests {
             log_q: -1.5,
             coverage: Some(12),
             time_epoch: 0.7,
+            dual_lambda: Some(29.0),
             ..Default::default()
         };
         assert_eq!(EpochMetrics::from(&v1::EpochMetrics::from(&m)), m);
@@ -190,6 +232,13 @@ mod tests {
             layer: 2,
             coverage: 40,
             grid_final_mean_distance: Some(0.5),
+            mean_final_distance: Some(2.0),
+            also: vec![PartCoverage {
+                part: "object_pos".into(),
+                coverage: 9,
+                coverage_ratio: 3.0,
+                ..Default::default()
+            }],
             layers: vec![layer],
             ..Default::default()
         };

@@ -1,13 +1,13 @@
 //! What travels from actors to the learner: batches of transitions.
 
-/// A batch of transitions `(x, z, a, x', d', done, steps_left)`, each field row-major with
-/// one row per transition.
+/// A batch of transitions `(x, z, a, x', d, d', done, steps_left)`, each field row-major
+/// with one row per transition.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TransitionBatch {
     pub obs_dim: usize,
     pub skill_dim: usize,
     pub action_dim: usize,
-    /// Width of `disc_next`.
+    /// Width of `disc_obs` and `disc_next`.
     pub disc_dim: usize,
     /// The (state-normalised) observation the action was chosen in.
     pub obs: Vec<f32>,
@@ -15,6 +15,9 @@ pub struct TransitionBatch {
     pub action: Vec<f32>,
     /// The (state-normalised, same `s0`) observation the action led to.
     pub next_obs: Vec<f32>,
+    /// What the discriminator sees of the state the action was chosen in (METRA's `phi(s)`
+    /// needs it; `discriminator.obs` can name parts the observation leaves out).
+    pub disc_obs: Vec<f32>,
     /// What the discriminator sees of the state the action led to (`discriminator.obs`,
     /// normalised by the same `s0`); `next_obs` itself unless a filter is set.
     pub disc_next: Vec<f32>,
@@ -29,7 +32,7 @@ pub struct TransitionBatch {
 }
 
 /// The fields of a batch in their wire order, each with its width.
-type Fields<'a> = [(&'a [f32], usize); 7];
+type Fields<'a> = [(&'a [f32], usize); 8];
 
 impl TransitionBatch {
     pub fn new(obs_dim: usize, skill_dim: usize, action_dim: usize, disc_dim: usize) -> Self {
@@ -56,13 +59,13 @@ impl TransitionBatch {
     }
 
     /// The widths of the fields, in [`Self::fields`]'s order.
-    pub fn widths(&self) -> [usize; 7] {
+    pub fn widths(&self) -> [usize; 8] {
         let (o, z, a, d) = (self.obs_dim, self.skill_dim, self.action_dim, self.disc_dim);
-        [o, z, a, o, d, 1, 1]
+        [o, z, a, o, d, d, 1, 1]
     }
 
-    /// The fields in their wire order: `obs | skill | action | next_obs | disc_next | done |
-    /// steps_left`, each with its width.
+    /// The fields in their wire order: `obs | skill | action | next_obs | disc_obs |
+    /// disc_next | done | steps_left`, each with its width.
     pub fn fields(&self) -> Fields<'_> {
         let w = self.widths();
         [
@@ -70,18 +73,20 @@ impl TransitionBatch {
             (&self.skill, w[1]),
             (&self.action, w[2]),
             (&self.next_obs, w[3]),
-            (&self.disc_next, w[4]),
-            (&self.done, w[5]),
-            (&self.steps_left, w[6]),
+            (&self.disc_obs, w[4]),
+            (&self.disc_next, w[5]),
+            (&self.done, w[6]),
+            (&self.steps_left, w[7]),
         ]
     }
 
-    fn fields_mut(&mut self) -> [&mut Vec<f32>; 7] {
+    fn fields_mut(&mut self) -> [&mut Vec<f32>; 8] {
         [
             &mut self.obs,
             &mut self.skill,
             &mut self.action,
             &mut self.next_obs,
+            &mut self.disc_obs,
             &mut self.disc_next,
             &mut self.done,
             &mut self.steps_left,
@@ -122,13 +127,14 @@ impl TransitionBatch {
         skill: &[f32],
         action: &[f32],
         next_obs: &[f32],
-        disc_next: &[f32],
+        [disc_obs, disc_next]: [&[f32]; 2],
         steps_left: usize,
     ) {
         self.obs.extend_from_slice(obs);
         self.skill.extend_from_slice(skill);
         self.action.extend_from_slice(action);
         self.next_obs.extend_from_slice(next_obs);
+        self.disc_obs.extend_from_slice(disc_obs);
         self.disc_next.extend_from_slice(disc_next);
         self.done.push(if steps_left <= 1 { 1.0 } else { 0.0 });
         self.steps_left.push(steps_left as f32);
@@ -187,7 +193,14 @@ mod tests {
         let mut b = TransitionBatch::new(2, 1, 1, 1);
         for i in 0..n {
             let v = i as f32;
-            b.push(&[v, -v], &[0.5], &[0.1], &[v + 1.0, -v], &[v], 1 + i % 3);
+            b.push(
+                &[v, -v],
+                &[0.5],
+                &[0.1],
+                &[v + 1.0, -v],
+                [&[v - 1.0], &[v]],
+                1 + i % 3,
+            );
         }
         b
     }

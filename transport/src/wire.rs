@@ -3,8 +3,9 @@
 //! A transition batch travels as a [`BatchHeader`] (the iceoryx2 user header, or the fields
 //! of a gRPC `TransitionBlock`) and a `[f32]` payload holding the batch's fields one after
 //! another, each row-major: `obs (count x obs_dim) | skill (count x skill_dim) | action
-//! (count x action_dim) | next_obs (count x obs_dim) | disc_next (count x disc_dim) | done
-//! (count) | steps_left (count)` ([`TransitionBatch::values`]). Policy weights travel as a
+//! (count x action_dim) | next_obs (count x obs_dim) | disc_obs (count x disc_dim) |
+//! disc_next (count x disc_dim) | done (count) | steps_left (count)`
+//! ([`TransitionBatch::values`]). Policy weights travel as a
 //! [`WeightsHeader`] and the safetensors bytes. Whatever carried a batch, the learner
 //! [`validate`]s it before it [`decode`]s it.
 
@@ -28,7 +29,8 @@ pub struct BatchHeader {
     pub obs_dim: u32,
     pub skill_dim: u32,
     pub action_dim: u32,
-    /// What the discriminator sees of the next state.
+    /// What the discriminator sees of a state (of the one the action was chosen in, and of
+    /// the next).
     pub disc_dim: u32,
 }
 
@@ -38,7 +40,7 @@ impl BatchHeader {
         2 * self.obs_dim as usize
             + self.skill_dim as usize
             + self.action_dim as usize
-            + self.disc_dim as usize
+            + 2 * self.disc_dim as usize
             + 2
     }
 
@@ -218,15 +220,32 @@ mod tests {
             disc_dim: 2,
             ..Default::default()
         };
-        assert_eq!(h.row_len(), 3 + 2 + 4 + 3 + 2 + 1 + 1);
-        assert_eq!(h.payload_len(), 160);
+        // obs, skill, action, next_obs, disc_obs, disc_next, done, steps_left.
+        assert_eq!(h.row_len(), 3 + 2 + 4 + 3 + 2 + 2 + 1 + 1);
+        assert_eq!(h.payload_len(), 180);
+        let widths = TransitionBatch::new(3, 2, 4, 2).widths();
+        assert_eq!(h.row_len(), widths.iter().sum::<usize>());
     }
 
     #[test]
     fn a_batch_survives_a_grpc_block() {
         let mut batch = TransitionBatch::new(2, 1, 1, 2);
-        batch.push(&[1.0, 2.0], &[0.5], &[-0.5], &[3.0, 4.0], &[3.0, 4.0], 1);
-        batch.push(&[3.0, 4.0], &[0.5], &[0.25], &[5.0, 6.0], &[5.0, 6.0], 2);
+        batch.push(
+            &[1.0, 2.0],
+            &[0.5],
+            &[-0.5],
+            &[3.0, 4.0],
+            [&[1.0, 2.0], &[3.0, 4.0]],
+            1,
+        );
+        batch.push(
+            &[3.0, 4.0],
+            &[0.5],
+            &[0.25],
+            &[5.0, 6.0],
+            [&[3.0, 4.0], &[5.0, 6.0]],
+            2,
+        );
         batch.policy_version = 9;
         let header = BatchHeader {
             run: 1,

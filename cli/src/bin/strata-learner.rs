@@ -203,7 +203,7 @@ fn learner(args: Args) -> Result<process::Ended> {
     let outcome = train_with(config, &opts, &actors, &mut on_epoch)
         .with_context(|| format!("run {}", out.display()))?;
     let (summary, ended) = match &outcome {
-        RunOutcome::Finished(summary) => (Some(summary), process::Ended::Finished),
+        RunOutcome::Finished(summary) => (Some(summary.as_ref()), process::Ended::Finished),
         RunOutcome::Stopped { epoch } => {
             eprintln!("stopped after epoch {epoch}; continue with --resume");
             (None, process::Ended::Stopped)

@@ -206,7 +206,7 @@ pub fn write_all(
 
 fn skill_colour(prior: SkillPrior, z: &[f32], i: usize, n: usize) -> canvas::Rgb {
     match (prior, z) {
-        (SkillPrior::Continuous { dim: 2 }, [a, b]) => {
+        (SkillPrior::Continuous { dim: 2 } | SkillPrior::Sphere { dim: 2 }, [a, b]) => {
             let angle = (*b as f64).atan2(*a as f64) / std::f64::consts::TAU;
             hue(
                 angle,
@@ -310,9 +310,18 @@ fn discriminator_map(
     let out = disc.output_rows(&states, n * n, obs_dim)?;
     let k = disc.prior().input_dim();
     let panels = match disc.prior() {
-        SkillPrior::Continuous { dim } => dim.min(4),
+        SkillPrior::Continuous { dim } | SkillPrior::Sphere { dim } => dim.min(4),
         SkillPrior::Discrete { .. } => 1,
     };
+    // METRA's phi has no fixed range: each panel spans its own, low blue to high red.
+    let ranges: Vec<(f32, f32)> = (0..k)
+        .map(|j| {
+            out.iter()
+                .skip(j)
+                .step_by(k)
+                .fold((f32::MAX, f32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)))
+        })
+        .collect();
     let mut c = Canvas::new(40 + panels * 520, 600);
     for j in 0..panels {
         let p = Panel::equal(60.0 + j as f64 * 520.0, 60.0, 460.0, 480.0, xs, ys);
@@ -323,6 +332,10 @@ fn discriminator_map(
                 let colour = match disc.prior() {
                     SkillPrior::Continuous { .. } => {
                         diverging(tanh_gaussian_mean(row[j] as f64, disc.sigma()))
+                    }
+                    SkillPrior::Sphere { .. } => {
+                        let (lo, hi) = ranges[j];
+                        diverging(2.0 * ((row[j] - lo) / (hi - lo).max(1e-6)) as f64 - 1.0)
                     }
                     SkillPrior::Discrete { count } => {
                         hue(SkillPrior::index_of(row) as f64 / count as f64, 0.9)
@@ -335,6 +348,14 @@ fn discriminator_map(
         draw_walls(&mut c, &p, walls);
         let title = match disc.prior() {
             SkillPrior::Continuous { .. } => format!("E[z{}|x] (blue -1, red +1)", j + 1),
+            SkillPrior::Sphere { .. } => {
+                format!(
+                    "phi{}(x), blue {:.1} red {:.1}",
+                    j + 1,
+                    ranges[j].0,
+                    ranges[j].1
+                )
+            }
             SkillPrior::Discrete { .. } => "argmax q(z|x)".to_string(),
         };
         p.axes(&mut c, &title);

@@ -318,6 +318,7 @@ fn diverged_physics_ends_the_episode_and_never_reaches_the_batch() {
             .obs
             .iter()
             .chain(&batch.next_obs)
+            .chain(&batch.disc_obs)
             .chain(&batch.disc_next)
             .all(|v| v.is_finite())
     );

@@ -1,0 +1,36 @@
+#!/usr/bin/env python3
+"""One markdown row per run of skill discovery: coverage against the random policy's, how
+far the coverage part ends from its start, the same skills with sampled actions, and the
+parts of `eval.also`.
+
+usage: scripts/skills_table.py RUN_OR_RESULT_DIR [...]   (each holds a summary.json)
+"""
+import json, os, sys
+
+
+def fmt(v, digits=2):
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+print(
+    "| run | seed | coverage | random | ratio | final distance from the start | random policy | "
+    "sampled actions: coverage, final distance | further parts: coverage / random |"
+)
+print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+for d in sys.argv[1:]:
+    s = json.load(open(os.path.join(d, "summary.json")))
+    also = "; ".join(
+        f"{p['part']} {p['coverage']} / {p['random_coverage']} ({p['coverage_ratio']:.2f})"
+        for p in s.get("also", [])
+    ) or "-"
+    sampled = (
+        "-"
+        if s.get("sampled_coverage") is None
+        else f"{s['sampled_coverage']}, {fmt(s.get('sampled_mean_final_distance'))}"
+    )
+    print(
+        f"| {os.path.basename(os.path.normpath(d))} | {s['seed']} | {s['coverage']} | "
+        f"{s['random_coverage']} | {s['coverage_ratio']:.2f} | "
+        f"{fmt(s.get('mean_final_distance'))} | {fmt(s.get('random_mean_final_distance'))} | "
+        f"{sampled} | {also} |"
+    )
