@@ -262,15 +262,14 @@ impl Collector {
                 expected: self.envs.len(),
             });
         }
-        if let Some(slot) = state
+        let dim = self.config.disc.dim();
+        if let Some(got) = state
             .slots
             .iter()
-            .find(|s| s.s0_disc.len() != self.config.disc.dim() || s.disc.len() != s.s0_disc.len())
+            .flat_map(|s| [s.s0_disc.len(), s.disc.len()])
+            .find(|&len| len != dim)
         {
-            return Err(EnvError::State {
-                got: slot.disc.len().min(slot.s0_disc.len()),
-                expected: self.config.disc.dim(),
-            });
+            return Err(EnvError::State { got, expected: dim });
         }
         for (env, s) in self.envs.iter_mut().zip(&state.env_states) {
             env.set_state(s)?;

@@ -160,34 +160,30 @@ impl Evaluator {
     }
 }
 
-/// Mean and minimum pairwise distance between the final positions of some paths.
+fn euclidean(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(a, b)| ((a - b) as f64).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
 /// Mean distance of each path's last point from its first.
 pub fn mean_final_distance(paths: &[Vec<Vec<f32>>]) -> f64 {
     let distances: Vec<f64> = paths
         .iter()
-        .filter_map(|p| Some((p.first()?, p.last()?)))
-        .map(|(a, b)| {
-            a.iter()
-                .zip(b)
-                .map(|(a, b)| ((a - b) as f64).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
+        .filter_map(|p| Some(euclidean(p.first()?, p.last()?)))
         .collect();
     distances.iter().sum::<f64>() / distances.len().max(1) as f64
 }
 
+/// Mean and minimum pairwise distance between the final positions of some paths.
 pub fn final_position_spread(paths: &[Vec<Vec<f32>>]) -> (f64, f64) {
     let ends: Vec<&Vec<f32>> = paths.iter().filter_map(|p| p.last()).collect();
     let (mut sum, mut min, mut n) = (0.0, f64::INFINITY, 0usize);
     for i in 0..ends.len() {
         for j in i + 1..ends.len() {
-            let d = ends[i]
-                .iter()
-                .zip(ends[j])
-                .map(|(a, b)| ((a - b) as f64).powi(2))
-                .sum::<f64>()
-                .sqrt();
+            let d = euclidean(ends[i], ends[j]);
             sum += d;
             min = min.min(d);
             n += 1;

@@ -3,9 +3,9 @@
 //! start state (its mean actions, lower layers as configured); it succeeds when it ends
 //! within `radius` of `g`. Continuous skills: `z = E[tanh(u)]`, `u ~ N(mu(x_g), sigma^2 I)`,
 //! with `x_g = g - s0` under state normalisation (`g` otherwise); discrete: the argmax of
-//! the logits; METRA (unit skills): `z = (phi(x_g) - phi(x_0)) / |phi(x_g) - phi(x_0)|`, the
-//! direction in which the skill's reward grows fastest toward the goal. Two baselines on the same goals and start: a random `z ~ p(z)` per goal, and
-//! the best of 64 sampled `z` per goal (an oracle that tries every one and keeps the closest).
+//! the logits; METRA (unit skills): `z = (phi(x_g) - phi(x_0)) / |phi(x_g) - phi(x_0)|`,
+//! the direction in which the skill's reward grows fastest toward the goal. Two baselines on
+//! the same goals and start: a random `z ~ p(z)` per goal, and the best of 64 sampled `z` per goal (an oracle that tries every one and keeps the closest).
 
 use crate::checkpoint;
 use crate::discriminator::{Discriminator, tanh_gaussian_mean};

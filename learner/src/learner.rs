@@ -246,8 +246,10 @@ impl Learner {
     /// from `x` and `x'`).
     fn intrinsic_reward(&mut self, mb: &TransitionBatch) -> candle_core::Result<Vec<f32>> {
         if self.disc.objective() == Objective::Metra {
-            let both: Vec<f32> = mb.disc_obs.iter().chain(&mb.disc_next).copied().collect();
-            let phi = self.disc.output_rows(&both, 2 * mb.len(), self.disc_dim)?;
+            let states = metra::stacked_states(mb);
+            let phi = self
+                .disc
+                .output_rows(&states, 2 * mb.len(), self.disc_dim)?;
             let (now, next) = phi.split_at(mb.len() * mb.skill_dim);
             return Ok(metra::reward(now, next, &mb.skill, mb.skill_dim));
         }

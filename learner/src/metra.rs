@@ -28,6 +28,17 @@ pub fn reward(phi: &[f32], phi_next: &[f32], z: &[f32], d: usize) -> Vec<f32> {
         .collect()
 }
 
+/// What phi sees of `x` for every row, then of `x'`: both go through the network as one
+/// pass of `2n` rows.
+pub fn stacked_states(batch: &TransitionBatch) -> Vec<f32> {
+    batch
+        .disc_obs
+        .iter()
+        .chain(&batch.disc_next)
+        .copied()
+        .collect()
+}
+
 /// The dual variable `lambda = exp(log lambda)`, with its own Adam.
 pub struct Dual {
     log_lambda: Var,
@@ -81,13 +92,7 @@ pub fn train_step(
     batch: &TransitionBatch,
 ) -> Result<MetraMetrics> {
     let (n, d) = (batch.len(), batch.skill_dim);
-    let both: Vec<f32> = batch
-        .disc_obs
-        .iter()
-        .chain(&batch.disc_next)
-        .copied()
-        .collect();
-    let tape = net.forward_tape(&both, 2 * n)?;
+    let tape = net.forward_tape(&stacked_states(batch), 2 * n)?;
     let (phi, phi_next) = tape.output.split_at(n * d);
     let lambda = dual.lambda()?;
     let slack = dual.slack;

@@ -4,6 +4,7 @@
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
 use candle_core::{Device, Tensor};
 use strata_core::Rng;
+use strata_transport::FIELD_NAMES;
 use strata_transport::TransitionBatch;
 
 pub struct Replay {
@@ -62,33 +63,10 @@ impl Checkpointable for Replay {
         snap.put(&format!("{}/len", self.name), &n)?;
         snap.put(&format!("{}/head", self.name), &self.head)?;
         if n > 0 {
-            let t = |v: &[f32], w: usize| Tensor::from_slice(v, (n, w), &Device::Cpu);
-            snap.put_tensor(format!("{}/obs", self.name), &t(&d.obs, d.obs_dim)?)?;
-            snap.put_tensor(format!("{}/skill", self.name), &t(&d.skill, d.skill_dim)?)?;
-            snap.put_tensor(
-                format!("{}/action", self.name),
-                &t(&d.action, d.action_dim)?,
-            )?;
-            snap.put_tensor(
-                format!("{}/next_obs", self.name),
-                &t(&d.next_obs, d.obs_dim)?,
-            )?;
-            snap.put_tensor(
-                format!("{}/disc_obs", self.name),
-                &t(&d.disc_obs, d.disc_dim)?,
-            )?;
-            snap.put_tensor(
-                format!("{}/disc_next", self.name),
-                &t(&d.disc_next, d.disc_dim)?,
-            )?;
-            snap.put_tensor(
-                format!("{}/done", self.name),
-                &Tensor::from_slice(&d.done, n, &Device::Cpu)?,
-            )?;
-            snap.put_tensor(
-                format!("{}/steps_left", self.name),
-                &Tensor::from_slice(&d.steps_left, n, &Device::Cpu)?,
-            )?;
+            for ((values, w), field) in d.fields().into_iter().zip(FIELD_NAMES) {
+                let t = Tensor::from_slice(values, (n, w), &Device::Cpu)?;
+                snap.put_tensor(format!("{}/{field}", self.name), &t)?;
+            }
         }
         Ok(())
     }
@@ -105,28 +83,23 @@ impl Checkpointable for Replay {
                 ),
             });
         }
-        let d = &mut self.data;
-        let read = |field: &str, w: usize| -> Result<Vec<f32>, SnapshotError> {
-            let name = format!("{}/{field}", self.name);
-            let t = snap.tensor(&name)?;
-            if t.elem_count() != n * w {
-                return Err(SnapshotError::Mismatch {
-                    name,
-                    message: format!("{} values, expected {}", t.elem_count(), n * w),
-                });
-            }
-            Ok(t.flatten_all()?.to_vec1()?)
-        };
+        let d = &self.data;
+        let mut values = Vec::new();
         if n > 0 {
-            d.obs = read("obs", d.obs_dim)?;
-            d.skill = read("skill", d.skill_dim)?;
-            d.action = read("action", d.action_dim)?;
-            d.next_obs = read("next_obs", d.obs_dim)?;
-            d.disc_obs = read("disc_obs", d.disc_dim)?;
-            d.disc_next = read("disc_next", d.disc_dim)?;
-            d.done = read("done", 1)?;
-            d.steps_left = read("steps_left", 1)?;
+            for (w, field) in d.widths().into_iter().zip(FIELD_NAMES) {
+                let name = format!("{}/{field}", self.name);
+                let t = snap.tensor(&name)?;
+                if t.elem_count() != n * w {
+                    return Err(SnapshotError::Mismatch {
+                        name,
+                        message: format!("{} values, expected {}", t.elem_count(), n * w),
+                    });
+                }
+                values.extend(t.flatten_all()?.to_vec1::<f32>()?);
+            }
         }
+        let widths = (d.obs_dim, d.skill_dim, d.action_dim, d.disc_dim);
+        self.data = TransitionBatch::from_values(widths, n, &values, d.policy_version);
         self.head = head;
         Ok(())
     }

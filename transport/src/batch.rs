@@ -34,6 +34,18 @@ pub struct TransitionBatch {
 /// The fields of a batch in their wire order, each with its width.
 type Fields<'a> = [(&'a [f32], usize); 8];
 
+/// The names of [`TransitionBatch::fields`], in the same order (checkpoints use them).
+pub const FIELD_NAMES: [&str; 8] = [
+    "obs",
+    "skill",
+    "action",
+    "next_obs",
+    "disc_obs",
+    "disc_next",
+    "done",
+    "steps_left",
+];
+
 impl TransitionBatch {
     pub fn new(obs_dim: usize, skill_dim: usize, action_dim: usize, disc_dim: usize) -> Self {
         Self {

@@ -23,7 +23,7 @@ pub mod intake;
 pub mod shm;
 pub mod wire;
 
-pub use batch::TransitionBatch;
+pub use batch::{FIELD_NAMES, TransitionBatch};
 
 use candle_core::Tensor;
 use std::time::Duration;
