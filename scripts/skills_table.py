@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """One markdown row per run of skill discovery: coverage against the random policy's, how
 far the coverage part ends from its start, the same skills with sampled actions, and the
+mean pairwise distance of the rollouts' end points (HandReach's pose diversity) and the
 parts of `eval.also`.
 
 usage: scripts/skills_table.py RUN_OR_RESULT_DIR [...]   (each holds a summary.json)
@@ -14,9 +15,10 @@ def fmt(v, digits=2):
 
 print(
     "| run | seed | coverage | random | ratio | final distance from the start | random policy | "
-    "sampled actions: coverage, final distance | further parts: coverage / random |"
+    "sampled actions: coverage, final distance | end-point spread / random's | "
+    "further parts: coverage / random |"
 )
-print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
 for d in sys.argv[1:]:
     s = json.load(open(os.path.join(d, "summary.json")))
     also = "; ".join(
@@ -28,9 +30,15 @@ for d in sys.argv[1:]:
         if s.get("sampled_coverage") is None
         else f"{s['sampled_coverage']}, {fmt(s.get('sampled_mean_final_distance'))}"
     )
+    spread = (
+        "-"
+        if s.get("final_spread") is None
+        else f"{s['final_spread']:.3f} / {s['random_final_spread']:.3f} "
+        f"({s['final_spread'] / s['random_final_spread']:.2f})"
+    )
     print(
         f"| {os.path.basename(os.path.normpath(d))} | {s['seed']} | {s['coverage']} | "
         f"{s['random_coverage']} | {s['coverage_ratio']:.2f} | "
         f"{fmt(s.get('mean_final_distance'))} | {fmt(s.get('random_mean_final_distance'))} | "
-        f"{sampled} | {also} |"
+        f"{sampled} | {spread} | {also} |"
     )

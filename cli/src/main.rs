@@ -183,8 +183,11 @@ fn evaluate_goals(
     json: bool,
 ) -> Result<()> {
     let goals = match file {
+        // The goals live in what the named layer's discriminator sees.
         Some(path) => Goals::Given(read_points(&path, run_dir, |c| {
-            Ok(c.disc_selector()?.dim())
+            Ok(c.layer(layer.unwrap_or(c.num_layers()))
+                .disc_selector()?
+                .dim())
         })?),
         None => Goals::Sample(sample.unwrap_or(64)),
     };

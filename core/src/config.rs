@@ -396,6 +396,9 @@ pub struct LayerConfig {
     /// `sac.hidden` and `discriminator.hidden`.
     pub sac_hidden: Option<Vec<usize>>,
     pub discriminator_hidden: Option<Vec<usize>>,
+    /// `discriminator.obs`: what this layer's discriminator (METRA's phi) sees, e.g. the
+    /// block for a layer above gripper skills.
+    pub discriminator_obs: Option<PartSpec>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -892,6 +895,9 @@ impl Config {
         }
         if let Some(h) = &l.discriminator_hidden {
             c.discriminator.hidden = h.clone();
+        }
+        if let Some(obs) = &l.discriminator_obs {
+            c.discriminator.obs = obs.clone();
         }
         c
     }
@@ -1488,6 +1494,13 @@ mod tests {
         );
         assert_eq!(l2.discriminator.hidden, c.discriminator.hidden);
         assert_eq!(c.base_steps_per_decision(2), 10);
+        let c = Config::from_toml(
+            &format!("{TWO_LAYERS}discriminator_obs = \"obs[1:2]\"\n"),
+            &[],
+        )
+        .unwrap();
+        assert_eq!(c.layer(1).discriminator.obs, c.discriminator.obs);
+        assert_eq!(c.layer(2).discriminator.obs, PartSpec::from("obs[1:2]"));
     }
 
     #[test]
@@ -1519,6 +1532,11 @@ mod tests {
         assert!(e.contains("layer 1") && e.contains("continuous"), "{e}");
         let e = err("[[layers]]\nsac_hidden = [0]\n", &[]);
         assert!(e.contains("layer 1") && e.contains("sac.hidden"), "{e}");
+        let e = err(&format!("{TWO_LAYERS}discriminator_obs = \"hand\"\n"), &[]);
+        assert!(
+            e.contains("layer 2") && e.contains("discriminator.obs") && e.contains("hand"),
+            "{e}"
+        );
         assert!(err("[[layers]]\nbogus = 1\n", &[]).contains("bogus"));
         assert!(err("", &["train.stop=patience", "train.patience=0"]).contains("train.patience"));
     }

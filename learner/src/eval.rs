@@ -271,4 +271,24 @@ mod tests {
         let (mean, min) = final_position_spread(&paths);
         assert!((mean - 4.0).abs() < 1e-9 && (min - 3.0).abs() < 1e-9);
     }
+
+    /// HandReach's pose diversity: each end point is the whole 15-number pose (5 fingertips
+    /// x 3), and only the ends count, wherever the paths went on the way.
+    #[test]
+    fn pose_spread_compares_whole_end_poses() {
+        let pose = |moved: [f32; 3]| {
+            let mut p = vec![0.5f32; 15];
+            p[6..9].copy_from_slice(&moved);
+            p
+        };
+        let paths = vec![
+            vec![pose([9.0, 9.0, 9.0]), pose([0.5, 0.5, 0.5])],
+            vec![pose([0.5, 0.5, 0.5]), pose([0.53, 0.54, 0.5])],
+        ];
+        let (mean, min) = final_position_spread(&paths);
+        assert!((mean - 0.05).abs() < 1e-6 && (min - 0.05).abs() < 1e-6);
+        let travelled = mean_final_distance(&paths);
+        let expected = ((8.5f64 * 8.5 * 3.0).sqrt() + 0.05) / 2.0;
+        assert!((travelled - expected).abs() < 1e-5, "{travelled}");
+    }
 }

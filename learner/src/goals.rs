@@ -97,7 +97,7 @@ pub fn evaluate(
     let config = Config::load(&run.config(), &[])?;
     let (k, top, stack) = frozen_skills(&config, run_dir, layer)?;
     let layer_config = config.layer(k);
-    let sees = config.disc_selector()?;
+    let sees = layer_config.disc_selector()?;
     let dim = sees.dim();
 
     // The discriminator at the layer's last checkpoint (the one it was frozen with).
@@ -114,7 +114,7 @@ pub fn evaluate(
     let mut rng = Rng::stream(config.seed, GOALS_STREAM + 1);
     let goals = match goals {
         Goals::Given(g) => g,
-        Goals::Sample(n) => sample_goals(&config, start_env.as_ref(), n, &mut rng)?,
+        Goals::Sample(n) => sample_goals(&layer_config, start_env.as_ref(), n, &mut rng)?,
     };
     if let Some(g) = goals.iter().find(|g| g.len() != dim) {
         return Err(RunError::Layer(format!(
