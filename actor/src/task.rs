@@ -104,7 +104,8 @@ pub fn fetch_goal(task: FetchTask, features: &[f32], rng: &mut Rng) -> Vec<f32> 
     goal
 }
 
-fn distance(a: &[f32], b: &[f32]) -> f64 {
+/// Euclidean distance between two points of the same width.
+pub fn distance(a: &[f32], b: &[f32]) -> f64 {
     a.iter()
         .zip(b)
         .map(|(x, y)| ((x - y) as f64).powi(2))

@@ -124,6 +124,15 @@ pub(crate) fn autograd_gradients(
         .collect()
 }
 
+/// A var's values, flattened: for tests that compare weights after updates.
+#[cfg(test)]
+pub(crate) fn var_values(v: &Var) -> Vec<f32> {
+    v.as_tensor()
+        .flatten_all()
+        .and_then(|t| t.to_vec1())
+        .expect("an f32 var")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -252,6 +252,7 @@ mod tests {
         assert!(tanh_gaussian_mean(5.0, 0.1) > 0.999);
     }
 
+    use crate::adam::var_values;
     use candle_core::D;
     use strata_nn::matrix;
 
@@ -368,18 +369,7 @@ mod tests {
             let grads = crate::adam::autograd_gradients(&store, &theirs.net.vars());
             theirs.opt.step(grads.iter().map(|g| g.as_slice())).unwrap();
             for (a, b) in mine.net.vars().iter().zip(theirs.net.vars()) {
-                let (a, b) = (
-                    a.as_tensor()
-                        .flatten_all()
-                        .unwrap()
-                        .to_vec1::<f32>()
-                        .unwrap(),
-                    b.as_tensor()
-                        .flatten_all()
-                        .unwrap()
-                        .to_vec1::<f32>()
-                        .unwrap(),
-                );
+                let (a, b) = (var_values(a), var_values(&b));
                 for (x, y) in a.iter().zip(&b) {
                     assert!((x - y).abs() < 1e-6, "{prior:?}: {x} vs {y}");
                 }

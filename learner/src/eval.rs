@@ -11,6 +11,7 @@ use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
 use strata_actor::env::Environment;
 use strata_actor::rollout::{RolloutError, SkillRollouts, Starts, random_trajectories};
+use strata_actor::task::distance;
 use strata_actor::{EnvError, FrozenStack};
 use strata_core::Rng;
 use strata_core::config::{Config, ConfigError};
@@ -160,19 +161,11 @@ impl Evaluator {
     }
 }
 
-fn euclidean(a: &[f32], b: &[f32]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(a, b)| ((a - b) as f64).powi(2))
-        .sum::<f64>()
-        .sqrt()
-}
-
 /// Mean distance of each path's last point from its first.
 pub fn mean_final_distance(paths: &[Vec<Vec<f32>>]) -> f64 {
     let distances: Vec<f64> = paths
         .iter()
-        .filter_map(|p| Some(euclidean(p.first()?, p.last()?)))
+        .filter_map(|p| Some(distance(p.first()?, p.last()?)))
         .collect();
     distances.iter().sum::<f64>() / distances.len().max(1) as f64
 }
@@ -183,7 +176,7 @@ pub fn final_position_spread(paths: &[Vec<Vec<f32>>]) -> (f64, f64) {
     let (mut sum, mut min, mut n) = (0.0, f64::INFINITY, 0usize);
     for i in 0..ends.len() {
         for j in i + 1..ends.len() {
-            let d = euclidean(ends[i], ends[j]);
+            let d = distance(ends[i], ends[j]);
             sum += d;
             min = min.min(d);
             n += 1;

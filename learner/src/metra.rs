@@ -155,6 +155,7 @@ impl Checkpointable for Dual {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::adam::var_values;
     use strata_core::{Rng, SkillPrior};
     use strata_nn::matrix;
 
@@ -220,19 +221,12 @@ mod tests {
         let store = loss.backward().unwrap();
         let grads = crate::adam::autograd_gradients(&store, &theirs.vars());
         theirs_opt.step(grads.iter().map(|g| g.as_slice())).unwrap();
-        let flat = |v: &Var| {
-            v.as_tensor()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap()
-        };
         for ((a, b), g) in mine.vars().iter().zip(theirs.vars()).zip(&grads) {
             // Adam's first step is +-lr whatever the gradient's size, so a component that is
             // zero up to rounding may step either way (all of the output bias: it cancels in
             // phi(s') - phi(s)); every other one must agree.
             let largest = g.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            for ((x, y), g) in flat(a).iter().zip(&flat(&b)).zip(g) {
+            for ((x, y), g) in var_values(a).iter().zip(&var_values(&b)).zip(g) {
                 assert!(
                     (x - y).abs() < 1e-6 || g.abs() <= 1e-4 * largest,
                     "{x} vs {y} (gradient {g} of at most {largest})"

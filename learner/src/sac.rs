@@ -377,6 +377,7 @@ impl Checkpointable for Sac {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::adam::var_values;
     use strata_nn::threads::Threads;
 
     #[test]
@@ -549,14 +550,7 @@ mod tests {
             reference_update(&mut theirs, &b);
         }
         for ((name, a), (_, b)) in mine.named_weights().iter().zip(theirs.named_weights()) {
-            let values = |v: &Var| {
-                v.as_tensor()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1::<f32>()
-                    .unwrap()
-            };
-            let (a, b) = (values(a), values(&b));
+            let (a, b) = (var_values(a), var_values(&b));
             for (x, y) in a.iter().zip(&b) {
                 assert!(
                     (x - y).abs() <= 1e-5 * (1.0 + y.abs()),

@@ -119,18 +119,7 @@ impl From<&Summary> for v1::Summary {
             sampled_mean_final_distance: s.sampled_mean_final_distance,
             final_spread: s.final_spread,
             random_final_spread: s.random_final_spread,
-            also: s
-                .also
-                .iter()
-                .map(|p| v1::PartCoverage {
-                    part: p.part.clone(),
-                    coverage: p.coverage as u64,
-                    random_coverage: p.random_coverage as u64,
-                    coverage_ratio: p.coverage_ratio,
-                    mean_final_distance: p.mean_final_distance,
-                    random_mean_final_distance: p.random_mean_final_distance,
-                })
-                .collect(),
+            also: s.also.iter().map(v1::PartCoverage::from).collect(),
             layers: s.layers.iter().map(v1::LayerSummary::from).collect(),
         }
     }
@@ -159,19 +148,34 @@ impl From<&v1::Summary> for Summary {
             sampled_mean_final_distance: s.sampled_mean_final_distance,
             final_spread: s.final_spread,
             random_final_spread: s.random_final_spread,
-            also: s
-                .also
-                .iter()
-                .map(|p| PartCoverage {
-                    part: p.part.clone(),
-                    coverage: p.coverage as usize,
-                    random_coverage: p.random_coverage as usize,
-                    coverage_ratio: p.coverage_ratio,
-                    mean_final_distance: p.mean_final_distance,
-                    random_mean_final_distance: p.random_mean_final_distance,
-                })
-                .collect(),
+            also: s.also.iter().map(PartCoverage::from).collect(),
             layers: s.layers.iter().map(LayerSummary::from).collect(),
+        }
+    }
+}
+
+impl From<&PartCoverage> for v1::PartCoverage {
+    fn from(p: &PartCoverage) -> Self {
+        Self {
+            part: p.part.clone(),
+            coverage: p.coverage as u64,
+            random_coverage: p.random_coverage as u64,
+            coverage_ratio: p.coverage_ratio,
+            mean_final_distance: p.mean_final_distance,
+            random_mean_final_distance: p.random_mean_final_distance,
+        }
+    }
+}
+
+impl From<&v1::PartCoverage> for PartCoverage {
+    fn from(p: &v1::PartCoverage) -> Self {
+        Self {
+            part: p.part.clone(),
+            coverage: p.coverage as usize,
+            random_coverage: p.random_coverage as usize,
+            coverage_ratio: p.coverage_ratio,
+            mean_final_distance: p.mean_final_distance,
+            random_mean_final_distance: p.random_mean_final_distance,
         }
     }
 }
