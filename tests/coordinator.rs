@@ -98,6 +98,20 @@ async fn bad_requests_get_the_right_code_and_name_the_problem() {
         e.code() == Code::InvalidArgument && e.message().starts_with("actors:"),
         "{e:?}"
     );
+    let mut lockstep = start("x", 5);
+    lockstep.overrides.push("collect.lockstep_actors=3".into());
+    let e = err(c
+        .start_run(StartRunRequest {
+            actors: 2,
+            ..lockstep
+        })
+        .await);
+    assert!(
+        e.code() == Code::InvalidArgument
+            && e.message().starts_with("actors:")
+            && e.message().contains("collect.lockstep_actors = 3"),
+        "{e:?}"
+    );
     let e = err(c
         .start_run(StartRunRequest {
             from_layers: 1,

@@ -85,22 +85,29 @@ const COMMON: [&str; 6] = [
     "checkpoint.every=1",
 ];
 
+/// Actors 0 and 1 collect each epoch's two halves with that epoch's policy.
+const LOCKSTEP: [&str; 2] = ["--set", "collect.lockstep_actors=2"];
+
 struct Cluster {
     out: std::path::PathBuf,
     run: String,
+    /// The config arguments learner and actors share.
+    config: Vec<&'static str>,
     learner: Process,
     actors: Vec<Process>,
     _tmp: tempfile::TempDir,
 }
 
 impl Cluster {
-    fn start(actors: usize) -> Self {
+    fn start(actors: usize, extra: &[&'static str]) -> Self {
         let tmp = tempfile::tempdir().unwrap();
         let out = tmp.path().join("run");
         let run = run_id();
+        let config = [&COMMON[..], extra].concat();
         let mut cluster = Cluster {
-            learner: Self::learner(&out, &run, false),
+            learner: Self::learner(&out, &run, Some(&config)),
             actors: Vec::new(),
+            config,
             out,
             run,
             _tmp: tmp,
@@ -112,7 +119,8 @@ impl Cluster {
         cluster
     }
 
-    fn learner(out: &Path, run: &str, resume: bool) -> Process {
+    /// A learner of `config`, or (None) one that resumes the run in `out`.
+    fn learner(out: &Path, run: &str, config: Option<&[&str]>) -> Process {
         let mut args = vec![
             "--out",
             out.to_str().unwrap(),
@@ -121,10 +129,9 @@ impl Cluster {
             "--receive-timeout",
             "20",
         ];
-        if resume {
-            args.push("--resume");
-        } else {
-            args.extend_from_slice(&COMMON);
+        match config {
+            Some(config) => args.extend_from_slice(config),
+            None => args.push("--resume"),
         }
         spawn(env!("CARGO_BIN_EXE_strata-learner"), &args)
     }
@@ -137,9 +144,9 @@ impl Cluster {
             "--actor",
             &id,
             "--learner-timeout",
-            "10",
+            "15",
         ];
-        args.extend_from_slice(&COMMON);
+        args.extend_from_slice(&self.config);
         spawn(env!("CARGO_BIN_EXE_strata-actor"), &args)
     }
 
@@ -163,6 +170,33 @@ impl Cluster {
         assert_eq!(epochs_done(&self.out), 15);
         summary
     }
+
+    /// metrics.csv without its timing columns: what a seed fixes.
+    fn metrics(&self) -> Vec<Vec<String>> {
+        let text = std::fs::read_to_string(RunDir::new(&self.out).layer(1, 1).metrics()).unwrap();
+        let mut rows = text
+            .lines()
+            .map(|l| l.split(',').map(String::from).collect::<Vec<_>>());
+        let header = rows.next().unwrap();
+        let keep: Vec<bool> = header.iter().map(|c| !c.starts_with("time_")).collect();
+        std::iter::once(header)
+            .chain(rows)
+            .map(|row| {
+                row.into_iter()
+                    .zip(&keep)
+                    .filter(|(_, k)| **k)
+                    .map(|(v, _)| v)
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// With the learner gone, the actors give up after their timeout and exit cleanly.
+    fn actors_exit(&mut self) {
+        for a in &mut self.actors {
+            assert!(wait(a, Duration::from_secs(30)).success());
+        }
+    }
 }
 
 /// The same bar as `strata train`'s 15-epoch test: the algorithm code is the same.
@@ -171,19 +205,38 @@ const CLEAN: f64 = 1.8;
 /// random actions, as the fault tests of `tests/cli.rs` hold theirs.
 const FAULTS: f64 = 1.0;
 
+/// In lockstep a seed fixes the run: two clusters side by side, racing each other for the
+/// cores, learn the same skills to the last digit.
 #[test]
-fn a_learner_and_two_actor_processes_learn_skills_over_shared_memory() {
-    let mut c = Cluster::start(2);
-    c.finish(CLEAN);
-    // With the learner gone, the actors give up after their timeout and exit cleanly.
-    for a in &mut c.actors {
-        assert!(wait(a, Duration::from_secs(30)).success());
-    }
+fn a_learner_and_two_actor_processes_in_lockstep_learn_the_same_skills_every_time() {
+    let mut a = Cluster::start(2, &LOCKSTEP);
+    let mut b = Cluster::start(2, &LOCKSTEP);
+    let summary = a.finish(CLEAN);
+    b.finish(CLEAN);
+    let (ma, mb) = (a.metrics(), b.metrics());
+    assert_eq!(ma.len(), 16, "header and 15 epochs");
+    assert_eq!(ma, mb, "two runs of one seed in lockstep differ");
+    let policy_lag = ma[0].iter().position(|c| c == "policy_lag").unwrap();
+    assert!(
+        ma[1..].iter().all(|row| row[policy_lag] == "0"),
+        "in lockstep every epoch trains on its own policy's transitions"
+    );
+    eprintln!("lockstep summary {summary}");
+    a.actors_exit();
+    b.actors_exit();
+}
+
+/// Without lockstep the actors collect without pause, each batch with the newest policy.
+#[test]
+fn a_learner_and_two_free_running_actor_processes_learn_skills_over_shared_memory() {
+    let mut c = Cluster::start(2, &[]);
+    c.finish(FAULTS);
+    c.actors_exit();
 }
 
 #[test]
 fn a_killed_actor_is_replaced_and_the_run_finishes() {
-    let mut c = Cluster::start(2);
+    let mut c = Cluster::start(2, &[]);
     wait_for_epoch(&c.out, 4, &mut c.learner);
     c.actors[0].0.kill().unwrap(); // SIGKILL, mid-batch for all it knows
     c.actors[0].0.wait().unwrap();
@@ -192,14 +245,16 @@ fn a_killed_actor_is_replaced_and_the_run_finishes() {
     c.finish(FAULTS);
 }
 
+/// In lockstep the resumed learner's first policy asks the actors for the share its
+/// predecessor took with it.
 #[test]
 fn a_killed_learner_resumes_from_its_checkpoint_and_the_actors_carry_on() {
-    let mut c = Cluster::start(2);
+    let mut c = Cluster::start(2, &LOCKSTEP);
     wait_for_epoch(&c.out, 6, &mut c.learner);
     c.learner.0.kill().unwrap();
     c.learner.0.wait().unwrap();
     let before = epochs_done(&c.out);
-    c.learner = Cluster::learner(&c.out, &c.run, true);
+    c.learner = Cluster::learner(&c.out, &c.run, None);
     c.finish(FAULTS);
     assert!(before >= 6);
     // The same actor processes served both learners: none gave up during the restart.

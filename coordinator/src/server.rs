@@ -1397,6 +1397,17 @@ impl v1::runs_server::Runs for Coordinator {
         inner.check_capacity(actors)?;
         let config =
             Config::from_toml(&req.config_toml, &req.overrides).map_err(CoordinatorError::from)?;
+        let lockstep = config.collect.lockstep_actors;
+        if lockstep > 0 && lockstep != actors as usize {
+            return Err(CoordinatorError::Invalid {
+                field: "actors",
+                message: format!(
+                    "{actors} actors, but collect.lockstep_actors = {lockstep} takes exactly \
+                     {lockstep}"
+                ),
+            }
+            .into());
+        }
         let from = if req.from_run != 0 || req.from_layers != 0 {
             Some(inner.check_from_run(&config, req.from_run, req.from_layers)?)
         } else {

@@ -59,6 +59,8 @@ pub mod limits {
     pub const STEPS_PER_EPOCH: usize = 10_000_000;
     pub const NUM_ENVS: usize = 4096;
     pub const ENV_THREADS: usize = 256;
+    /// `collect.lockstep_actors`.
+    pub const ACTORS: usize = 1024;
     /// Gradient steps per epoch (`sac.steps`, `discriminator.steps`).
     pub const GRADIENT_STEPS: usize = 1_000_000;
     /// `sac.batch_size`, `discriminator.batch_size`.
@@ -305,6 +307,27 @@ pub struct CollectConfig {
     /// Threads that step an actor's environments (its policy forwards stay on one). Pays
     /// where a step is expensive (MuJoCo) and cores are free; results do not depend on it.
     pub env_threads: usize,
+    /// Distributed runs, 0 (default): actors collect without pause and the learner takes
+    /// the newest batches, whatever their mix. N > 0: actors 0..N each collect exactly their
+    /// share of every epoch (steps_per_epoch / N) with that epoch's policy, then wait for
+    /// the next, and the learner takes the shares in actor order. A seed then fixes the run
+    /// whatever the timing, at the price of actors idle while the learner trains.
+    pub lockstep_actors: usize,
+}
+
+impl CollectConfig {
+    /// In lockstep, the transitions actor `actor` collects per epoch (the first
+    /// `steps_per_epoch % N` actors one more); None when not in lockstep or for an actor
+    /// beyond the N.
+    pub fn lockstep_share(&self, actor: usize) -> Option<usize> {
+        let n = self.lockstep_actors;
+        (actor < n).then(|| lockstep_share(self.steps_per_epoch, n, actor))
+    }
+}
+
+/// The part of `total` transitions that actor `actor` of `actors` (> 0) collects in lockstep.
+pub fn lockstep_share(total: usize, actors: usize, actor: usize) -> usize {
+    total / actors + usize::from(actor < total % actors)
 }
 
 impl Default for CollectConfig {
@@ -314,6 +337,7 @@ impl Default for CollectConfig {
             num_envs: 1,
             actor_batch: 200,
             env_threads: 1,
+            lockstep_actors: 0,
         }
     }
 }
@@ -1055,6 +1079,7 @@ impl Config {
             ("collect.num_envs", c.num_envs, l::NUM_ENVS),
             ("collect.actor_batch", c.actor_batch, l::STEPS_PER_EPOCH),
             ("collect.env_threads", c.env_threads, l::ENV_THREADS),
+            ("collect.lockstep_actors", c.lockstep_actors, l::ACTORS),
             ("learner_threads", self.learner_threads, l::ENV_THREADS),
             ("train.epochs", self.train.epochs, l::EPOCHS),
             ("train.patience", self.train.patience, l::EPOCHS),
@@ -1103,6 +1128,23 @@ impl Config {
                     "must be a multiple of collect.num_envs ({})",
                     self.collect.num_envs
                 ),
+            ));
+        }
+        let lockstep = self.collect.lockstep_actors;
+        if lockstep > self.collect.steps_per_epoch {
+            return Err(invalid(
+                "collect.lockstep_actors",
+                format!(
+                    "{lockstep} actors cannot each collect a share of collect.steps_per_epoch \
+                     ({})",
+                    self.collect.steps_per_epoch
+                ),
+            ));
+        }
+        if lockstep > 0 && self.sac.publish_every != 0 {
+            return Err(invalid(
+                "collect.lockstep_actors",
+                "needs sac.publish_every = 0: in lockstep the policy goes out once per epoch",
             ));
         }
         positive("train.epochs", self.train.epochs)?;
@@ -1443,6 +1485,25 @@ mod tests {
             assert!(e.contains(key), "{set}: {e}");
         }
         assert!(err("", &["eval.also=nowhere"]).contains("eval.also"));
+    }
+
+    #[test]
+    fn lockstep_shares_cover_the_epoch_and_impossible_lockstep_is_refused() {
+        let sets = ["collect.steps_per_epoch=1001", "collect.lockstep_actors=3"].map(String::from);
+        let c = Config::from_toml("", &sets).unwrap().collect;
+        let shares: Vec<_> = (0..4).map(|a| c.lockstep_share(a)).collect();
+        assert_eq!(shares, [Some(334), Some(334), Some(333), None]);
+        assert_eq!(CollectConfig::default().lockstep_share(0), None);
+        let e = err(
+            "",
+            &["collect.steps_per_epoch=4", "collect.lockstep_actors=5"],
+        );
+        assert!(
+            e.contains("collect.lockstep_actors") && e.contains("(4)"),
+            "{e}"
+        );
+        let e = err("", &["collect.lockstep_actors=2", "sac.publish_every=16"]);
+        assert!(e.contains("sac.publish_every = 0"), "{e}");
     }
 
     #[test]

@@ -41,7 +41,8 @@ impl RemoteActors {
                 config.max_batch,
                 config.receive_timeout,
                 inboxes,
-            ),
+            )
+            .lockstep(config.lockstep_actors),
             shm_weights: WeightsPublisher::new(config, policy_bytes)?,
             grpc_weights,
             tally,

@@ -260,8 +260,7 @@ fn build(
         stack.action_dim(config.env.action_dim()),
         stack.base_steps_per_decision() as u64,
     )?;
-    let mut actor = actors(config, stack)?;
-    learner.publish(actor.as_mut())?;
+    let actor = actors(config, stack)?;
     let evaluator = Evaluator::new(config, stack.clone())?;
     let random_paths = evaluator.random_paths()?;
     Ok(Parts {
@@ -396,10 +395,12 @@ fn train_layer(
         let (epoch, snap) = checkpoint::load_latest(&checkpoints)?;
         parts.learner.restore(&snap)?;
         parts.actor.restore(&snap)?;
-        parts.learner.publish(parts.actor.as_mut())?;
         metrics.truncate_after(epoch)?;
         tracing::info!(epoch, "resumed from checkpoint");
     }
+    // Once, with the weights the run goes on from: in lockstep every publication asks the
+    // actors for a share.
+    parts.learner.publish(parts.actor.as_mut())?;
 
     let total = layer.train.epochs;
     let progress = Progress {

@@ -9,6 +9,7 @@ use crate::wire::{BatchHeader, Rejected, decode, validate};
 use crate::{Peer, TransitionBatch, TransitionSource, TransportError};
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
+use strata_core::config::lockstep_share;
 
 /// Where the batches of actor slots arrive.
 pub trait Inbox {
@@ -52,9 +53,11 @@ pub struct Intake {
     expected: BatchHeader,
     max_batch: usize,
     receive_timeout: Duration,
-    pending: TransitionBatch,
-    /// (transitions, policy version) of each batch in `pending`, oldest first.
-    pending_versions: VecDeque<(usize, u64)>,
+    /// What arrived and was not handed out yet: all slots' batches in arrival order, or in
+    /// lockstep one queue per slot.
+    pending: Vec<Pending>,
+    /// `collect.lockstep_actors`: each call takes the shares of slots 0..N in order.
+    lockstep: usize,
     /// Per actor id: (incarnation, next expected sequence).
     streams: HashMap<u32, (u64, u64)>,
     stats: StreamStats,
@@ -79,11 +82,25 @@ impl Intake {
             expected,
             max_batch,
             receive_timeout,
-            pending: TransitionBatch::new(o, z, a, d),
-            pending_versions: VecDeque::new(),
+            pending: vec![Pending::new(TransitionBatch::new(o, z, a, d))],
+            lockstep: 0,
             streams: HashMap::new(),
             stats: StreamStats::default(),
         }
+    }
+
+    /// In lockstep with `actors` actors (`collect.lockstep_actors`): every call takes
+    /// slot 0's share, then slot 1's, ..., waiting for each in turn, so that what the learner
+    /// gets does not depend on which actor was quicker.
+    pub fn lockstep(mut self, actors: usize) -> Self {
+        if actors > 0 {
+            let empty = self.pending[0].batch.empty_like();
+            self.pending = (0..actors)
+                .map(|_| Pending::new(empty.empty_like()))
+                .collect();
+        }
+        self.lockstep = actors;
+        self
     }
 
     pub fn stats(&self) -> StreamStats {
@@ -101,33 +118,42 @@ impl Intake {
     }
 
     /// Take one batch, if one waits, from the first slot after the last one served that has
-    /// one (each slot's inboxes in turn). Returns whether one arrived.
+    /// one. Returns whether one arrived.
     fn receive_one(&mut self) -> Result<bool, TransportError> {
         for i in 0..self.slots {
             let slot = (self.next_slot + i) % self.slots;
-            for k in 0..self.inboxes.len() {
-                let mut got = None;
-                let arrived = self.inboxes[k].receive(slot, &mut |h, p| {
-                    got = Some((*h, check(h, p, slot, &self.expected, self.max_batch)));
-                })?;
-                if !arrived {
-                    continue;
-                }
+            if self.receive_from(slot)? {
                 self.next_slot = (slot + 1) % self.slots;
-                let grpc = usize::from(self.inboxes[k].transport() == "grpc");
-                match got {
-                    Some((header, Ok(batch))) => {
-                        let kept = self.keep(header, batch);
-                        self.by_actor[slot as usize][grpc] += u64::from(kept);
-                    }
-                    Some((header, Err(reason))) => {
-                        self.stats.rejected += 1;
-                        tracing::warn!(actor = header.actor, sequence = header.sequence, %reason, "transition batch rejected");
-                    }
-                    None => {}
-                }
                 return Ok(true);
             }
+        }
+        Ok(false)
+    }
+
+    /// Take one batch, if one waits, from `slot` (its inboxes in turn). Returns whether one
+    /// arrived.
+    fn receive_from(&mut self, slot: u32) -> Result<bool, TransportError> {
+        for k in 0..self.inboxes.len() {
+            let mut got = None;
+            let arrived = self.inboxes[k].receive(slot, &mut |h, p| {
+                got = Some((*h, check(h, p, slot, &self.expected, self.max_batch)));
+            })?;
+            if !arrived {
+                continue;
+            }
+            let grpc = usize::from(self.inboxes[k].transport() == "grpc");
+            match got {
+                Some((header, Ok(batch))) => {
+                    let kept = self.keep(header, batch);
+                    self.by_actor[slot as usize][grpc] += u64::from(kept);
+                }
+                Some((header, Err(reason))) => {
+                    self.stats.rejected += 1;
+                    tracing::warn!(actor = header.actor, sequence = header.sequence, %reason, "transition batch rejected");
+                }
+                None => {}
+            }
+            return Ok(true);
         }
         Ok(false)
     }
@@ -168,28 +194,14 @@ impl Intake {
         stream.1 = header.sequence + 1;
         self.stats.batches += 1;
         self.stats.transitions += batch.len() as u64;
-        self.pending_versions
-            .push_back((batch.len(), batch.policy_version));
-        self.pending.append(&batch);
+        // In lockstep only slots 0..N are read (`next_transitions_with`).
+        let queue = if self.lockstep > 0 {
+            header.actor as usize
+        } else {
+            0
+        };
+        self.pending[queue].push(&batch);
         true
-    }
-
-    /// The oldest policy version among the next `count` pending transitions, which leave.
-    fn take_versions(&mut self, mut count: usize) -> u64 {
-        let mut oldest = u64::MAX;
-        while count > 0 {
-            let Some(front) = self.pending_versions.front_mut() else {
-                break;
-            };
-            oldest = oldest.min(front.1);
-            let taken = front.0.min(count);
-            front.0 -= taken;
-            count -= taken;
-            if front.0 == 0 {
-                self.pending_versions.pop_front();
-            }
-        }
-        if oldest == u64::MAX { 0 } else { oldest }
     }
 
     /// [`TransitionSource::next_transitions`], calling `on_idle` whenever nothing is waiting.
@@ -198,26 +210,93 @@ impl Intake {
         count: usize,
         on_idle: &mut dyn FnMut(),
     ) -> Result<TransitionBatch, TransportError> {
-        let mut idle_since = Instant::now();
-        while self.pending.len() < count {
-            if self.receive_one()? {
-                idle_since = Instant::now();
-            } else if idle_since.elapsed() > self.receive_timeout {
+        if self.lockstep == 0 {
+            while self.pending[0].batch.len() < count {
+                self.wait(on_idle, Peer::Actors, |intake| intake.receive_one())?;
+            }
+            return Ok(self.pending[0].take(count));
+        }
+        let n = self.lockstep;
+        let mut out = self.pending[0].batch.empty_like();
+        let mut oldest = u64::MAX;
+        for slot in 0..n {
+            let share = lockstep_share(count, n, slot);
+            while self.pending[slot].batch.len() < share {
+                let peer = Peer::Actor(slot as u32);
+                self.wait(on_idle, peer, |intake| intake.receive_from(slot as u32))?;
+            }
+            let taken = self.pending[slot].take(share);
+            oldest = oldest.min(taken.policy_version);
+            out.append(&taken);
+        }
+        out.policy_version = oldest;
+        Ok(out)
+    }
+
+    /// Receive with `receive` until it brings a batch, idling in between; an error once
+    /// nothing came for the receive timeout.
+    fn wait(
+        &mut self,
+        on_idle: &mut dyn FnMut(),
+        peer: Peer,
+        mut receive: impl FnMut(&mut Self) -> Result<bool, TransportError>,
+    ) -> Result<(), TransportError> {
+        let idle_since = Instant::now();
+        while !receive(self)? {
+            if idle_since.elapsed() > self.receive_timeout {
                 return Err(TransportError::NoPeer {
-                    peer: Peer::Actors,
+                    peer,
                     waited: self.receive_timeout,
                 });
-            } else {
-                on_idle();
-                for inbox in &mut self.inboxes {
-                    inbox.idle();
-                }
-                std::thread::sleep(Duration::from_micros(200));
+            }
+            on_idle();
+            for inbox in &mut self.inboxes {
+                inbox.idle();
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        Ok(())
+    }
+}
+
+/// Transitions received and not yet handed out, with the policy version of each batch.
+struct Pending {
+    batch: TransitionBatch,
+    /// (transitions, policy version) of each batch in `batch`, oldest first.
+    versions: VecDeque<(usize, u64)>,
+}
+
+impl Pending {
+    fn new(batch: TransitionBatch) -> Self {
+        Self {
+            batch,
+            versions: VecDeque::new(),
+        }
+    }
+
+    fn push(&mut self, batch: &TransitionBatch) {
+        self.versions.push_back((batch.len(), batch.policy_version));
+        self.batch.append(batch);
+    }
+
+    /// The oldest `count` transitions, labelled with the oldest policy version among them.
+    fn take(&mut self, mut count: usize) -> TransitionBatch {
+        let mut front = self.batch.split_off_front(count);
+        let mut oldest = u64::MAX;
+        while count > 0 {
+            let Some(first) = self.versions.front_mut() else {
+                break;
+            };
+            oldest = oldest.min(first.1);
+            let taken = first.0.min(count);
+            first.0 -= taken;
+            count -= taken;
+            if first.0 == 0 {
+                self.versions.pop_front();
             }
         }
-        let mut front = self.pending.split_off_front(count);
-        front.policy_version = self.take_versions(count);
-        Ok(front)
+        front.policy_version = if oldest == u64::MAX { 0 } else { oldest };
+        front
     }
 }
 

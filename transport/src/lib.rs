@@ -39,14 +39,17 @@ pub type Cause = Box<dyn std::error::Error + Send + Sync>;
 pub enum Peer {
     Learner,
     Actors,
+    /// One actor slot, which a learner in lockstep waits for.
+    Actor(u32),
 }
 
 impl std::fmt::Display for Peer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Peer::Learner => "learner",
-            Peer::Actors => "actors",
-        })
+        match self {
+            Peer::Learner => f.write_str("learner"),
+            Peer::Actors => f.write_str("actors"),
+            Peer::Actor(slot) => write!(f, "actor {slot} (collect.lockstep_actors waits for it)"),
+        }
     }
 }
 

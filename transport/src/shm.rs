@@ -60,6 +60,8 @@ pub struct ShmConfig {
     pub send_timeout: Duration,
     /// How long the learner waits for transitions before it gives up.
     pub receive_timeout: Duration,
+    /// `collect.lockstep_actors` (0: not in lockstep).
+    pub lockstep_actors: usize,
 }
 
 impl ShmConfig {
@@ -72,6 +74,7 @@ impl ShmConfig {
             max_batch: 1024,
             send_timeout: Duration::from_secs(10),
             receive_timeout: Duration::from_secs(30),
+            lockstep_actors: 0,
         }
     }
 
@@ -83,6 +86,7 @@ impl ShmConfig {
             max_actors,
             max_batch: batch,
             buffer_batches: config.collect.steps_per_epoch.div_ceil(batch).max(2),
+            lockstep_actors: config.collect.lockstep_actors,
             ..Self::new(run, layer)
         }
     }
@@ -633,6 +637,44 @@ mod tests {
             learner.next_transitions(1),
             Err(TransportError::NoPeer { .. })
         ));
+    }
+
+    #[test]
+    fn in_lockstep_the_learner_takes_each_actors_share_in_actor_order_whoever_came_first() {
+        let c = config(11);
+        let mut learner = subscriber(&c, (2, 1, 1, 1)).unwrap().lockstep(2);
+        let mut actors: Vec<_> = (0..2u32)
+            .map(|a| TransitionPublisher::new(&c, a, 1, (2, 1, 1, 1), Default::default()))
+            .collect::<Result<_, _>>()
+            .unwrap();
+        // Actor 1 is the quicker: its batches arrive first.
+        actors[1].send(&batch(10, 100, 4)).unwrap();
+        actors[1].send(&batch(10, 110, 4)).unwrap();
+        actors[0].send(&batch(10, 0, 3)).unwrap();
+        actors[0].send(&batch(10, 10, 3)).unwrap();
+        let first = learner.next_transitions(31).unwrap();
+        let mut expected = batch(16, 0, 3);
+        expected.append(&batch(15, 100, 4));
+        assert_eq!(first, expected, "16 of actor 0, then 15 of actor 1");
+        assert_eq!(first.policy_version, 3);
+        let rest = learner.next_transitions(8).unwrap();
+        let mut expected = batch(4, 16, 3);
+        expected.append(&batch(4, 115, 4));
+        assert_eq!(rest, expected);
+        // Actor 1 has more to give, but actor 0 is owed first: the learner waits for it and
+        // names it.
+        actors[1].send(&batch(10, 120, 5)).unwrap();
+        let err = learner.next_transitions(2).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                TransportError::NoPeer {
+                    peer: Peer::Actor(0),
+                    ..
+                }
+            ),
+            "{err}"
+        );
     }
 
     #[test]

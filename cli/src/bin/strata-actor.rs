@@ -49,7 +49,8 @@ struct Args {
     /// Actor processes the streams admit (as the learner's --max-actors).
     #[arg(long, default_value_t = 16)]
     max_actors: usize,
-    /// Seconds to wait for a learner (absent or behind) before exiting.
+    /// Seconds to wait for a learner (absent or behind) before exiting; in lockstep also the
+    /// longest wait for the next epoch's policy, so longer than an epoch of training.
     #[arg(long, default_value_t = 30)]
     learner_timeout: u64,
     /// The coordinator that launched this actor: it assigns config and streams; heartbeats
@@ -185,6 +186,18 @@ fn actor(args: Args) -> Result<process::Ended> {
         .rev()
         .find(|n| batch.is_multiple_of(*n))
         .context("--envs must be at least 1")?;
+    let pace = match (
+        config.collect.lockstep_actors,
+        config.collect.lockstep_share(args.actor as usize),
+    ) {
+        (0, _) => worker::Pace::Free,
+        (_, Some(share)) => worker::Pace::Lockstep { share },
+        (n, None) => bail!(
+            "actor {}: collect.lockstep_actors = {n} takes actors 0 to {}",
+            args.actor,
+            n - 1
+        ),
+    };
     let timeout = Duration::from_secs(args.learner_timeout);
     // A send waits up to 5 s for a learner that is behind (backpressure), then drops the
     // batch: that bounds what a SIGKILLed learner costs. The actor exits only once no
@@ -270,6 +283,7 @@ fn actor(args: Args) -> Result<process::Ended> {
         weights.as_mut(),
         out.as_mut(),
         batch,
+        pace,
         timeout,
         &stop,
         &mut |produced| {

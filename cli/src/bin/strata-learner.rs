@@ -13,7 +13,7 @@ use std::sync::Arc;
 use std::time::Duration;
 use strata_actor::FrozenStack;
 use strata_cli::process::{self, ENVIRONMENT, EXIT_CODES};
-use strata_core::{Config, EpochMetrics, LayerDir, RunDir, Summary};
+use strata_core::{Config, ConfigError, EpochMetrics, LayerDir, RunDir, Summary};
 use strata_learner::remote::{RemoteActors, Tally};
 use strata_learner::run::{Actors, Progress, RunError, train_with};
 use strata_learner::{RunOptions, RunOutcome};
@@ -162,6 +162,16 @@ fn learner(args: Args) -> Result<process::Ended> {
             stack.action_dim(config.env.action_dim()),
             config.disc_selector()?.dim(),
         );
+        let lockstep = config.collect.lockstep_actors;
+        if lockstep > max_actors {
+            return Err(RunError::Config(ConfigError::Invalid {
+                key: "collect.lockstep_actors".into(),
+                message: format!(
+                    "{lockstep} actors in lockstep, but the streams admit {max_actors} \
+                     (--max-actors)"
+                ),
+            }));
+        }
         let shm = ShmConfig {
             receive_timeout: timeout,
             ..ShmConfig::for_run(config, run, layer, max_actors)
