@@ -21,20 +21,24 @@ fn exclusive() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn start(url: &str, epochs: usize, name: &str) -> i64 {
+    start_with(url, epochs, name, &[])
+}
+
+/// `start` with more `strata run start` arguments.
+fn start_with(url: &str, epochs: usize, name: &str, extra: &[&str]) -> i64 {
     let epochs = format!("train.epochs={epochs}");
-    let run = json(
-        url,
-        &[
-            "start",
-            "configs/nav2d.toml",
-            "--set",
-            &epochs,
-            "--set",
-            "checkpoint.every=1",
-            "--name",
-            name,
-        ],
-    );
+    let mut args = vec![
+        "start",
+        "configs/nav2d.toml",
+        "--set",
+        &epochs,
+        "--set",
+        "checkpoint.every=1",
+        "--name",
+        name,
+    ];
+    args.extend_from_slice(extra);
+    let run = json(url, &args);
     assert_eq!(run["state"], "RUNNING", "{run}");
     run["id"].as_i64().unwrap()
 }
@@ -137,7 +141,14 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     let _one = exclusive();
     let tmp = tempfile::tempdir().unwrap();
     let up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
-    let id = start(&up.url, 15, "short");
+    // In lockstep (the coordinator launches 2 actors): the result does not depend on how
+    // quick each process is.
+    let id = start_with(
+        &up.url,
+        15,
+        "short",
+        &["--set", "collect.lockstep_actors=2"],
+    );
 
     // `watch` follows the run to its end and prints its events, then the final state.
     let watched = strata_run(&up.url, &["watch", &id.to_string()]);
@@ -159,14 +170,12 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     }
 
     let done = succeeded(&up.url, id);
-    // Well above a random policy (1.0), below `strata train`'s 15-epoch bar (1.8): the
-    // actors run ahead of the learner by up to their buffers (two actors, an epoch each), so
-    // it trains on older transitions. Measured: 2.44 to 2.57 on two free cores; 1.66 (policy
-    // lag 3, every buffer full) on one core or on a loaded CI machine, where the learner only
-    // runs once the actors have filled their buffers.
+    // `strata train`'s 15-epoch bar. Without lockstep the actors ran ahead of the learner by
+    // up to their buffers and this run measured 2.44 to 2.57 on two free cores but 1.66 on a
+    // loaded machine.
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
     eprintln!("coverage ratio {ratio}");
-    assert!(ratio >= 1.5, "coverage ratio {ratio}: {done}");
+    assert!(ratio >= 1.8, "coverage ratio {ratio}: {done}");
     let run_dir = run_dir(tmp.path(), &done);
     assert!(
         run_dir.summary().exists() && run_dir.layer(1, 1).figure(Figure::Skills).exists(),
