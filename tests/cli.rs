@@ -26,19 +26,9 @@ fn start(url: &str, epochs: usize, name: &str) -> i64 {
 
 /// `start` with more `strata run start` arguments.
 fn start_with(url: &str, epochs: usize, name: &str, extra: &[&str]) -> i64 {
-    let epochs = format!("train.epochs={epochs}");
-    let mut args = vec![
-        "start",
-        "configs/nav2d.toml",
-        "--set",
-        &epochs,
-        "--set",
-        "checkpoint.every=1",
-        "--name",
-        name,
-    ];
-    args.extend_from_slice(extra);
-    let run = json(url, &args);
+    let mut args = common::nav2d_start(epochs, name);
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let run = json(url, &args.iter().map(String::as_str).collect::<Vec<_>>());
     assert_eq!(run["state"], "RUNNING", "{run}");
     run["id"].as_i64().unwrap()
 }

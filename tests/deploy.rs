@@ -127,22 +127,9 @@ fn free_port() -> u16 {
 
 /// A nav2d run of 15 epochs with 2 actors and a checkpoint every epoch; its id.
 fn start_run(url: &str, name: &str, epochs: usize) -> String {
-    let epochs = format!("train.epochs={epochs}");
-    let run = json(
-        url,
-        &[
-            "start",
-            "configs/nav2d.toml",
-            "--set",
-            &epochs,
-            "--set",
-            "checkpoint.every=1",
-            "--actors",
-            "2",
-            "--name",
-            name,
-        ],
-    );
+    let mut args = common::nav2d_start(epochs, name);
+    args.extend(["--actors".into(), "2".into()]);
+    let run = json(url, &args.iter().map(String::as_str).collect::<Vec<_>>());
     run["id"].to_string()
 }
 

@@ -1,6 +1,9 @@
 //! End-to-end runs with real processes: one `strata-learner` and several `strata-actor`s
 //! talking over real iceoryx2 shared memory.
 
+mod common;
+
+use common::deterministic_metrics;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -171,26 +174,6 @@ impl Cluster {
         summary
     }
 
-    /// metrics.csv without its timing columns: what a seed fixes.
-    fn metrics(&self) -> Vec<Vec<String>> {
-        let text = std::fs::read_to_string(RunDir::new(&self.out).layer(1, 1).metrics()).unwrap();
-        let mut rows = text
-            .lines()
-            .map(|l| l.split(',').map(String::from).collect::<Vec<_>>());
-        let header = rows.next().unwrap();
-        let keep: Vec<bool> = header.iter().map(|c| !c.starts_with("time_")).collect();
-        std::iter::once(header)
-            .chain(rows)
-            .map(|row| {
-                row.into_iter()
-                    .zip(&keep)
-                    .filter(|(_, k)| **k)
-                    .map(|(v, _)| v)
-                    .collect()
-            })
-            .collect()
-    }
-
     /// With the learner gone, the actors give up after their timeout and exit cleanly.
     fn actors_exit(&mut self) {
         for a in &mut self.actors {
@@ -213,12 +196,14 @@ fn a_learner_and_two_actor_processes_in_lockstep_learn_the_same_skills_every_tim
     let mut b = Cluster::start(2, &LOCKSTEP);
     let summary = a.finish(CLEAN);
     b.finish(CLEAN);
-    let (ma, mb) = (a.metrics(), b.metrics());
+    let (ma, mb) = (deterministic_metrics(&a.out), deterministic_metrics(&b.out));
     assert_eq!(ma.len(), 16, "header and 15 epochs");
     assert_eq!(ma, mb, "two runs of one seed in lockstep differ");
-    let policy_lag = ma[0].iter().position(|c| c == "policy_lag").unwrap();
+    let lag = ma[0].split(',').position(|c| c == "policy_lag").unwrap();
     assert!(
-        ma[1..].iter().all(|row| row[policy_lag] == "0"),
+        ma[1..]
+            .iter()
+            .all(|row| row.split(',').nth(lag) == Some("0")),
         "in lockstep every epoch trains on its own policy's transitions"
     );
     eprintln!("lockstep summary {summary}");

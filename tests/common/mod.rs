@@ -173,6 +173,23 @@ pub fn deterministic_metrics(dir: &Path) -> Vec<String> {
         .collect()
 }
 
+/// `strata run start` arguments of a nav2d run of `epochs` epochs with a checkpoint every
+/// epoch, named `name`.
+pub fn nav2d_start(epochs: usize, name: &str) -> Vec<String> {
+    [
+        "start",
+        "configs/nav2d.toml",
+        "--set",
+        &format!("train.epochs={epochs}"),
+        "--set",
+        "checkpoint.every=1",
+        "--name",
+        name,
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
 /// `strata run ARGS --coordinator URL`, run from the repository root.
 pub fn strata_run(url: &str, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_strata"))
