@@ -36,9 +36,6 @@ pub enum WorkerError {
     Collect(#[from] candle_core::Error),
     #[error("no policy weights from a learner within {0:?}")]
     NoWeights(Duration),
-    /// In lockstep, no next policy within the learner timeout (reported as [`Ended`]).
-    #[error("no learner")]
-    LearnerGone,
 }
 
 /// Why the actor stopped.
@@ -97,16 +94,16 @@ pub fn run(
 ) -> Result<Report, WorkerError> {
     let (mut sent, mut lost) = (0u64, 0u64);
     // Act only with the learner's policy: wait for its first weights.
-    let first = next_policy(weights, policy, learner_timeout, stop).map_err(|e| match e {
-        WorkerError::LearnerGone => WorkerError::NoWeights(learner_timeout),
-        e => e,
-    })?;
-    let Some(mut version) = first else {
-        return Ok(Report {
-            ended: Ended::Stopped,
-            sent,
-            lost,
-        });
+    let mut version = match next_policy(weights, policy, learner_timeout, stop)? {
+        Next::Policy(v) => v,
+        Next::Stopped => {
+            return Ok(Report {
+                ended: Ended::Stopped,
+                sent,
+                lost,
+            });
+        }
+        Next::TimedOut => return Err(WorkerError::NoWeights(learner_timeout)),
     };
     let mut learner_seen = Instant::now();
     let mut deliver = |transitions: TransitionBatch| -> Result<Delivery, WorkerError> {
@@ -162,11 +159,10 @@ pub fn run(
                 if matches!(outcome, Delivery::Done) {
                     // The next epoch's policy; a learner resumed from a checkpoint publishes
                     // one too, so a share it lost with its predecessor is collected again.
-                    match next_policy(weights, policy, learner_timeout, stop) {
-                        Ok(Some(v)) => version = v,
-                        Ok(None) => outcome = Delivery::Aborted,
-                        Err(WorkerError::LearnerGone) => outcome = Delivery::Gone,
-                        Err(e) => return Err(e),
+                    match next_policy(weights, policy, learner_timeout, stop)? {
+                        Next::Policy(v) => version = v,
+                        Next::Stopped => outcome = Delivery::Aborted,
+                        Next::TimedOut => outcome = Delivery::Gone,
                     }
                 }
                 outcome
@@ -186,25 +182,34 @@ pub fn run(
     })
 }
 
-/// Wait for the next policy the learner publishes and act with it: its version, or None when
-/// asked to stop first.
+/// How a wait for the learner's next policy ended.
+enum Next {
+    /// Acting with it now; its version.
+    Policy(u64),
+    /// Asked to stop first.
+    Stopped,
+    /// None within `learner_timeout`.
+    TimedOut,
+}
+
+/// Wait for the next policy the learner publishes and act with it.
 fn next_policy(
     weights: &mut dyn WeightsSource,
     policy: &Policy,
     learner_timeout: Duration,
     stop: &AtomicBool,
-) -> Result<Option<u64>, WorkerError> {
+) -> Result<Next, WorkerError> {
     let start = Instant::now();
     loop {
         if let Some((v, w)) = weights.latest()? {
             policy.set_weights(&w)?;
-            return Ok(Some(v));
+            return Ok(Next::Policy(v));
         }
         if stop.load(Ordering::SeqCst) {
-            return Ok(None);
+            return Ok(Next::Stopped);
         }
         if start.elapsed() > learner_timeout {
-            return Err(WorkerError::LearnerGone);
+            return Ok(Next::TimedOut);
         }
         std::thread::sleep(Duration::from_millis(1));
     }
