@@ -9,7 +9,8 @@
 # and ask runs for at most N actors (STRATA_ACTORS is the default a run gets); a spare worker
 # of a role takes over the job of one whose container dies.
 #
-# The coordinator serves gRPC on 127.0.0.1:${STRATA_PORT:-50051} only; learners serve gRPC
+# The coordinator serves gRPC on 127.0.0.1:${STRATA_PORT:-50051} only (and its dashboard on
+# 127.0.0.1:${STRATA_HTTP_PORT:-8080}); learners serve gRPC
 # transition streams on the compose network for the actors that cannot reach their shared
 # memory (the `remote-actor` service, like an actor on another host). Every container
 # mounts the named volume `data` at /data (registry, logs, run directories and checkpoints:
@@ -43,12 +44,15 @@ services:
       - --listen=0.0.0.0:50051
       - --data-dir=/data
       - --actors=${STRATA_ACTORS:-2}
-      # 0.0.0.0 is the container's own address on the compose network and the port is
-      # published on the host's loopback only. With STRATA_TOKEN set, every RPC needs it all
-      # the same (publish the port further only then).
+      # The dashboard and /metrics: http://127.0.0.1:${STRATA_HTTP_PORT:-8080}/ on the host.
+      - --http=0.0.0.0:8080
+      # 0.0.0.0 is the container's own address on the compose network and the ports are
+      # published on the host's loopback only. With STRATA_TOKEN set, every RPC and every
+      # dashboard request needs it all the same (publish the ports further only then).
       - --allow-no-token
     ports:
       - "127.0.0.1:${STRATA_PORT:-50051}:50051"
+      - "127.0.0.1:${STRATA_HTTP_PORT:-8080}:8080"
     volumes:
       - data:/data
     healthcheck:

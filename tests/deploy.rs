@@ -168,6 +168,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     }
     let bin_dir = Path::new(env!("CARGO_BIN_EXE_strata")).parent().unwrap();
     let port = free_port().to_string();
+    let http_port = free_port().to_string();
     let given = std::env::var("STRATA_TEST_IMAGE")
         .ok()
         .filter(|t| !t.is_empty());
@@ -179,6 +180,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
         env: vec![
             ("STRATA_IMAGE", tag.clone()),
             ("STRATA_PORT", port.clone()),
+            ("STRATA_HTTP_PORT", http_port.clone()),
             ("STRATA_TOKEN", TOKEN.into()),
         ],
         tag,
@@ -265,10 +267,15 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     let container = succeeded("compose ps", &d.compose(&["ps", "-q", "coordinator"]));
     let container = container.trim();
     let published = succeeded("docker port", &run("docker", &["port", container], &[]));
+    let mut published: Vec<&str> = published.lines().collect();
+    published.sort_unstable();
     assert_eq!(
-        published.trim(),
-        format!("50051/tcp -> 127.0.0.1:{port}"),
-        "published on loopback only"
+        published,
+        [
+            format!("50051/tcp -> 127.0.0.1:{port}"),
+            format!("8080/tcp -> 127.0.0.1:{http_port}"),
+        ],
+        "gRPC and the dashboard, published on loopback only"
     );
 
     // Without the token nothing answers.
@@ -294,6 +301,26 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     assert_in_proportion(&running);
     let done = wait_for(&url, &id, |r| r["state"] != "RUNNING");
     assert_eq!(done["state"], "SUCCEEDED", "{done}");
+    // The dashboard's API shows it, with the token only.
+    let dashboard = format!("127.0.0.1:{http_port}");
+    assert_eq!(common::http::get(&dashboard, "/api/runs").status, 401);
+    let bearer = format!("Bearer {TOKEN}");
+    let runs = common::http::request(
+        &dashboard,
+        "GET",
+        "/api/runs",
+        &[("Authorization", &bearer)],
+        None,
+    )
+    .json();
+    assert!(
+        runs["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|r| r["id"].as_u64() == id.parse().ok() && r["state"] == "SUCCEEDED"),
+        "{runs}"
+    );
     // summary.json, read off the volume.
     let copied = tempfile::tempdir().unwrap();
     let from = format!(

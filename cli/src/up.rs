@@ -4,7 +4,9 @@ use crate::process;
 use anyhow::{Context, Result};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use strata_coordinator::server::{Binaries, Limits, ServeAuth, ServeOptions, ServeTls, serve};
+use strata_coordinator::server::{
+    Binaries, Limits, Listening, ServeAuth, ServeOptions, ServeTls, serve,
+};
 use strata_proto::auth::Token;
 
 #[derive(clap::Args)]
@@ -18,6 +20,11 @@ pub struct UpArgs {
     /// Address to serve gRPC on (port 0 picks a free one; the first line on stdout names it).
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: SocketAddr,
+    /// Serve the dashboard (a web page and JSON API) and Prometheus `/metrics` here too;
+    /// `--http` alone serves them on 127.0.0.1:8080. The second line on stdout names it.
+    /// Beyond loopback it takes the same token as gRPC.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
+    http: Option<SocketAddr>,
     /// Live runs at most; StartRun past it is refused (RESOURCE_EXHAUSTED).
     #[arg(long, default_value_t = Limits::default().runs)]
     max_runs: usize,
@@ -90,15 +97,20 @@ pub fn up(args: UpArgs) -> Result<process::Ended> {
         },
         auth: args.auth()?,
         workers: args.workers,
+        http: args.http,
     };
     let data_dir = args.data_dir.display().to_string();
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
-    let listening = |addr| {
-        // Scripts (and the tests) read the address from this first line.
+    let listening = |at: Listening| {
+        // Scripts (and the tests) read the addresses from these lines.
         println!(
-            "strata coordinator listening on {addr} (data dir {data_dir}); Ctrl-C stops it \
-             and its runs"
+            "strata coordinator listening on {} (data dir {data_dir}); Ctrl-C stops it and \
+             its runs",
+            at.grpc
         );
+        if let Some(http) = at.http {
+            println!("strata dashboard on http://{http}/");
+        }
     };
     let stopping = async {
         process::shutdown_signal().await;

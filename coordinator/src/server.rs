@@ -9,8 +9,9 @@
 
 use crate::data_dir::DataDir;
 use crate::launcher::{Ended, Exit, LaunchError, Launched, Launcher, ProcessLauncher, ProcessSpec};
-use crate::registry::{EventKind, Frozen, Registry, RegistryError, RunRecord, RunState};
+use crate::registry::{Event, EventKind, Frozen, Registry, RegistryError, RunRecord, RunState};
 use crate::role::Role;
+use crate::telemetry::{RpcMetricsLayer, Telemetry};
 use crate::workers::{WorkError, WorkerPool};
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -203,6 +204,16 @@ impl Binaries {
     }
 }
 
+/// A run's config and files, as the dashboard reads them.
+pub struct RunFiles {
+    /// The run's TOML config, fully resolved.
+    pub config: String,
+    pub dir: RunDir,
+    pub layers: u32,
+    /// The layer it trains now (or trained last).
+    pub layer: u32,
+}
+
 /// What a coordinator needs to know about its host.
 #[derive(Clone, Debug)]
 pub struct Settings {
@@ -307,6 +318,7 @@ struct Inner {
     /// What the processes of live runs say of their transition streams (kept in memory: a
     /// restarted coordinator hears it again with the next heartbeats).
     streams: HashMap<i64, Streams>,
+    telemetry: Arc<Telemetry>,
 }
 
 /// A live run layer's transition streams, as its learner and actors report them.
@@ -422,6 +434,7 @@ impl Coordinator {
             closing: Vec::new(),
             stopping: HashMap::new(),
             streams: HashMap::new(),
+            telemetry: Arc::default(),
         };
         for run in inner
             .registry
@@ -447,6 +460,30 @@ impl Coordinator {
             inner: Arc::new(Mutex::new(inner)),
             pool,
         })
+    }
+
+    /// The counters `/metrics` shows.
+    pub fn telemetry(&self) -> Arc<Telemetry> {
+        self.lock().telemetry.clone()
+    }
+
+    /// Run `id`'s config and where its files are.
+    pub fn run_files(&self, id: i64) -> Result<RunFiles> {
+        let inner = self.lock();
+        let run = inner.registry.get(id)?;
+        Ok(RunFiles {
+            layers: layer_count(&run) as u32,
+            layer: run.layer,
+            dir: inner.out_dir(id),
+            config: run.config,
+        })
+    }
+
+    /// Run `id`'s events after number `after`, oldest first.
+    pub fn events(&self, id: i64, after: i64) -> Result<Vec<(i64, Event)>> {
+        let inner = self.lock();
+        inner.registry.get(id)?;
+        Ok(inner.registry.events(id, after)?)
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -1054,6 +1091,9 @@ impl Inner {
         };
         let mut learner_exit = None;
         for e in ended {
+            if matches!(e.exit, Exit::Silent(_)) {
+                self.telemetry.heartbeat_missed();
+            }
             self.registry
                 .leave(id, e.spec.role, e.spec.slot, &e.exit.to_string())?;
             if e.spec.role == Role::Learner {
@@ -1094,6 +1134,7 @@ impl Inner {
                 r.due = None;
             }
             if self.registry.get(id)?.state == RunState::Running {
+                self.telemetry.restart(role.as_str());
                 self.launch(id, role, slot)?;
             }
         }
@@ -1868,14 +1909,24 @@ pub struct ServeOptions {
     pub auth: ServeAuth,
     /// Workers take the run processes ([`Settings::workers`]).
     pub workers: bool,
+    /// Where to serve the dashboard and `/metrics` ([`crate::http`]), under the same token
+    /// rules as gRPC.
+    pub http: Option<SocketAddr>,
 }
 
-/// Serve `Runs`, `Members`, `grpc.health.v1` and server reflection on `listen` until
-/// `shutdown` completes, following the runs meanwhile; then stop every run.
-/// `on_listening` gets the bound address (port 0 picks a free one).
+/// The addresses `serve` listens on.
+#[derive(Clone, Copy, Debug)]
+pub struct Listening {
+    pub grpc: SocketAddr,
+    pub http: Option<SocketAddr>,
+}
+
+/// Serve `Runs`, `Members`, `grpc.health.v1` and server reflection on `listen` (and the
+/// dashboard on `http`) until `shutdown` completes, following the runs meanwhile; then stop
+/// every run. `on_listening` gets the bound addresses (port 0 picks a free one).
 pub async fn serve(
     opts: ServeOptions,
-    on_listening: impl FnOnce(SocketAddr),
+    on_listening: impl FnOnce(Listening),
     shutdown: impl Future<Output = ()>,
 ) -> std::result::Result<(), ServeError> {
     let listener = tokio::net::TcpListener::bind(opts.listen)
@@ -1889,8 +1940,27 @@ pub async fn serve(
         source,
     })?;
     let auth = opts.auth;
-    if auth.token.is_none() && !auth.allow_no_token && !addr.ip().is_loopback() {
-        return Err(ServeError::NeedsToken(addr));
+    let http =
+        match opts.http {
+            Some(listen) => Some(tokio::net::TcpListener::bind(listen).await.map_err(
+                |source| ServeError::Bind {
+                    addr: listen,
+                    source,
+                },
+            )?),
+            None => None,
+        };
+    let http_addr = match &http {
+        Some(l) => Some(
+            l.local_addr()
+                .map_err(|source| ServeError::Bind { addr, source })?,
+        ),
+        None => None,
+    };
+    for a in std::iter::once(addr).chain(http_addr) {
+        if auth.token.is_none() && !auth.allow_no_token && !a.ip().is_loopback() {
+            return Err(ServeError::NeedsToken(a));
+        }
     }
     // The run processes dial this: a wildcard address is reached on loopback.
     let dial = if addr.ip().is_unspecified() {
@@ -1944,7 +2014,14 @@ pub async fn serve(
             let _ = tokio::task::spawn_blocking(move || c.tick()).await;
         }
     });
-    on_listening(addr);
+    let dashboard = http.map(|listener| {
+        let d = crate::http::Dashboard::new(coordinator.clone(), auth.token.clone());
+        tokio::spawn(crate::http::serve(listener, d))
+    });
+    on_listening(Listening {
+        grpc: addr,
+        http: http_addr,
+    });
     // Stop the runs while still serving: their learners report on their way out. Health
     // says NOT_SERVING meanwhile, so that nobody sends new work.
     let stopper = coordinator.clone();
@@ -1964,6 +2041,7 @@ pub async fn serve(
         server = server.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))?;
     }
     let served = server
+        .layer(RpcMetricsLayer(coordinator.telemetry()))
         .layer(tonic::service::InterceptorLayer::new(auth::RequireToken(
             auth.token,
         )))
@@ -1982,6 +2060,9 @@ pub async fn serve(
         )
         .await;
     following.abort();
+    if let Some(d) = dashboard {
+        d.abort();
+    }
     Ok(served?)
 }
 

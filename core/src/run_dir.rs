@@ -4,6 +4,7 @@
 //! RUN/
 //!   config.toml        the fully resolved config (a resume reads it back)
 //!   summary.json       the final numbers (with `layers: [...]`)
+//!   provenance.json    what made it: version, commit, MuJoCo, command line, host, time
 //!   frozen/            manifest.json and layer-K.safetensors per finished layer
 //!   metrics.csv        one row per epoch                       \
 //!   tensorboard/       the same scalars as TensorBoard events   |  a layer's own files: in
@@ -40,6 +41,12 @@ impl RunDir {
     /// The run's final numbers.
     pub fn summary(&self) -> PathBuf {
         self.root.join("summary.json")
+    }
+
+    /// What made the run: strata's version and commit, MuJoCo's, the command line, host
+    /// and start time.
+    pub fn provenance(&self) -> PathBuf {
+        self.root.join("provenance.json")
     }
 
     /// The run's finished layers.

@@ -34,6 +34,7 @@ pub mod learner;
 pub mod local;
 pub mod metra;
 pub mod metrics;
+pub mod provenance;
 pub mod remote;
 pub mod replay;
 pub mod reward;

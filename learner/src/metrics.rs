@@ -1,5 +1,7 @@
 //! The layer's metrics log: `metrics.csv` (one row per epoch, the format is
-//! `strata_core::metrics`'s) and the same scalars as TensorBoard events.
+//! `strata_core::metrics`'s) and the same scalars as TensorBoard events, whose step is the
+//! env steps so far (the epoch is a scalar of its own), with the layer's config as text and
+//! its figures as images.
 
 use crate::tensorboard::EventWriter;
 use std::io::Write;
@@ -88,6 +90,7 @@ impl MetricsLog {
             ("sac/entropy", m.entropy),
             ("sac/q", m.q),
             ("progress/env_steps", m.env_steps as f64),
+            ("progress/epoch", m.epoch as f64),
             ("progress/policy_lag", m.policy_lag as f64),
             ("time/collect_s", m.time_collect),
             ("time/discriminator_s", m.time_disc),
@@ -107,9 +110,42 @@ impl MetricsLog {
             scalars.extend(value.map(|v| (tag, v)));
         }
         self.tensorboard
-            .scalars(m.epoch as i64, &scalars)
+            .scalars(m.env_steps as i64, &scalars)
             .map_err(io_err(&self.tensorboard_dir))?;
         self.rows.push(m.clone());
+        Ok(())
+    }
+
+    /// The layer's config, as TensorBoard text (at step 0).
+    pub fn config(&mut self, toml: &str) -> Result<(), MetricsError> {
+        self.tensorboard
+            .text(0, "config", &format!("```toml\n{toml}\n```"))
+            .map_err(io_err(&self.tensorboard_dir))
+    }
+
+    /// Every PNG in `figures` (the layer's figures, once drawn), as TensorBoard images at
+    /// the last epoch's env steps.
+    pub fn figures(&mut self, figures: &Path) -> Result<(), MetricsError> {
+        let step = self.rows.last().map_or(0, |r| r.env_steps as i64);
+        let entries = match std::fs::read_dir(figures) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            entries => entries.map_err(io_err(figures))?,
+        };
+        let mut pngs: Vec<PathBuf> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|e| e == "png"))
+            .collect();
+        pngs.sort();
+        for path in pngs {
+            let bytes = std::fs::read(&path).map_err(io_err(&path))?;
+            let tag = path
+                .file_stem()
+                .map_or_else(String::new, |s| format!("figures/{}", s.to_string_lossy()));
+            self.tensorboard
+                .png(step, &tag, &bytes)
+                .map_err(io_err(&path))?;
+        }
         Ok(())
     }
 }

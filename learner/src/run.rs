@@ -8,6 +8,7 @@ use crate::figures::{self, FigureError};
 use crate::learner::{Learner, LearnerError};
 use crate::local::LocalActor;
 use crate::metrics::{MetricsError, MetricsLog};
+use crate::provenance;
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
 use std::panic::resume_unwind;
 use std::path::{Path, PathBuf};
@@ -295,7 +296,9 @@ fn open_run(config: Option<Config>, run: &RunDir, fresh: bool) -> Result<Config,
         if !config_path.exists() {
             return Err(RunError::NotARun(run.root().to_path_buf()));
         }
-        return Ok(Config::load(&config_path, &[])?);
+        let config = Config::load(&config_path, &[])?;
+        provenance::record(run, false).map_err(io_err(&run.provenance()))?;
+        return Ok(config);
     }
     let config = config.ok_or_else(|| RunError::NotARun(run.root().to_path_buf()))?;
     config.validate()?;
@@ -303,6 +306,7 @@ fn open_run(config: Option<Config>, run: &RunDir, fresh: bool) -> Result<Config,
     env::build(&config.env)?;
     create_empty(run.root())?;
     std::fs::write(&config_path, config.to_toml()?).map_err(io_err(&config_path))?;
+    provenance::record(run, true).map_err(io_err(&run.provenance()))?;
     Ok(config)
 }
 
@@ -391,6 +395,9 @@ fn train_layer(
     let stack = frozen_stack(config, &opts.out, k)?;
     let mut parts = build(&layer, &stack, actors)?;
     let mut metrics = MetricsLog::open(&out, resume)?;
+    if !resume {
+        metrics.config(&layer.to_toml()?)?;
+    }
     if resume {
         let (epoch, snap) = checkpoint::load_latest(&checkpoints)?;
         parts.learner.restore(&snap)?;
@@ -498,6 +505,7 @@ fn train_layer(
         &parts.random_paths,
         metrics.rows(),
     )?;
+    metrics.figures(&out.figures())?;
     freeze(&layer, k, &opts.out, &parts, metrics.rows())?;
     Ok(RunOutcome::Finished(Box::new(summary)))
 }

@@ -1,10 +1,14 @@
-//! A minimal TensorBoard event-file writer for scalars.
+//! A minimal TensorBoard event-file writer for scalars, text and images.
 //!
 //! An event file is a TFRecord stream: each record is `u64 length`, `u32 masked
 //! crc32c(length)`, the bytes, `u32 masked crc32c(bytes)`. Each record holds an `Event`
 //! protobuf (`wall_time = 1`, `step = 2`, `file_version = 3`, `summary = 5`), whose
-//! `Summary` holds `Value { tag = 1, simple_value = 2 }`s. Encoded by hand: three
-//! messages do not justify a protobuf toolchain in the learner.
+//! `Summary` holds `Value`s: `{ tag = 1, simple_value = 2 }` for a scalar, `{ tag = 1,
+//! image = 4: Image { height = 1, width = 2, colorspace = 3, encoded_image_string = 4 } }`
+//! for a PNG, and for text (the text plugin's form) `{ tag = 1, metadata = 9:
+//! SummaryMetadata { plugin_data = 1: { plugin_name = 1: "text" } }, tensor = 8:
+//! TensorProto { dtype = 1: DT_STRING (7), tensor_shape = 2: {}, string_val = 8 } }`.
+//! Encoded by hand: these few messages do not justify a protobuf toolchain in the learner.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -89,23 +93,81 @@ impl EventWriter {
         self.out.write_all(&masked_crc(data).to_le_bytes())
     }
 
-    pub fn scalars(&mut self, step: i64, values: &[(&str, f64)]) -> std::io::Result<()> {
+    /// One event at `step` whose summary holds `values` (each an encoded `Value`).
+    fn summary(&mut self, step: i64, values: &[Vec<u8>]) -> std::io::Result<()> {
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default()
             .as_secs_f64();
         let mut summary = Vec::new();
-        for (tag, v) in values {
-            let mut value = Vec::new();
-            bytes_field(1, tag.as_bytes(), &mut value);
-            varint(2 << 3 | 5, &mut value);
-            value.extend_from_slice(&(*v as f32).to_le_bytes());
-            bytes_field(1, &value, &mut summary);
+        for value in values {
+            bytes_field(1, value, &mut summary);
         }
         let e = event(now, step, |e| bytes_field(5, &summary, e));
         self.record(&e)?;
         self.out.flush()
     }
+
+    pub fn scalars(&mut self, step: i64, values: &[(&str, f64)]) -> std::io::Result<()> {
+        let values: Vec<Vec<u8>> = values
+            .iter()
+            .map(|(tag, v)| {
+                let mut value = Vec::new();
+                bytes_field(1, tag.as_bytes(), &mut value);
+                varint(2 << 3 | 5, &mut value);
+                value.extend_from_slice(&(*v as f32).to_le_bytes());
+                value
+            })
+            .collect();
+        self.summary(step, &values)
+    }
+
+    /// `text` under `tag`, as TensorBoard's text tab shows it (markdown).
+    pub fn text(&mut self, step: i64, tag: &str, text: &str) -> std::io::Result<()> {
+        let mut plugin = Vec::new();
+        bytes_field(1, b"text", &mut plugin);
+        let mut metadata = Vec::new();
+        bytes_field(1, &plugin, &mut metadata);
+        let mut tensor = Vec::new();
+        varint(1 << 3, &mut tensor);
+        varint(7, &mut tensor); // DT_STRING
+        bytes_field(2, &[], &mut tensor); // a scalar: no dimensions
+        bytes_field(8, text.as_bytes(), &mut tensor);
+        let mut value = Vec::new();
+        bytes_field(1, tag.as_bytes(), &mut value);
+        bytes_field(9, &metadata, &mut value);
+        bytes_field(8, &tensor, &mut value);
+        self.summary(step, &[value])
+    }
+
+    /// The PNG `png` under `tag`, as TensorBoard's images tab shows it. Refused (as
+    /// `InvalidData`) unless it is a PNG: its size is read from the header.
+    pub fn png(&mut self, step: i64, tag: &str, png: &[u8]) -> std::io::Result<()> {
+        let (width, height) = png_size(png).ok_or_else(|| {
+            std::io::Error::new(std::io::ErrorKind::InvalidData, "not a PNG image")
+        })?;
+        let mut image = Vec::new();
+        varint(1 << 3, &mut image);
+        varint(height.into(), &mut image);
+        varint(2 << 3, &mut image);
+        varint(width.into(), &mut image);
+        varint(3 << 3, &mut image);
+        varint(4, &mut image); // RGBA: TensorBoard decodes the PNG itself either way
+        bytes_field(4, png, &mut image);
+        let mut value = Vec::new();
+        bytes_field(1, tag.as_bytes(), &mut value);
+        bytes_field(4, &image, &mut value);
+        self.summary(step, &[value])
+    }
+}
+
+/// A PNG's (width, height), from its IHDR chunk.
+fn png_size(png: &[u8]) -> Option<(u32, u32)> {
+    if png.len() < 24 || &png[..8] != b"\x89PNG\r\n\x1a\n" || &png[12..16] != b"IHDR" {
+        return None;
+    }
+    let be = |at: usize| u32::from_be_bytes(png[at..at + 4].try_into().unwrap_or_default());
+    Some((be(16), be(20)))
 }
 
 #[cfg(test)]
@@ -150,5 +212,39 @@ mod tests {
         }
         assert_eq!(records, 2);
         assert!(bytes.windows(11).any(|w| w == b"train/log_q"));
+    }
+
+    #[test]
+    fn text_and_images_carry_what_tensorboard_reads() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = EventWriter::create(dir.path()).unwrap();
+        w.text(0, "config", "seed = 1").unwrap();
+        // A 3 x 2 PNG's signature and IHDR chunk (the rest is not read).
+        let mut png = b"\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR".to_vec();
+        png.extend_from_slice(&3u32.to_be_bytes());
+        png.extend_from_slice(&2u32.to_be_bytes());
+        png.extend_from_slice(&[8, 6, 0, 0, 0]);
+        assert_eq!(png_size(&png), Some((3, 2)));
+        w.png(4000, "figures/skills", &png).unwrap();
+        let refused = w.png(4000, "figures/bad", b"GIF89a not a png at all.");
+        assert_eq!(refused.unwrap_err().kind(), std::io::ErrorKind::InvalidData);
+        drop(w);
+        let file = std::fs::read_dir(dir.path())
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap();
+        let bytes = std::fs::read(file.path()).unwrap();
+        let has = |needle: &[u8]| bytes.windows(needle.len()).any(|w| w == needle);
+        // The text plugin's name, the DT_STRING dtype and the string itself.
+        assert!(has(b"\x0a\x06\x0a\x04text"));
+        assert!(has(b"\x08\x07\x12\x00\x42\x08seed = 1"));
+        // Image { height: 2, width: 3, colorspace: 4, encoded_image_string: the PNG }.
+        let mut image = vec![0x08, 2, 0x10, 3, 0x18, 4, 0x22, png.len() as u8];
+        image.extend_from_slice(&png);
+        assert!(has(&image));
+        // Step 4000 (a varint) in the image's event.
+        assert!(has(&[0x10, 0xa0, 0x1f]));
+        assert!(!has(b"figures/bad"));
     }
 }

@@ -109,6 +109,11 @@ impl Token {
         }
     }
 
+    /// Whether `presented` is this token (compared in time that depends only on lengths).
+    pub fn matches(&self, presented: &str) -> bool {
+        same(presented.as_bytes(), self.text.as_bytes())
+    }
+
     /// The token, to hand to processes in [`TOKEN_ENV`].
     pub fn expose(&self) -> &str {
         &self.text

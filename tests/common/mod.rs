@@ -4,6 +4,9 @@
 // Each test binary includes this module and uses only part of it.
 #![allow(dead_code)]
 
+pub mod http;
+pub mod webdriver;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -14,6 +17,8 @@ pub struct Coordinator {
     child: Child,
     /// `http://127.0.0.1:PORT`
     pub url: String,
+    /// The dashboard's `127.0.0.1:PORT`, when started with `--http`.
+    pub http: Option<String>,
     pub data: PathBuf,
 }
 
@@ -42,18 +47,26 @@ impl Coordinator {
             .spawn()
             .unwrap();
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
+        let mut stdout = BufReader::new(child.stdout.take().unwrap());
+        stdout.read_line(&mut line).unwrap();
         let addr = line
             .split("listening on ")
             .nth(1)
             .and_then(|r| r.split_whitespace().next())
             .unwrap_or_else(|| panic!("no address in `{line}`"));
         assert!(addr.starts_with("127.0.0.1:"), "{line}");
+        let http = flags.contains(&"--http").then(|| {
+            let mut line = String::new();
+            stdout.read_line(&mut line).unwrap();
+            line.split("http://")
+                .nth(1)
+                .map(|r| r.trim().trim_end_matches('/').to_string())
+                .unwrap_or_else(|| panic!("no dashboard address in `{line}`"))
+        });
         Self {
             child,
             url: format!("http://{addr}"),
+            http,
             data: data.to_path_buf(),
         }
     }

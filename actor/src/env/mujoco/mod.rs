@@ -29,6 +29,11 @@ pub(crate) enum Assets {
     Gymnasium,
 }
 
+/// The MuJoCo library's version (`3.17.0`), as the library itself reports it.
+pub fn version() -> &'static str {
+    mujoco_rs::mujoco_version()
+}
+
 /// Where the fetched dependencies live: `STRATA_DEPS_DIR` at run time, else the folder the
 /// build fetched them into.
 fn deps_dir() -> PathBuf {
