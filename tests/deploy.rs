@@ -9,7 +9,7 @@
 
 mod common;
 
-use common::{actor_transports, assert_in_proportion, host_of, repo};
+use common::{actor_transports, assert_in_proportion, free_port, host_of, repo};
 use serde_json::Value;
 use std::os::unix::fs::MetadataExt;
 use std::path::Path;
@@ -115,14 +115,6 @@ fn json(url: &str, args: &[&str]) -> Value {
     let mut all = vec!["run", "--coordinator", url, "--json"];
     all.extend(args);
     serde_json::from_str(&succeeded("strata run", &strata(&all))).unwrap()
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// A nav2d run of 15 epochs with 2 actors and a checkpoint every epoch; its id.

@@ -114,6 +114,15 @@ impl Drop for Coordinator {
     }
 }
 
+/// A loopback port nothing listens on just now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// The run directory of `run` (as `strata run get --json` prints it: its `out_dir` is
 /// relative to the coordinator's data dir `data`).
 pub fn run_dir(data: &Path, run: &serde_json::Value) -> RunDir {

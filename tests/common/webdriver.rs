@@ -16,14 +16,6 @@ pub struct Browser {
     session: String,
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// `chromedriver`, installed first if this machine has none.
 fn chromedriver() -> &'static str {
     let found = |p: &str| {
@@ -42,7 +34,7 @@ fn chromedriver() -> &'static str {
 
 impl Browser {
     pub fn start() -> Self {
-        let port = free_port();
+        let port = super::free_port();
         let driver = Command::new(chromedriver())
             .args([format!("--port={port}"), "--allowed-ips=127.0.0.1".into()])
             .stdout(Stdio::null())

@@ -267,7 +267,7 @@ pub async fn get_run(
         (layers, provenance)
     })
     .await
-    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "INTERNAL", e.to_string()))?;
+    .map_err(ApiError::internal)?;
     let (layers, provenance) = details;
     Ok(ok(json!({
         "run": run_json(&run),
@@ -439,8 +439,8 @@ pub async fn metrics(
     let path = dir.metrics();
     let rows = tokio::task::spawn_blocking(move || read_metrics(&path, 0))
         .await
-        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "INTERNAL", e.to_string()))?
-        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "INTERNAL", e.to_string()))?
+        .map_err(ApiError::internal)?
+        .map_err(ApiError::internal)?
         .0;
     let rows: Vec<EpochMetrics> = rows
         .into_iter()
@@ -486,9 +486,7 @@ pub async fn figure(
     let bytes =
         tokio::task::spawn_blocking(move || strata_core::fs::read_regular(&path, MAX_FIGURE_BYTES))
             .await
-            .map_err(|e| {
-                ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "INTERNAL", e.to_string())
-            })?
+            .map_err(ApiError::internal)?
             .map_err(|_| ApiError::not_found(format!("run {id} layer {k} has no figure {name}")))?;
     Ok((
         [
