@@ -134,6 +134,56 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
         );
     }
 
+    // One skill's path (`strata eval rollout`, what the dashboard's explorer draws): from
+    // the same start, 10 base steps a layer-1 decision, 100 for layer 2; the same z draws
+    // the same path, another z another one.
+    let rollout = |layer: &str, z: &str| -> serde_json::Value {
+        let out = ok(&strata(&[
+            "eval",
+            "rollout",
+            run.to_str().unwrap(),
+            "--layer",
+            layer,
+            "--z",
+            z,
+            "--json",
+        ]));
+        serde_json::from_str(&out).unwrap()
+    };
+    for (layer, steps) in [("1", 10), ("2", 100)] {
+        let a = rollout(layer, "0.8,-0.6");
+        let path = a["path"].as_array().unwrap();
+        assert_eq!(path.len(), steps + 1, "layer {layer}: {a}");
+        assert_eq!(path[0], a["start"], "the path starts at the start");
+        assert_eq!(a["part"], serde_json::json!(["position"]));
+        assert_eq!(rollout(layer, "0.8,-0.6"), a, "deterministic");
+        let b = rollout(layer, "-0.8,0.6");
+        assert_eq!(b["start"], a["start"]);
+        assert_ne!(
+            b["path"].as_array().unwrap().last(),
+            path.last(),
+            "layer {layer}"
+        );
+    }
+    for (args, says) in [
+        (vec!["--z", "0.5"], "z has 1 values"),
+        (vec!["--z", "0.5,1.5"], "[-1, 1]"),
+        (vec!["--z", "0.5,x"], "\"x\" is not a number"),
+        (
+            vec!["--z", "0.5,0.5", "--layer", "3"],
+            "layer 3 does not exist",
+        ),
+        (
+            vec!["--z", "0.5,0.5", "--start", "1"],
+            "start state must be 2",
+        ),
+    ] {
+        let mut all = vec!["eval", "rollout", run.to_str().unwrap()];
+        all.extend(args.iter().copied());
+        let e = failure(&strata(&all));
+        assert!(e.contains(says), "{args:?}: {e}");
+    }
+
     // A frozen blob that fails its checksum is refused, never executed.
     let blob = RunDir::new(&run).frozen().path(&frozen[0]);
     let mut bytes = std::fs::read(&blob).unwrap();

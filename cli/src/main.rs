@@ -129,6 +129,24 @@ enum EvalCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Roll one skill out: the frozen policy holds `z` for its skill length (mean actions)
+    /// from the run's evaluation start, and the path of `eval.part` is printed.
+    Rollout {
+        /// The run directory (`strata train --out`, or a cluster run's directory).
+        run_dir: PathBuf,
+        /// The frozen layer to roll out (default: the top one).
+        #[arg(long)]
+        layer: Option<usize>,
+        /// The skill, comma-separated (`0.5,-0.3`; a sphere skill is scaled to unit length).
+        #[arg(long, allow_hyphen_values = true)]
+        z: String,
+        /// Start in this state (comma-separated) instead of the run's evaluation start.
+        #[arg(long, allow_hyphen_values = true)]
+        start: Option<String>,
+        /// Print JSON: {"layer", "z", "start", "part", "path": [[...], ...]}.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -147,6 +165,13 @@ fn main() -> ExitCode {
             starts,
             json,
         }) => evaluate_composability(&run_dir, layer, starts, json).map(|()| Ended::Finished),
+        Command::Eval(EvalCommand::Rollout {
+            run_dir,
+            layer,
+            z,
+            start,
+            json,
+        }) => rollout(&run_dir, layer, &z, start.as_deref(), json).map(|()| Ended::Finished),
         Command::Eval(EvalCommand::Goals {
             run_dir,
             layer,
@@ -172,6 +197,46 @@ fn read_points(
     let config = Config::load(&RunDir::new(run_dir).config(), &[])
         .with_context(|| format!("{} is not a run directory", run_dir.display()))?;
     composability::read_points(&text, dim(&config)?).with_context(|| path.display().to_string())
+}
+
+/// Comma-separated numbers, as `--z` and `--start` take them.
+fn numbers(flag: &str, text: &str) -> Result<Vec<f64>> {
+    text.split(',')
+        .map(|v| {
+            v.trim()
+                .parse::<f64>()
+                .with_context(|| format!("{flag}: {v:?} is not a number"))
+        })
+        .collect()
+}
+
+fn rollout(
+    run_dir: &Path,
+    layer: Option<usize>,
+    z: &str,
+    start: Option<&str>,
+    json: bool,
+) -> Result<()> {
+    let z = numbers("--z", z)?;
+    let start = start.map(|s| numbers("--start", s)).transpose()?;
+    let path = strata_learner::explore::skill_path(run_dir, layer, &z, start.as_deref())
+        .with_context(|| format!("rolling out a skill of {}", run_dir.display()))?;
+    if json {
+        println!("{}", serde_json::to_string(&path)?);
+        return Ok(());
+    }
+    println!(
+        "layer {}, z {:?}: {} base steps of {}",
+        path.layer,
+        path.z,
+        path.path.len().saturating_sub(1),
+        path.part.join("+")
+    );
+    for p in &path.path {
+        let p: Vec<String> = p.iter().map(|v| format!("{v:.4}")).collect();
+        println!("  {}", p.join(" "));
+    }
+    Ok(())
 }
 
 fn evaluate_goals(

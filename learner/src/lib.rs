@@ -28,6 +28,7 @@ pub mod composability;
 pub mod density;
 pub mod discriminator;
 pub mod eval;
+pub mod explore;
 pub mod figures;
 pub mod goals;
 pub mod learner;
