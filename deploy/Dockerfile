@@ -23,6 +23,10 @@ RUN cargo build --release -j 2 -p strata \
     && cp -r .deps /out/deps
 
 FROM ${RUNTIME_IMAGE}
+# MuJoCo renders offscreen through EGL: Mesa's software device where there is no GPU.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1-mesa-dri \
+    && rm -rf /var/lib/apt/lists/*
 RUN groupadd -g 10001 strata \
     && useradd -u 10001 -g 10001 -d /data -s /usr/sbin/nologin strata \
     && mkdir /data && chown strata:strata /data

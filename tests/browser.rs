@@ -1,6 +1,7 @@
 //! The dashboard in a real browser (headless Chromium over WebDriver): a run started from
-//! the page, its curves growing while it runs, stopped from the page; and the page with a
-//! run of 10,000 epochs of metrics, timed. Screenshots go to target/browser-screenshots/.
+//! the page, its curves growing while it runs, stopped from the page; the page with a run of
+//! 10,000 epochs of metrics, timed; the skill explorer drawing a frozen skill's path, as
+//! `strata eval rollout` gives it. Screenshots go to target/browser-screenshots/.
 
 mod common;
 
@@ -130,4 +131,141 @@ fn a_run_started_from_the_page_draws_growing_curves_and_stops_from_the_page() {
         browser.screenshot(),
     )
     .unwrap();
+}
+
+/// The path the explorer drew last, as numbers.
+const DRAWN: &str = "const p = document.querySelector('#skill-path path.latest'); \
+                     return p && document.querySelector('#explore-out').dataset.state === 'done' \
+                     && JSON.parse(p.dataset.path);";
+
+#[test]
+fn the_skill_explorer_draws_the_path_strata_eval_rolls_out() {
+    let data = tempfile::tempdir().unwrap();
+    let c = Coordinator::start_with(
+        STRATA,
+        data.path(),
+        "127.0.0.1:0",
+        &["--http", "127.0.0.1:0"],
+    );
+    let addr = c.http.clone().unwrap();
+    let config = http::get(&addr, "/api/configs/default").text();
+    let started = http::post_json(
+        &addr,
+        "/api/runs",
+        &serde_json::json!({"name": "explore", "config_toml": config,
+                            "overrides": ["train.epochs=3"], "actors": 1}),
+    );
+    assert_eq!(started.status, 201, "{}", started.text());
+    let id = started.json()["id"].as_u64().unwrap();
+    let t = std::time::Instant::now();
+    let run = loop {
+        let r = http::get(&addr, &format!("/api/runs/{id}")).json();
+        if r["run"]["state"] == "SUCCEEDED" {
+            break r;
+        }
+        assert!(t.elapsed().as_secs() < 300, "{}", r["run"]);
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
+    let run_dir = common::run_dir(&c.data, &run["run"]);
+    let eval_rollout = |z: &str| -> Vec<Vec<f64>> {
+        let out = std::process::Command::new(STRATA)
+            .args(["eval", "rollout", run_dir.root().to_str().unwrap()])
+            .args(["--layer", "1", "--z", z, "--json"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        serde_json::from_value(v["path"].clone()).unwrap()
+    };
+    let same = |drawn: &serde_json::Value, expected: &[Vec<f64>]| {
+        let drawn: Vec<Vec<f64>> = serde_json::from_value(drawn.clone()).unwrap();
+        drawn.len() == expected.len()
+            && drawn
+                .iter()
+                .flatten()
+                .zip(expected.iter().flatten())
+                .all(|(a, b)| (a - b).abs() < 1e-6)
+    };
+
+    let browser = Browser::start();
+    browser.goto(&format!("http://{addr}/#/runs/{id}/explore"));
+    browser.wait_for(
+        "the explorer's sliders",
+        60,
+        "return document.querySelectorAll('#explore-sliders input[type=range]').length === 2;",
+    );
+    let mut last = serde_json::Value::Null;
+    for z in ["0.8,-0.6", "-0.8,0.6"] {
+        browser.type_into("#explore-z", z);
+        browser.click("#explore-go");
+        let drawn = browser.wait_for(
+            &format!("the path of z = {z}"),
+            60,
+            &format!("const d = (() => {{ {DRAWN} }})(); return d && JSON.stringify(d) !== '{last}' && d;"),
+        );
+        let expected = eval_rollout(z);
+        assert_eq!(expected.len(), 21, "20 steps from the start");
+        assert!(
+            same(&drawn, &expected),
+            "z = {z}: drawn {drawn}, eval {expected:?}"
+        );
+        assert_ne!(drawn, last, "another z, another path");
+        last = drawn;
+    }
+    std::fs::write(
+        screenshots().join("skill-explorer.png"),
+        browser.screenshot(),
+    )
+    .unwrap();
+    assert_eq!(
+        browser
+            .eval("return document.querySelector('#explore-sliders input[data-dim=\"0\"]').value;"),
+        "-0.8",
+        "typing z moves its sliders"
+    );
+    // A slider moves z, and the rollout follows it.
+    browser.eval(
+        "const s = document.querySelector('#explore-sliders input[data-dim=\"1\"]'); \
+         s.value = 1; s.dispatchEvent(new Event('input')); return true;",
+    );
+    assert_eq!(
+        browser.eval("return document.querySelector('#explore-z').value;"),
+        "-0.8,1"
+    );
+
+    // A link that names the skill rolls it out at once.
+    browser.goto(&format!(
+        "http://{addr}/?link#/runs/{id}/explore?layer=1&z=0.8,-0.6"
+    ));
+    let linked = browser.wait_for(
+        "the linked skill's path",
+        60,
+        &format!("return (() => {{ {DRAWN} }})();"),
+    );
+    assert!(same(&linked, &eval_rollout("0.8,-0.6")), "{linked}");
+    let last = linked;
+
+    // A malformed z: the page says what is wrong, and the drawn path stays.
+    browser.type_into("#explore-z", "0.5,abc");
+    browser.click("#explore-go");
+    let said = browser.wait_for(
+        "the error",
+        30,
+        "const e = document.querySelector('#explore-message .error'); return e && e.textContent;",
+    );
+    assert!(
+        said.as_str()
+            .unwrap()
+            .contains("\"abc\" is not a finite number"),
+        "{said}"
+    );
+    assert_eq!(
+        browser.eval("return document.querySelector('#skill-path path.latest').dataset.path;"),
+        serde_json::Value::String(last.to_string()),
+        "the last path stays drawn"
+    );
 }

@@ -202,6 +202,25 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
         (Some(15), Some(15)),
         "{exported}"
     );
+    // The figures come along, byte for byte.
+    let figures = tmp.path().join("policy-figures");
+    assert_eq!(exported["figures_dir"], figures.display().to_string());
+    let names: Vec<&str> = exported["figures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    for figure in Figure::ALL {
+        let name = run_dir.layer(1, 1).figure(figure);
+        let name = name.file_name().unwrap().to_str().unwrap();
+        let local = format!("layer-1/{name}");
+        assert!(names.contains(&local.as_str()), "{local}: {names:?}");
+        assert_eq!(
+            std::fs::read(figures.join(&local)).unwrap(),
+            std::fs::read(run_dir.layer(1, 1).figures().join(name)).unwrap()
+        );
+    }
     let policy = candle_core::safetensors::load(&file, &candle_core::Device::Cpu).unwrap();
     let checkpoint = candle_core::safetensors::load(
         run_dir.layer(1, 1).checkpoints().epoch(15).tensors(),

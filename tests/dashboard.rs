@@ -158,8 +158,88 @@ fn a_run_is_started_followed_stopped_and_deleted_over_http() {
     assert_eq!(metrics["columns"]["epoch"], json!([2, 3]));
     assert_eq!(metrics["columns"]["env_steps"].as_array().unwrap().len(), 2);
 
+    // The skill explorer: the frozen layer's skill from the evaluation start, the path
+    // `strata eval rollout` prints for the same z; another z, another path.
+    assert_eq!(layer["skills"], json!({"kind": "continuous", "dim": 2}));
+    let out_dir = common::run_dir(&c.data, &detail["run"])
+        .root()
+        .display()
+        .to_string();
+    let explore = |z: &str| {
+        http::get(
+            &addr,
+            &format!("/api/runs/{id}/rollout?layer=1&z={z}&frames=4"),
+        )
+    };
+    let a = explore("0.8,-0.6");
+    assert_eq!(a.status, 200, "{}", a.text());
+    let a = a.json();
+    let cli = std::process::Command::new(STRATA)
+        .args([
+            "eval", "rollout", &out_dir, "--layer", "1", "--z", "0.8,-0.6", "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        cli.status.success(),
+        "{}",
+        String::from_utf8_lossy(&cli.stderr)
+    );
+    let cli: Value = serde_json::from_slice(&cli.stdout).unwrap();
+    for key in ["layer", "z", "start", "part", "path"] {
+        assert_eq!(a[key], cli[key], "{key}");
+    }
+    assert_eq!(a["frames"], json!([]), "nav2d has no frames to render");
+    let b = explore("-0.8,0.6").json();
+    assert_eq!(b["start"], a["start"]);
+    assert_ne!(b["path"], a["path"]);
+
     // Bad requests: clear errors, nothing changed.
     let runs_before = http::get(&addr, "/api/runs").json();
+    for (query, status, code, names) in [
+        (
+            "layer=1&z=0.5,abc",
+            400,
+            "INVALID_ARGUMENT",
+            "\"abc\" is not a finite number",
+        ),
+        (
+            "layer=1&z=0.5,NaN",
+            400,
+            "INVALID_ARGUMENT",
+            "not a finite number",
+        ),
+        ("layer=1&z=0.5", 400, "INVALID_ARGUMENT", "z has 1 values"),
+        ("layer=1&z=0.5,1.5", 400, "INVALID_ARGUMENT", "[-1, 1]"),
+        ("layer=1", 400, "INVALID_ARGUMENT", "z: missing"),
+        ("layer=2&z=0.5,0.5", 404, "NOT_FOUND", "no layer 2"),
+        (
+            "layer=1&z=0.5,0.5&start=1",
+            400,
+            "INVALID_ARGUMENT",
+            "start state must be 2",
+        ),
+        (
+            "layer=1&z=0.5,0.5&frames=1000",
+            400,
+            "INVALID_ARGUMENT",
+            "frames",
+        ),
+        ("layer=1&zz=1", 400, "INVALID_ARGUMENT", "zz"),
+    ] {
+        assert_error(
+            &http::get(&addr, &format!("/api/runs/{id}/rollout?{query}")),
+            status,
+            code,
+            names,
+        );
+    }
+    assert_error(
+        &http::get(&addr, "/api/runs/999/rollout?z=0.5,0.5"),
+        404,
+        "NOT_FOUND",
+        "999",
+    );
     assert_error(
         &http::get(&addr, &format!("/api/runs/{id}/metrics?layer=2")),
         404,
@@ -311,7 +391,12 @@ fn with_a_token_only_the_page_and_the_login_are_open() {
 
     assert_eq!(http::get(&addr, "/").status, 200);
     assert_eq!(http::get(&addr, "/static/app.js").status, 200);
-    for path in ["/api/runs", "/metrics", "/api/runs/1/stream"] {
+    for path in [
+        "/api/runs",
+        "/metrics",
+        "/api/runs/1/stream",
+        "/api/runs/1/rollout?z=0.5,0.5",
+    ] {
         assert_error(&http::get(&addr, path), 401, "UNAUTHENTICATED", "token");
     }
     let bearer = format!("Bearer {token}");

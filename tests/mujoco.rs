@@ -34,6 +34,50 @@ fn fetch_push_skills_reach_more_gripper_positions_than_a_random_policy() {
     for figure in Figure::ALL {
         assert!(layer(&out).figure(figure).is_file(), "{figure:?}");
     }
+    // Each of the first 8 skills rendered: a strip of 6 frames, start to end; skills differ.
+    let strips: Vec<Vec<u8>> = (0..8)
+        .map(|i| {
+            let path = layer(&out)
+                .figures()
+                .join(format!("skills/skill-{i:02}.png"));
+            std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        })
+        .collect();
+    for strip in &strips {
+        assert!(strip.starts_with(b"\x89PNG"));
+        // IHDR: width and height, big-endian, at bytes 16..24.
+        assert_eq!(
+            strip[16..24],
+            [0, 0, 5, 160, 0, 0, 0, 180],
+            "6 frames of 240 x 180"
+        );
+    }
+    assert!(strips.windows(2).any(|w| w[0] != w[1]), "the skills differ");
+    // One skill's frames, as the dashboard's explorer shows them.
+    let frames_dir = tmp.path().join("frames");
+    #[rustfmt::skip]
+    let rolled = strata(&[
+        "eval", "rollout", out.to_str().unwrap(), "--z", "0.9,-0.4", "--frames", "4",
+        "--frames-dir", frames_dir.to_str().unwrap(), "--json",
+    ]);
+    ok(&rolled);
+    let rolled: serde_json::Value = serde_json::from_slice(&rolled.stdout).unwrap();
+    let files: Vec<&str> = rolled["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert_eq!(files.len(), 4, "{rolled}");
+    assert!(files[0].ends_with("frame-0000.png") && files[3].ends_with("frame-0050.png"));
+    let (first, last) = (
+        std::fs::read(files[0]).unwrap(),
+        std::fs::read(files[3]).unwrap(),
+    );
+    assert!(
+        first.starts_with(b"\x89PNG") && first != last,
+        "the skill moves the arm"
+    );
     let config = std::fs::read_to_string(RunDir::new(&out).config()).unwrap();
     assert!(
         config.contains("obs = \"gripper_pos\""),

@@ -364,9 +364,26 @@ impl SkillRollouts<'_> {
         &self,
         skills: &[Vec<f32>],
         starts: Starts,
-        mut action_rng: Option<&mut Rng>,
+        action_rng: Option<&mut Rng>,
         lower_rng: &mut Rng,
     ) -> Result<Vec<Vec<Vec<f32>>>, RolloutError> {
+        let mut paths = vec![Vec::new(); skills.len()];
+        self.visit(skills, starts, action_rng, lower_rng, &mut |i, env| {
+            paths[i].push(select(self.part, env))
+        })?;
+        Ok(paths)
+    }
+
+    /// The rollouts [`SkillRollouts::paths`] makes, showing `visit` rollout `i`'s environment
+    /// at its start and after every base step.
+    pub fn visit(
+        &self,
+        skills: &[Vec<f32>],
+        starts: Starts,
+        mut action_rng: Option<&mut Rng>,
+        lower_rng: &mut Rng,
+        visit: &mut dyn FnMut(usize, &dyn Environment),
+    ) -> Result<(), RolloutError> {
         let mut pooled = self
             .pool
             .map(|p| p.lock().unwrap_or_else(|e| e.into_inner()));
@@ -392,11 +409,9 @@ impl SkillRollouts<'_> {
                 .collect::<Result<_, _>>()?,
         };
         let s0 = obs.clone();
-        let part = self.part;
-        let mut paths: Vec<Vec<Vec<f32>>> = envs
-            .iter()
-            .map(|e| vec![select(part, e.as_ref())])
-            .collect();
+        for (i, e) in envs.iter().enumerate() {
+            visit(i, e.as_ref());
+        }
         for _ in 0..self.decisions {
             let inputs: Vec<f32> = obs
                 .iter()
@@ -416,14 +431,14 @@ impl SkillRollouts<'_> {
                 obs: &mut obs,
                 rng: lower_rng,
                 threads: self.threads,
-                on_base_step: &mut |i, _, env| paths[i].push(select(part, env)),
+                on_base_step: &mut |i, _, env| visit(i, env),
             };
             self.stack.step(&mut at, &actions)?;
         }
         if let Some(pool) = pooled.as_deref_mut() {
             *pool = envs;
         }
-        Ok(paths)
+        Ok(())
     }
 }
 

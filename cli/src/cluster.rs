@@ -13,8 +13,8 @@ use strata_proto::convert::short_name;
 use strata_proto::json::{role_name, run_json, state_name};
 use strata_proto::v1::runs_client::RunsClient;
 use strata_proto::v1::{
-    self, DeleteRunRequest, ExportWeightsRequest, GetLogsRequest, GetRunRequest, ListRunsRequest,
-    RunState, StartRunRequest, StopRunRequest, WatchRunRequest,
+    self, DeleteRunRequest, ExportFiguresRequest, ExportWeightsRequest, GetLogsRequest,
+    GetRunRequest, ListRunsRequest, RunState, StartRunRequest, StopRunRequest, WatchRunRequest,
 };
 use strata_proto::weights;
 
@@ -148,11 +148,19 @@ enum RunCommand {
     /// Forget a finished run (its run directory stays).
     Delete { id: i64 },
     /// Download the policy of the run's latest checkpoint (safetensors, names as the actors'
-    /// policy has them), verified against its checksum.
+    /// policy has them), verified against its checksum, and the run's figures beside it
+    /// (each layer's PNGs and, for MuJoCo runs, its skills' rendered frames).
     Export {
         id: i64,
         #[arg(long)]
         out: PathBuf,
+        /// Where the figures go, as DIR/layer-K/NAME (default: OUT's name without its
+        /// extension, plus `-figures`).
+        #[arg(long, value_name = "DIR", conflicts_with = "no_figures")]
+        figures: Option<PathBuf>,
+        /// The policy alone.
+        #[arg(long)]
+        no_figures: bool,
     },
 }
 
@@ -399,7 +407,12 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<En
                 false => println!("deleted run {id} (its run directory stays)"),
             }
         }
-        RunCommand::Export { id, out } => {
+        RunCommand::Export {
+            id,
+            out,
+            figures,
+            no_figures,
+        } => {
             let request = weights::WeightsRequest::Export(ExportWeightsRequest {
                 id,
                 layer: 0,
@@ -413,6 +426,16 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<En
             std::fs::write(&partial, &blob.bytes)
                 .and_then(|()| std::fs::rename(&partial, &out))
                 .with_context(|| format!("writing {}", out.display()))?;
+            let figures_dir = (!no_figures).then(|| {
+                figures.unwrap_or_else(|| {
+                    let stem = out.file_stem().unwrap_or_default().to_string_lossy();
+                    out.with_file_name(format!("{stem}-figures"))
+                })
+            });
+            let written = match &figures_dir {
+                Some(dir) => export_figures(client, id, dir).await?,
+                None => Vec::new(),
+            };
             let report = json!({
                 "id": id,
                 "path": out.display().to_string(),
@@ -420,20 +443,63 @@ async fn command(channel: Channel, command: RunCommand, json: bool) -> Result<En
                 "checksum": format!("{:016x}", blob.checksum),
                 "policy_version": blob.policy_version,
                 "epoch": blob.epoch,
+                "figures_dir": figures_dir.as_ref().map(|d| d.display().to_string()),
+                "figures": written,
             });
             match json {
                 true => println!("{report}"),
-                false => println!(
-                    "wrote the policy of run {id} (epoch {}, version {}, {} bytes) to {}",
-                    blob.epoch,
-                    blob.policy_version,
-                    blob.bytes.len(),
-                    out.display()
-                ),
+                false => {
+                    println!(
+                        "wrote the policy of run {id} (epoch {}, version {}, {} bytes) to {}",
+                        blob.epoch,
+                        blob.policy_version,
+                        blob.bytes.len(),
+                        out.display()
+                    );
+                    if let Some(dir) = &figures_dir {
+                        println!("and {} figures to {}", written.len(), dir.display());
+                    }
+                }
             }
         }
     }
     Ok(Ended::Finished)
+}
+
+/// Writes run `id`'s figures under `dir` as `layer-K/NAME`; the names written.
+async fn export_figures(
+    client: &mut RunsClient<Channel>,
+    id: i64,
+    dir: &std::path::Path,
+) -> Result<Vec<String>> {
+    let mut stream = client
+        .export_figures(ExportFiguresRequest { id, layer: 0 })
+        .await
+        .map_err(status)?
+        .into_inner();
+    let mut written = Vec::new();
+    while let Some(file) = stream.message().await.map_err(status)? {
+        // The names come from the coordinator: plain parts only, nothing outside `dir`.
+        let plain = file.name.split('/').all(|part| {
+            !part.is_empty()
+                && !part.starts_with('.')
+                && part
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+        });
+        if !plain {
+            bail!("the coordinator sent a figure named {:?}", file.name);
+        }
+        let name = format!("layer-{}/{}", file.layer, file.name);
+        let path = dir.join(&name);
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
+        }
+        std::fs::write(&path, &file.data).with_context(|| format!("writing {}", path.display()))?;
+        written.push(name);
+    }
+    Ok(written)
 }
 
 /// Follow the run's events: a progress bar over its epochs, other events as lines. Ends as

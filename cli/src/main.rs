@@ -143,9 +143,16 @@ enum EvalCommand {
         /// Start in this state (comma-separated) instead of the run's evaluation start.
         #[arg(long, allow_hyphen_values = true)]
         start: Option<String>,
-        /// Print JSON: {"layer", "z", "start", "part", "path": [[...], ...]}.
+        /// Print JSON: {"layer", "z", "start", "part", "path": [[...], ...]} (and "frames":
+        /// the files written).
         #[arg(long)]
         json: bool,
+        /// Render this many frames of the rollout, evenly spaced from start to end (MuJoCo
+        /// environments), into --frames-dir as frame-STEP.png.
+        #[arg(long, value_name = "N", requires = "frames_dir")]
+        frames: Option<usize>,
+        #[arg(long, value_name = "DIR", requires = "frames")]
+        frames_dir: Option<PathBuf>,
     },
 }
 
@@ -171,7 +178,12 @@ fn main() -> ExitCode {
             z,
             start,
             json,
-        }) => rollout(&run_dir, layer, &z, start.as_deref(), json).map(|()| Ended::Finished),
+            frames,
+            frames_dir,
+        }) => {
+            let frames = frames.zip(frames_dir);
+            rollout(&run_dir, layer, &z, start.as_deref(), frames, json).map(|()| Ended::Finished)
+        }
         Command::Eval(EvalCommand::Goals {
             run_dir,
             layer,
@@ -215,15 +227,36 @@ fn rollout(
     layer: Option<usize>,
     z: &str,
     start: Option<&str>,
+    frames: Option<(usize, PathBuf)>,
     json: bool,
 ) -> Result<()> {
     let z = numbers("--z", z)?;
     let start = start.map(|s| numbers("--start", s)).transpose()?;
     let path = strata_learner::explore::skill_path(run_dir, layer, &z, start.as_deref())
         .with_context(|| format!("rolling out a skill of {}", run_dir.display()))?;
+    let mut written = Vec::new();
+    if let Some((count, dir)) = &frames {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for (step, frame) in path
+            .frames(*count, (320, 240))
+            .context("rendering the rollout")?
+        {
+            let file = dir.join(format!("frame-{step:04}.png"));
+            std::fs::write(&file, frame.png()?)
+                .with_context(|| format!("writing {}", file.display()))?;
+            written.push(file.display().to_string());
+        }
+    }
     if json {
-        println!("{}", serde_json::to_string(&path)?);
+        let mut value = serde_json::to_value(&path)?;
+        if frames.is_some() {
+            value["frames"] = serde_json::json!(written);
+        }
+        println!("{value}");
         return Ok(());
+    }
+    if !written.is_empty() {
+        println!("{} frames written", written.len());
     }
     println!(
         "layer {}, z {:?}: {} base steps of {}",

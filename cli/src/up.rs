@@ -98,6 +98,7 @@ pub fn up(args: UpArgs) -> Result<process::Ended> {
         auth: args.auth()?,
         workers: args.workers,
         http: args.http,
+        explorer: Some(std::sync::Arc::new(crate::explore::RunExplorer)),
     };
     let data_dir = args.data_dir.display().to_string();
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;

@@ -5,9 +5,11 @@
 //! [`server`] is the `Runs` and `Members` gRPC services on top of both, [`http`] the
 //! dashboard and `/metrics` beside them, [`telemetry`] what `/metrics` counts; [`data_dir`]
 //! is where it keeps all that. It reads configs and frozen layers through `strata-core`, and links
-//! no MuJoCo, candle or shared memory.
+//! no MuJoCo, candle or shared memory: the skill explorer's rollouts come through
+//! [`explore::Explorer`], which the binaries supply.
 
 pub mod data_dir;
+pub mod explore;
 pub mod http;
 pub mod launcher;
 pub mod registry;

@@ -1619,6 +1619,77 @@ impl v1::runs_server::Runs for Coordinator {
             self.weights(req.id, req.layer, req.frozen).await?,
         ))
     }
+
+    type ExportFiguresStream = ReceiverStream<Result<v1::FigureFile, Status>>;
+
+    async fn export_figures(
+        &self,
+        request: Request<v1::ExportFiguresRequest>,
+    ) -> Result<Response<Self::ExportFiguresStream>, Status> {
+        let req = request.into_inner();
+        let files = self.run_files(req.id)?;
+        if req.layer > files.layers {
+            return Err(CoordinatorError::NoLayer {
+                run: req.id,
+                layer: req.layer,
+            }
+            .into());
+        }
+        let layers: Vec<u32> = match req.layer {
+            0 => (1..=files.layers).collect(),
+            k => vec![k],
+        };
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        tokio::task::spawn_blocking(move || {
+            for k in layers {
+                let dir = files.dir.layer(k as usize, files.layers as usize).figures();
+                for name in figure_names(&dir) {
+                    let file = match read_regular(&dir.join(&name), MAX_FIGURE_BYTES) {
+                        Ok(data) => Ok(v1::FigureFile {
+                            layer: k,
+                            name,
+                            data,
+                        }),
+                        Err(e) => Err(Status::data_loss(format!(
+                            "figure {name} of layer {k}: {e}"
+                        ))),
+                    };
+                    let failed = file.is_err();
+                    if tx.blocking_send(file).is_err() || failed {
+                        return;
+                    }
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+}
+
+/// The largest figure `ExportFigures` sends (one gRPC message, under tonic's 4 MiB).
+const MAX_FIGURE_BYTES: u64 = 3 << 20;
+
+/// The PNGs of a layer's figures folder and of its `skills/` folder (as `skills/NAME`),
+/// sorted; none when the folder is missing.
+fn figure_names(dir: &Path) -> Vec<String> {
+    let pngs = |sub: &str| -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(dir.join(sub))
+            .map(|entries| {
+                entries
+                    .flatten()
+                    .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+                    .filter_map(|e| e.file_name().to_str().map(String::from))
+                    .filter(|n| n.ends_with(".png"))
+                    .map(|n| match sub {
+                        "" => n,
+                        _ => format!("{sub}/{n}"),
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        names.sort();
+        names
+    };
+    [pngs(""), pngs("skills")].concat()
 }
 
 /// The policy tensors (`weights/actor.*`, without the `weights/` prefix: the names the
@@ -1912,6 +1983,9 @@ pub struct ServeOptions {
     /// Where to serve the dashboard and `/metrics` ([`crate::http`]), under the same token
     /// rules as gRPC.
     pub http: Option<SocketAddr>,
+    /// What rolls skills out for the dashboard's skill explorer (the binary that links the
+    /// environments gives one; without it the explorer answers UNIMPLEMENTED).
+    pub explorer: Option<Arc<dyn crate::explore::Explorer>>,
 }
 
 /// The addresses `serve` listens on.
@@ -2015,7 +2089,8 @@ pub async fn serve(
         }
     });
     let dashboard = http.map(|listener| {
-        let d = crate::http::Dashboard::new(coordinator.clone(), auth.token.clone());
+        let d = crate::http::Dashboard::new(coordinator.clone(), auth.token.clone())
+            .with_explorer(opts.explorer.clone());
         tokio::spawn(crate::http::serve(listener, d))
     });
     on_listening(Listening {

@@ -7,8 +7,10 @@
 use crate::run::{RunError, frozen_skills};
 use serde::Serialize;
 use std::path::Path;
-use strata_actor::env;
+use strata_actor::env::mujoco::render::{Frame, RenderError, Renderer};
+use strata_actor::env::{self, select};
 use strata_actor::rollout::{SkillRollouts, Starts};
+use strata_core::env::EnvConfig;
 use strata_core::{Config, Rng, RunDir, SkillPrior};
 
 const EXPLORE_STREAM: u64 = 601;
@@ -23,6 +25,46 @@ pub struct SkillPath {
     /// What each point of the path is (`eval.part`'s names).
     pub part: Vec<String>,
     pub path: Vec<Vec<f32>>,
+    /// The box the environment keeps its first part in (per coordinate), if it has one.
+    pub bounds: Option<Vec<(f32, f32)>>,
+    /// Its walls, `[x0, y0, x1, y1]` each.
+    pub walls: Vec<[f32; 4]>,
+    /// The environment's state at every point of the path (what frames are rendered of).
+    #[serde(skip)]
+    pub states: Vec<Vec<f64>>,
+    /// The environment the skill ran in.
+    #[serde(skip)]
+    pub env: EnvConfig,
+}
+
+impl SkillPath {
+    /// `count` rendered frames of the path, evenly spaced from its start to its end, each
+    /// with the base step it shows (MuJoCo environments only).
+    pub fn frames(
+        &self,
+        count: usize,
+        size: (u32, u32),
+    ) -> Result<Vec<(usize, Frame)>, RenderError> {
+        if count == 0 || self.states.is_empty() {
+            return Ok(Vec::new());
+        }
+        let last = self.states.len() - 1;
+        let mut steps: Vec<usize> = (0..count)
+            .map(|i| {
+                if count == 1 {
+                    last
+                } else {
+                    i * last / (count - 1)
+                }
+            })
+            .collect();
+        steps.dedup();
+        let mut renderer = Renderer::new(&self.env, size.0, size.1)?;
+        steps
+            .into_iter()
+            .map(|t| Ok((t, renderer.frame(&self.states[t])?)))
+            .collect()
+    }
 }
 
 /// `z` as layer `prior`'s policy takes it, or why it cannot be: its length, a value that is
@@ -96,11 +138,16 @@ pub fn skill_path(
     };
     let part = layer_config.coverage_selector()?;
     let rollouts = SkillRollouts::of_layer(&layer_config, &stack, top.policy(), &part);
-    let mut paths = rollouts.paths(
+    let (mut path, mut states) = (Vec::new(), Vec::new());
+    rollouts.visit(
         std::slice::from_ref(&z),
         Starts::States(std::slice::from_ref(&start)),
         None,
         &mut Rng::stream(config.seed, EXPLORE_STREAM + 1),
+        &mut |_, env| {
+            path.push(select(&part, env));
+            states.push(env.state());
+        },
     )?;
     let names = match &layer_config.eval.part {
         Some(spec) => spec.names().to_vec(),
@@ -116,7 +163,15 @@ pub fn skill_path(
         z,
         start,
         part: names,
-        path: paths.pop().unwrap_or_default(),
+        path,
+        bounds: env.bounds(),
+        walls: env
+            .walls()
+            .iter()
+            .map(|w| [w.x0, w.y0, w.x1, w.y1])
+            .collect(),
+        states,
+        env: config.env.clone(),
     })
 }
 

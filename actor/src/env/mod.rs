@@ -80,6 +80,11 @@ pub trait Environment: Send {
     fn walls(&self) -> Vec<Wall> {
         Vec::new()
     }
+    /// The MuJoCo data behind the environment, for rendering ([`mujoco::render`]); `None`
+    /// for the environments that are not MuJoCo scenes.
+    fn mujoco_data(&mut self) -> Option<&mut mujoco::MujocoData> {
+        None
+    }
 }
 
 /// The environment `config` describes.

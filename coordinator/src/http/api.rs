@@ -27,10 +27,12 @@ const POLICY: &str = "default-src 'self'; img-src 'self' data:; object-src 'none
                       frame-ancestors 'none'";
 /// The largest metrics.csv read at once.
 pub(super) const MAX_METRICS_BYTES: u64 = 256 << 20;
+/// Where a MuJoCo layer's per-skill frames are, under its figures.
+const SKILL_FRAMES: &str = "skills";
 /// The largest figure served.
 const MAX_FIGURE_BYTES: u64 = 64 << 20;
 
-type Params = Query<HashMap<String, String>>;
+pub(super) type Params = Query<HashMap<String, String>>;
 
 /// A run id from the path.
 pub(super) fn run_id(text: &str) -> Result<i64, ApiError> {
@@ -41,10 +43,10 @@ pub(super) fn run_id(text: &str) -> Result<i64, ApiError> {
 }
 
 /// Refuses query parameters other than `known`, and reads one as a number.
-struct Known<'a>(&'a HashMap<String, String>);
+pub(super) struct Known<'a>(pub(super) &'a HashMap<String, String>);
 
 impl Known<'_> {
-    fn only(&self, known: &[&str]) -> Result<&Self, ApiError> {
+    pub(super) fn only(&self, known: &[&str]) -> Result<&Self, ApiError> {
         match self.0.keys().find(|k| !known.contains(&k.as_str())) {
             Some(k) => Err(ApiError::invalid(
                 "query",
@@ -54,7 +56,7 @@ impl Known<'_> {
         }
     }
 
-    fn number<T: std::str::FromStr>(&self, key: &str) -> Result<Option<T>, ApiError> {
+    pub(super) fn number<T: std::str::FromStr>(&self, key: &str) -> Result<Option<T>, ApiError> {
         self.0
             .get(key)
             .map(|v| {
@@ -70,7 +72,7 @@ fn body<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     serde_json::from_slice(bytes).map_err(|e| ApiError::invalid("request body", e))
 }
 
-fn ok(value: Value) -> Response {
+pub(super) fn ok(value: Value) -> Response {
     axum::Json(value).into_response()
 }
 
@@ -200,24 +202,28 @@ async fn run_message(d: &Dashboard, id: i64) -> Result<v1::Run, ApiError> {
 }
 
 /// The run directory's files, read off the async threads.
-async fn files(d: &Dashboard, id: i64) -> Result<RunFiles, ApiError> {
+pub(super) async fn files(d: &Dashboard, id: i64) -> Result<RunFiles, ApiError> {
     Ok(d.coordinator.run_files(id)?)
 }
 
 /// A layer's figures (the file names present) and checkpoints (epoch and checksums).
 fn layer_json(k: u32, dir: &LayerDir) -> Value {
-    let figures: Vec<String> = std::fs::read_dir(dir.figures())
-        .map(|entries| {
-            let mut names: Vec<String> = entries
-                .flatten()
-                .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
-                .filter_map(|e| e.file_name().to_str().map(String::from))
-                .filter(|n| figure_kind(n).is_some())
-                .collect();
-            names.sort();
-            names
-        })
-        .unwrap_or_default();
+    let figures_in = |folder: PathBuf| -> Vec<String> {
+        std::fs::read_dir(folder)
+            .map(|entries| {
+                let mut names: Vec<String> = entries
+                    .flatten()
+                    .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+                    .filter_map(|e| e.file_name().to_str().map(String::from))
+                    .filter(|n| figure_kind(n).is_some())
+                    .collect();
+                names.sort();
+                names
+            })
+            .unwrap_or_default()
+    };
+    let figures = figures_in(dir.figures());
+    let skill_frames = figures_in(dir.figures().join(SKILL_FRAMES));
     let checkpoints = dir.checkpoints();
     let mut epochs: Vec<usize> = std::fs::read_dir(checkpoints.root())
         .map(|entries| {
@@ -240,7 +246,17 @@ fn layer_json(k: u32, dir: &LayerDir) -> Value {
             json!({"epoch": epoch, "latest": latest == Some(epoch), "checksums": sums})
         })
         .collect();
-    json!({"layer": k, "figures": figures, "checkpoints": checkpoints})
+    json!({"layer": k, "figures": figures, "skill_frames": skill_frames, "checkpoints": checkpoints})
+}
+
+fn skills_json(prior: strata_core::SkillPrior) -> Value {
+    use strata_core::SkillPrior::*;
+    let kind = match prior {
+        Continuous { .. } => "continuous",
+        Sphere { .. } => "sphere",
+        Discrete { .. } => "discrete",
+    };
+    json!({"kind": kind, "dim": prior.input_dim()})
 }
 
 pub async fn get_run(
@@ -256,9 +272,17 @@ pub async fn get_run(
         layers,
         ..
     } = files;
+    // The explorer's sliders follow each layer's skill prior.
+    let parsed = strata_core::Config::from_toml(&config, &[]).ok();
     let details = tokio::task::spawn_blocking(move || {
         let layers: Vec<Value> = (1..=layers)
-            .map(|k| layer_json(k, &dir.layer(k as usize, layers as usize)))
+            .map(|k| {
+                let mut layer = layer_json(k, &dir.layer(k as usize, layers as usize));
+                if let Some(c) = &parsed {
+                    layer["skills"] = skills_json(c.layer(k as usize).skills.prior());
+                }
+                layer
+            })
             .collect();
         let provenance = strata_core::fs::read_regular_text(&dir.provenance(), 1 << 20)
             .ok()
@@ -472,7 +496,25 @@ pub async fn figure(
     State(d): State<Dashboard>,
     Path((id, layer, name)): Path<(String, String, String)>,
 ) -> Result<Response, ApiError> {
-    let id = run_id(&id)?;
+    figure_file(&d, &id, &layer, None, name).await
+}
+
+/// One skill's rendered frames (`figures/skills/`), written for MuJoCo runs.
+pub async fn skill_frames(
+    State(d): State<Dashboard>,
+    Path((id, layer, name)): Path<(String, String, String)>,
+) -> Result<Response, ApiError> {
+    figure_file(&d, &id, &layer, Some(SKILL_FRAMES), name).await
+}
+
+async fn figure_file(
+    d: &Dashboard,
+    id: &str,
+    layer: &str,
+    sub: Option<&str>,
+    name: String,
+) -> Result<Response, ApiError> {
+    let id = run_id(id)?;
     let layer = layer
         .parse::<u32>()
         .map_err(|_| ApiError::invalid("layer", format!("{layer:?} is not a number")))?;
@@ -480,9 +522,13 @@ pub async fn figure(
     let kind = figure_kind(&name).ok_or_else(|| {
         ApiError::invalid("figure", format!("{name:?} is not a figure's file name"))
     })?;
-    let files = files(&d, id).await?;
+    let files = files(d, id).await?;
     let (k, dir) = layer_of(id, &files, Some(layer))?;
-    let path: PathBuf = dir.figures().join(&name);
+    let folder = match sub {
+        Some(sub) => dir.figures().join(sub),
+        None => dir.figures(),
+    };
+    let path: PathBuf = folder.join(&name);
     let bytes =
         tokio::task::spawn_blocking(move || strata_core::fs::read_regular(&path, MAX_FIGURE_BYTES))
             .await

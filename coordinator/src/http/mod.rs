@@ -14,7 +14,9 @@
 //! GET    /api/runs/ID/events?after=N          GET /api/runs/ID/logs?role=&tail=
 //! GET    /api/runs/ID/metrics?layer=K&after=E a layer's metrics.csv, as columns
 //! GET    /api/runs/ID/stream                  server-sent events: run, metrics, event
-//! GET    /api/runs/ID/layers/K/figures/NAME   a figure's bytes
+//! GET    /api/runs/ID/layers/K/figures/NAME   a figure's bytes (skills/NAME: a skill's frames)
+//! GET    /api/runs/ID/rollout?layer=K&z=a,b   one frozen skill's path (&start=s1,s2,..: from
+//!                                             that state; &frames=N: N rendered frames)
 //! GET    /api/configs/default                 the built-in default config (nav2d)
 //! POST   /api/login                           {"token"}: a cookie for the browser
 //! GET    /metrics                             Prometheus text format
@@ -24,8 +26,10 @@
 //! login wants `Authorization: Bearer TOKEN` or the login's cookie.
 
 mod api;
+mod explore;
 mod stream;
 
+use crate::explore::Explorer;
 use crate::server::Coordinator;
 use crate::telemetry::Telemetry;
 use axum::Router;
@@ -47,6 +51,9 @@ pub struct Dashboard {
     coordinator: Coordinator,
     token: Option<Token>,
     telemetry: Arc<Telemetry>,
+    explorer: Option<Arc<dyn Explorer>>,
+    /// One rollout at a time: each takes a core (and a renderer) for a while.
+    rollouts: Arc<tokio::sync::Semaphore>,
 }
 
 impl Dashboard {
@@ -56,7 +63,15 @@ impl Dashboard {
             coordinator,
             token,
             telemetry,
+            explorer: None,
+            rollouts: Arc::new(tokio::sync::Semaphore::new(1)),
         }
+    }
+
+    /// The skill explorer's rollouts come from `explorer`.
+    pub fn with_explorer(mut self, explorer: Option<Arc<dyn Explorer>>) -> Self {
+        self.explorer = explorer;
+        self
     }
 
     /// Whether a request carries the token (always, without one).
@@ -96,6 +111,11 @@ impl Dashboard {
                 "/api/runs/{id}/layers/{layer}/figures/{name}",
                 get(api::figure),
             )
+            .route(
+                "/api/runs/{id}/layers/{layer}/figures/skills/{name}",
+                get(api::skill_frames),
+            )
+            .route("/api/runs/{id}/rollout", get(explore::rollout))
             .route("/metrics", get(api::prometheus))
             .route_layer(middleware::from_fn_with_state(self.clone(), count))
             .fallback(unmatched)

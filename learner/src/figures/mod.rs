@@ -8,6 +8,7 @@ use crate::eval::{Evaluator, Paths};
 use crate::learner::Learner;
 use canvas::{BLACK, Canvas, GREY, LIGHT, Panel, diverging, fmt, hue};
 use std::path::{Path, PathBuf};
+use strata_actor::env::mujoco::render::{Frame, RenderError, Renderer};
 use strata_actor::rollout::{RolloutError, SkillRollouts, Starts};
 use strata_actor::state_norm::normalise;
 use strata_actor::{EnvError, env};
@@ -34,6 +35,8 @@ pub enum FigureError {
     Rollout(#[from] RolloutError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
+    #[error(transparent)]
+    Render(#[from] RenderError),
 }
 
 const FIGURE_STREAM: u64 = 201;
@@ -168,6 +171,7 @@ pub fn write_all(
         ),
     );
     c.save(&layer.figure(Figure::Skills))?;
+    skill_frames(layer, config, &rollouts, &skills, evaluator)?;
 
     // Coverage: evaluation rollouts of the skills beside a uniformly random policy.
     let mut c = Canvas::new(1300, 700);
@@ -202,6 +206,57 @@ pub fn write_all(
 
     discriminator_map(layer, config, learner, extent, &walls)?;
     curves(&layer.figure(Figure::Curves), rows)
+}
+
+/// Skills whose rendered frames a MuJoCo layer writes, and frames per skill.
+const FRAMED_SKILLS: usize = 8;
+const FRAMES_PER_SKILL: usize = 6;
+
+/// `figures/skills/skill-NN.png`: for a MuJoCo environment, a strip of frames of each of the
+/// first skills (mean actions from the evaluation start), left to right from start to end.
+/// Without an offscreen renderer (no EGL) the layer goes on without them, and says so.
+fn skill_frames(
+    layer: &LayerDir,
+    config: &Config,
+    rollouts: &SkillRollouts,
+    skills: &[Vec<f32>],
+    evaluator: &Evaluator,
+) -> Result<(), FigureError> {
+    let mut renderer = match Renderer::new(&config.env, 240, 180) {
+        Ok(r) => r,
+        Err(RenderError::NotMujoco(_)) => return Ok(()),
+        Err(e) => {
+            tracing::warn!("no rendered skill frames: {e}");
+            return Ok(());
+        }
+    };
+    let skills = &skills[..skills.len().min(FRAMED_SKILLS)];
+    let mut states: Vec<Vec<Vec<f64>>> = vec![Vec::new(); skills.len()];
+    rollouts.visit(
+        skills,
+        Starts::Reset(&mut Rng::stream(config.seed, FIGURE_STREAM + 2)),
+        None,
+        &mut evaluator.lower_rng(),
+        &mut |i, env| states[i].push(env.state()),
+    )?;
+    let dir = layer.figures().join("skills");
+    std::fs::create_dir_all(&dir).map_err(|source| FigureError::Io {
+        path: dir.clone(),
+        source,
+    })?;
+    for (i, path) in states.iter().enumerate() {
+        let last = path.len().saturating_sub(1);
+        let frames = (0..FRAMES_PER_SKILL)
+            .map(|j| renderer.frame(&path[j * last / (FRAMES_PER_SKILL - 1)]))
+            .collect::<Result<Vec<_>, _>>()?;
+        let Some(strip) = Frame::strip(&frames) else {
+            continue;
+        };
+        let file = dir.join(format!("skill-{i:02}.png"));
+        std::fs::write(&file, strip.png()?)
+            .map_err(|source| FigureError::Io { path: file, source })?;
+    }
+    Ok(())
 }
 
 fn skill_colour(prior: SkillPrior, z: &[f32], i: usize, n: usize) -> canvas::Rgb {

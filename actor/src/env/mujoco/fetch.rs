@@ -269,6 +269,10 @@ fn mat2euler(m: &[f64; 9]) -> [f64; 3] {
 }
 
 impl Environment for Fetch {
+    fn mujoco_data(&mut self) -> Option<&mut super::MujocoData> {
+        Some(&mut self.sim.data)
+    }
+
     fn obs_dim(&self) -> usize {
         self.task.obs_dim()
     }

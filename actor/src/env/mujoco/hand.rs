@@ -110,6 +110,10 @@ impl HandReach {
 }
 
 impl Environment for HandReach {
+    fn mujoco_data(&mut self) -> Option<&mut super::MujocoData> {
+        Some(&mut self.sim.data)
+    }
+
     fn obs_dim(&self) -> usize {
         Self::OBS_DIM
     }

@@ -66,6 +66,10 @@ impl Locomotion {
 }
 
 impl Environment for Locomotion {
+    fn mujoco_data(&mut self) -> Option<&mut super::MujocoData> {
+        Some(&mut self.sim.data)
+    }
+
     fn obs_dim(&self) -> usize {
         match self.body {
             Body::Ant { contact_forces } => Self::ant_obs_dim(contact_forces),

@@ -9,6 +9,7 @@
 mod fetch;
 mod hand;
 mod locomotion;
+pub mod render;
 
 pub use fetch::Fetch;
 pub use hand::HandReach;
@@ -92,10 +93,13 @@ pub(crate) fn load_model(assets: Assets, file: &str) -> Result<MjModel, EnvError
     MjModel::from_xml(&path).map_err(|source| EnvError::ModelLoad { path, source })
 }
 
+/// A simulation's data, with the model it shares.
+pub type MujocoData = MjData<Arc<MjModel>>;
+
 /// One simulation: a model and its data, plus
 /// the bookkeeping every environment needs.
 pub(crate) struct Sim {
-    pub data: MjData<Arc<MjModel>>,
+    pub data: MujocoData,
     substeps: usize,
     /// MuJoCo's count of bad-state warnings when the episode started (see [`Sim::diverged`]).
     bad_states: i32,

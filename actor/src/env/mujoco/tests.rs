@@ -354,3 +354,58 @@ fn environment_threads_do_not_change_what_is_collected() {
     assert_eq!(collect(2), one);
     assert_eq!(collect(3), one);
 }
+
+#[test]
+fn a_rendered_fetch_frame_shows_the_arm_moving() {
+    use super::render::{Frame, Renderer};
+    let config = EnvConfig::FetchPush(FetchConfig::default());
+    let mut renderer = Renderer::new(&config, 240, 180).unwrap();
+    let mut env = fetch(FetchTask::Push);
+    env.reset(&mut Rng::new(3));
+    let before = env.state();
+    // A skill that moves: the gripper pushed forward and to the side for 10 steps.
+    for _ in 0..10 {
+        env.step(&[1.0, 0.6, 0.0, 0.0]);
+    }
+    let after = env.state();
+    let (a, b) = (
+        renderer.frame(&before).unwrap(),
+        renderer.frame(&after).unwrap(),
+    );
+    assert_eq!((a.width, a.height, a.rgb.len()), (240, 180, 240 * 180 * 3));
+    // Not blank: many colours, and light and dark (the table, the arm, the floor).
+    let colours: std::collections::HashSet<&[u8]> = a.rgb.chunks(3).collect();
+    assert!(colours.len() > 200, "{} colours", colours.len());
+    let luma: Vec<u32> = a
+        .rgb
+        .chunks(3)
+        .map(|p| p.iter().map(|&c| c as u32).sum())
+        .collect();
+    let (lo, hi) = (luma.iter().min().unwrap(), luma.iter().max().unwrap());
+    assert!(hi - lo > 300, "brightness from {lo} to {hi}");
+    // The arm moved: a part of the picture changed, not all of it.
+    let changed = a
+        .rgb
+        .chunks(3)
+        .zip(b.rgb.chunks(3))
+        .filter(|(p, q)| p.iter().zip(q.iter()).any(|(x, y)| x.abs_diff(*y) > 24))
+        .count() as f64
+        / (240.0 * 180.0);
+    assert!(
+        (0.005..0.5).contains(&changed),
+        "{:.1} % of the pixels changed",
+        100.0 * changed
+    );
+    assert_eq!(
+        renderer.frame(&before).unwrap(),
+        a,
+        "the same state draws the same frame"
+    );
+    let strip = Frame::strip(&[a, b]).unwrap();
+    assert_eq!((strip.width, strip.height), (480, 180));
+    let png = strip.png().unwrap();
+    assert!(png.starts_with(b"\x89PNG"));
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/render");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("fetch-push-moving.png"), png).unwrap();
+}

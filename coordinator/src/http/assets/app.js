@@ -1,5 +1,5 @@
-// The strata dashboard: runs, a run's live curves, figures and files, and a comparison of
-// runs. Plain DOM and SVG; everything comes from the coordinator's JSON API.
+// The strata dashboard: runs, a run's live curves, figures and files, a skill explorer, and
+// a comparison of runs. Plain DOM and SVG; everything comes from the coordinator's JSON API.
 "use strict";
 
 const main = document.getElementById("main");
@@ -255,7 +255,8 @@ async function runPage(id) {
   const title = el("span"), state = el("span", { class: "state" }), progress = el("span");
   const stop = el("button", { id: "stop-run", onclick: () => post(`/api/runs/${id}/stop`).catch((e) => showError(progress, e)) }, "Stop");
   head.append(el("h2", {}, title, " ", state), el("p", {}, progress), stop, " ",
-    el("a", { href: `#/compare?runs=${id}` }, "compare"));
+    el("a", { href: `#/compare?runs=${id}` }, "compare"), " ",
+    el("a", { href: `#/runs/${id}/explore`, id: "explore-link" }, "explore skills"));
   const drawHead = () => {
     title.textContent = `Run ${run.id}: ${run.name}`;
     state.textContent = run.state;
@@ -285,6 +286,8 @@ async function runPage(id) {
   const files = detail.layers.map((l) => el("div", { class: "card" },
     el("h2", {}, `Layer ${l.layer}`),
     el("div", { class: "figures" }, l.figures.map((f) => el("img", { src: `/api/runs/${id}/layers/${l.layer}/figures/${f}`, alt: f, title: f }))),
+    (l.skill_frames || []).length ? el("div", { class: "frames" }, el("p", {}, "rendered skills"),
+      l.skill_frames.map((f) => el("img", { src: `/api/runs/${id}/layers/${l.layer}/figures/skills/${f}`, alt: f, title: f }))) : "",
     l.checkpoints.length ? el("table", {}, el("tr", {}, el("th", {}, "checkpoint"), el("th", {}, "checksums")),
       l.checkpoints.map((c) => el("tr", {}, el("td", {}, `epoch ${c.epoch}${c.latest ? " (latest)" : ""}`),
         el("td", {}, c.checksums ? Object.entries(c.checksums).map(([f, s]) => `${f} ${s}`).join(", ") : "")))) : ""));
@@ -319,6 +322,136 @@ async function runPage(id) {
   tail();
   const timer = setInterval(tail, 5000);
   cleanup.push(() => source.close(), () => clearInterval(timer));
+}
+
+// ---- the skill explorer ---------------------------------------------------------------
+
+// An SVG of skill paths (the first two coordinates of each point): the latest in colour,
+// the earlier ones grey, the start a dot.
+function pathPlot(paths, part, bounds, walls) {
+  const W = 420, H = 420, P = 24;
+  let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+  const take = (x, y) => { x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y); };
+  for (const p of paths) for (const [x, y] of p) take(x, y);
+  // The environment's box, when it has one: every path in the same frame.
+  if (bounds && bounds.length >= 2) { take(bounds[0][0], bounds[1][0]); take(bounds[0][1], bounds[1][1]); }
+  const span = Math.max(x1 - x0, y1 - y0, 1e-3);
+  const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+  const px = (x) => P + ((x - cx) / span + 0.5) * (W - 2 * P);
+  const py = (y) => H - P - ((y - cy) / span + 0.5) * (H - 2 * P);
+  const ns = "http://www.w3.org/2000/svg";
+  const svg = document.createElementNS(ns, "svg");
+  svg.setAttribute("id", "skill-path");
+  svg.setAttribute("width", W); svg.setAttribute("height", H);
+  const add = (tag, attrs, text) => {
+    const e = document.createElementNS(ns, tag);
+    for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+    if (text !== undefined) e.textContent = text;
+    svg.append(e);
+    return e;
+  };
+  add("rect", { x: 0, y: 0, width: W, height: H, fill: "#fafafa", stroke: "#ddd" });
+  add("text", { x: P, y: 14, class: "title" }, `${part.join("+")}: ${tickLabel(span)} across`);
+  if (bounds && bounds.length >= 2) {
+    add("rect", { x: px(bounds[0][0]), y: py(bounds[1][1]), width: px(bounds[0][1]) - px(bounds[0][0]),
+      height: py(bounds[1][0]) - py(bounds[1][1]), fill: "none", stroke: "#888" });
+  }
+  for (const [wx0, wy0, wx1, wy1] of walls || []) {
+    add("line", { x1: px(wx0), y1: py(wy0), x2: px(wx1), y2: py(wy1), stroke: "#1d2330", "stroke-width": 3 });
+  }
+  paths.forEach((p, i) => {
+    const latest = i === paths.length - 1;
+    const d = p.map(([x, y], j) => `${j ? "L" : "M"}${px(x).toFixed(1)},${py(y).toFixed(1)}`).join("");
+    const line = add("path", { d, fill: "none", stroke: latest ? COLORS[1] : "#bbb", "stroke-width": latest ? 2 : 1 });
+    if (latest) {
+      line.setAttribute("class", "latest");
+      // The path's points exactly, for anyone (a test) comparing it with `strata eval rollout`.
+      line.setAttribute("data-path", JSON.stringify(p));
+      add("circle", { cx: px(p[0][0]), cy: py(p[0][1]), r: 4, fill: COLORS[0] });
+    }
+  });
+  return svg;
+}
+
+async function explorePage(id, query) {
+  const detail = await api(`/api/runs/${id}`);
+  const frozen = detail.run.frozen.map((f) => f.layer);
+  const msg = el("div", { id: "explore-message" });
+  const layer = el("select", { id: "explore-layer" }, frozen.map((k) => el("option", { value: k }, `layer ${k}`)));
+  if (query.get("layer")) layer.value = query.get("layer");
+  const zText = el("input", { type: "text", id: "explore-z", size: 40 });
+  const start = el("input", { type: "text", id: "explore-start", size: 40, placeholder: "the run's evaluation start" });
+  const sliders = el("div", { id: "explore-sliders" });
+  const out = el("div", { id: "explore-out" });
+  const frames = el("div", { id: "explore-frames" });
+  const paths = [];
+  let player = null;
+  // Typing z moves the sliders that can show it.
+  zText.addEventListener("input", () => {
+    const z = zText.value.split(",").map(Number);
+    sliders.querySelectorAll("input[type=range]").forEach((s, i) => { if (Number.isFinite(z[i])) s.value = z[i]; });
+  });
+  const setSliders = () => {
+    const info = detail.layers.find((l) => String(l.layer) === layer.value);
+    const skills = info && info.skills ? info.skills : { kind: "continuous", dim: 2 };
+    const discrete = skills.kind === "discrete";
+    const values = Array.from({ length: skills.dim }, (_, i) => discrete ? (i ? 0 : 1) : (i ? 0 : 0.5));
+    zText.value = values.join(",");
+    sliders.replaceChildren(...values.map((v, i) => {
+      const s = el("input", { type: "range", min: discrete ? 0 : -1, max: 1, step: discrete ? 1 : 0.05, value: v, "data-dim": i });
+      s.addEventListener("input", () => {
+        const z = zText.value.split(",");
+        if (discrete) { z.fill("0"); z[i] = "1"; } else z[i] = s.value;
+        zText.value = z.join(",");
+      });
+      return el("label", {}, `z${i} `, s);
+    }));
+  };
+  const rollout = async () => {
+    msg.replaceChildren();
+    const q = new URLSearchParams({ layer: layer.value, z: zText.value.trim(), frames: 16 });
+    if (start.value.trim()) q.set("start", start.value.trim());
+    try {
+      out.dataset.state = "rolling";
+      const r = await api(`/api/runs/${id}/rollout?${q}`);
+      paths.push(r.path);
+      if (paths.length > 8) paths.shift();
+      out.replaceChildren(pathPlot(paths, r.part, r.bounds, r.walls),
+        el("p", { class: "muted" }, `layer ${r.layer}, z = (${r.z.map((v) => fmt(v)).join(", ")}), ${r.path.length - 1} base steps`));
+      if (player) clearInterval(player);
+      if (r.frames.length) {
+        const img = el("img", { id: "explore-frame", src: r.frames[0], width: 320, height: 240 });
+        const caption = el("p", { class: "muted" });
+        let i = 0;
+        const show = () => { img.src = r.frames[i]; caption.textContent = `base step ${r.frame_steps[i]}`; i = (i + 1) % r.frames.length; };
+        show();
+        player = setInterval(show, 250);
+        frames.replaceChildren(img, caption);
+      } else frames.replaceChildren();
+      out.dataset.state = "done";
+    } catch (e) {
+      out.dataset.state = "error";
+      showError(msg, e);
+    }
+  };
+  cleanup.push(() => { if (player) clearInterval(player); });
+  layer.addEventListener("change", setSliders);
+  setSliders();
+  // A link can name the skill (`#/runs/ID/explore?layer=K&z=a,b&start=..`): it rolls out at once.
+  if (query.get("start")) start.value = query.get("start");
+  if (query.get("z")) {
+    zText.value = query.get("z");
+    zText.dispatchEvent(new Event("input"));
+    rollout();
+  }
+  main.replaceChildren(
+    el("h2", {}, el("a", { href: `#/runs/${id}` }, `Run ${id}: ${detail.run.name}`), ": skill explorer"),
+    frozen.length ? el("div", { class: "card" },
+      el("p", {}, el("label", {}, "layer ", layer), " ", el("label", {}, "z ", zText)), sliders,
+      el("p", {}, el("label", {}, "start state ", start)),
+      el("button", { id: "explore-go", onclick: rollout }, "Roll out"), msg)
+      : el("p", { class: "muted" }, "No layer of this run is frozen yet: the explorer rolls out finished layers."),
+    el("div", { class: "row" }, out, frames));
 }
 
 async function comparePage(query) {
@@ -368,7 +501,8 @@ async function route() {
   const query = new URLSearchParams(q || "");
   const parts = path.split("/").filter((p) => p);
   try {
-    if (parts[0] === "runs" && parts[1]) await runPage(parts[1]);
+    if (parts[0] === "runs" && parts[1] && parts[2] === "explore") await explorePage(parts[1], query);
+    else if (parts[0] === "runs" && parts[1]) await runPage(parts[1]);
     else if (parts[0] === "compare") await comparePage(query);
     else await runsPage();
   } catch (e) {
