@@ -19,12 +19,8 @@ fn screenshots() -> PathBuf {
     dir
 }
 
-/// The most points any curve of the run page holds.
-const POINTS: &str = "return Math.max(0, ...[...document.querySelectorAll('svg.plot path[data-points]')]\
-                      .map(p => Number(p.dataset.points)));";
-
-#[test]
-fn a_run_started_from_the_page_draws_growing_curves_and_stops_from_the_page() {
+/// A coordinator with the dashboard on a free port, and the dashboard's address.
+fn dashboard() -> (tempfile::TempDir, Coordinator, String) {
     let data = tempfile::tempdir().unwrap();
     let c = Coordinator::start_with(
         STRATA,
@@ -33,6 +29,16 @@ fn a_run_started_from_the_page_draws_growing_curves_and_stops_from_the_page() {
         &["--http", "127.0.0.1:0"],
     );
     let addr = c.http.clone().unwrap();
+    (data, c, addr)
+}
+
+/// The most points any curve of the run page holds.
+const POINTS: &str = "return Math.max(0, ...[...document.querySelectorAll('svg.plot path[data-points]')]\
+                      .map(p => Number(p.dataset.points)));";
+
+#[test]
+fn a_run_started_from_the_page_draws_growing_curves_and_stops_from_the_page() {
+    let (_data, c, addr) = dashboard();
     let browser = Browser::start();
     browser.goto(&format!("http://{addr}/#/"));
     browser.wait_for(
@@ -140,14 +146,7 @@ const DRAWN: &str = "const p = document.querySelector('#skill-path path.latest')
 
 #[test]
 fn the_skill_explorer_draws_the_path_strata_eval_rolls_out() {
-    let data = tempfile::tempdir().unwrap();
-    let c = Coordinator::start_with(
-        STRATA,
-        data.path(),
-        "127.0.0.1:0",
-        &["--http", "127.0.0.1:0"],
-    );
-    let addr = c.http.clone().unwrap();
+    let (_data, c, addr) = dashboard();
     let config = http::get(&addr, "/api/configs/default").text();
     let started = http::post_json(
         &addr,
@@ -248,6 +247,37 @@ fn the_skill_explorer_draws_the_path_strata_eval_rolls_out() {
     );
     assert!(same(&linked, &eval_rollout("0.8,-0.6")), "{linked}");
     let last = linked;
+
+    // A layer that is not there, a run that is not there: the page says so.
+    browser.goto(&format!(
+        "http://{addr}/?layer#/runs/{id}/explore?layer=3&z=0.8,-0.6"
+    ));
+    let said = browser.wait_for(
+        "the missing layer named",
+        30,
+        "const e = document.querySelector('#explore-message .error'); return e && e.textContent;",
+    );
+    assert!(
+        said.as_str()
+            .unwrap()
+            .contains("layer 3 is not a frozen layer"),
+        "{said}"
+    );
+    browser.goto(&format!("http://{addr}/?run#/runs/999/explore"));
+    let said = browser.wait_for(
+        "the missing run named",
+        30,
+        "const e = document.querySelector('main .error'); return e && e.textContent;",
+    );
+    assert!(said.as_str().unwrap().contains("NOT_FOUND"), "{said}");
+    browser.goto(&format!(
+        "http://{addr}/?again#/runs/{id}/explore?layer=1&z=0.8,-0.6"
+    ));
+    browser.wait_for(
+        "the linked skill again",
+        60,
+        &format!("return (() => {{ {DRAWN} }})();"),
+    );
 
     // A malformed z: the page says what is wrong, and the drawn path stays.
     browser.type_into("#explore-z", "0.5,abc");

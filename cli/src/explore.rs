@@ -13,7 +13,7 @@ pub struct RunExplorer;
 impl Explorer for RunExplorer {
     fn rollout(&self, run_dir: &Path, request: &RolloutRequest) -> Result<Rollout, ExploreError> {
         let _span = tracing::info_span!("explore", run_dir = %run_dir.display()).entered();
-        let path = skill_path(run_dir, request.layer, &request.z, request.start.as_deref())
+        let rolled = skill_path(run_dir, request.layer, &request.z, request.start.as_deref())
             .map_err(|e| match e {
                 RunError::Layer(m) => ExploreError::Invalid(m),
                 RunError::NotARun(_) => ExploreError::NotFound(e.to_string()),
@@ -21,7 +21,7 @@ impl Explorer for RunExplorer {
             })?;
         let failed = |e: RenderError| ExploreError::Failed(e.to_string());
         // The page asks every run for frames; nav and maze paths are drawn instead.
-        let frames = match path.frames(request.frames, request.size) {
+        let frames = match rolled.frames(request.frames, request.size) {
             Err(RenderError::NotMujoco(_)) => Vec::new(),
             frames => frames.map_err(failed)?,
         };
@@ -31,13 +31,7 @@ impl Explorer for RunExplorer {
             .collect::<Result<_, _>>()
             .map_err(failed)?;
         Ok(Rollout {
-            layer: path.layer,
-            z: path.z,
-            start: path.start,
-            part: path.part,
-            path: path.path,
-            bounds: path.bounds,
-            walls: path.walls,
+            path: rolled.path,
             frame_steps: frames.iter().map(|(t, _)| *t).collect(),
             frames: pngs,
         })

@@ -232,12 +232,12 @@ fn rollout(
 ) -> Result<()> {
     let z = numbers("--z", z)?;
     let start = start.map(|s| numbers("--start", s)).transpose()?;
-    let path = strata_learner::explore::skill_path(run_dir, layer, &z, start.as_deref())
+    let rolled = strata_learner::explore::skill_path(run_dir, layer, &z, start.as_deref())
         .with_context(|| format!("rolling out a skill of {}", run_dir.display()))?;
     let mut written = Vec::new();
     if let Some((count, dir)) = &frames {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        for (step, frame) in path
+        for (step, frame) in rolled
             .frames(*count, (320, 240))
             .context("rendering the rollout")?
         {
@@ -247,6 +247,7 @@ fn rollout(
             written.push(file.display().to_string());
         }
     }
+    let path = rolled.path;
     if json {
         let mut value = serde_json::to_value(&path)?;
         if frames.is_some() {

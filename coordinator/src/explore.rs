@@ -4,6 +4,7 @@
 
 use serde::Serialize;
 use std::path::Path;
+use strata_core::SkillPath;
 
 /// One rollout to make.
 #[derive(Clone, Debug, PartialEq)]
@@ -21,20 +22,11 @@ pub struct RolloutRequest {
     pub size: (u32, u32),
 }
 
-/// The rollout: the path of the run's coverage part, start included, and rendered frames.
+/// The rollout: the path of the run's coverage part, and rendered frames.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Rollout {
-    pub layer: usize,
-    /// The skill as the policy got it (a sphere skill scaled to unit length).
-    pub z: Vec<f32>,
-    pub start: Vec<f64>,
-    /// What each point of the path is (`eval.part`'s names).
-    pub part: Vec<String>,
-    pub path: Vec<Vec<f32>>,
-    /// The box the environment keeps the path's part in, per coordinate, if it has one.
-    pub bounds: Option<Vec<(f32, f32)>>,
-    /// Walls to draw, `[x0, y0, x1, y1]` each.
-    pub walls: Vec<[f32; 4]>,
+    #[serde(flatten)]
+    pub path: SkillPath,
     /// The base step each frame shows.
     pub frame_steps: Vec<usize>,
     /// PNG files.

@@ -22,7 +22,7 @@ pub use env::{EnvConfig, EnvKind};
 pub use metrics::EpochMetrics;
 pub use rng::Rng;
 pub use run_dir::{LayerDir, RunDir};
-pub use skill::SkillPrior;
+pub use skill::{SkillPath, SkillPrior};
 pub use summary::{LayerSummary, Summary};
 
 /// Exit codes of `strata` and the run processes: scripts and the coordinator tell a finished

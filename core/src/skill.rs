@@ -5,6 +5,25 @@
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
+/// One frozen skill's rollout as `strata eval rollout` prints it and the dashboard's skill
+/// explorer draws it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkillPath {
+    pub layer: usize,
+    /// The skill as the policy got it (a sphere skill scaled to unit length).
+    pub z: Vec<f32>,
+    /// The start state.
+    pub start: Vec<f64>,
+    /// What each point of the path is (`eval.part`'s names).
+    pub part: Vec<String>,
+    /// The part at every base state, start included.
+    pub path: Vec<Vec<f32>>,
+    /// The box the environment keeps its first part in (per coordinate), if it has one.
+    pub bounds: Option<Vec<(f32, f32)>>,
+    /// Its walls, `[x0, y0, x1, y1]` each.
+    pub walls: Vec<[f32; 4]>,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum SkillPrior {

@@ -5,39 +5,26 @@
 //! so that the same `z` always draws the same path.
 
 use crate::run::{RunError, frozen_skills};
-use serde::Serialize;
 use std::path::Path;
 use strata_actor::env::mujoco::render::{Frame, RenderError, Renderer};
 use strata_actor::env::{self, select};
 use strata_actor::rollout::{SkillRollouts, Starts};
 use strata_core::env::EnvConfig;
-use strata_core::{Config, Rng, RunDir, SkillPrior};
+use strata_core::{Config, Rng, RunDir, SkillPath, SkillPrior};
 
 const EXPLORE_STREAM: u64 = 601;
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct SkillPath {
-    pub layer: usize,
-    /// The skill as the policy got it (a sphere skill scaled to unit length).
-    pub z: Vec<f32>,
-    /// The start state.
-    pub start: Vec<f64>,
-    /// What each point of the path is (`eval.part`'s names).
-    pub part: Vec<String>,
-    pub path: Vec<Vec<f32>>,
-    /// The box the environment keeps its first part in (per coordinate), if it has one.
-    pub bounds: Option<Vec<(f32, f32)>>,
-    /// Its walls, `[x0, y0, x1, y1]` each.
-    pub walls: Vec<[f32; 4]>,
-    /// The environment's state at every point of the path (what frames are rendered of).
-    #[serde(skip)]
+/// A skill's path and what it takes to draw its frames.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SkillRollout {
+    pub path: SkillPath,
+    /// The environment's state at every point of the path.
     pub states: Vec<Vec<f64>>,
     /// The environment the skill ran in.
-    #[serde(skip)]
     pub env: EnvConfig,
 }
 
-impl SkillPath {
+impl SkillRollout {
     /// `count` rendered frames of the path, evenly spaced from its start to its end, each
     /// with the base step it shows (MuJoCo environments only).
     pub fn frames(
@@ -113,7 +100,7 @@ pub fn skill_path(
     layer: Option<usize>,
     z: &[f64],
     start: Option<&[f64]>,
-) -> Result<SkillPath, RunError> {
+) -> Result<SkillRollout, RunError> {
     let run = RunDir::new(run_dir);
     if !run.config().exists() {
         return Err(RunError::NotARun(run_dir.to_path_buf()));
@@ -158,18 +145,20 @@ pub fn skill_path(
             .map(|p| vec![p.name.to_string()])
             .unwrap_or_default(),
     };
-    Ok(SkillPath {
-        layer: k,
-        z,
-        start,
-        part: names,
-        path,
-        bounds: env.bounds(),
-        walls: env
-            .walls()
-            .iter()
-            .map(|w| [w.x0, w.y0, w.x1, w.y1])
-            .collect(),
+    Ok(SkillRollout {
+        path: SkillPath {
+            layer: k,
+            z,
+            start,
+            part: names,
+            path,
+            bounds: env.bounds(),
+            walls: env
+                .walls()
+                .iter()
+                .map(|w| [w.x0, w.y0, w.x1, w.y1])
+                .collect(),
+        },
         states,
         env: config.env.clone(),
     })

@@ -116,6 +116,21 @@ function ticks(lo, hi, n = 4) {
   return out;
 }
 
+// A W x H SVG element with `attrs`, and a function that adds a child to it.
+function svgOf(W, H, attrs) {
+  const ns = "http://www.w3.org/2000/svg";
+  const svg = document.createElementNS(ns, "svg");
+  for (const [k, v] of Object.entries({ width: W, height: H, ...attrs })) svg.setAttribute(k, v);
+  const add = (tag, childAttrs, text) => {
+    const e = document.createElementNS(ns, tag);
+    for (const [k, v] of Object.entries(childAttrs)) e.setAttribute(k, v);
+    if (text !== undefined) e.textContent = text;
+    svg.append(e);
+    return e;
+  };
+  return [svg, add];
+}
+
 // An SVG line plot of `series` ([{name, xs, ys, color}]).
 function plot(title, series, xlabel = "env steps") {
   const W = 330, H = 190, L = 48, R = 18, T = 18, B = 28;
@@ -128,18 +143,7 @@ function plot(title, series, xlabel = "env steps") {
       y0 = Math.min(y0, y); y1 = Math.max(y1, y);
     }
   }
-  const ns = "http://www.w3.org/2000/svg";
-  const svg = document.createElementNS(ns, "svg");
-  svg.setAttribute("class", "plot");
-  svg.setAttribute("width", W); svg.setAttribute("height", H);
-  svg.setAttribute("data-title", title);
-  const add = (tag, attrs, text) => {
-    const e = document.createElementNS(ns, tag);
-    for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
-    if (text !== undefined) e.textContent = text;
-    svg.append(e);
-    return e;
-  };
+  const [svg, add] = svgOf(W, H, { class: "plot", "data-title": title });
   add("text", { x: L, y: 12, class: "title" }, title);
   if (!Number.isFinite(x0)) {
     add("text", { x: L, y: H / 2 }, "no data yet");
@@ -339,17 +343,7 @@ function pathPlot(paths, part, bounds, walls) {
   const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
   const px = (x) => P + ((x - cx) / span + 0.5) * (W - 2 * P);
   const py = (y) => H - P - ((y - cy) / span + 0.5) * (H - 2 * P);
-  const ns = "http://www.w3.org/2000/svg";
-  const svg = document.createElementNS(ns, "svg");
-  svg.setAttribute("id", "skill-path");
-  svg.setAttribute("width", W); svg.setAttribute("height", H);
-  const add = (tag, attrs, text) => {
-    const e = document.createElementNS(ns, tag);
-    for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
-    if (text !== undefined) e.textContent = text;
-    svg.append(e);
-    return e;
-  };
+  const [svg, add] = svgOf(W, H, { id: "skill-path" });
   add("rect", { x: 0, y: 0, width: W, height: H, fill: "#fafafa", stroke: "#ddd" });
   add("text", { x: P, y: 14, class: "title" }, `${part.join("+")}: ${tickLabel(span)} across`);
   if (bounds && bounds.length >= 2) {
@@ -378,7 +372,8 @@ async function explorePage(id, query) {
   const frozen = detail.run.frozen.map((f) => f.layer);
   const msg = el("div", { id: "explore-message" });
   const layer = el("select", { id: "explore-layer" }, frozen.map((k) => el("option", { value: k }, `layer ${k}`)));
-  if (query.get("layer")) layer.value = query.get("layer");
+  const named = query.get("layer");
+  if (named) layer.value = named;
   const zText = el("input", { type: "text", id: "explore-z", size: 40 });
   const start = el("input", { type: "text", id: "explore-start", size: 40, placeholder: "the run's evaluation start" });
   const sliders = el("div", { id: "explore-sliders" });
@@ -439,7 +434,9 @@ async function explorePage(id, query) {
   setSliders();
   // A link can name the skill (`#/runs/ID/explore?layer=K&z=a,b&start=..`): it rolls out at once.
   if (query.get("start")) start.value = query.get("start");
-  if (query.get("z")) {
+  if (named && layer.value !== named) {
+    showError(msg, new Error(`layer ${named} is not a frozen layer of run ${id} (frozen: ${frozen.join(", ") || "none yet"})`));
+  } else if (query.get("z")) {
     zText.value = query.get("z");
     zText.dispatchEvent(new Event("input"));
     rollout();
