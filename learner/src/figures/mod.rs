@@ -35,8 +35,6 @@ pub enum FigureError {
     Rollout(#[from] RolloutError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
-    #[error(transparent)]
-    Render(#[from] RenderError),
 }
 
 const FIGURE_STREAM: u64 = 201;
@@ -213,8 +211,9 @@ const FRAMED_SKILLS: usize = 8;
 const FRAMES_PER_SKILL: usize = 6;
 
 /// `figures/skills/skill-NN.png`: for a MuJoCo environment, a strip of frames of each of the
-/// first skills (mean actions from the evaluation start), left to right from start to end.
-/// Without an offscreen renderer (no EGL) the layer goes on without them, and says so.
+/// first skills (mean actions, starts drawn from a fixed stream), left to right from start to
+/// end. Rendering that fails (no EGL here) costs the layer its strips, never the run: it goes
+/// on without them, and says so.
 fn skill_frames(
     layer: &LayerDir,
     config: &Config,
@@ -246,15 +245,22 @@ fn skill_frames(
     })?;
     for (i, path) in states.iter().enumerate() {
         let last = path.len().saturating_sub(1);
-        let frames = (0..FRAMES_PER_SKILL)
+        let strip = (0..FRAMES_PER_SKILL)
             .map(|j| renderer.frame(&path[j * last / (FRAMES_PER_SKILL - 1)]))
-            .collect::<Result<Vec<_>, _>>()?;
-        let Some(strip) = Frame::strip(&frames) else {
-            continue;
+            .collect::<Result<Vec<_>, _>>()
+            .and_then(|frames| match Frame::strip(&frames) {
+                Some(strip) => strip.png(),
+                None => Err(RenderError::Renderer("frames of different heights".into())),
+            });
+        let png = match strip {
+            Ok(png) => png,
+            Err(e) => {
+                tracing::warn!("no rendered frames of skill {i}: {e}");
+                continue;
+            }
         };
         let file = dir.join(format!("skill-{i:02}.png"));
-        std::fs::write(&file, strip.png()?)
-            .map_err(|source| FigureError::Io { path: file, source })?;
+        std::fs::write(&file, png).map_err(|source| FigureError::Io { path: file, source })?;
     }
     Ok(())
 }
