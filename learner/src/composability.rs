@@ -11,7 +11,7 @@ use serde::Serialize;
 use std::path::Path;
 use strata_actor::rollout::{SkillRollouts, Starts};
 use strata_actor::{Environment, env};
-use strata_core::{Config, EnvConfig, Rng, RunDir};
+use strata_core::{EnvConfig, Rng};
 
 /// A file of points (start states, goals) that cannot be read as one.
 #[derive(Debug, PartialEq, thiserror::Error)]
@@ -130,12 +130,7 @@ pub fn evaluate(
     layer: Option<usize>,
     starts: Option<Vec<Vec<f64>>>,
 ) -> Result<Composability, RunError> {
-    let run = RunDir::new(run_dir);
-    let config_path = run.config();
-    if !config_path.exists() {
-        return Err(RunError::NotARun(run_dir.to_path_buf()));
-    }
-    let config = Config::load(&config_path, &[])?;
+    let config = crate::run::run_config(run_dir)?;
     let (k, top, stack) = frozen_skills(&config, run_dir, layer)?;
     let layer_config = config.layer(k);
     let mut env = env::build(&config.env)?;

@@ -10,7 +10,7 @@ use strata_actor::env::mujoco::render::{Frame, RenderError, Renderer};
 use strata_actor::env::{self, select};
 use strata_actor::rollout::{SkillRollouts, Starts};
 use strata_core::env::EnvConfig;
-use strata_core::{Config, Rng, RunDir, SkillPath, SkillPrior};
+use strata_core::{Rng, SkillPath, SkillPrior};
 
 const EXPLORE_STREAM: u64 = 601;
 
@@ -101,11 +101,7 @@ pub fn skill_path(
     z: &[f64],
     start: Option<&[f64]>,
 ) -> Result<SkillRollout, RunError> {
-    let run = RunDir::new(run_dir);
-    if !run.config().exists() {
-        return Err(RunError::NotARun(run_dir.to_path_buf()));
-    }
-    let config = Config::load(&run.config(), &[])?;
+    let config = crate::run::run_config(run_dir)?;
     let (k, top, stack) = frozen_skills(&config, run_dir, layer)?;
     let layer_config = config.layer(k);
     let z = check_skill(layer_config.skills.prior(), z).map_err(RunError::Layer)?;

@@ -90,11 +90,7 @@ pub fn evaluate(
             "--radius must be positive, got {radius}"
         )));
     }
-    let run = RunDir::new(run_dir);
-    if !run.config().exists() {
-        return Err(RunError::NotARun(run_dir.to_path_buf()));
-    }
-    let config = Config::load(&run.config(), &[])?;
+    let config = crate::run::run_config(run_dir)?;
     let (k, top, stack) = frozen_skills(&config, run_dir, layer)?;
     let layer_config = config.layer(k);
     let sees = layer_config.disc_selector()?;
@@ -104,7 +100,11 @@ pub fn evaluate(
     let d = &layer_config.discriminator;
     let prior = layer_config.skills.prior();
     let mut disc = Discriminator::of_config(&layer_config, dim, &mut Rng::new(0))?;
-    let (_, snap) = checkpoint::load_latest(&run.layer(k, config.num_layers()).checkpoints())?;
+    let (_, snap) = checkpoint::load_latest(
+        &RunDir::new(run_dir)
+            .layer(k, config.num_layers())
+            .checkpoints(),
+    )?;
     disc.restore(&snap)?;
 
     let mut start_env = env::build(&config.env)?;

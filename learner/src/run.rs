@@ -200,6 +200,15 @@ pub fn frozen_layer(
     Ok((top, stack_of(config, layers)?))
 }
 
+/// The config of the finished or stopped run in `run_dir`; `NotARun` where it has none.
+pub fn run_config(run_dir: &Path) -> Result<Config, RunError> {
+    let path = RunDir::new(run_dir).config();
+    if !path.exists() {
+        return Err(RunError::NotARun(run_dir.to_path_buf()));
+    }
+    Ok(Config::load(&path, &[])?)
+}
+
 /// Frozen layer `layer` (default: the top one) of the run in `run_dir` that `config` describes,
 /// with the stack below it; refused, naming the layer, where the run has no such layer or has
 /// not frozen it yet.
