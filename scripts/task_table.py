@@ -18,10 +18,12 @@ import statistics
 import sys
 
 # "1-bootstrap": FetchPush's first managers, which bootstrapped through the time limit.
+# "1-goal": a manager on layer 1 that sees only the goal (task.observe = "goal").
 LEARNERS = [("flat", "flat SAC"), ("flat-her", "flat SAC + HER"), ("1", "manager on layer 1"),
-            ("2", "manager on layer 2"), ("1-bootstrap", "manager on layer 1, bootstrapped")]
-COLOURS = {"flat": "#555555", "flat-her": "#9467bd", "1": "#1f77b4", "2": "#d62728",
-           "1-bootstrap": "#2ca02c"}
+            ("1-goal", "manager on layer 1, goal only"), ("2", "manager on layer 2"),
+            ("1-bootstrap", "manager on layer 1, bootstrapped")]
+COLOURS = {"flat": "#555555", "flat-her": "#9467bd", "1": "#1f77b4", "1-goal": "#ff7f0e",
+           "2": "#d62728", "1-bootstrap": "#2ca02c"}
 # The experiments judged by their evaluation return, and the return's axis.
 RETURN_AXIS = {"ant-multi": 10.0}
 

@@ -10,14 +10,18 @@
 # (train.bootstrap_time_limit = false), makes one update per decision and learns from its
 # 21st decision (1000 base steps, as flat SAC): bootstrapped, its critic diverged (README
 # "FetchPush"). The MuJoCo goal tasks: the manager holds each skill 25 base steps
-# (task.skill_length, the papers' K), makes one update per decision and acts at random for
-# its first 400 decisions (the 10,000 base steps flat SAC acts at random). Every finished
+# (task.skill_length, the papers' K), makes one update per decision, acts at random for its
+# first 400 decisions (the 10,000 base steps flat SAC acts at random) and discounts a
+# decision by 0.78 = 0.99^25, flat SAC's discount over the decision's 25 base steps (the
+# options framework's gamma^k; 0.99 per decision looked 25 times further ahead than flat SAC
+# and learned little: docs/tasks.md). Every finished
 # run's metrics.csv and summary.json are kept under docs/results/tasks/, which the table is
 # made from, with the summary.json of the skills the managers used (SKILLS-skills-seedN); a
 # run found there is not run again. Runs are resumable: an interrupted one (Ctrl-C, or the
 # machine stopped) is resumed where its checkpoint is, skills and task learners alike.
 # LEARNERS picks some of them ("flat", "flat-her", "1:1": a manager on layer 1 with one
-# update per decision). Usage: scripts/tasks.sh nav|maze|fetch|ant-multi|ant-goal|cheetah-goal
+# update per decision; "1:1:goal": the same manager seeing only the goal, task.observe =
+# "goal", kept as WHICH-1-goal-seedN). Usage: scripts/tasks.sh nav|maze|fetch|ant-multi|ant-goal|cheetah-goal
 # [OUT_DIR for the run directories (default runs/tasks)]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -35,7 +39,7 @@ case $which in
   fetch) skills=configs/fetch-push.toml task=configs/task-fetch-push.toml managers="1:1" flats="flat flat-her"
     manager_set=(--set train.learning_starts=20 --set train.bootstrap_time_limit=false) ;;
   ant-multi|ant-goal|cheetah-goal)
-    managers="1:1" manager_set=(--set train.learning_starts=400)
+    managers="1:1 1:1:goal" manager_set=(--set train.learning_starts=400 --set sac.gamma=0.78)
     case $which in
       ant-multi) skills_name=ant task=configs/task-ant-multi-goals.toml ;;
       ant-goal) skills_name=ant task=configs/task-ant-goal.toml flats="flat flat-her" ;;
@@ -61,7 +65,11 @@ mkdir -p "$out" "$results"
 for seed in ${SEEDS:-1 2 3}; do
   for learner in ${LEARNERS:-$flats $managers}; do
     how=${learner%%:*}
-    name=$which-$how-seed$seed
+    sees=()
+    case $learner in
+      *:goal) sees=(--set task.observe=goal) name=$which-$how-goal-seed$seed learner=${learner%:goal} ;;
+      *) name=$which-$how-seed$seed ;;
+    esac
     [ -f "$results/$name/summary.json" ] && continue
     d=$out/$name
     if [ "$how" = flat ]; then
@@ -76,7 +84,7 @@ for seed in ${SEEDS:-1 2 3}; do
       mkdir -p "$results/$skills_name-skills-seed$seed"
       cp "$s/summary.json" "$results/$skills_name-skills-seed$seed/"
       run_into task "$d" --config "$task" --skills "$s" --layer "$how" --seed "$seed" \
-        --set "sac.steps=${learner##*:}" "${manager_set[@]}"
+        --set "sac.steps=${learner##*:}" "${manager_set[@]}" "${sees[@]}"
     fi
     # A learner stopped by a signal leaves no summary: resumed on the next call.
     [ -f "$d/summary.json" ] || { echo "$d stopped; run again to resume" >&2; exit 3; }

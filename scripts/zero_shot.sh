@@ -4,14 +4,22 @@
 # drawn 5-15 m from the start (the cheetah: on the x axis), reached within 3 m; the skill
 # named for each goal re-aimed every 25 base steps, and held once, for the whole attempt
 # (STEPS, default 200 base steps), beside a random skill and the best of 64 held as long.
-# The reports go to docs/results/tasks/WHICH-zero-shot-seedN/{reaim-25,held}.json; the table
-# is printed.
+# The reports go to docs/results/tasks/WHICH-zero-shot-seedN/{reaim-25,held}.json. Then the
+# same controller on the goal tasks' own evaluation episodes (strata eval task: the skill
+# named for the current goal at every decision of 25 base steps, beside random skills), for
+# the Ant configs/task-ant-multi-goals.toml and configs/task-ant-goal.toml, for the cheetah
+# configs/task-half-cheetah-goal.toml: task-KIND.json beside them. Both tables are printed.
 # Usage: scripts/zero_shot.sh ant|cheetah [OUT_DIR (default runs/tasks)]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which=${1:?usage: scripts/zero_shot.sh ant|cheetah [OUT_DIR]}
 out=${2:-runs/tasks}
 steps=${STEPS:-200}
+case $which in
+  ant) tasks="ant-multi-goals ant-goal" ;;
+  cheetah) tasks="half-cheetah-goal" ;;
+  *) echo "ant or cheetah, not $which" >&2; exit 2 ;;
+esac
 cargo build --release -q -j 2 -p strata
 bin=target/release/strata
 for seed in ${SEEDS:-1 2 3}; do
@@ -21,9 +29,13 @@ for seed in ${SEEDS:-1 2 3}; do
   common=(eval goals "$skills" --within 5,15 --sample 64 --radius 3 --steps "$steps" --json)
   "$bin" "${common[@]}" --reaim 25 > "$dest/reaim-25.json"
   "$bin" "${common[@]}" > "$dest/held.json"
+  for task in $tasks; do
+    "$bin" eval task --config "configs/task-$task.toml" --skills "$skills" --json \
+      > "$dest/task-$task.json"
+  done
 done
 python3 - "$which" ${SEEDS:-1 2 3} <<'PY'
-import json, sys
+import json, pathlib, sys
 which, seeds = sys.argv[1], sys.argv[2:]
 print("| seed | skill | arrived / ended within 3 m | mean final distance (m) |")
 print("| --- | --- | --- | --- |")
@@ -35,4 +47,13 @@ for seed in seeds:
     for name, r in rows:
         print(f"| {seed} | {name} | {r['arrival_rate']:.2f} / {r['success_rate']:.2f} | "
               f"{r['mean_final_distance']:.2f} |")
+print("\n| seed | task | aimed: return / success | random skills: return / success |")
+print("| --- | --- | --- | --- |")
+for seed in seeds:
+    d = pathlib.Path(f"docs/results/tasks/{which}-zero-shot-seed{seed}")
+    for f in sorted(d.glob("task-*.json")):
+        r = json.load(open(f))
+        a, z = r["aimed"], r["random"]
+        print(f"| {seed} | {f.stem[5:]} | {a['return']:.2f} / {a['success_rate']:.2f} | "
+              f"{z['return']:.2f} / {z['success_rate']:.2f} |")
 PY

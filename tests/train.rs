@@ -416,7 +416,48 @@ fn metra_on_2dnav_beats_the_random_policy_keeps_its_constraint_and_resumes_exact
     let distance = |who: &str| r[who]["mean_final_distance"].as_f64().unwrap();
     assert!(distance("discriminator") < 0.75 * distance("random"), "{r}");
     assert_reaiming_stops_at_the_goals(&a, &r);
+    assert_aimed_skills_do_a_goal_task_untrained(tmp.path(), &a);
     assert_resumes_exactly(tmp.path(), &a, &sets);
+}
+
+/// `strata eval task`: a goal task's episodes with the skill named for the goal at every
+/// decision of 4 steps and no task training reach most goals (0.81 of 32 at 15 epochs),
+/// random skills few (0.12), and the same controller deciding once per 20-step skill fewer
+/// (0.38: its skills pass the goal).
+fn assert_aimed_skills_do_a_goal_task_untrained(dir: &Path, run: &Path) {
+    let task = dir.join("nav-goals.toml");
+    std::fs::write(
+        &task,
+        "[env]\nkind = \"nav\"\ndim = 2\ndelta = 0.1\nbox = 1.0\n\
+         [task]\nkind = \"goal\"\ngoal_low = [-0.8, -0.8]\ngoal_high = [0.8, 0.8]\n\
+         radius = 0.2\nepisode_length = 20\nskill_length = 4\n\
+         [train]\neval_episodes = 32\n",
+    )
+    .unwrap();
+    let eval = |sets: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "task",
+            "--config",
+            task.to_str().unwrap(),
+            "--skills",
+            run.to_str().unwrap(),
+            "--json",
+        ];
+        for set in sets {
+            args.extend(["--set", set]);
+        }
+        let o = strata(&args);
+        ok(&o);
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    let r = eval(&[]);
+    let success = |r: &serde_json::Value, who: &str| r[who]["success_rate"].as_f64().unwrap();
+    assert_eq!(r["decision_steps"].as_u64(), Some(4), "{r}");
+    let (aimed, random) = (success(&r, "aimed"), success(&r, "random"));
+    assert!(aimed >= 0.6 && aimed >= 3.0 * random, "{r}");
+    let held = eval(&["task.skill_length=20"]);
+    assert!(success(&held, "aimed") < aimed - 0.2, "{held} against {r}");
 }
 
 /// Re-aimed every 4 of the 20 steps (z named again from where the skill got to), the same

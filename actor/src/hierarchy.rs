@@ -162,6 +162,10 @@ pub struct Origin {
     s0: Vec<Vec<f32>>,
     /// Top-layer steps since each `s0`.
     age: Vec<usize>,
+    /// The environments' features at each `s0` (what a discriminator measures from there).
+    /// Absent in checkpoints written before zero-shot task controllers.
+    #[serde(default)]
+    features: Vec<Vec<f32>>,
 }
 
 impl Origin {
@@ -169,6 +173,7 @@ impl Origin {
     pub fn clear(&mut self) {
         self.s0.clear();
         self.age.clear();
+        self.features.clear();
     }
 }
 
@@ -268,6 +273,15 @@ impl FrozenStack {
         self.act(self.layers.len(), at, actions, Some(origin))
     }
 
+    /// The features of environment `i` at the origin its next decision measures from, where
+    /// that decision keeps the origin (`None`: it starts a new one where the body is).
+    pub fn kept_origin<'a>(&self, origin: &'a Origin, i: usize) -> Option<&'a [f32]> {
+        let t = self.layers.last()?.meta.skill_length;
+        let kept = !origin.s0.get(i)?.is_empty() && *origin.age.get(i)? < t;
+        let features = origin.features.get(i).filter(|f| !f.is_empty());
+        features.filter(|_| kept).map(Vec::as_slice)
+    }
+
     /// `level` layers remain below the actions given.
     fn act(
         &self,
@@ -298,9 +312,11 @@ impl FrozenStack {
                 let t = layer.meta.skill_length;
                 o.s0.resize(n, Vec::new());
                 o.age.resize(n, 0);
+                o.features.resize(n, Vec::new());
                 for (i, obs) in at.obs.iter().enumerate() {
                     if o.s0[i].is_empty() || o.age[i] >= t {
                         (o.s0[i], o.age[i]) = (obs.clone(), 0);
+                        o.features[i] = at.envs[i].features();
                     }
                     o.age[i] += steps;
                 }
@@ -550,6 +566,15 @@ mod tests {
         assert_eq!(held.len(), 10);
         assert_eq!(held, one_skill, "two held decisions walk the 10-step skill");
         assert_eq!(origin.age, [10]);
+        assert_eq!(
+            stack.kept_origin(&origin, 0),
+            None,
+            "the next decision starts anew"
+        );
+        let mut first = Origin::default();
+        path(&stack, 1, Some(&mut first));
+        let start = unbounded_nav()[0].features();
+        assert_eq!(stack.kept_origin(&first, 0), Some(start.as_slice()));
         path(&stack, 1, Some(&mut origin));
         assert_eq!(origin.age, [5], "a new origin after the layer's 10 steps");
         let restarted = path(&stack, 2, None);

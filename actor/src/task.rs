@@ -14,7 +14,7 @@ use std::sync::Arc;
 use strata_core::Rng;
 use strata_core::config::ConfigError;
 use strata_core::env::FetchTask;
-use strata_core::task::{ArrivalGoals, GoalReward, GoalSource, TaskConfig, TaskKind};
+use strata_core::task::{ArrivalGoals, GoalReward, GoalSource, Observe, TaskConfig, TaskKind};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TaskError {
@@ -304,12 +304,15 @@ impl TaskEnv {
     /// (relative to the body for the Ant and cheetah goal kinds, whose observation leaves the
     /// body's position out).
     pub fn obs_dim(&self) -> usize {
-        self.envs[0].obs_dim()
-            + if self.config.task.kind.has_goal() {
-                self.goal_dim
-            } else {
-                0
-            }
+        let goal = if self.config.task.kind.has_goal() {
+            self.goal_dim
+        } else {
+            0
+        };
+        match self.config.task.observe {
+            Observe::All => self.envs[0].obs_dim() + goal,
+            Observe::Goal => goal,
+        }
     }
 
     /// A base action, or the skill of the top frozen layer.
@@ -326,13 +329,26 @@ impl TaskEnv {
         self.envs[0].features()[..self.goal_dim].to_vec()
     }
 
+    /// Where the top frozen layer's next skill is measured from, in the goal's coordinates:
+    /// the kept origin, or (a new skill) where the body is.
+    pub fn skill_origin(&self) -> Vec<f32> {
+        match self.stack.kept_origin(&self.origin, 0) {
+            Some(at) => at[..self.goal_dim].to_vec(),
+            None => self.achieved(),
+        }
+    }
+
     fn observation(&self) -> Vec<f32> {
+        let body: &[f32] = match self.config.task.observe {
+            Observe::All => &self.obs,
+            Observe::Goal => &[],
+        };
         if self.arrival_goals.is_none() {
-            return self.obs.iter().chain(&self.goal).copied().collect();
+            return body.iter().chain(&self.goal).copied().collect();
         }
         let at = self.achieved();
         let toward = self.goal.iter().zip(&at).map(|(g, a)| g - a);
-        self.obs.iter().copied().chain(toward).collect()
+        body.iter().copied().chain(toward).collect()
     }
 
     /// A new episode (and goal); its first observation.
@@ -642,6 +658,12 @@ mod tests {
             far += usize::from(distance(&at, &goal) > 10.0);
         }
         assert!(far >= 5, "spread over the box: {far} of 20 beyond 10 m");
+        // Observing the goal alone: the same relative goal, nothing of the body.
+        let mut env = arrival_task("ant", "kind = \"ant_goal\"\nobserve = \"goal\"\n");
+        let obs = env.reset(&mut rng);
+        let (at, goal) = (env.achieved(), env.goal().to_vec());
+        assert_eq!((env.obs_dim(), obs.len()), (2, 2));
+        assert!((0..2).all(|i| (obs[i] - (goal[i] - at[i])).abs() < 1e-6));
         // A goal within the radius from the start: the first step arrives, pays 10, ends
         // the episode in a terminal.
         let mut env = arrival_task("ant", "kind = \"ant_goal\"\ngoal_range = 0.5\n");

@@ -145,6 +145,10 @@ enum EvalCommand {
     /// Zero-shot goal reaching: for each goal, run the skill the discriminator names for it
     /// from the start, beside a random skill and the best of 64 sampled skills.
     Goals(GoalsArgs),
+    /// A goal task with no task training: at every decision the skill the discriminator
+    /// names for the current goal (the ceiling of a manager that reads the goal), beside
+    /// random skills, on the task's evaluation episodes.
+    Task(task::ZeroShotArgs),
     /// Roll one skill out: the frozen policy holds `z` for its skill length (mean actions)
     /// from the run's evaluation start, and the path of `eval.part` is printed.
     Rollout {
@@ -201,6 +205,9 @@ fn main() -> ExitCode {
             rollout(&run_dir, layer, &z, start.as_deref(), frames, json).map(|()| Ended::Finished)
         }
         Command::Eval(EvalCommand::Goals(args)) => evaluate_goals(args).map(|()| Ended::Finished),
+        Command::Eval(EvalCommand::Task(args)) => {
+            task::evaluate_zero_shot(args).map(|()| Ended::Finished)
+        }
     })
 }
 

@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use strata_cli::process::Ended;
 use strata_core::task::TaskConfig;
-use strata_learner::task::{NewTaskRun, TaskOptions, TaskOutcome, run_task};
+use strata_learner::task::{NewTaskRun, TaskOptions, TaskOutcome, run_task, zero_shot};
 
 #[derive(clap::Args)]
 pub struct TaskArgs {
@@ -112,4 +112,67 @@ pub fn task(args: TaskArgs) -> Result<Ended> {
             Ok(Ended::Stopped)
         }
     }
+}
+
+#[derive(clap::Args)]
+pub struct ZeroShotArgs {
+    /// The task's TOML config (a goal task: its goals, episodes and task.skill_length).
+    #[arg(long)]
+    config: PathBuf,
+    /// The run directory whose frozen skills are aimed at the goals.
+    #[arg(long, value_name = "RUN_DIR")]
+    skills: PathBuf,
+    /// The frozen layer (default: the top one).
+    #[arg(long)]
+    layer: Option<usize>,
+    /// Override a config key, e.g. --set train.eval_episodes=100 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Seed of the evaluation episodes (same as --set seed=N).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Print JSON: {"layer", "episodes", "decision_steps", "aimed": {"return",
+    /// "success_rate", "final_distance"}, "random": {...}}.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `strata eval task`: the skills aimed at each goal by their discriminator, with no task
+/// training, beside random skills.
+pub fn evaluate_zero_shot(args: ZeroShotArgs) -> Result<()> {
+    let ZeroShotArgs {
+        config,
+        skills,
+        layer,
+        mut set,
+        seed,
+        json,
+    } = args;
+    if let Some(s) = seed {
+        set.push(format!("seed={s}"));
+    }
+    let task =
+        TaskConfig::load(&config, &set).with_context(|| format!("loading {}", config.display()))?;
+    let report = zero_shot(&task, &skills, layer)
+        .with_context(|| format!("aiming the skills of {}", skills.display()))?;
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    println!(
+        "layer {}, {} episodes, a skill every {} base steps",
+        report.layer, report.episodes, report.decision_steps
+    );
+    for (how, e) in [("aimed", &report.aimed), ("random", &report.random)] {
+        let success = e
+            .success_rate
+            .map(|s| format!("  success {s:.2}"))
+            .unwrap_or_default();
+        let distance = e
+            .final_distance
+            .map(|d| format!("  final distance {d:.2}"))
+            .unwrap_or_default();
+        println!("  {how:<7} return {:.2}{success}{distance}", e.ret);
+    }
+    Ok(())
 }

@@ -172,6 +172,17 @@ pub struct TaskSpec {
     /// METRA's K, base steps over a one-layer run) instead of the layer's own skill length;
     /// flat SAC ignores it.
     pub skill_length: Option<usize>,
+    /// What the learner sees besides the goal: `"all"`, the base observation; `"goal"`,
+    /// nothing else (a manager whose skills carry the body decides from the goal alone).
+    pub observe: Observe,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Observe {
+    #[default]
+    All,
+    Goal,
 }
 
 /// The goals of `ant_goal`, `ant_multi_goals` and `half_cheetah_goal`, with their kind's
@@ -202,6 +213,7 @@ impl Default for TaskSpec {
             goals_per_episode: None,
             goal_steps: None,
             skill_length: None,
+            observe: Observe::All,
         }
     }
 }
@@ -497,6 +509,12 @@ impl TaskConfig {
         self.validate_arrival_goals()?;
         if let Some(k) = t.skill_length {
             positive("task.skill_length", k)?;
+        }
+        if t.observe == Observe::Goal && !t.kind.has_goal() {
+            return Err(invalid(
+                "task.observe",
+                format!("\"goal\" needs a task with a goal, not {:?}", t.kind),
+            ));
         }
         match t.kind {
             TaskKind::Goal => {
@@ -898,6 +916,10 @@ mod tests {
             (
                 "[task]\ngoal = [0.5, 0.5]\nskill_length = 0\n",
                 "task.skill_length",
+            ),
+            (
+                "[env]\nkind = \"pendulum\"\n[task]\nkind = \"pendulum\"\nobserve = \"goal\"\n",
+                "task.observe",
             ),
             (
                 "[env]\nkind = \"pendulum\"\n[task]\nkind = \"pendulum\"\n\

@@ -147,50 +147,80 @@ fn attempt_steps(
     Ok((steps, every))
 }
 
-/// The skill the discriminator names for each goal from the state `current[i]` (what the
-/// discriminator sees of it), both measured from the skill's origin `origin` under state
-/// normalisation.
-fn name_skills(
-    disc: &Discriminator,
+/// A frozen layer's discriminator as a controller: the skill it names for a goal from a
+/// state.
+pub struct Aimer {
+    disc: Discriminator,
     prior: SkillPrior,
     sigma: f64,
     state_norm: bool,
-    goals: &[Vec<f64>],
-    current: &[Vec<f32>],
-    origin: &[f32],
-) -> candle_core::Result<Vec<Vec<f32>>> {
-    let (n, dim) = (goals.len(), origin.len());
-    let inputs: Vec<f32> = goals
-        .iter()
-        .map(|g| g.iter().map(|&g| g as f32).collect::<Vec<f32>>())
-        .chain(current.iter().cloned())
-        .flat_map(|x| normalise(&x, origin, state_norm))
-        .collect();
-    let out = disc.output_rows(&inputs, 2 * n, dim)?;
-    let width = prior.input_dim();
-    let (at_goal, at_state) = out.split_at(n * width);
-    Ok(at_goal
-        .chunks_exact(width)
-        .zip(at_state.chunks_exact(width))
-        .map(|(row, here)| match prior {
-            SkillPrior::Sphere { .. } => {
-                let toward: Vec<f32> = row.iter().zip(here).map(|(g, s)| g - s).collect();
-                prior.skill_of_action(&toward)
-            }
-            SkillPrior::Continuous { .. } => row
-                .iter()
-                .map(|&mu| tanh_gaussian_mean(mu as f64, sigma) as f32)
-                .collect(),
-            SkillPrior::Discrete { count } => {
-                let best = row
-                    .iter()
-                    .enumerate()
-                    .max_by(|a, b| a.1.total_cmp(b.1))
-                    .map_or(0, |(i, _)| i);
-                (0..count).map(|i| f32::from(u8::from(i == best))).collect()
-            }
+    /// What the discriminator sees: goals and states are points of it.
+    pub sees: Selector,
+}
+
+impl Aimer {
+    /// Layer `k`'s discriminator at the layer's last checkpoint (the one it was frozen with).
+    pub fn load(config: &Config, run_dir: &Path, k: usize) -> Result<Self, RunError> {
+        let layer = config.layer(k);
+        let sees = layer.disc_selector()?;
+        let mut disc = Discriminator::of_config(&layer, sees.dim(), &mut Rng::new(0))?;
+        let (_, snap) = checkpoint::load_latest(
+            &RunDir::new(run_dir)
+                .layer(k, config.num_layers())
+                .checkpoints(),
+        )?;
+        disc.restore(&snap)?;
+        Ok(Self {
+            disc,
+            prior: layer.skills.prior(),
+            sigma: layer.discriminator.sigma,
+            state_norm: layer.skills.state_norm,
+            sees,
         })
-        .collect())
+    }
+
+    /// The skill named for each goal from the state `current[i]`, both measured from the
+    /// skill's origin `origin` under state normalisation.
+    pub fn name(
+        &self,
+        goals: &[Vec<f64>],
+        current: &[Vec<f32>],
+        origin: &[f32],
+    ) -> candle_core::Result<Vec<Vec<f32>>> {
+        let (n, dim) = (goals.len(), origin.len());
+        let inputs: Vec<f32> = goals
+            .iter()
+            .map(|g| g.iter().map(|&g| g as f32).collect::<Vec<f32>>())
+            .chain(current.iter().cloned())
+            .flat_map(|x| normalise(&x, origin, self.state_norm))
+            .collect();
+        let out = self.disc.output_rows(&inputs, 2 * n, dim)?;
+        let prior = self.prior;
+        let width = prior.input_dim();
+        let (at_goal, at_state) = out.split_at(n * width);
+        Ok(at_goal
+            .chunks_exact(width)
+            .zip(at_state.chunks_exact(width))
+            .map(|(row, here)| match prior {
+                SkillPrior::Sphere { .. } => {
+                    let toward: Vec<f32> = row.iter().zip(here).map(|(g, s)| g - s).collect();
+                    prior.skill_of_action(&toward)
+                }
+                SkillPrior::Continuous { .. } => row
+                    .iter()
+                    .map(|&mu| tanh_gaussian_mean(mu as f64, self.sigma) as f32)
+                    .collect(),
+                SkillPrior::Discrete { count } => {
+                    let best = row
+                        .iter()
+                        .enumerate()
+                        .max_by(|a, b| a.1.total_cmp(b.1))
+                        .map_or(0, |(i, _)| i);
+                    (0..count).map(|i| f32::from(u8::from(i == best))).collect()
+                }
+            })
+            .collect())
+    }
 }
 
 /// Where each rollout ended (what `sees` sees) and the closest it came to its goal.
@@ -246,7 +276,8 @@ pub fn evaluate(
     let config = crate::run::run_config(run_dir)?;
     let (k, top, stack) = frozen_skills(&config, run_dir, layer)?;
     let layer_config = config.layer(k);
-    let sees = layer_config.disc_selector()?;
+    let aimer = Aimer::load(&config, run_dir, k)?;
+    let sees = aimer.sees.clone();
     let dim = sees.dim();
     let per_decision = stack.base_steps_per_decision();
     let (steps, every) = attempt_steps(
@@ -255,15 +286,7 @@ pub fn evaluate(
         per_decision,
     )?;
 
-    // The discriminator at the layer's last checkpoint (the one it was frozen with).
     let prior = layer_config.skills.prior();
-    let mut disc = Discriminator::of_config(&layer_config, dim, &mut Rng::new(0))?;
-    let (_, snap) = checkpoint::load_latest(
-        &RunDir::new(run_dir)
-            .layer(k, config.num_layers())
-            .checkpoints(),
-    )?;
-    disc.restore(&snap)?;
 
     let mut start_env = env::build(&config.env)?;
     start_env.reset(&mut Rng::stream(config.seed, GOALS_STREAM));
@@ -282,17 +305,7 @@ pub fn evaluate(
         )));
     }
     let n = goals.len();
-    let name = |current: &[Vec<f32>]| {
-        name_skills(
-            &disc,
-            prior,
-            layer_config.discriminator.sigma,
-            layer_config.skills.state_norm,
-            &goals,
-            current,
-            &start,
-        )
-    };
+    let name = |current: &[Vec<f32>]| aimer.name(&goals, current, &start);
     let mut rollouts = SkillRollouts::of_layer(&layer_config, &stack, top.policy(), &sees);
     rollouts.decisions = steps / per_decision;
     let mut lower_rng = Rng::stream(config.seed, GOALS_STREAM + 2);

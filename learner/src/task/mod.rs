@@ -28,12 +28,13 @@ use crate::run::{RunError, create_empty, frozen_stack};
 use crate::sac::{Sac, SacMetrics};
 use crate::snapshot::{Checkpointable, Snapshot, SnapshotError};
 use crate::tensorboard::EventWriter;
+use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 use strata_actor::FrozenStack;
-use strata_actor::task::{TaskEnv, TaskEnvState, TaskError};
+use strata_actor::task::{self, TaskEnv, TaskEnvState, TaskError};
 use strata_core::Rng;
 use strata_core::config::{Config, ConfigError};
 use strata_core::run_dir::{Figure, RunDir};
@@ -41,7 +42,9 @@ use strata_core::task::{TaskConfig, TaskLearnerKind, TaskMetrics, TaskSummary};
 use strata_nn::threads::Threads;
 
 mod replay;
+mod zero_shot;
 use replay::{Row, TaskReplay, hindsight};
+pub use zero_shot::{ZeroShotReport, zero_shot};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TaskRunError {
@@ -357,52 +360,62 @@ impl TaskLearner {
         })
     }
 
-    /// `eval_episodes` episodes of the deterministic policy from the same starts (and goals)
-    /// every time.
+    /// The deterministic policy on the evaluation episodes.
     fn evaluate(&mut self) -> Result<Evaluation, TaskRunError> {
-        let c = &self.config;
-        let (mut rng, mut lower) = (
-            Rng::stream(c.seed, EVAL_STREAM),
-            Rng::stream(c.seed, EVAL_STREAM + 1),
-        );
-        let goal_task = c.task.kind.has_goal();
-        let episodes = c.train.eval_episodes;
-        let (mut ret, mut successes, mut distance) = (0.0, 0usize, 0.0);
-        for _ in 0..episodes {
-            let mut obs = self.eval_env.reset(&mut rng);
-            // The last decision's success: a goal task's arrival ends its episode, and a Fetch
-            // episode succeeds where it ends (gymnasium-robotics's is_success).
-            let success = loop {
-                let action = self.sac.actor().act(obs, 1, None)?;
-                let (next, step) = self.eval_env.step(&action, &mut lower)?;
-                ret += step.reward;
-                obs = next;
-                if step.terminated || step.truncated {
-                    break step.success;
-                }
-            };
-            successes += usize::from(success);
-            let (at, goal) = (self.eval_env.achieved(), self.eval_env.goal());
-            distance += at
-                .iter()
-                .zip(goal)
-                .map(|(a, g)| ((a - g) as f64).powi(2))
-                .sum::<f64>()
-                .sqrt();
-        }
-        let n = episodes as f64;
-        Ok(Evaluation {
-            ret: ret / n,
-            success_rate: goal_task.then_some(successes as f64 / n),
-            final_distance: goal_task.then_some(distance / n),
+        let actor = self.sac.actor();
+        run_episodes(&self.config, &mut self.eval_env, |_, obs| {
+            Ok(actor.act(obs, 1, None)?)
         })
     }
 }
 
-struct Evaluation {
-    ret: f64,
-    success_rate: Option<f64>,
-    final_distance: Option<f64>,
+/// A policy's score on a task's evaluation episodes.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Evaluation {
+    /// Mean return.
+    #[serde(rename = "return")]
+    pub ret: f64,
+    /// Goal tasks: the fraction of episodes that succeeded, and the mean final distance.
+    pub success_rate: Option<f64>,
+    pub final_distance: Option<f64>,
+}
+
+/// `eval_episodes` episodes of `act` (the decision for an observation of `env`) from the
+/// same starts (and goals) every time.
+fn run_episodes(
+    config: &TaskConfig,
+    env: &mut TaskEnv,
+    mut act: impl FnMut(&TaskEnv, Vec<f32>) -> Result<Vec<f32>, TaskRunError>,
+) -> Result<Evaluation, TaskRunError> {
+    let (mut rng, mut lower) = (
+        Rng::stream(config.seed, EVAL_STREAM),
+        Rng::stream(config.seed, EVAL_STREAM + 1),
+    );
+    let goal_task = config.task.kind.has_goal();
+    let episodes = config.train.eval_episodes;
+    let (mut ret, mut successes, mut distance) = (0.0, 0usize, 0.0);
+    for _ in 0..episodes {
+        let mut obs = env.reset(&mut rng);
+        // The last decision's success: a goal task's arrival ends its episode, and a Fetch
+        // episode succeeds where it ends (gymnasium-robotics's is_success).
+        let success = loop {
+            let action = act(env, obs)?;
+            let (next, step) = env.step(&action, &mut lower)?;
+            ret += step.reward;
+            obs = next;
+            if step.terminated || step.truncated {
+                break step.success;
+            }
+        };
+        successes += usize::from(success);
+        distance += task::distance(&env.achieved(), env.goal());
+    }
+    let n = episodes as f64;
+    Ok(Evaluation {
+        ret: ret / n,
+        success_rate: goal_task.then_some(successes as f64 / n),
+        final_distance: goal_task.then_some(distance / n),
+    })
 }
 
 impl Checkpointable for TaskLearner {
