@@ -21,7 +21,8 @@
 # machine stopped) is resumed where its checkpoint is, skills and task learners alike.
 # LEARNERS picks some of them ("flat", "flat-her", "1:1": a manager on layer 1 with one
 # update per decision; "1:1:goal": the same manager seeing only the goal, task.observe =
-# "goal", kept as WHICH-1-goal-seedN). Usage: scripts/tasks.sh nav|maze|fetch|ant-multi|ant-goal|cheetah-goal
+# "goal", kept as WHICH-1-goal-seedN; "2:1" on ant-multi or ant-goal: a manager on layer 2
+# of configs/ant-metra-hier.toml, whose skills are kept as ant-hier-skills-seedN). Usage: scripts/tasks.sh nav|maze|fetch|ant-multi|ant-goal|cheetah-goal
 # [OUT_DIR for the run directories (default runs/tasks)]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -77,14 +78,23 @@ for seed in ${SEEDS:-1 2 3}; do
     elif [ "$how" = flat-her ]; then
       run_into task "$d" --config "$task" --flat --seed "$seed" --set train.her=future
     else
-      s=$out/$skills_name-skills-seed$seed
-      if [ ! -f "$s/summary.json" ]; then
-        run_into train "$s" --config "$skills" --seed "$seed"
+      # The MuJoCo goal tasks' layer 2 is configs/ant-metra-hier.toml's (the Ant only): its
+      # manager holds a layer-2 skill 2 decisions (50 base steps: 2 layer-1 directions of
+      # 25), discounted by 0.61 = 0.99^50, and acts at random for 200 decisions (10,000
+      # base steps).
+      from=$skills_name from_config=$skills layer_set=("${manager_set[@]}")
+      if [ "$how" = 2 ] && [ "$skills_name" = ant ]; then
+        from=ant-hier from_config=configs/ant-metra-hier.toml
+        layer_set=(--set task.skill_length=2 --set sac.gamma=0.61 --set train.learning_starts=200)
       fi
-      mkdir -p "$results/$skills_name-skills-seed$seed"
-      cp "$s/summary.json" "$results/$skills_name-skills-seed$seed/"
+      s=$out/$from-skills-seed$seed
+      if [ ! -f "$s/summary.json" ]; then
+        run_into train "$s" --config "$from_config" --seed "$seed"
+      fi
+      mkdir -p "$results/$from-skills-seed$seed"
+      cp "$s/summary.json" "$results/$from-skills-seed$seed/"
       run_into task "$d" --config "$task" --skills "$s" --layer "$how" --seed "$seed" \
-        --set "sac.steps=${learner##*:}" "${manager_set[@]}" "${sees[@]}"
+        --set "sac.steps=${learner##*:}" "${layer_set[@]}" "${sees[@]}"
     fi
     # A learner stopped by a signal leaves no summary: resumed on the next call.
     [ -f "$d/summary.json" ] || { echo "$d stopped; run again to resume" >&2; exit 3; }

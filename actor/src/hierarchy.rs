@@ -2,14 +2,15 @@
 //!
 //! ```text
 //! act(level j, z):                     // one decision of layer j+1, z in [-1, 1]^{d_j}
-//!     s0 = s
-//!     repeat T_j times:
-//!         a = pi_j(. | x = s - s0, z)   // batched over the environments
+//!     if T_j steps have passed since s0_j: s0_j = s
+//!     repeat K_{j+1} times:             // layer j+1's hold, T_j by default
+//!         a = pi_j(. | x = s - s0_j, z) // batched over the environments
 //!         if j == 1 { s = env.step(a) } else { act(level j-1, a) }
 //! ```
-//! So one decision of the layer above the stack costs `prod_j T_j` base steps. Every lower
-//! skill starts with its own `s0` (re-read at each lower skill start); lower layers act
-//! stochastically, as they were trained, unless `hierarchy.lower_actions = "mean"`.
+//! So one decision of the layer above the stack costs `prod_j K_{j+1}` base steps
+//! (`prod_j T_j` without holds). Every lower skill is measured from its own `s0`, kept for its
+//! T_j steps ([`Origin`]); lower layers act stochastically, as they were trained, unless
+//! `hierarchy.lower_actions = "mean"`.
 //!
 //! A frozen layer travels as one safetensors blob (the file format is
 //! `strata_core::frozen`'s); [`FrozenLayer::from_blob`] refuses a blob whose checksum differs,
@@ -148,32 +149,47 @@ pub struct Stepping<'a> {
 pub struct FrozenStack {
     layers: Vec<FrozenLayer>,
     lower_actions: LowerActions,
-    /// Steps of the top layer per decision of the layer above (a task manager's K), where
-    /// they are not the top layer's skill length.
+    /// Steps of the top layer per decision of the layer above (`[[layers]] hold`, a task
+    /// manager's K), where they are not the top layer's skill length.
     hold: Option<usize>,
 }
 
-/// Where the top layer's skills started, for a manager that changes `z` every `hold` steps
-/// ([`FrozenStack::holding`]): the layer's state origin `s0` is kept for its own skill length
-/// T, as it was trained (T steps from one origin), rather than taken anew with every `z`
-/// (which shows a moving body as one at rest). METRA's controller changes `z` the same way.
+/// Where each layer's current skills started, for decisions that hold a skill fewer steps
+/// than its length (`[[layers]] hold`, [`FrozenStack::holding`]): a layer's state origin
+/// `s0` is kept for its own skill length T, as it was trained (T steps from one origin),
+/// rather than taken anew with every `z` (which shows a moving body as one at rest). METRA's
+/// controller changes `z` the same way. Where every decision runs whole skills, each origin
+/// is taken anew at every decision.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Origin {
+    /// One per layer of the stack, bottom first. Absent in checkpoints written before holds
+    /// below the top layer: the origins are taken anew at the first decision.
+    #[serde(default)]
+    levels: Vec<Kept>,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct Kept {
     s0: Vec<Vec<f32>>,
-    /// Top-layer steps since each `s0`.
+    /// The layer's steps since each `s0`.
     age: Vec<usize>,
     /// The environments' features at each `s0` (what a discriminator measures from there).
-    /// Absent in checkpoints written before zero-shot task controllers.
-    #[serde(default)]
     features: Vec<Vec<f32>>,
 }
 
 impl Origin {
-    /// Forget the origins (a new episode).
+    /// Forget every environment's origins (a new episode for all).
     pub fn clear(&mut self) {
-        self.s0.clear();
-        self.age.clear();
-        self.features.clear();
+        self.levels.clear();
+    }
+
+    /// Forget environment `i`'s origins (its new episode).
+    pub fn forget(&mut self, i: usize) {
+        for kept in &mut self.levels {
+            if let Some(s0) = kept.s0.get_mut(i) {
+                s0.clear();
+            }
+        }
     }
 }
 
@@ -222,18 +238,21 @@ impl FrozenStack {
         })
     }
 
-    /// The layer above holds each of its actions `steps` steps of the top layer instead of
-    /// the top layer's skill length.
+    /// The layer above holds each of its actions `steps` steps of the top layer (`None`: the
+    /// top layer's skill length).
     pub fn holding(mut self, steps: Option<usize>) -> Self {
         self.hold = steps;
         self
     }
 
-    /// Top-layer steps per decision of the layer above.
-    fn top_steps(&self) -> usize {
-        self.layers
-            .last()
-            .map_or(1, |l| self.hold.unwrap_or(l.meta.skill_length))
+    /// Steps of stack layer `level` (1-based) per action given to it: the hold of the layer
+    /// above it, or its own skill length.
+    fn steps_of(&self, level: usize) -> usize {
+        let hold = match self.layers.get(level) {
+            Some(above) => above.meta.hold,
+            None => self.hold,
+        };
+        hold.unwrap_or(self.layers[level - 1].meta.skill_length)
     }
 
     /// The action dimension of the layer above the stack.
@@ -245,41 +264,31 @@ impl FrozenStack {
 
     /// Base environment steps one decision of the layer above costs.
     pub fn base_steps_per_decision(&self) -> usize {
-        let below: usize = self
-            .layers
-            .iter()
-            .rev()
-            .skip(1)
-            .map(|l| l.meta.skill_length)
-            .product();
-        below * self.top_steps()
+        (1..=self.layers.len()).map(|l| self.steps_of(l)).product()
     }
 
     /// One decision of the layer above for the environments `at.envs[..at.obs.len()]`;
-    /// `actions` holds one row per environment. The top layer's skills start where the
-    /// decision does.
-    pub fn step(&self, at: &mut Stepping, actions: &[f32]) -> candle_core::Result<()> {
-        self.act(self.layers.len(), at, actions, None)
-    }
-
-    /// [`FrozenStack::step`] with the top layer's skills measured from `origin`, which is kept
-    /// across decisions for the top layer's skill length.
-    pub fn step_from(
+    /// `actions` holds one row per environment. Each layer's skills are measured from the
+    /// origins in `origin`, kept across decisions for that layer's skill length.
+    pub fn step(
         &self,
         at: &mut Stepping,
         actions: &[f32],
         origin: &mut Origin,
     ) -> candle_core::Result<()> {
-        self.act(self.layers.len(), at, actions, Some(origin))
+        origin.levels.resize_with(self.layers.len(), Kept::default);
+        self.act(self.layers.len(), at, actions, origin)
     }
 
     /// The features of environment `i` at the origin its next decision measures from, where
-    /// that decision keeps the origin (`None`: it starts a new one where the body is).
+    /// that decision keeps the top layer's origin (`None`: it starts a new one where the
+    /// body is).
     pub fn kept_origin<'a>(&self, origin: &'a Origin, i: usize) -> Option<&'a [f32]> {
         let t = self.layers.last()?.meta.skill_length;
-        let kept = !origin.s0.get(i)?.is_empty() && *origin.age.get(i)? < t;
-        let features = origin.features.get(i).filter(|f| !f.is_empty());
-        features.filter(|_| kept).map(Vec::as_slice)
+        let kept = origin.levels.get(self.layers.len() - 1)?;
+        let alive = !kept.s0.get(i)?.is_empty() && *kept.age.get(i)? < t;
+        let features = kept.features.get(i).filter(|f| !f.is_empty());
+        features.filter(|_| alive).map(Vec::as_slice)
     }
 
     /// `level` layers remain below the actions given.
@@ -288,7 +297,7 @@ impl FrozenStack {
         level: usize,
         at: &mut Stepping,
         actions: &[f32],
-        origin: Option<&mut Origin>,
+        origin: &mut Origin,
     ) -> candle_core::Result<()> {
         let n = at.obs.len();
         if level == 0 {
@@ -301,29 +310,23 @@ impl FrozenStack {
         }
         let layer = &self.layers[level - 1];
         let d = layer.meta.skill_dim;
-        let top = level == self.layers.len();
-        let steps = if top {
-            self.top_steps()
-        } else {
-            layer.meta.skill_length
-        };
-        let s0 = match origin {
-            Some(o) if top => {
-                let t = layer.meta.skill_length;
-                o.s0.resize(n, Vec::new());
-                o.age.resize(n, 0);
-                o.features.resize(n, Vec::new());
-                for (i, obs) in at.obs.iter().enumerate() {
-                    if o.s0[i].is_empty() || o.age[i] >= t {
-                        (o.s0[i], o.age[i]) = (obs.clone(), 0);
-                        o.features[i] = at.envs[i].features();
-                    }
-                    o.age[i] += steps;
-                }
-                o.s0.clone()
+        let steps = self.steps_of(level);
+        let kept = &mut origin.levels[level - 1];
+        // Grown, never shortened: a decision of only the first environments keeps the
+        // others' origins.
+        if kept.s0.len() < n {
+            kept.s0.resize(n, Vec::new());
+            kept.age.resize(n, 0);
+            kept.features.resize(n, Vec::new());
+        }
+        for (i, obs) in at.obs.iter().enumerate() {
+            if kept.s0[i].is_empty() || kept.age[i] >= layer.meta.skill_length {
+                (kept.s0[i], kept.age[i]) = (obs.clone(), 0);
+                kept.features[i] = at.envs[i].features();
             }
-            _ => at.obs.to_vec(),
-        };
+            kept.age[i] += steps;
+        }
+        let s0 = kept.s0[..n].to_vec();
         let sample = matches!(self.lower_actions, LowerActions::Sample);
         // A unit-sphere layer follows the direction of the action it is given.
         let skills: Vec<f32> = if layer.meta.unit_skills {
@@ -350,7 +353,7 @@ impl FrozenStack {
             let lower = layer
                 .policy
                 .act(inputs, n, sample.then_some(&mut *at.rng))?;
-            self.act(level - 1, at, &lower, None)?;
+            self.act(level - 1, at, &lower, origin)?;
         }
         Ok(())
     }
@@ -413,6 +416,7 @@ mod tests {
             skill_dim,
             action_dim,
             skill_length,
+            hold: None,
             state_norm: true,
             unit_skills: false,
             hidden: vec![8],
@@ -511,7 +515,11 @@ mod tests {
             on_base_step: &mut count_steps,
         };
         stack
-            .step(&mut at, &[0.5, -0.5, 0.9, 0.1, -1.0, 0.0])
+            .step(
+                &mut at,
+                &[0.5, -0.5, 0.9, 0.1, -1.0, 0.0],
+                &mut Origin::default(),
+            )
             .unwrap();
         assert_eq!(count.load(std::sync::atomic::Ordering::SeqCst), 60);
         // Stepping a prefix leaves the other environments alone.
@@ -522,7 +530,9 @@ mod tests {
             threads: 1,
             on_base_step: &mut count_steps,
         };
-        stack.step(&mut prefix, &[0.5, -0.5]).unwrap();
+        stack
+            .step(&mut prefix, &[0.5, -0.5], &mut Origin::default())
+            .unwrap();
         assert_eq!(seen, vec![40, 20, 20]);
         assert_eq!(obs[0], envs[0].features());
     }
@@ -539,7 +549,7 @@ mod tests {
         assert_eq!(stack.base_steps_per_decision(), 5);
         let whole =
             FrozenStack::new(vec![layer(1, 2, 2, 10, 1)], LowerActions::Mean, 2, 2).unwrap();
-        // The path of `decisions` decisions of `z`, through `step_from` or `step`.
+        // The path of `decisions` decisions of `z`, keeping `origin` or a new one each time.
         let path = |stack: &FrozenStack, decisions: usize, origin: Option<&mut Origin>| {
             let mut envs = unbounded_nav();
             let mut obs = vec![vec![0.0, 0.0]];
@@ -555,8 +565,9 @@ mod tests {
             };
             let z = [0.7, -0.3];
             match origin {
-                Some(o) => (0..decisions).for_each(|_| stack.step_from(&mut at, &z, o).unwrap()),
-                None => (0..decisions).for_each(|_| stack.step(&mut at, &z).unwrap()),
+                Some(o) => (0..decisions).for_each(|_| stack.step(&mut at, &z, o).unwrap()),
+                None => (0..decisions)
+                    .for_each(|_| stack.step(&mut at, &z, &mut Origin::default()).unwrap()),
             }
             path
         };
@@ -565,7 +576,7 @@ mod tests {
         let held = path(&stack, 2, Some(&mut origin));
         assert_eq!(held.len(), 10);
         assert_eq!(held, one_skill, "two held decisions walk the 10-step skill");
-        assert_eq!(origin.age, [10]);
+        assert_eq!(origin.levels[0].age, [10]);
         assert_eq!(
             stack.kept_origin(&origin, 0),
             None,
@@ -576,7 +587,11 @@ mod tests {
         let start = unbounded_nav()[0].features();
         assert_eq!(stack.kept_origin(&first, 0), Some(start.as_slice()));
         path(&stack, 1, Some(&mut origin));
-        assert_eq!(origin.age, [5], "a new origin after the layer's 10 steps");
+        assert_eq!(
+            origin.levels[0].age,
+            [5],
+            "a new origin after the layer's 10 steps"
+        );
         let restarted = path(&stack, 2, None);
         assert_eq!(restarted[..5], one_skill[..5]);
         assert_ne!(
@@ -584,6 +599,65 @@ mod tests {
             one_skill[5..],
             "a new origin at the second decision"
         );
+    }
+
+    /// Layer 2 (T = 2) trained holding layer 1's 10-step skills 5 steps (`hold = 5`), run
+    /// inside a stack: a decision above it costs 2 x 5 base steps, and its two actions walk
+    /// exactly what a manager holding layer 1 for 5 steps with those two `z` walks, layer 1's
+    /// origin kept across them.
+    #[test]
+    fn a_lower_layer_trained_with_a_hold_runs_with_it() {
+        let held_layer_2 = || {
+            let mut l2 = layer(2, 2, 2, 2, 3);
+            l2.meta.hold = Some(5);
+            l2
+        };
+        let stack = FrozenStack::new(
+            vec![layer(1, 2, 2, 10, 1), held_layer_2()],
+            LowerActions::Mean,
+            2,
+            2,
+        )
+        .unwrap();
+        assert_eq!(stack.base_steps_per_decision(), 10);
+        let z2 = [0.4, 0.8];
+        fn walk(decide: impl FnOnce(&mut Stepping, &mut Origin)) -> (Vec<Vec<f32>>, Origin) {
+            let mut envs = unbounded_nav();
+            let mut obs = vec![vec![0.0, 0.0]];
+            let mut path = Vec::new();
+            let mut record = |_: usize, _: &[f32], e: &dyn Environment| path.push(e.features());
+            let mut rng = Rng::new(1);
+            let mut at = Stepping {
+                envs: &mut envs,
+                obs: &mut obs,
+                rng: &mut rng,
+                threads: 1,
+                on_base_step: &mut record,
+            };
+            let mut origin = Origin::default();
+            decide(&mut at, &mut origin);
+            (path, origin)
+        }
+        let (stacked, origin) = walk(|at, o| stack.step(at, &z2, o).unwrap());
+        assert_eq!(stacked.len(), 10);
+        assert_eq!(
+            (origin.levels[0].age.clone(), origin.levels[1].age.clone()),
+            (vec![10], vec![2]),
+            "one layer-1 origin for both of layer 2's actions"
+        );
+        // By hand: layer 2's mean action from its own origin, given to layer 1 held 5 steps.
+        let manager = FrozenStack::new(vec![layer(1, 2, 2, 10, 1)], LowerActions::Mean, 2, 2)
+            .unwrap()
+            .holding(Some(5));
+        let l2 = held_layer_2();
+        let (by_hand, _) = walk(|at, o| {
+            for _ in 0..2 {
+                let x: Vec<f32> = at.obs[0].iter().chain(&z2).copied().collect();
+                let z1 = l2.policy().act(x, 1, None).unwrap();
+                manager.step(at, &z1, o).unwrap();
+            }
+        });
+        assert_eq!(stacked, by_hand);
     }
 
     /// The collector of layer 2 with T_1 = 10: each transition it records costs exactly 10
@@ -634,6 +708,46 @@ mod tests {
         assert_eq!(count.load(std::sync::atomic::Ordering::SeqCst), 380);
     }
 
+    /// A collector over layer 1 held 5 of its 10 steps resumes from its state with the
+    /// origins it kept.
+    #[test]
+    fn a_held_layer_below_costs_its_hold_and_its_origins_are_checkpointed() {
+        use crate::rollout::{Collector, RolloutConfig};
+        use strata_core::SkillPrior;
+        let make = || {
+            let stack = FrozenStack::new(vec![layer(1, 2, 2, 10, 1)], LowerActions::Mean, 2, 2)
+                .unwrap()
+                .holding(Some(5));
+            let env = EnvConfig::Nav(NavConfig::default());
+            let rollout = RolloutConfig {
+                skill_length: 3,
+                episode_length: 8,
+                state_norm: true,
+                disc: Selector::new("discriminator.obs", &"obs".into(), &env).unwrap(),
+                env_threads: 1,
+            };
+            let prior = SkillPrior::Continuous { dim: 2 };
+            Collector::new(&env, 2, Arc::new(stack), prior, rollout, Rng::new(5)).unwrap()
+        };
+        let policy = Policy::new(4, 2, &[8], LogStd::default(), 1.0, &mut Rng::new(6)).unwrap();
+        let mut collector = make();
+        collector.collect(&policy, 6, 0).unwrap();
+        let state = collector.state();
+        let next = collector.collect(&policy, 10, 0).unwrap();
+        let mut resumed = make();
+        resumed.restore(state.clone()).unwrap();
+        assert_eq!(resumed.collect(&policy, 10, 0).unwrap().obs, next.obs);
+        // A state without them (as written before holds) restores, and takes new origins at
+        // its next decision, where the kept ones were still in their 10 steps.
+        let mut old = serde_json::to_value(&state).unwrap();
+        old.as_object_mut().unwrap().remove("origin").unwrap();
+        let mut forgetful = make();
+        forgetful
+            .restore(serde_json::from_value(old).unwrap())
+            .unwrap();
+        assert_ne!(forgetful.collect(&policy, 10, 0).unwrap().obs, next.obs);
+    }
+
     #[test]
     fn lower_layers_sample_unless_told_to_take_their_mean_action() {
         let run = |lower: LowerActions, seed: u64| {
@@ -647,7 +761,9 @@ mod tests {
                 threads: 1,
                 on_base_step: &mut |_, _, _| {},
             };
-            stack.step(&mut at, &[0.3, -0.6]).unwrap();
+            stack
+                .step(&mut at, &[0.3, -0.6], &mut Origin::default())
+                .unwrap();
             obs[0].clone()
         };
         assert_eq!(run(LowerActions::Mean, 1), run(LowerActions::Mean, 2));
@@ -673,7 +789,9 @@ mod tests {
                 threads: 1,
                 on_base_step: &mut |_, _, _| {},
             };
-            stack.step(&mut at, &action).unwrap();
+            stack
+                .step(&mut at, &action, &mut Origin::default())
+                .unwrap();
             obs[0].clone()
         };
         assert_eq!(run(true, [0.3, -0.4]), run(true, [0.6, -0.8]));

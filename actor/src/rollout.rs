@@ -3,7 +3,7 @@
 //! `s0` is the state the current skill started in.
 
 use crate::env::{self, EnvError, Environment, select};
-use crate::hierarchy::{FrozenStack, Stepping};
+use crate::hierarchy::{FrozenStack, Origin, Stepping};
 use crate::state_norm::normalise;
 use serde::{Deserialize, Serialize};
 use std::sync::{Arc, Mutex};
@@ -64,6 +64,10 @@ pub struct CollectorState {
     slots: Vec<Slot>,
     env_states: Vec<Vec<f64>>,
     diverged: u64,
+    /// Absent in checkpoints written before holds (`[[layers]] hold`): the lower layers'
+    /// origins are taken anew at the next decision.
+    #[serde(default)]
+    origin: Origin,
 }
 
 /// Steps several environments with one batched policy forward per step (per level, when
@@ -77,6 +81,8 @@ pub struct Collector {
     rng: Rng,
     /// Episodes cut short because their physics diverged.
     diverged: u64,
+    /// Where the frozen layers' current skills started.
+    origin: Origin,
 }
 
 impl Collector {
@@ -125,6 +131,7 @@ impl Collector {
             slots,
             rng,
             diverged: 0,
+            origin: Origin::default(),
         }
     }
 
@@ -193,7 +200,7 @@ impl Collector {
                 threads: self.config.env_threads,
                 on_base_step: &mut |_, _, _| {},
             };
-            self.stack.step(&mut at, &actions)?;
+            self.stack.step(&mut at, &actions, &mut self.origin)?;
             for (i, (next, slot)) in next.into_iter().zip(self.slots.iter_mut()).enumerate() {
                 let env = &mut self.envs[i];
                 // What the discriminator sees, from the observation in hand plus the named parts.
@@ -229,6 +236,7 @@ impl Collector {
                     );
                 }
                 if episode_end {
+                    self.origin.forget(i);
                     slot.obs = env.reset(&mut self.rng);
                     slot.disc = select(&self.config.disc, env.as_ref());
                     slot.t_episode = 0;
@@ -252,6 +260,7 @@ impl Collector {
             slots: self.slots.clone(),
             env_states: self.envs.iter().map(|e| e.state()).collect(),
             diverged: self.diverged,
+            origin: self.origin.clone(),
         }
     }
 
@@ -277,6 +286,7 @@ impl Collector {
         self.slots = state.slots;
         self.rng = state.rng;
         self.diverged = state.diverged;
+        self.origin = state.origin;
         Ok(())
     }
 }
@@ -437,6 +447,7 @@ impl SkillRollouts<'_> {
             visit(i, e.as_ref());
         }
         let mut skills = skills.to_vec();
+        let mut origin = Origin::default();
         for decision in 0..self.decisions {
             if let Some(r) = reaim.as_mut()
                 && decision > 0
@@ -464,7 +475,7 @@ impl SkillRollouts<'_> {
                 threads: self.threads,
                 on_base_step: &mut |i, _, env| visit(i, env),
             };
-            self.stack.step(&mut at, &actions)?;
+            self.stack.step(&mut at, &actions, &mut origin)?;
         }
         if let Some(pool) = pooled.as_deref_mut() {
             *pool = envs;

@@ -443,7 +443,7 @@ impl TaskEnv {
             threads: 1,
             on_base_step: &mut on_base_step,
         };
-        self.stack.step_from(&mut at, action, &mut self.origin)?;
+        self.stack.step(&mut at, action, &mut self.origin)?;
         let [obs] = obs;
         self.obs = obs;
         self.t += step.base_steps;

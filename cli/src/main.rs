@@ -142,6 +142,23 @@ enum EvalCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Coverage of a layer's evaluation skills, each held for --steps base steps (another
+    /// layer's or a manager's horizon), against uniformly random actions for as many steps.
+    Coverage {
+        /// The run directory (`strata train --out`, or a cluster run's directory).
+        run_dir: PathBuf,
+        /// The frozen layer to evaluate (default: the top one).
+        #[arg(long)]
+        layer: Option<usize>,
+        /// Base steps each skill is held (a multiple of one decision's; default: the
+        /// layer's skill length, as its summary.json counts it).
+        #[arg(long, value_name = "N")]
+        steps: Option<usize>,
+        /// Print JSON: {"layer", "decisions", "base_steps", "rollouts", "coverage",
+        /// "random_coverage", "coverage_ratio", "mean_final_distance", ...}.
+        #[arg(long)]
+        json: bool,
+    },
     /// Zero-shot goal reaching: for each goal, run the skill the discriminator names for it
     /// from the start, beside a random skill and the best of 64 sampled skills.
     Goals(GoalsArgs),
@@ -204,6 +221,12 @@ fn main() -> ExitCode {
             let frames = frames.zip(frames_dir);
             rollout(&run_dir, layer, &z, start.as_deref(), frames, json).map(|()| Ended::Finished)
         }
+        Command::Eval(EvalCommand::Coverage {
+            run_dir,
+            layer,
+            steps,
+            json,
+        }) => held_coverage(&run_dir, layer, steps, json).map(|()| Ended::Finished),
         Command::Eval(EvalCommand::Goals(args)) => evaluate_goals(args).map(|()| Ended::Finished),
         Command::Eval(EvalCommand::Task(args)) => {
             task::evaluate_zero_shot(args).map(|()| Ended::Finished)
@@ -354,6 +377,37 @@ fn evaluate_goals(args: GoalsArgs) -> Result<()> {
             r.success_rate, r.arrival_rate, r.mean_final_distance
         );
     }
+    Ok(())
+}
+
+fn held_coverage(
+    run_dir: &Path,
+    layer: Option<usize>,
+    steps: Option<usize>,
+    json: bool,
+) -> Result<()> {
+    let held = strata_learner::eval::held_coverage(run_dir, layer, steps)
+        .with_context(|| format!("coverage of {}", run_dir.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&held)?);
+        return Ok(());
+    }
+    let c = &held.coverage;
+    println!(
+        "layer {}: {} skills held {} base steps ({} decisions)\n\
+         coverage {} cells of {}, random actions {} ({:.2}x)\n\
+         mean final distance {:.3}, random actions {:.3}",
+        held.layer,
+        held.rollouts,
+        held.base_steps,
+        held.decisions,
+        c.coverage,
+        c.part,
+        c.random_coverage,
+        c.coverage_ratio,
+        c.mean_final_distance,
+        c.random_mean_final_distance
+    );
     Ok(())
 }
 

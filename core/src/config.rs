@@ -425,6 +425,11 @@ pub struct LayerConfig {
     pub action_dim: Option<usize>,
     /// Skill length T_k in this layer's decisions (`skills.length`).
     pub skill_length: Option<usize>,
+    /// Steps of the layer below that one decision of this layer holds its skill (the options
+    /// papers' K; default that layer's skill length T_{k-1}, at most it). The lower skill's
+    /// origin `s0` is kept for its T_{k-1} steps across decisions, as it was trained, while
+    /// only its `z` changes.
+    pub hold: Option<usize>,
     /// Episode length in this layer's decisions (`skills.episode_length`).
     pub episode_length: Option<usize>,
     /// `skills.state_norm`.
@@ -897,15 +902,24 @@ impl Config {
         self.layers.as_ref().and_then(|l| l.get(k.wrapping_sub(1)))
     }
 
-    /// Base-environment steps one decision of layer `k` (1-based) costs: `prod_{j<k} T_j`.
+    /// Base-environment steps one decision of layer `k` (1-based) costs: the product, over
+    /// the layers below, of the steps of layer `j` a decision of layer `j + 1` holds
+    /// (`prod_{j<k} T_j` where no layer sets `hold`).
     pub fn base_steps_per_decision(&self, k: usize) -> usize {
         (1..k)
             .map(|j| {
-                self.layer_entry(j)
-                    .and_then(|l| l.skill_length)
-                    .unwrap_or(self.skills.length)
+                self.hold(j + 1).unwrap_or_else(|| {
+                    self.layer_entry(j)
+                        .and_then(|l| l.skill_length)
+                        .unwrap_or(self.skills.length)
+                })
             })
             .product()
+    }
+
+    /// Layer `k`'s `hold`: steps of layer `k - 1` per decision of layer `k`, where set.
+    pub fn hold(&self, k: usize) -> Option<usize> {
+        self.layer_entry(k).and_then(|l| l.hold)
     }
 
     /// Layer `k` (1-based) as a one-layer config: what its learner and actors run. Without
@@ -970,6 +984,7 @@ impl Config {
             for (key, v) in [
                 ("skill_dim", l.skill_dim),
                 ("skill_length", l.skill_length),
+                ("hold", l.hold),
                 ("episode_length", l.episode_length),
                 ("env_steps_per_epoch", l.env_steps_per_epoch),
                 ("epochs", l.epochs),
@@ -989,6 +1004,24 @@ impl Config {
                         limits::STEPS_PER_EPOCH
                     ),
                 ));
+            }
+            if let Some(h) = l.hold {
+                if k == 1 {
+                    return Err(err(
+                        "hold",
+                        "layer 1 acts on the environment; hold is for a layer above another".into(),
+                    ));
+                }
+                let below = self.layer(k - 1).skills.length;
+                if h > below {
+                    return Err(err(
+                        "hold",
+                        format!(
+                            "{h} is longer than layer {}'s skills ({below} steps, skill_length)",
+                            k - 1
+                        ),
+                    ));
+                }
             }
             if let Some(a) = l.action_dim
                 && a != below_dim
@@ -1605,6 +1638,15 @@ mod tests {
         .unwrap();
         assert_eq!(c.layer(1).discriminator.obs, c.discriminator.obs);
         assert_eq!(c.layer(2).discriminator.obs, PartSpec::from("obs[1:2]"));
+        let held = Config::from_toml(&format!("{TWO_LAYERS}hold = 5\n"), &[]).unwrap();
+        assert_eq!(
+            (held.hold(2), held.base_steps_per_decision(2)),
+            (Some(5), 5)
+        );
+        assert_eq!(
+            (held.hold(1), held.layer(2).collect.steps_per_epoch),
+            (None, 200)
+        );
     }
 
     #[test]
@@ -1627,6 +1669,15 @@ mod tests {
                 && e.contains("multiple of 7"),
             "{e}"
         );
+        let e = err("[[layers]]\nhold = 5\n[[layers]]\n", &[]);
+        assert!(e.contains("layer 1") && e.contains("hold"), "{e}");
+        for (hold, says) in [(11, "longer than layer 1's skills (10"), (0, "at least 1")] {
+            let e = err(&format!("{TWO_LAYERS}hold = {hold}\n"), &[]);
+            assert!(
+                e.contains("layer 2") && e.contains("hold") && e.contains(says),
+                "{e}"
+            );
+        }
         let e = err("[[layers]]\nskill_length = 0\n", &[]);
         assert!(e.contains("layer 1") && e.contains("skill_length"), "{e}");
         let e = err(

@@ -50,6 +50,10 @@ pub struct FrozenMeta {
     /// Its action dimension: the base environment's, or the skill dimension of the layer below.
     pub action_dim: usize,
     pub skill_length: usize,
+    /// Steps of the layer below per decision of this layer, where not that layer's skill
+    /// length (`[[layers]] hold`). Absent (layers frozen before it existed): none.
+    #[serde(default)]
+    pub hold: Option<usize>,
     pub state_norm: bool,
     /// Its skills lie on the unit sphere (METRA): it follows the direction of the action the
     /// layer above gives it. Absent (layers frozen before it existed): false.
@@ -86,6 +90,16 @@ impl FrozenMeta {
                 wanted.0,
                 wanted.1,
                 wanted.2
+            )));
+        }
+        if self.hold != config.hold(self.layer) {
+            let show = |h: Option<usize>| h.map_or("unset".to_string(), |h| h.to_string());
+            return Err(FrozenError::Stack(format!(
+                "frozen layer {} was trained with hold {}; the config's layer {} has hold {}",
+                self.layer,
+                show(self.hold),
+                self.layer,
+                show(config.hold(self.layer))
             )));
         }
         let unit = matches!(c.skills.prior(), SkillPrior::Sphere { .. });
@@ -332,6 +346,7 @@ mod tests {
             skill_dim: 1,
             action_dim: 1,
             skill_length: 5,
+            hold: None,
             state_norm: true,
             hidden: vec![2],
             log_std: LogStd::default(),

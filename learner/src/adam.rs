@@ -133,6 +133,29 @@ pub(crate) fn var_values(v: &Var) -> Vec<f32> {
         .expect("an f32 var")
 }
 
+/// Asserts that `mine` took the Adam step `theirs` took from `gradients` (one per var, in
+/// order). Adam's first step is +-lr whatever the gradient's size, so a component whose
+/// gradient is zero up to rounding may step either way; every other one must agree.
+#[cfg(test)]
+pub(crate) fn assert_same_first_step(mine: &[Var], theirs: &[Var], gradients: &[Vec<f32>]) {
+    assert_eq!(
+        (mine.len(), gradients.len()),
+        (theirs.len(), theirs.len()),
+        "tensors"
+    );
+    for ((a, b), g) in mine.iter().zip(theirs).zip(gradients) {
+        let largest = g.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let (a, b) = (var_values(a), var_values(b));
+        assert_eq!((a.len(), g.len()), (b.len(), b.len()), "lengths");
+        for ((x, y), g) in a.iter().zip(&b).zip(g) {
+            assert!(
+                (x - y).abs() < 1e-6 || g.abs() <= 1e-4 * largest,
+                "{x} vs {y} (gradient {g} of at most {largest})"
+            );
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

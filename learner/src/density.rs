@@ -190,7 +190,7 @@ mod tests {
     /// The hand-written gradient is autograd's of the mean negative log-likelihood.
     #[test]
     fn a_step_follows_the_autograd_gradient_of_the_likelihood() {
-        use crate::adam::{autograd_gradients, var_values};
+        use crate::adam::autograd_gradients;
         use candle_core::{D, Module};
         use strata_nn::matrix;
         let mut rng = Rng::new(4);
@@ -227,22 +227,13 @@ mod tests {
             step.nll
         );
         let d: Vec<f32> = (u2.sum(1).unwrap() / 2.0).unwrap().to_vec1().unwrap();
+        assert_eq!(step.distances.len(), d.len(), "distances");
         for (a, b) in step.distances.iter().zip(&d) {
             assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "{a} vs {b}");
         }
         let store = loss.backward().unwrap();
         let grads = autograd_gradients(&store, &theirs.net.vars());
         theirs_opt.step(grads.iter().map(|g| g.as_slice())).unwrap();
-        for ((a, b), g) in mine.net.vars().iter().zip(theirs.net.vars()).zip(&grads) {
-            // Adam's first step is +-lr whatever the gradient's size: a component whose
-            // gradient is zero up to rounding may step either way.
-            let largest = g.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            for ((x, y), g) in var_values(a).iter().zip(&var_values(&b)).zip(g) {
-                assert!(
-                    (x - y).abs() < 1e-6 || g.abs() <= 1e-4 * largest,
-                    "{x} vs {y} (gradient {g} of at most {largest})"
-                );
-            }
-        }
+        crate::adam::assert_same_first_step(&mine.net.vars(), &theirs.net.vars(), &grads);
     }
 }

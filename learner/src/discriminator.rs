@@ -390,8 +390,10 @@ mod tests {
             let store = loss.backward().unwrap();
             let grads = crate::adam::autograd_gradients(&store, &theirs.net.vars());
             theirs.opt.step(grads.iter().map(|g| g.as_slice())).unwrap();
+            assert_eq!(mine.net.vars().len(), theirs.net.vars().len(), "tensors");
             for (a, b) in mine.net.vars().iter().zip(theirs.net.vars()) {
                 let (a, b) = (var_values(a), var_values(&b));
+                assert_eq!(a.len(), b.len(), "{prior:?}: lengths");
                 for (x, y) in a.iter().zip(&b) {
                     assert!((x - y).abs() < 1e-6, "{prior:?}: {x} vs {y}");
                 }

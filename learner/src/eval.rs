@@ -16,6 +16,7 @@ use strata_actor::{EnvError, FrozenStack};
 use strata_core::Rng;
 use strata_core::config::{Config, ConfigError};
 use strata_core::env::{EnvConfig, Selector};
+use strata_core::summary::PartCoverage;
 use strata_nn::Policy;
 
 /// Seed-stream ids, so evaluation never disturbs training randomness.
@@ -159,6 +160,79 @@ impl Evaluator {
     pub fn coverage(&self, paths: &Paths) -> usize {
         coverage(paths, self.cell)
     }
+
+    /// `policy`'s coverage and travel against the random baseline's, named `part`.
+    pub fn part_coverage(
+        &self,
+        part: String,
+        policy: &Policy,
+    ) -> Result<PartCoverage, RolloutError> {
+        let (skills, random) = (self.skill_paths(policy)?, self.random_paths()?);
+        let (coverage, random_coverage) = (self.coverage(&skills), self.coverage(&random));
+        Ok(PartCoverage {
+            part,
+            coverage,
+            random_coverage,
+            coverage_ratio: coverage as f64 / random_coverage.max(1) as f64,
+            mean_final_distance: mean_final_distance(&skills),
+            random_mean_final_distance: mean_final_distance(&random),
+        })
+    }
+}
+
+/// Coverage of a frozen layer's evaluation skills, each held for `steps` base steps: the
+/// horizon of another layer (a layer above, or a manager), so that layers are compared at the
+/// same horizon rather than each at its own skill length.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct HeldCoverage {
+    pub layer: usize,
+    /// The layer's decisions per rollout (`steps` / the base steps of one decision).
+    pub decisions: usize,
+    pub base_steps: usize,
+    pub rollouts: usize,
+    /// Of `eval.part`, as the run's summary counts coverage.
+    #[serde(flatten)]
+    pub coverage: PartCoverage,
+}
+
+/// [`HeldCoverage`] of layer `layer` (default: the top) of the run in `run_dir`, held for
+/// `steps` base steps (default: its skill length); the run's own evaluation skills, starts and
+/// random baseline, as its `summary.json` counts them.
+pub fn held_coverage(
+    run_dir: &std::path::Path,
+    layer: Option<usize>,
+    steps: Option<usize>,
+) -> Result<HeldCoverage, crate::run::RunError> {
+    use crate::run::{RunError, frozen_skills, run_config};
+    let config = run_config(run_dir)?;
+    let (k, top, stack) = frozen_skills(&config, run_dir, layer)?;
+    let mut layer_config = config.layer(k);
+    let per_decision = stack.base_steps_per_decision();
+    if let Some(steps) = steps {
+        if steps == 0 || steps % per_decision != 0 {
+            return Err(RunError::Layer(format!(
+                "--steps {steps}: a decision of layer {k} is {per_decision} base steps; give a \
+                 positive multiple of it"
+            )));
+        }
+        layer_config.skills.length = steps / per_decision;
+    }
+    let evaluator = Evaluator::new(&layer_config, stack)?;
+    let part = match &config.eval.part {
+        Some(spec) => spec.names().join("+"),
+        None => config
+            .env
+            .parts()
+            .first()
+            .map_or_else(String::new, |p| p.name.to_string()),
+    };
+    Ok(HeldCoverage {
+        layer: k,
+        decisions: layer_config.skills.length,
+        base_steps: evaluator.base_steps(),
+        rollouts: evaluator.skills().len(),
+        coverage: evaluator.part_coverage(part, top.policy())?,
+    })
 }
 
 /// Mean distance of each path's last point from its first.
@@ -283,5 +357,46 @@ mod tests {
         let travelled = mean_final_distance(&paths);
         let expected = ((8.5f64 * 8.5 * 3.0).sqrt() + 0.05) / 2.0;
         assert!((travelled - expected).abs() < 1e-5, "{travelled}");
+    }
+
+    /// At a layer's own skill length the held coverage is its summary's; layer 1 held for
+    /// layer 2's 40 base steps is compared with as many random steps as layer 2 was; a
+    /// horizon that is not a whole number of decisions is refused, naming the decision.
+    #[test]
+    fn held_coverage_is_the_summary_s_at_the_skill_length_and_counts_the_held_steps() {
+        let tmp = tempfile::tempdir().unwrap();
+        let layers = "[[layers]]\nskill_length = 10\nepisode_length = 10\nepochs = 1\n\
+                      [[layers]]\nskill_length = 4\nepisode_length = 4\nepochs = 1\n";
+        let sets = [
+            "collect.steps_per_epoch=400",
+            "sac.steps=8",
+            "discriminator.steps=4",
+        ]
+        .map(String::from);
+        let config = Config::from_toml(layers, &sets).unwrap();
+        let opts = crate::run::RunOptions::new(tmp.path().join("run"));
+        crate::run::train(Some(config), &opts, &mut |_, _| {}).unwrap();
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(opts.out.join("summary.json")).unwrap())
+                .unwrap();
+        let of = |l: usize, key: &str| summary["layers"][l][key].as_u64().unwrap() as usize;
+        for (layer, i) in [(Some(1), 0), (None, 1)] {
+            let held = held_coverage(&opts.out, layer, None).unwrap();
+            assert_eq!(
+                (held.coverage.coverage, held.coverage.random_coverage),
+                (of(i, "coverage"), of(i, "random_coverage")),
+                "{held:?}"
+            );
+        }
+        let held = held_coverage(&opts.out, Some(1), Some(40)).unwrap();
+        assert_eq!((held.decisions, held.base_steps), (40, 40));
+        assert_eq!(held.coverage.random_coverage, of(1, "random_coverage"));
+        let e = held_coverage(&opts.out, Some(2), Some(15))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--steps 15") && e.contains("10 base steps"),
+            "{e}"
+        );
     }
 }

@@ -166,7 +166,6 @@ impl Checkpointable for Dual {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::adam::var_values;
     use strata_core::{Rng, SkillPrior};
     use strata_nn::matrix;
 
@@ -232,18 +231,8 @@ mod tests {
         let store = loss.backward().unwrap();
         let grads = crate::adam::autograd_gradients(&store, &theirs.vars());
         theirs_opt.step(grads.iter().map(|g| g.as_slice())).unwrap();
-        for ((a, b), g) in mine.vars().iter().zip(theirs.vars()).zip(&grads) {
-            // Adam's first step is +-lr whatever the gradient's size, so a component that is
-            // zero up to rounding may step either way (all of the output bias: it cancels in
-            // phi(s') - phi(s)); every other one must agree.
-            let largest = g.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            for ((x, y), g) in var_values(a).iter().zip(&var_values(&b)).zip(g) {
-                assert!(
-                    (x - y).abs() < 1e-6 || g.abs() <= 1e-4 * largest,
-                    "{x} vs {y} (gradient {g} of at most {largest})"
-                );
-            }
-        }
+        // All of phi's output bias cancels in phi(s') - phi(s): its gradient is zero.
+        crate::adam::assert_same_first_step(&mine.vars(), &theirs.vars(), &grads);
         // Some rows break the constraint: the mean penalty is negative and lambda grows.
         let mean_penalty = penalty.mean_all().unwrap().to_scalar::<f32>().unwrap();
         assert!(mean_penalty < 0.0, "{mean_penalty}");

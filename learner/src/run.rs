@@ -23,7 +23,7 @@ use strata_actor::{
 };
 use strata_core::config::{Config, ConfigError, StopRule, TrainConfig};
 use strata_core::frozen::{FrozenError, FrozenMeta};
-use strata_core::summary::{PartCoverage, SummaryError};
+use strata_core::summary::SummaryError;
 use strata_core::{EpochMetrics, LayerSummary, Rng, RunDir, SkillPrior, Summary};
 use strata_nn::Policy;
 use strata_transport::{TransitionSource, TransportError, WeightsSink};
@@ -179,8 +179,8 @@ pub fn local_actors(
 }
 
 /// The frozen layers `1..k` of a run, checked against the config that describes them.
-/// `hold`: the top layer's skills are held this many of its steps (a task manager's K)
-/// instead of its own skill length.
+/// `hold`: the top layer's skills are held this many of its steps (layer `k`'s `hold`, a task
+/// manager's K) instead of its own skill length.
 pub fn frozen_stack(
     config: &Config,
     run_dir: &Path,
@@ -201,7 +201,11 @@ pub fn frozen_layer(
     let top = layers
         .pop()
         .ok_or_else(|| RunError::Layer(format!("layer {k} did not load")))?;
-    Ok((top, Arc::new(stack_of(config, layers)?)))
+    top.meta.check_against(config)?;
+    Ok((
+        top,
+        Arc::new(stack_of(config, layers)?.holding(config.hold(k))),
+    ))
 }
 
 /// The config of the finished or stopped run in `run_dir`; `NotARun` where it has none.
@@ -405,7 +409,7 @@ fn train_layer(
         let path = out.config();
         std::fs::write(&path, layer.to_toml()?).map_err(io_err(&path))?;
     }
-    let stack = frozen_stack(config, &opts.out, k, None)?;
+    let stack = frozen_stack(config, &opts.out, k, config.hold(k))?;
     let mut parts = build(&layer, &stack, actors)?;
     let mut metrics = MetricsLog::open(&out, resume)?;
     if !resume {
@@ -519,7 +523,7 @@ fn train_layer(
         metrics.rows(),
     )?;
     metrics.figures(&out.figures())?;
-    freeze(&layer, k, &opts.out, &parts, metrics.rows())?;
+    freeze(&layer, k, config.hold(k), &opts.out, &parts, metrics.rows())?;
     Ok(RunOutcome::Finished(Box::new(summary)))
 }
 
@@ -544,6 +548,7 @@ fn patience_exhausted(log_q: &[f64], train: &TrainConfig) -> bool {
 fn freeze(
     layer: &Config,
     k: usize,
+    hold: Option<usize>,
     run_dir: &Path,
     parts: &Parts,
     rows: &[EpochMetrics],
@@ -556,6 +561,7 @@ fn freeze(
         skill_dim: layer.skills.prior().input_dim(),
         action_dim: policy.action_dim(),
         skill_length: layer.skills.length,
+        hold,
         state_norm: layer.skills.state_norm,
         unit_skills: matches!(layer.skills.prior(), SkillPrior::Sphere { .. }),
         hidden: layer.sac.hidden.clone(),
@@ -610,21 +616,12 @@ fn summarise(
         .sampled_skill_paths(parts.learner.policy())?;
     let mut also = Vec::new();
     for (part, selector) in config.also_selectors()? {
-        let evaluator = parts.evaluator.for_part(selector);
-        let (skills, random) = (
-            evaluator.skill_paths(parts.learner.policy())?,
-            evaluator.random_paths()?,
+        also.push(
+            parts
+                .evaluator
+                .for_part(selector)
+                .part_coverage(part, parts.learner.policy())?,
         );
-        let (coverage, random_coverage) =
-            (evaluator.coverage(&skills), evaluator.coverage(&random));
-        also.push(PartCoverage {
-            part,
-            coverage,
-            random_coverage,
-            coverage_ratio: coverage as f64 / random_coverage.max(1) as f64,
-            mean_final_distance: mean_final_distance(&skills),
-            random_mean_final_distance: mean_final_distance(&random),
-        });
     }
     let (grid, discrete) = match prior {
         SkillPrior::Continuous { .. } | SkillPrior::Sphere { .. } => {
@@ -714,6 +711,39 @@ mod tests {
             coverages.len() > 1,
             "the epochs' coverages differ, so a later policy's would be caught"
         );
+    }
+
+    /// Layer 2 holding layer 1's 10-step skills 5 steps (`hold = 5`): an epoch of 200 base
+    /// steps is 40 of its decisions, counted as 200 base steps; its frozen blob says it holds
+    /// 5, and a config whose layer 2 does not hold refuses to run it.
+    #[test]
+    fn a_layer_that_holds_counts_its_base_steps_and_freezes_its_hold() {
+        let tmp = tempfile::tempdir().unwrap();
+        let layers = "[[layers]]\nskill_length = 10\nepisode_length = 10\nepochs = 1\n\
+                      [[layers]]\nskill_length = 4\nepisode_length = 4\nepochs = 1\n";
+        let sets = [
+            "collect.steps_per_epoch=200",
+            "sac.steps=8",
+            "discriminator.steps=4",
+        ]
+        .map(String::from);
+        let config = Config::from_toml(&format!("{layers}hold = 5\n"), &sets).unwrap();
+        let opts = RunOptions::new(tmp.path().join("run"));
+        train(Some(config.clone()), &opts, &mut |_, _| {}).unwrap();
+        let run = RunDir::new(&opts.out);
+        let rows = MetricsLog::open(&run.layer(2, 2), true)
+            .unwrap()
+            .rows()
+            .to_vec();
+        assert_eq!(rows.last().map(|r| r.env_steps), Some(200), "{rows:?}");
+        assert_eq!(config.layer(2).collect.steps_per_epoch, 40);
+        let frozen = load_frozen(&run.frozen(), 2).unwrap();
+        assert_eq!((frozen[0].meta.hold, frozen[1].meta.hold), (None, Some(5)));
+        let (_, stack) = frozen_layer(&config, &opts.out, 2).unwrap();
+        assert_eq!(stack.base_steps_per_decision(), 5);
+        let unheld = Config::from_toml(layers, &sets).unwrap();
+        let e = frozen_layer(&unheld, &opts.out, 2).unwrap_err().to_string();
+        assert!(e.contains("layer 2") && e.contains("hold 5"), "{e}");
     }
 
     #[test]

@@ -546,8 +546,11 @@ mod tests {
             mine.update(&b).unwrap();
             reference_update(&mut theirs, &b);
         }
-        for ((name, a), (_, b)) in mine.named_weights().iter().zip(theirs.named_weights()) {
+        let (ours, reference) = (mine.named_weights(), theirs.named_weights());
+        assert_eq!(ours.len(), reference.len(), "tensors");
+        for ((name, a), (_, b)) in ours.iter().zip(reference) {
             let (a, b) = (var_values(a), var_values(&b));
+            assert_eq!(a.len(), b.len(), "{name}: lengths");
             for (x, y) in a.iter().zip(&b) {
                 assert!(
                     (x - y).abs() <= 1e-5 * (1.0 + y.abs()),

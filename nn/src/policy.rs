@@ -379,6 +379,7 @@ mod tests {
             )
             .unwrap();
         let close = |a: &[f32], b: &[f32], what: &str| {
+            assert_eq!(a.len(), b.len(), "{what}: lengths");
             for (i, (x, y)) in a.iter().zip(b).enumerate() {
                 assert!(
                     (x - y).abs() <= 1e-5 * (1.0 + y.abs()),

@@ -119,7 +119,10 @@ mod tests {
         let mut env = Pendulum::new(&PendulumConfig::default()).unwrap();
         for (e, episode) in episodes.iter().enumerate() {
             env.set_state(&episode.start).unwrap();
-            assert_eq!(episode.torques.len(), episode.states.len());
+            assert_eq!(
+                (episode.torques.len(), episode.observations.len()),
+                (episode.states.len(), episode.states.len())
+            );
             for (t, ((&torque, state), obs)) in episode
                 .torques
                 .iter()
@@ -128,6 +131,7 @@ mod tests {
                 .enumerate()
             {
                 let got = env.step(&[(torque / MAX_TORQUE) as f32]);
+                assert_eq!((env.state().len(), got.len()), (state.len(), obs.len()));
                 for (mine, theirs) in env.state().iter().zip(state) {
                     // Equal to the bit here; NumPy's sin may differ from libm's in the last bit.
                     assert!(

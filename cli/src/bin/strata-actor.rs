@@ -173,12 +173,15 @@ fn actor(args: Args) -> Result<process::Ended> {
             listed.join(", ")
         );
     }
-    let stack = Arc::new(FrozenStack::new(
-        frozen,
-        config.hierarchy.lower_actions,
-        config.env.obs_dim(),
-        config.env.action_dim(),
-    )?);
+    let stack = Arc::new(
+        FrozenStack::new(
+            frozen,
+            config.hierarchy.lower_actions,
+            config.env.obs_dim(),
+            config.env.action_dim(),
+        )?
+        .holding(config.hold(layer as usize)),
+    );
     let config = config.layer(layer as usize);
     // As many environments as divide the layer's batch, up to --envs.
     let batch = config.collect.actor_batch;
