@@ -184,6 +184,38 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
         assert!(e.contains(says), "{args:?}: {e}");
     }
 
+    // Layer 1's skills held for layer 2's 100 base steps (`strata eval coverage`): the same
+    // random baseline as layer 2's, and at layer 1's own length its summary's numbers.
+    let held = |layer: &str, steps: &[&str]| -> serde_json::Value {
+        let mut all = vec!["eval", "coverage", run.to_str().unwrap(), "--layer", layer];
+        all.extend(steps);
+        all.push("--json");
+        serde_json::from_str(&ok(&strata(&all))).unwrap()
+    };
+    let long = held("1", &["--steps", "100"]);
+    assert_eq!(
+        (
+            long["base_steps"].as_u64(),
+            long["random_coverage"].as_u64()
+        ),
+        (Some(100), layers[1]["random_coverage"].as_u64()),
+        "{long}"
+    );
+    let own = held("1", &[]);
+    assert_eq!(
+        (own["coverage"].as_u64(), own["base_steps"].as_u64()),
+        (Some(c1), Some(10)),
+        "{own}"
+    );
+    let e = failure(&strata(&[
+        "eval",
+        "coverage",
+        run.to_str().unwrap(),
+        "--steps",
+        "15",
+    ]));
+    assert!(e.contains("10 base steps"), "{e}");
+
     // A frozen blob that fails its checksum is refused, never executed.
     let blob = RunDir::new(&run).frozen().path(&frozen[0]);
     let mut bytes = std::fs::read(&blob).unwrap();

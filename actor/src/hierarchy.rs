@@ -446,6 +446,25 @@ mod tests {
         )]
     }
 
+    /// The base positions `decide` walks one unbounded nav environment through from the
+    /// origin, with `origin` as the stack's kept origins.
+    fn walk(origin: &mut Origin, decide: impl FnOnce(&mut Stepping, &mut Origin)) -> Vec<Vec<f32>> {
+        let mut envs = unbounded_nav();
+        let mut obs = vec![vec![0.0, 0.0]];
+        let mut path = Vec::new();
+        let mut record = |_: usize, _: &[f32], e: &dyn Environment| path.push(e.features());
+        let mut rng = Rng::new(1);
+        let mut at = Stepping {
+            envs: &mut envs,
+            obs: &mut obs,
+            rng: &mut rng,
+            threads: 1,
+            on_base_step: &mut record,
+        };
+        decide(&mut at, origin);
+        path
+    }
+
     /// Counts the base steps it is asked for.
     struct Counting(Nav, std::sync::Arc<std::sync::atomic::AtomicUsize>);
     impl Environment for Counting {
@@ -551,25 +570,16 @@ mod tests {
             FrozenStack::new(vec![layer(1, 2, 2, 10, 1)], LowerActions::Mean, 2, 2).unwrap();
         // The path of `decisions` decisions of `z`, keeping `origin` or a new one each time.
         let path = |stack: &FrozenStack, decisions: usize, origin: Option<&mut Origin>| {
-            let mut envs = unbounded_nav();
-            let mut obs = vec![vec![0.0, 0.0]];
-            let mut path = Vec::new();
-            let mut record = |_: usize, _: &[f32], e: &dyn Environment| path.push(e.features());
-            let mut rng = Rng::new(1);
-            let mut at = Stepping {
-                envs: &mut envs,
-                obs: &mut obs,
-                rng: &mut rng,
-                threads: 1,
-                on_base_step: &mut record,
-            };
             let z = [0.7, -0.3];
-            match origin {
-                Some(o) => (0..decisions).for_each(|_| stack.step(&mut at, &z, o).unwrap()),
-                None => (0..decisions)
-                    .for_each(|_| stack.step(&mut at, &z, &mut Origin::default()).unwrap()),
-            }
-            path
+            let keep = origin.is_some();
+            walk(origin.unwrap_or(&mut Origin::default()), |at, o| {
+                for _ in 0..decisions {
+                    let fresh = &mut Origin::default();
+                    stack
+                        .step(at, &z, if keep { &mut *o } else { fresh })
+                        .unwrap();
+                }
+            })
         };
         let one_skill = path(&whole, 1, None);
         let mut origin = Origin::default();
@@ -621,24 +631,8 @@ mod tests {
         .unwrap();
         assert_eq!(stack.base_steps_per_decision(), 10);
         let z2 = [0.4, 0.8];
-        fn walk(decide: impl FnOnce(&mut Stepping, &mut Origin)) -> (Vec<Vec<f32>>, Origin) {
-            let mut envs = unbounded_nav();
-            let mut obs = vec![vec![0.0, 0.0]];
-            let mut path = Vec::new();
-            let mut record = |_: usize, _: &[f32], e: &dyn Environment| path.push(e.features());
-            let mut rng = Rng::new(1);
-            let mut at = Stepping {
-                envs: &mut envs,
-                obs: &mut obs,
-                rng: &mut rng,
-                threads: 1,
-                on_base_step: &mut record,
-            };
-            let mut origin = Origin::default();
-            decide(&mut at, &mut origin);
-            (path, origin)
-        }
-        let (stacked, origin) = walk(|at, o| stack.step(at, &z2, o).unwrap());
+        let mut origin = Origin::default();
+        let stacked = walk(&mut origin, |at, o| stack.step(at, &z2, o).unwrap());
         assert_eq!(stacked.len(), 10);
         assert_eq!(
             (origin.levels[0].age.clone(), origin.levels[1].age.clone()),
@@ -650,7 +644,7 @@ mod tests {
             .unwrap()
             .holding(Some(5));
         let l2 = held_layer_2();
-        let (by_hand, _) = walk(|at, o| {
+        let by_hand = walk(&mut Origin::default(), |at, o| {
             for _ in 0..2 {
                 let x: Vec<f32> = at.obs[0].iter().chain(&z2).copied().collect();
                 let z1 = l2.policy().act(x, 1, None).unwrap();

@@ -282,6 +282,8 @@ pub enum SkillKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SkillsConfig {
+    /// The skill prior p(z): `"continuous"` (cDIAYN), `"sphere"` (METRA, CSD) or
+    /// `"discrete"` (DIAYN).
     pub kind: SkillKind,
     /// Latent dimension d (continuous).
     pub dim: usize,
@@ -373,7 +375,9 @@ pub struct TrainConfig {
     /// When a layer stops: after `epochs` (`"fixed"`), or once the discriminator's mean
     /// `log q` has not improved by more than `min_delta` for `patience` epochs (`"patience"`).
     pub stop: StopRule,
+    /// Epochs without an improvement of `log q` after which `"patience"` stops the layer.
     pub patience: usize,
+    /// The least rise of the mean `log q` that counts as an improvement.
     pub min_delta: f64,
 }
 
@@ -462,6 +466,7 @@ pub struct DiscriminatorConfig {
     pub lr: f64,
     /// Minibatch steps per epoch.
     pub steps: usize,
+    /// Transitions per minibatch.
     pub batch_size: usize,
     /// FIFO of the most recent transitions the discriminator trains on.
     pub buffer_size: usize,
@@ -505,6 +510,7 @@ pub enum RewardKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
+    /// The intrinsic reward's form: `"thesis"`, `"exact"` or `"expected"` (see [`RewardKind`]).
     pub kind: RewardKind,
     /// Prior samples L of the thesis reward.
     pub prior_samples: usize,
@@ -532,6 +538,7 @@ pub struct SacConfig {
     pub tau: f64,
     /// Gradient steps per epoch.
     pub steps: usize,
+    /// Transitions per minibatch.
     pub batch_size: usize,
     /// Replay buffer (FIFO) capacity.
     pub buffer_size: usize,
@@ -659,15 +666,20 @@ impl SacConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AlphaScheduleKind {
+    /// `initial` throughout.
     Fixed,
+    /// From `initial` to `final_value` over `anneal_steps` SAC steps, then held.
     Linear,
+    /// The linear anneal, restarted every `period` SAC steps.
     Cyclical,
+    /// SAC's automatic temperature, from `initial` toward `target_entropy`.
     Learned,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AlphaConfig {
+    /// How SAC's temperature moves: `"fixed"`, `"linear"`, `"cyclical"` or `"learned"`.
     pub schedule: AlphaScheduleKind,
     /// `a0`: the fixed value, the start of an anneal, or the learned alpha's initial value.
     pub initial: f64,

@@ -365,14 +365,7 @@ mod tests {
     #[test]
     fn held_coverage_is_the_summary_s_at_the_skill_length_and_counts_the_held_steps() {
         let tmp = tempfile::tempdir().unwrap();
-        let layers = "[[layers]]\nskill_length = 10\nepisode_length = 10\nepochs = 1\n\
-                      [[layers]]\nskill_length = 4\nepisode_length = 4\nepochs = 1\n";
-        let sets = [
-            "collect.steps_per_epoch=400",
-            "sac.steps=8",
-            "discriminator.steps=4",
-        ]
-        .map(String::from);
+        let (layers, sets) = crate::run::tests::two_short_layers(400);
         let config = Config::from_toml(layers, &sets).unwrap();
         let opts = crate::run::RunOptions::new(tmp.path().join("run"));
         crate::run::train(Some(config), &opts, &mut |_, _| {}).unwrap();

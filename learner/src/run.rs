@@ -660,7 +660,7 @@ fn summarise(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Evaluations run beside the next epoch's training, on a copy of the policy: every
@@ -713,20 +713,26 @@ mod tests {
         );
     }
 
+    /// Two nav layers (T = 10, then 4) of one short epoch each, collecting
+    /// `steps_per_epoch` base steps: the config text and its `--set`s.
+    pub(crate) fn two_short_layers(steps_per_epoch: usize) -> (&'static str, Vec<String>) {
+        let layers = "[[layers]]\nskill_length = 10\nepisode_length = 10\nepochs = 1\n\
+                      [[layers]]\nskill_length = 4\nepisode_length = 4\nepochs = 1\n";
+        let sets = [
+            format!("collect.steps_per_epoch={steps_per_epoch}"),
+            "sac.steps=8".into(),
+            "discriminator.steps=4".into(),
+        ];
+        (layers, sets.to_vec())
+    }
+
     /// Layer 2 holding layer 1's 10-step skills 5 steps (`hold = 5`): an epoch of 200 base
     /// steps is 40 of its decisions, counted as 200 base steps; its frozen blob says it holds
     /// 5, and a config whose layer 2 does not hold refuses to run it.
     #[test]
     fn a_layer_that_holds_counts_its_base_steps_and_freezes_its_hold() {
         let tmp = tempfile::tempdir().unwrap();
-        let layers = "[[layers]]\nskill_length = 10\nepisode_length = 10\nepochs = 1\n\
-                      [[layers]]\nskill_length = 4\nepisode_length = 4\nepochs = 1\n";
-        let sets = [
-            "collect.steps_per_epoch=200",
-            "sac.steps=8",
-            "discriminator.steps=4",
-        ]
-        .map(String::from);
+        let (layers, sets) = two_short_layers(200);
         let config = Config::from_toml(&format!("{layers}hold = 5\n"), &sets).unwrap();
         let opts = RunOptions::new(tmp.path().join("run"));
         train(Some(config.clone()), &opts, &mut |_, _| {}).unwrap();

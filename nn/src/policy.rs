@@ -405,6 +405,7 @@ mod tests {
                 .unwrap())
         .unwrap();
         let store = loss.backward().unwrap();
+        assert_eq!(policy.vars().len(), grads.slices().count(), "gradients");
         for (i, (var, mine)) in policy.vars().iter().zip(grads.slices()).enumerate() {
             let theirs = store.get(var.as_tensor()).unwrap();
             close(
