@@ -18,12 +18,14 @@ import statistics
 import sys
 
 # "1-bootstrap": FetchPush's first managers, which bootstrapped through the time limit.
-# "1-goal": a manager on layer 1 that sees only the goal (task.observe = "goal").
+# "1-goal": a manager on layer 1 that sees only the goal (task.observe = "goal"); "1-far":
+# cheetah-goal's manager on configs/half-cheetah-metra-far.toml's skills.
 LEARNERS = [("flat", "flat SAC"), ("flat-her", "flat SAC + HER"), ("1", "manager on layer 1"),
             ("1-goal", "manager on layer 1, goal only"), ("2", "manager on layer 2"),
-            ("1-bootstrap", "manager on layer 1, bootstrapped")]
+            ("1-bootstrap", "manager on layer 1, bootstrapped"),
+            ("1-far", "manager on layer 1, longer-reaching skills")]
 COLOURS = {"flat": "#555555", "flat-her": "#9467bd", "1": "#1f77b4", "1-goal": "#ff7f0e",
-           "2": "#d62728", "1-bootstrap": "#2ca02c"}
+           "2": "#d62728", "1-bootstrap": "#2ca02c", "1-far": "#17becf"}
 # The experiments judged by their evaluation return, and the return's axis.
 RETURN_AXIS = {"ant-multi": 10.0}
 

@@ -22,7 +22,9 @@
 # LEARNERS picks some of them ("flat", "flat-her", "1:1": a manager on layer 1 with one
 # update per decision; "1:1:goal": the same manager seeing only the goal, task.observe =
 # "goal", kept as WHICH-1-goal-seedN; "2:1" on ant-multi or ant-goal: a manager on layer 2
-# of configs/ant-metra-hier.toml, whose skills are kept as ant-hier-skills-seedN). Usage: scripts/tasks.sh nav|maze|fetch|ant-multi|ant-goal|cheetah-goal
+# of configs/ant-metra-hier.toml, whose skills are kept as ant-hier-skills-seedN; "1:1:far" on
+# cheetah-goal: a manager on configs/half-cheetah-metra-far.toml's longer-reaching skills,
+# kept as cheetah-goal-1-far-seedN). Usage: scripts/tasks.sh nav|maze|fetch|ant-multi|ant-goal|cheetah-goal
 # [OUT_DIR for the run directories (default runs/tasks)]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -44,7 +46,7 @@ case $which in
     case $which in
       ant-multi) skills_name=ant task=configs/task-ant-multi-goals.toml ;;
       ant-goal) skills_name=ant task=configs/task-ant-goal.toml flats="flat flat-her" ;;
-      cheetah-goal) skills_name=cheetah task=configs/task-half-cheetah-goal.toml ;;
+      cheetah-goal) skills_name=cheetah task=configs/task-half-cheetah-goal.toml managers="$managers 1:1:far" ;;
     esac
     if [ "$skills_name" = ant ]; then skills=configs/ant-metra.toml; else skills=configs/half-cheetah-metra.toml; fi ;;
   *) echo "nav, maze, fetch, ant-multi, ant-goal or cheetah-goal, not $which" >&2; exit 2 ;;
@@ -66,9 +68,10 @@ mkdir -p "$out" "$results"
 for seed in ${SEEDS:-1 2 3}; do
   for learner in ${LEARNERS:-$flats $managers}; do
     how=${learner%%:*}
-    sees=()
+    sees=() far=
     case $learner in
       *:goal) sees=(--set task.observe=goal) name=$which-$how-goal-seed$seed learner=${learner%:goal} ;;
+      *:far) far=1 name=$which-$how-far-seed$seed learner=${learner%:far} ;;
       *) name=$which-$how-seed$seed ;;
     esac
     [ -f "$results/$name/summary.json" ] && continue
@@ -86,6 +89,11 @@ for seed in ${SEEDS:-1 2 3}; do
       if [ "$how" = 2 ] && [ "$skills_name" = ant ]; then
         from=ant-hier from_config=configs/ant-metra-hier.toml
         layer_set=(--set task.skill_length=2 --set sac.gamma=0.61 --set train.learning_starts=200)
+      fi
+      # "1:1:far" on cheetah-goal: the longer-reaching skills of
+      # configs/half-cheetah-metra-far.toml, kept as cheetah-far-skills-seedN.
+      if [ -n "$far" ]; then
+        from=cheetah-far from_config=configs/half-cheetah-metra-far.toml
       fi
       s=$out/$from-skills-seed$seed
       if [ ! -f "$s/summary.json" ]; then

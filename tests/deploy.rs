@@ -1,6 +1,6 @@
 //! The image and the compose cluster (`deploy/`), against a real Docker engine. Where no
-//! engine answers the test says SKIPPED on stderr and passes; on this project's machines
-//! the engine is there.
+//! engine answers the test says SKIPPED on stderr and passes, except in CI (`CI=true`, set by
+//! `.ci/run`), where it fails; on this project's machines the engine is there.
 //!
 //! The image is built offline (`deploy/build-images --mode offline`) from this test build's
 //! own binaries, so that it needs no registry and no second build. `STRATA_TEST_IMAGE=TAG`
@@ -9,7 +9,7 @@
 
 mod common;
 
-use common::{actor_transports, assert_in_proportion, free_port, host_of, repo};
+use common::{actor_transports, assert_in_proportion, free_port, host_of, repo, skip_outside_ci};
 use serde_json::Value;
 use std::os::unix::fs::MetadataExt;
 use std::path::Path;
@@ -152,9 +152,9 @@ fn summary(dir: &Path) -> Value {
 #[test]
 fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     if !docker_answers() {
-        eprintln!(
-            "SKIPPED the_image_trains_and_compose_serves_a_cluster_from_the_host: no Docker \
-             engine answers (`docker version`)"
+        skip_outside_ci(
+            "the_image_trains_and_compose_serves_a_cluster_from_the_host",
+            "no Docker engine answers (`docker version`)",
         );
         return;
     }

@@ -1,11 +1,12 @@
 //! `deploy/k8s` rendered with `kubectl kustomize` and every object validated offline against
 //! the Kubernetes API schema (strict: unknown fields are errors) by the PyPI package
 //! `kubernetes-validate`, which ships the schemas. No cluster runs here. Where `kubectl` is
-//! missing the test says SKIPPED on stderr and passes; on this project's machines it is there.
+//! missing the test says SKIPPED on stderr and passes, except in CI (`CI=true`, set by
+//! `.ci/run`), where it fails; on this project's machines it is there.
 
 mod common;
 
-use common::repo;
+use common::{repo, skip_outside_ci};
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -69,8 +70,9 @@ fn the_kustomized_manifests_validate_against_the_kubernetes_schema() {
         .output()
         .is_err()
     {
-        eprintln!(
-            "SKIPPED the_kustomized_manifests_validate_against_the_kubernetes_schema: no kubectl"
+        skip_outside_ci(
+            "the_kustomized_manifests_validate_against_the_kubernetes_schema",
+            "no kubectl",
         );
         return;
     }

@@ -84,6 +84,8 @@ fn a_manager_on_nav2d_skills_reaches_a_nearby_goal_in_a_few_epochs() {
     );
 }
 
+/// Flat SAC and a manager on skills alike: stopped after its first evaluation and resumed, a
+/// run ends with the metrics of one that ran through.
 #[test]
 fn a_stopped_task_run_resumes_to_the_metrics_of_an_uninterrupted_one() {
     let tmp = tempfile::tempdir().unwrap();
@@ -95,23 +97,32 @@ fn a_stopped_task_run_resumes_to_the_metrics_of_an_uninterrupted_one() {
         "--set",
         "sac.hidden=[64, 64]",
     ];
-    let whole = tmp.path().join("whole");
-    let mut args = vec!["--config", "configs/task-nav2d-near.toml", "--flat"];
-    args.extend_from_slice(&budget);
-    let with_out = |dir: &Path| {
-        let mut a = args.clone();
-        a.extend_from_slice(&["--out", dir.to_str().unwrap()]);
-        a.iter().map(|s| s.to_string()).collect::<Vec<_>>()
-    };
-    let run = |a: Vec<String>| task(&a.iter().map(String::as_str).collect::<Vec<_>>());
-    ok(&run(with_out(&whole)));
-    let parts = tmp.path().join("parts");
-    let mut first = with_out(&parts);
-    first.extend(["--stop-after".into(), "1".into()]);
-    stopped(&run(first));
-    ok(&task(&["--resume", parts.to_str().unwrap()]));
-    assert_eq!(deterministic_metrics(&parts), deterministic_metrics(&whole));
-    assert_eq!(summary(&parts)["learner"]["kind"], "flat");
+    let skills = nav_skills().to_str().unwrap();
+    for (name, learner) in [
+        ("flat", vec!["--flat"]),
+        ("skills", vec!["--skills", skills]),
+    ] {
+        let whole = tmp.path().join(format!("{name}-whole"));
+        let mut args = vec!["--config", "configs/task-nav2d-near.toml"];
+        args.extend(&learner);
+        args.extend_from_slice(&budget);
+        let with_out = |dir: &Path| {
+            let mut a = args.clone();
+            a.extend_from_slice(&["--out", dir.to_str().unwrap()]);
+            a.iter().map(|s| s.to_string()).collect::<Vec<_>>()
+        };
+        let run = |a: Vec<String>| task(&a.iter().map(String::as_str).collect::<Vec<_>>());
+        ok(&run(with_out(&whole)));
+        let parts = tmp.path().join(format!("{name}-parts"));
+        let mut first = with_out(&parts);
+        first.extend(["--stop-after".into(), "1".into()]);
+        stopped(&run(first));
+        ok(&task(&["--resume", parts.to_str().unwrap()]));
+        let metrics = deterministic_metrics(&parts);
+        assert_eq!(metrics.len(), 4, "{name}: header and 3 evaluations");
+        assert_eq!(metrics, deterministic_metrics(&whole), "{name}");
+        assert_eq!(summary(&parts)["learner"]["kind"], name);
+    }
 }
 
 #[test]
@@ -251,4 +262,63 @@ fn the_discriminators_skill_for_a_goal_gets_closer_than_a_random_one() {
         assert_eq!(o.status.code(), Some(1), "{all:?}");
         assert!(stderr(&o).contains(wanted), "{all:?}: {}", stderr(&o));
     }
+}
+
+/// Ant METRA skills: configs/ant-metra.toml, seed 1, 2M steps (an hour of a core here), kept
+/// as a skills run's config.toml and frozen layer 1 (`summary.json` is that run's: 498 torso
+/// cells against random's 68).
+const ANT_SKILLS: &str = "tests/fixtures/ant-metra-skills";
+
+/// `ant_goal` with goals in [-12, 12]^2 m: a manager on the Ant skills for 40,000 base steps
+/// (1,600 decisions of 25 steps, 200 of them random, one update each) against random skills
+/// on the same 20 evaluation episodes. Seeded here: random skills 0.15, the untrained manager
+/// (its first evaluation) 0.30 and so is one that never updates, the trained one's last three
+/// evaluations 0.45 / 0.45 / 0.55; the zero-shot controller of the same skills, 0.80.
+#[test]
+fn a_manager_on_ant_metra_skills_beats_random_skills_on_ant_goal() {
+    let near = ["--set", "task.goal_range=12"];
+    let mut args = vec!["eval", "task", "--config", "configs/task-ant-goal.toml"];
+    args.extend(["--skills", ANT_SKILLS, "--json"]);
+    args.extend(near);
+    let o = strata(&args);
+    ok(&o);
+    let zero_shot: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        zero_shot["aimed"].is_null(),
+        "no checkpoint, no aiming: {zero_shot}"
+    );
+    let random = zero_shot["random"]["success_rate"].as_f64().unwrap();
+
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("manager");
+    let mut args = vec![
+        "--config",
+        "configs/task-ant-goal.toml",
+        "--skills",
+        ANT_SKILLS,
+    ];
+    args.extend(near);
+    args.extend([
+        "--set",
+        "train.steps=40000",
+        "--set",
+        "train.eval_every=5000",
+    ]);
+    args.extend(["--set", "train.learning_starts=200", "--set", "sac.steps=1"]);
+    args.extend(["--set", "sac.gamma=0.78", "--out", out.to_str().unwrap()]);
+    let o = task(&args);
+    ok(&o);
+    let rows = deterministic_metrics(&out);
+    assert_eq!(rows.len(), 9, "header and 8 evaluations: {rows:?}");
+    let success: Vec<f64> = rows[1..]
+        .iter()
+        .map(|row| row.split(',').nth(5).unwrap().parse().unwrap())
+        .collect();
+    let last = success[5..].iter().sum::<f64>() / 3.0;
+    let untrained = success[0];
+    assert!(
+        last >= 0.4 && last >= 2.0 * random && last >= untrained + 0.1,
+        "the last three evaluations average {last}: {success:?}; random skills {random}, the \
+         untrained manager {untrained}"
+    );
 }

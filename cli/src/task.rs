@@ -132,7 +132,8 @@ pub struct ZeroShotArgs {
     #[arg(long)]
     seed: Option<u64>,
     /// Print JSON: {"layer", "episodes", "decision_steps", "aimed": {"return",
-    /// "success_rate", "final_distance"}, "random": {...}}.
+    /// "success_rate", "final_distance"}, "random": {...}}; "aimed" is null where the
+    /// skills run keeps no checkpoint of the layer (only frozen layers).
     #[arg(long)]
     json: bool,
 }
@@ -155,6 +156,14 @@ pub fn evaluate_zero_shot(args: ZeroShotArgs) -> Result<()> {
         TaskConfig::load(&config, &set).with_context(|| format!("loading {}", config.display()))?;
     let report = zero_shot(&task, &skills, layer)
         .with_context(|| format!("aiming the skills of {}", skills.display()))?;
+    if report.aimed.is_none() {
+        eprintln!(
+            "{} keeps no checkpoint of layer {}, so no discriminator to aim with: random \
+             skills only",
+            skills.display(),
+            report.layer
+        );
+    }
     if json {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());
@@ -163,7 +172,11 @@ pub fn evaluate_zero_shot(args: ZeroShotArgs) -> Result<()> {
         "layer {}, {} episodes, a skill every {} base steps",
         report.layer, report.episodes, report.decision_steps
     );
-    for (how, e) in [("aimed", &report.aimed), ("random", &report.random)] {
+    let rows = [
+        ("aimed", report.aimed.as_ref()),
+        ("random", Some(&report.random)),
+    ];
+    for (how, e) in rows.into_iter().filter_map(|(how, e)| Some((how, e?))) {
         let success = e
             .success_rate
             .map(|s| format!("  success {s:.2}"))

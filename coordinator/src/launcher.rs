@@ -512,10 +512,16 @@ mod tests {
         l.launch(spec(
             dir.path(),
             1,
-            "trap '' TERM; while true; do sleep 0.05; done",
+            "trap '' TERM; echo trapped; while true; do sleep 0.05; done",
         ))
         .unwrap();
-        std::thread::sleep(Duration::from_millis(200));
+        // Signalled before its trap is in place, the shell would die of SIGTERM.
+        let log = dir.path().join("actor-1.log");
+        let waiting = Instant::now();
+        while std::fs::read_to_string(&log).unwrap_or_default() != "trapped\n" {
+            assert!(waiting.elapsed() < Duration::from_secs(60), "no trap");
+            std::thread::sleep(Duration::from_millis(10));
+        }
         let start = Instant::now();
         let mut ended = l.stop_all(Duration::from_millis(500)).unwrap();
         ended.sort_by_key(|e| e.spec.slot);
@@ -526,9 +532,10 @@ mod tests {
                 Exit::Signal(Signal::SIGKILL as i32)
             ]
         );
+        // At least the grace period; the upper bound only catches a stop that never ends.
         assert!(
             start.elapsed() >= Duration::from_millis(500)
-                && start.elapsed() < Duration::from_secs(5)
+                && start.elapsed() < Duration::from_secs(60)
         );
         assert!(l.running().is_empty());
     }
@@ -539,17 +546,20 @@ mod tests {
         let mut l = ProcessLauncher::default();
         let silent = l.launch(spec(dir.path(), 0, "sleep 30")).unwrap().pid;
         let beating = l.launch(spec(dir.path(), 1, "sleep 30")).unwrap();
+        // The beating one beats right before each reap: only a stall of the whole silence
+        // limit (2 s) between two adjacent calls could make it look silent.
+        let silence = Duration::from_secs(2);
         let start = Instant::now();
         let mut ended = Vec::new();
         while ended.is_empty() {
             assert!(l.heartbeat(Role::Actor, 1, beating.pid, &beating.token));
-            ended = l.reap(Duration::from_millis(300)).unwrap();
+            ended = l.reap(silence).unwrap();
             std::thread::sleep(Duration::from_millis(20));
         }
-        assert!(start.elapsed() >= Duration::from_millis(300));
+        assert!(start.elapsed() >= silence);
         assert_eq!(
             (ended[0].pid, ended[0].exit),
-            (silent, Exit::Silent(Duration::from_millis(300)))
+            (silent, Exit::Silent(silence))
         );
         assert_eq!(l.running(), vec![(Role::Actor, 1, beating.pid)]);
         assert!(

@@ -139,6 +139,18 @@ pub fn repo() -> &'static Path {
     Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
 }
 
+/// A test whose tool (Docker, kubectl) is missing: outside CI it is skipped, with the reason
+/// on stderr; in CI (`CI=true`, which `.ci/run` sets) it fails, so that a green CI run has
+/// made every check.
+pub fn skip_outside_ci(test: &str, why: &str) {
+    let ci = std::env::var("CI").is_ok_and(|v| v == "true" || v == "1");
+    assert!(
+        !ci,
+        "{test}: {why}; in CI (CI={{true,1}}) a missing tool fails the test"
+    );
+    eprintln!("SKIPPED {test}: {why}");
+}
+
 /// `strata ARGS`, run from the repository root.
 pub fn strata(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_strata"))

@@ -5,6 +5,9 @@
 //! a task learner is scored on; beside it uniformly random skills (what a manager does before
 //! it learns). The first is what a manager on these skills can reach by reading the goal
 //! alone: a ceiling it should come near, or a sign that the skills cannot do the task.
+//! The discriminator lives in the layer's checkpoints, not in its frozen blob: a run that
+//! keeps only frozen layers (a task run's `skills/`, a test fixture) gets the random skills
+//! alone.
 
 use super::{Evaluation, TaskRunError, run_episodes, skills_stack};
 use crate::goals::Aimer;
@@ -13,9 +16,9 @@ use serde::Serialize;
 use std::path::Path;
 use strata_actor::env;
 use strata_actor::task::{TaskEnv, TaskError};
-use strata_core::Rng;
 use strata_core::env::Selector;
 use strata_core::task::TaskConfig;
+use strata_core::{Rng, RunDir};
 
 /// Stream of the random skills' choices, apart from the task learner's.
 const RANDOM_STREAM: u64 = 305;
@@ -26,8 +29,9 @@ pub struct ZeroShotReport {
     pub episodes: usize,
     /// Base steps each skill is held.
     pub decision_steps: usize,
-    /// The discriminator's skill for the current goal, at every decision.
-    pub aimed: Evaluation,
+    /// The discriminator's skill for the current goal, at every decision; `None` where the
+    /// run keeps no checkpoint of the layer (its discriminator).
+    pub aimed: Option<Evaluation>,
     /// A uniformly random skill at every decision.
     pub random: Evaluation,
 }
@@ -71,8 +75,16 @@ pub fn zero_shot(
         )));
     }
     let (stack, k) = skills_stack(config, skills, layer)?;
-    let aimer = Aimer::load(&run_config(skills)?, skills, k)?;
-    if !sees_the_goal(config, &aimer.sees)? {
+    let run = run_config(skills)?;
+    let kept = RunDir::new(skills)
+        .layer(k, run.num_layers())
+        .checkpoints()
+        .root()
+        .exists();
+    let aimer = kept.then(|| Aimer::load(&run, skills, k)).transpose()?;
+    if let Some(aimer) = &aimer
+        && !sees_the_goal(config, &aimer.sees)?
+    {
         return Err(fail(format!(
             "layer {k}'s discriminator sees other numbers ({}) than the task's goal \
              coordinates (the environment's first part, {}); it cannot name a skill for a goal",
@@ -82,11 +94,15 @@ pub fn zero_shot(
     }
     let mut env = TaskEnv::new(config, stack.clone())?;
     let decision_steps = stack.base_steps_per_decision();
-    let aimed = run_episodes(config, &mut env, |env, _| {
-        let goal: Vec<f64> = env.goal().iter().map(|&g| f64::from(g)).collect();
-        let z = aimer.name(&[goal], &[env.achieved()], &env.skill_origin())?;
-        Ok(z.into_iter().next().unwrap_or_default())
-    })?;
+    let aimed = aimer
+        .map(|aimer| {
+            run_episodes(config, &mut env, |env, _| {
+                let goal: Vec<f64> = env.goal().iter().map(|&g| f64::from(g)).collect();
+                let z = aimer.name(&[goal], &[env.achieved()], &env.skill_origin())?;
+                Ok(z.into_iter().next().unwrap_or_default())
+            })
+        })
+        .transpose()?;
     let mut rng = Rng::stream(config.seed, RANDOM_STREAM);
     let m = env.action_dim();
     let random = run_episodes(config, &mut env, |_, _| {
