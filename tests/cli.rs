@@ -600,15 +600,16 @@ fn actors_over_shared_memory_and_grpc_feed_one_learner_in_proportion() {
                 "start",
                 "configs/nav2d.toml",
                 "--set",
-                "train.epochs=15",
+                "train.epochs=40",
                 "--actors",
                 &actors.to_string(),
             ],
         )["id"]
             .as_i64()
             .unwrap();
+        // Sampled while it runs, past its start: 28 epochs of slack for a 200 ms poll.
         let run = wait_for(&up.url, id, Duration::from_secs(120), |r| {
-            r["epoch"].as_u64() >= Some(12)
+            r["epoch"].as_u64() >= Some(12) && r["state"] == "RUNNING"
         });
         let transports = actor_transports(&run);
         assert_eq!(transports.len(), actors, "{run}");

@@ -753,16 +753,29 @@ async fn health_says_not_serving_while_the_coordinator_shuts_down() {
     let mut c = RunsClient::connect(server.url.clone()).await.unwrap();
     let run = c.start_run(start("long", 50)).await.unwrap().into_inner();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    while c
-        .get_run(GetRunRequest { id: run.id })
-        .await
-        .unwrap()
-        .into_inner()
-        .epoch
-        < 1
-    {
+    let running = loop {
+        let r = c
+            .get_run(GetRunRequest { id: run.id })
+            .await
+            .unwrap()
+            .into_inner();
+        if r.epoch >= 1 {
+            break r;
+        }
         assert!(std::time::Instant::now() < deadline, "no first epoch");
         tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    };
+    // Its actors SIGSTOPped cannot act on SIGTERM, so the shutdown waits out the stop grace
+    // period (10 s): the NOT_SERVING window is that long, not a learner's last checkpoint.
+    for actor in running
+        .members
+        .iter()
+        .filter(|m| m.role == Role::Actor as i32)
+    {
+        std::process::Command::new("kill")
+            .args(["-STOP", &actor.pid.to_string()])
+            .status()
+            .unwrap();
     }
     let channel = tonic::transport::Endpoint::from_shared(server.url.clone())
         .unwrap()

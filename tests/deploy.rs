@@ -285,8 +285,11 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     // A run with 2 actors, each in a container of its own, as the core test trains it: one
     // over shared memory, the other (which finds itself in another shared-memory domain)
     // over gRPC, both in proportion to what they produce.
-    let id = start_run(&url, "clean", 15);
-    let running = wait_for(&url, &id, |r| r["epoch"].as_u64() >= Some(12));
+    let id = start_run(&url, "clean", 40);
+    // Sampled while it runs, past its start: 28 epochs of slack for the poll.
+    let running = wait_for(&url, &id, |r| {
+        r["epoch"].as_u64() >= Some(12) && r["state"] == "RUNNING"
+    });
     let mut transports = actor_transports(&running);
     transports.sort();
     assert_eq!(transports, ["grpc", "shm"], "{running}");
