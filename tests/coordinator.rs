@@ -742,6 +742,23 @@ async fn a_token_and_tls_guard_every_rpc_of_every_service() {
     );
 }
 
+/// The pids of `run`'s members in `role`.
+fn pids(run: &Run, role: Role) -> Vec<u32> {
+    run.members
+        .iter()
+        .filter(|m| m.role == role as i32)
+        .map(|m| m.pid)
+        .collect()
+}
+
+/// `kill SIG PID`.
+fn signal(sig: &str, pid: u32) {
+    std::process::Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap();
+}
+
 /// While it stops its runs on SIGTERM (each learner checkpoints first), the coordinator
 /// still answers, and its health says NOT_SERVING.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -767,15 +784,8 @@ async fn health_says_not_serving_while_the_coordinator_shuts_down() {
     };
     // Its actors SIGSTOPped cannot act on SIGTERM, so the shutdown waits out the stop grace
     // period (10 s): the NOT_SERVING window is that long, not a learner's last checkpoint.
-    for actor in running
-        .members
-        .iter()
-        .filter(|m| m.role == Role::Actor as i32)
-    {
-        std::process::Command::new("kill")
-            .args(["-STOP", &actor.pid.to_string()])
-            .status()
-            .unwrap();
+    for actor in pids(&running, Role::Actor) {
+        signal("-STOP", actor);
     }
     let channel = tonic::transport::Endpoint::from_shared(server.url.clone())
         .unwrap()
@@ -821,27 +831,14 @@ async fn other_runs_are_answered_while_a_run_waits_out_its_stop_grace() {
     };
     let other = c.start_run(long("other")).await.unwrap().into_inner();
     let slow = c.start_run(long("slow")).await.unwrap().into_inner();
-    let pid = |run: &Run, role: Role| -> Vec<u32> {
-        run.members
-            .iter()
-            .filter(|m| m.role == role as i32)
-            .map(|m| m.pid)
-            .collect()
-    };
-    let signal = |sig: &str, pid: u32| {
-        std::process::Command::new("kill")
-            .args([sig, &pid.to_string()])
-            .status()
-            .unwrap();
-    };
-    let actors = pid(&slow, Role::Actor);
+    let actors = pids(&slow, Role::Actor);
     assert_eq!(actors.len(), 2);
     for &a in &actors {
         signal("-STOP", a);
     }
     // Its learner killed before its first checkpoint: the run fails, and its stopped actors
     // are stopped, which takes the grace period.
-    signal("-KILL", pid(&slow, Role::Learner)[0]);
+    signal("-KILL", pids(&slow, Role::Learner)[0]);
     let began = std::time::Instant::now();
     let state = |r: &Run| RunState::try_from(r.state).unwrap();
     let mut slowest = std::time::Duration::ZERO;

@@ -33,6 +33,11 @@ fn nav_skills() -> &'static Path {
     .1
 }
 
+/// The success rate of a task run's `metrics.csv` row (its sixth column).
+fn success_rate(row: &str) -> f64 {
+    row.split(',').nth(5).unwrap().parse().unwrap()
+}
+
 fn task(args: &[&str]) -> std::process::Output {
     let mut all = vec!["task", "--quiet"];
     all.extend_from_slice(args);
@@ -60,8 +65,7 @@ fn a_manager_on_nav2d_skills_reaches_a_nearby_goal_in_a_few_epochs() {
     // after 50 random skills and no update); the trained one reaches it.
     let rows = deterministic_metrics(&out);
     assert_eq!(rows.len(), 9, "header and 8 evaluations: {rows:?}");
-    let success = |row: &str| row.split(',').nth(5).unwrap().parse::<f64>().unwrap();
-    assert_eq!(success(&rows[1]), 0.0, "{rows:?}");
+    assert_eq!(success_rate(&rows[1]), 0.0, "{rows:?}");
     let (best, last) = (
         s["best_success_rate"].as_f64().unwrap(),
         s["final_success_rate"].as_f64().unwrap(),
@@ -310,10 +314,7 @@ fn a_manager_on_ant_metra_skills_beats_random_skills_on_ant_goal() {
     ok(&o);
     let rows = deterministic_metrics(&out);
     assert_eq!(rows.len(), 9, "header and 8 evaluations: {rows:?}");
-    let success: Vec<f64> = rows[1..]
-        .iter()
-        .map(|row| row.split(',').nth(5).unwrap().parse().unwrap())
-        .collect();
+    let success: Vec<f64> = rows[1..].iter().map(|row| success_rate(row)).collect();
     let last = success[5..].iter().sum::<f64>() / 3.0;
     let untrained = success[0];
     assert!(
