@@ -24,7 +24,9 @@
 # "goal", kept as WHICH-1-goal-seedN; "2:1" on ant-multi or ant-goal: a manager on layer 2
 # of configs/ant-metra-hier.toml, whose skills are kept as ant-hier-skills-seedN; "1:1:far" on
 # cheetah-goal: a manager on configs/half-cheetah-metra-far.toml's longer-reaching skills,
-# kept as cheetah-goal-1-far-seedN). Usage: scripts/tasks.sh nav|maze|fetch|ant-multi|ant-goal|cheetah-goal
+# kept as cheetah-goal-1-far-seedN; "1:50:csd-her" on fetch: a manager on
+# configs/fetch-push-csd.toml's block-pushing skills (kept as fetch-csd-skills-seedN) with
+# hindsight relabelling and 50 updates per decision, kept as fetch-1-csd-her-seedN). Usage: scripts/tasks.sh nav|maze|fetch|ant-multi|ant-goal|cheetah-goal
 # [OUT_DIR for the run directories (default runs/tasks)]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -68,10 +70,12 @@ mkdir -p "$out" "$results"
 for seed in ${SEEDS:-1 2 3}; do
   for learner in ${LEARNERS:-$flats $managers}; do
     how=${learner%%:*}
-    sees=() far=
+    extra=() variant=
     case $learner in
-      *:goal) sees=(--set task.observe=goal) name=$which-$how-goal-seed$seed learner=${learner%:goal} ;;
-      *:far) far=1 name=$which-$how-far-seed$seed learner=${learner%:far} ;;
+      *:goal) extra=(--set task.observe=goal) name=$which-$how-goal-seed$seed learner=${learner%:goal} ;;
+      *:far) variant=far name=$which-$how-far-seed$seed learner=${learner%:far} ;;
+      *:csd-her) variant=csd name=$which-$how-csd-her-seed$seed learner=${learner%:csd-her}
+        extra=(--set train.her=future) ;;
       *) name=$which-$how-seed$seed ;;
     esac
     [ -f "$results/$name/summary.json" ] && continue
@@ -91,10 +95,14 @@ for seed in ${SEEDS:-1 2 3}; do
         layer_set=(--set task.skill_length=2 --set sac.gamma=0.61 --set train.learning_starts=200)
       fi
       # "1:1:far" on cheetah-goal: the longer-reaching skills of
-      # configs/half-cheetah-metra-far.toml, kept as cheetah-far-skills-seedN.
-      if [ -n "$far" ]; then
-        from=cheetah-far from_config=configs/half-cheetah-metra-far.toml
-      fi
+      # configs/half-cheetah-metra-far.toml, kept as cheetah-far-skills-seedN; "csd" on
+      # fetch: configs/fetch-push-csd.toml's, kept as fetch-csd-skills-seedN. A FetchPush
+      # decision is not bootstrapped (one per episode), so its 50 updates (flat SAC's one per
+      # base step) cannot diverge through a target.
+      case $variant in
+        far) from=cheetah-far from_config=configs/half-cheetah-metra-far.toml ;;
+        csd) from=fetch-csd from_config=configs/fetch-push-csd.toml ;;
+      esac
       s=$out/$from-skills-seed$seed
       if [ ! -f "$s/summary.json" ]; then
         run_into train "$s" --config "$from_config" --seed "$seed"
@@ -102,7 +110,7 @@ for seed in ${SEEDS:-1 2 3}; do
       mkdir -p "$results/$from-skills-seed$seed"
       cp "$s/summary.json" "$results/$from-skills-seed$seed/"
       run_into task "$d" --config "$task" --skills "$s" --layer "$how" --seed "$seed" \
-        --set "sac.steps=${learner##*:}" "${layer_set[@]}" "${sees[@]}"
+        --set "sac.steps=${learner##*:}" "${layer_set[@]}" "${extra[@]}"
     fi
     # A learner stopped by a signal leaves no summary: resumed on the next call.
     [ -f "$d/summary.json" ] || { echo "$d stopped; run again to resume" >&2; exit 3; }

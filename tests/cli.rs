@@ -9,7 +9,7 @@ use common::{
 };
 use serde_json::Value;
 use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use strata_core::run_dir::Figure;
 
 /// One cluster at a time: on 2 cores, parallel runs would slow each other's epochs enough to
@@ -39,15 +39,13 @@ fn status(url: &str, id: i64) -> Value {
 
 /// Poll `strata run status` until `done` holds.
 fn wait_for(url: &str, id: i64, limit: Duration, done: impl Fn(&Value) -> bool) -> Value {
-    let start = Instant::now();
-    loop {
-        let run = status(url, id);
-        if done(&run) {
-            return run;
-        }
-        assert!(start.elapsed() < limit, "run {id} after {limit:?}: {run}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    common::wait_for(
+        &format!("run {id}"),
+        limit,
+        Duration::from_millis(200),
+        || status(url, id),
+        done,
+    )
 }
 
 fn pid_of(run: &Value, role: &str, slot: u64) -> u64 {

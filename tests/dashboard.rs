@@ -8,7 +8,7 @@ mod common;
 use common::Coordinator;
 use common::http::{self, Reply};
 use serde_json::{Value, json};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const STRATA: &str = env!("CARGO_BIN_EXE_strata");
 
@@ -47,19 +47,13 @@ fn run(addr: &str, id: u64) -> Value {
 }
 
 fn wait_for(addr: &str, id: u64, what: &str, done: impl Fn(&Value) -> bool) -> Value {
-    let start = Instant::now();
-    loop {
-        let r = run(addr, id);
-        if done(&r["run"]) {
-            return r;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(300),
-            "run {id} never {what}: {}",
-            r["run"]
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    common::wait_for(
+        &format!("run {id} {what}"),
+        Duration::from_secs(300),
+        Duration::from_millis(200),
+        || run(addr, id),
+        |r| done(&r["run"]),
+    )
 }
 
 /// The value of the sample `name` whose labels include `labels`.

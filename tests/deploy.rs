@@ -9,7 +9,9 @@
 
 mod common;
 
-use common::{actor_transports, assert_in_proportion, free_port, host_of, repo, skip_outside_ci};
+use common::{
+    actor_transports, assert_in_proportion, free_port, host_of, repo, skip_outside_ci, summary,
+};
 use serde_json::Value;
 use std::os::unix::fs::MetadataExt;
 use std::path::Path;
@@ -126,27 +128,17 @@ fn start_run(url: &str, name: &str, epochs: usize) -> String {
 }
 
 fn wait_for(url: &str, id: &str, done: impl Fn(&Value) -> bool) -> Value {
-    let start = Instant::now();
-    loop {
-        let run = json(url, &["status", id]);
-        if done(&run) {
-            return run;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(300),
-            "run {id}: {run}"
-        );
-        std::thread::sleep(Duration::from_millis(300));
-    }
+    common::wait_for(
+        &format!("run {id}"),
+        Duration::from_secs(300),
+        Duration::from_millis(300),
+        || json(url, &["status", id]),
+        done,
+    )
 }
 
 fn docker_kill(container: &str) -> Output {
     run("docker", &["kill", container], &[])
-}
-
-fn summary(dir: &Path) -> Value {
-    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).unwrap()
 }
 
 #[test]

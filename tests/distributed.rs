@@ -3,15 +3,11 @@
 
 mod common;
 
-use common::deterministic_metrics;
+use common::{deterministic_metrics, repo};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use strata_core::RunDir;
-
-fn repo() -> &'static Path {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
-}
 
 /// A run id no other test (or earlier test run) uses.
 fn run_id() -> String {

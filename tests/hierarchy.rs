@@ -3,21 +3,11 @@
 
 mod common;
 
-use common::{deterministic_metrics, stopped, strata};
+use common::{deterministic_metrics, ok, stopped, strata};
 use std::path::Path;
 use std::process::Output;
 use strata_core::RunDir;
 use strata_core::run_dir::Figure;
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "strata failed:\nstdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 fn failure(out: &Output) -> String {
     assert!(

@@ -12,7 +12,6 @@ use std::process::{Command, Output};
 
 /// The Kubernetes version the manifests are checked against (any of the last few works).
 const KUBERNETES: &str = "1.30.0";
-const VALIDATOR: &str = "kubernetes-validate==1.37.0";
 
 fn output(program: &Path, args: &[&str]) -> Output {
     Command::new(program)
@@ -33,22 +32,10 @@ fn ok(what: &str, out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// `kubernetes-validate` in a virtual environment of the test build's own, made once.
+/// `kubernetes-validate`, in the virtual environment `scripts/setup-test-deps.sh` makes.
 fn validator() -> std::path::PathBuf {
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("k8s-validate-venv");
-    let bin = venv.join("bin").join("kubernetes-validate");
-    if !bin.exists() {
-        let python = Path::new("python3");
-        ok(
-            "python3 -m venv",
-            &output(python, &["-m", "venv", venv.to_str().unwrap()]),
-        );
-        let pip = venv.join("bin").join("pip");
-        ok(
-            "pip install kubernetes-validate",
-            &output(&pip, &["install", "--quiet", VALIDATOR]),
-        );
-    }
+    let bin = repo().join(".deps/k8s-validate/bin/kubernetes-validate");
+    common::set_up("kubernetes-validate (PyPI)", bin.exists());
     bin
 }
 

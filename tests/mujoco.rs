@@ -12,10 +12,7 @@ use strata_core::run_dir::Figure;
 #[test]
 fn fetch_push_skills_reach_more_gripper_positions_than_a_random_policy() {
     // The skills' frames are rendered through Debian's EGL and Mesa.
-    let installed = Command::new(repo().join("scripts/install-egl.sh"))
-        .status()
-        .unwrap();
-    assert!(installed.success(), "scripts/install-egl.sh");
+    common::needs_egl();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("push");
     #[rustfmt::skip]

@@ -3,14 +3,9 @@
 
 mod common;
 
-use common::{deterministic_metrics, layer, ok, stderr, stopped, strata};
+use common::{deterministic_metrics, layer, ok, stderr, stopped, strata, summary};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(layer(dir).summary()).expect("summary.json"))
-        .expect("summary is JSON")
-}
 
 /// Default 2dNav skills, trained once for the tests of this file (15 epochs).
 fn nav_skills() -> &'static Path {
@@ -273,11 +268,14 @@ fn the_discriminators_skill_for_a_goal_gets_closer_than_a_random_one() {
 /// cells against random's 68).
 const ANT_SKILLS: &str = "tests/fixtures/ant-metra-skills";
 
-/// `ant_goal` with goals in [-12, 12]^2 m: a manager on the Ant skills for 40,000 base steps
-/// (1,600 decisions of 25 steps, 200 of them random, one update each) against random skills
-/// on the same 20 evaluation episodes. Seeded here: random skills 0.15, the untrained manager
-/// (its first evaluation) 0.30 and so is one that never updates, the trained one's last three
-/// evaluations 0.45 / 0.45 / 0.55; the zero-shot controller of the same skills, 0.80.
+/// `ant_goal` with goals in [-12, 12]^2 m: a manager on the Ant skills for 80,000 base steps
+/// (3,200 decisions of 25 steps, the first 400 random, one update each after) against random
+/// skills on the same 20 evaluation episodes. Seeded, on an AVX2 machine: random skills
+/// 0.15, the untrained manager (its first evaluation, before any update) 0.30, the trained
+/// one's last three evaluations 0.60 / 0.45 / 0.45, and one that never updates 0.30 at
+/// every evaluation; seed 2 0.40 / 0.55 / 0.55. (At 40,000 steps an AVX-512 machine gave
+/// 0.45 / 0.45 / 0.55 and this one 0.15 / 0.15 / 0.40: the rounding of the vectorised loops
+/// moves a short run that much, so the budget leaves room.)
 #[test]
 fn a_manager_on_ant_metra_skills_beats_random_skills_on_ant_goal() {
     let near = ["--set", "task.goal_range=12"];
@@ -304,11 +302,11 @@ fn a_manager_on_ant_metra_skills_beats_random_skills_on_ant_goal() {
     args.extend(near);
     args.extend([
         "--set",
-        "train.steps=40000",
+        "train.steps=80000",
         "--set",
-        "train.eval_every=5000",
+        "train.eval_every=10000",
     ]);
-    args.extend(["--set", "train.learning_starts=200", "--set", "sac.steps=1"]);
+    args.extend(["--set", "train.learning_starts=400", "--set", "sac.steps=1"]);
     args.extend(["--set", "sac.gamma=0.78", "--out", out.to_str().unwrap()]);
     let o = task(&args);
     ok(&o);

@@ -3,16 +3,11 @@
 
 mod common;
 
-use common::{deterministic_metrics, layer, ok, repo, stderr, stopped, strata};
+use common::{deterministic_metrics, layer, ok, repo, stderr, stopped, strata, summary};
 use std::path::Path;
 use std::process::Command;
 use strata_core::run_dir::Figure;
 use strata_core::{RunDir, exit_code};
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(layer(dir).summary()).expect("summary.json"))
-        .expect("summary is JSON")
-}
 
 /// `strata train ARGS --out DIR/NAME --quiet`; with `--stop-after` it must stop, otherwise
 /// finish.

@@ -179,9 +179,9 @@ pub fn goal_around(at: &[f32], range: f64, rng: &mut Rng) -> Vec<f32> {
 }
 
 /// How a goal task's transitions read for another goal (hindsight relabelling): where the
-/// goal sits in the learner's observation, and the reward and terminal a transition that
-/// ends at an achieved goal earns toward a goal. A decision is judged by where it ends (a
-/// manager's skill that passed the goal midway earns nothing for it).
+/// goal sits in the learner's observation, and the reward and terminal a decision earns
+/// toward a goal from where each of its base steps ended (a manager's held skill earns what
+/// its base steps would have, as the task pays them).
 #[derive(Clone, Debug, PartialEq)]
 pub struct GoalRelabel {
     kind: TaskKind,
@@ -224,7 +224,22 @@ impl GoalRelabel {
         }
     }
 
-    /// The reward and terminal of a transition that ends at `achieved`, for `goal`.
+    /// The reward and terminal of a decision toward `goal` whose base steps ended at `path`
+    /// (the achieved goal after each, in order): their rewards summed up to the first that
+    /// arrives, which ends the episode there, as [`TaskEnv::step`] pays them.
+    pub fn decision_reward(&self, path: &[f32], goal: &[f32]) -> (f32, bool) {
+        let mut total = 0.0;
+        for at in path.chunks(self.goal_dim) {
+            let (reward, terminal) = self.reward(at, goal);
+            total += reward;
+            if terminal {
+                return (total, true);
+            }
+        }
+        (total, false)
+    }
+
+    /// The reward and terminal of one base step that ends at `achieved`, for `goal`.
     pub fn reward(&self, achieved: &[f32], goal: &[f32]) -> (f32, bool) {
         let d = distance(achieved, goal);
         let (reward, terminal) = match (self.kind, self.reward) {
@@ -273,6 +288,8 @@ pub struct TaskEnv {
     goal: Vec<f32>,
     /// Base steps into the episode.
     t: usize,
+    /// The achieved goal after each base step of the last decision.
+    path: Vec<f32>,
 }
 
 impl TaskEnv {
@@ -297,6 +314,7 @@ impl TaskEnv {
             obs,
             goal: Vec::new(),
             t: 0,
+            path: Vec::new(),
         })
     }
 
@@ -327,6 +345,16 @@ impl TaskEnv {
     /// The position the goal is measured against.
     pub fn achieved(&self) -> Vec<f32> {
         self.envs[0].features()[..self.goal_dim].to_vec()
+    }
+
+    /// Where the goal was measured after each base step of the last decision, in order.
+    pub fn path(&self) -> &[f32] {
+        &self.path
+    }
+
+    /// Base steps one decision takes at most (1 without frozen skills).
+    pub fn base_steps_per_decision(&self) -> usize {
+        self.stack.base_steps_per_decision()
     }
 
     /// Where the top frozen layer's next skill is measured from, in the goal's coordinates:
@@ -396,10 +424,13 @@ impl TaskEnv {
         let mut before = self.envs[0].features();
         let (goal, arrival, arrival_goals) =
             (&mut self.goal, &mut self.arrival, &self.arrival_goals);
+        let (path, goal_dim) = (&mut self.path, self.goal_dim);
+        path.clear();
         let radius = task.radius();
         let mut on_base_step = |_: usize, base_action: &[f32], env: &dyn Environment| {
             let after = env.features();
             step.base_steps += 1;
+            path.extend_from_slice(&after[..goal_dim]);
             step.reward += match (task.kind, task.reward) {
                 (TaskKind::AntGoal | TaskKind::AntMultiGoals | TaskKind::HalfCheetahGoal, _) => {
                     match (arrival.as_mut(), arrival_goals) {
@@ -568,6 +599,35 @@ mod tests {
             (step.reward, step.success, step.terminated),
             (-f64::from(u8::from(d > 0.05)), d < 0.05, false)
         );
+    }
+
+    /// Relabelled, a decision earns its base steps' rewards: FetchPush's -1 for each base
+    /// step whose object ended farther than 0.05 m from the goal; a sparse nav goal 1, and
+    /// the end, at the first base step within the radius, even if a later one leaves it.
+    #[test]
+    fn a_relabelled_decision_earns_what_each_of_its_base_steps_would_have() {
+        let fetch = TaskConfig::from_toml(
+            "[env]\nkind = \"fetch_push\"\n[task]\nkind = \"fetch\"\n",
+            &[],
+        )
+        .unwrap();
+        let relabel = GoalRelabel::of(&fetch).unwrap();
+        let goal = [1.0, 0.5, 0.4];
+        // 0.2, 0.04 and 0.1 m from the goal.
+        let path = [1.2, 0.5, 0.4, 1.04, 0.5, 0.4, 1.0, 0.6, 0.4];
+        assert_eq!(relabel.decision_reward(&path, &goal), (-2.0, false));
+        assert_eq!(relabel.decision_reward(&path[3..6], &goal), (0.0, false));
+        let nav = nav_task("");
+        let relabel = GoalRelabel::of(&nav.config).unwrap();
+        let passing = [0.1, 0.0, 0.29, 0.0, 0.5, 0.0];
+        assert_eq!(relabel.decision_reward(&passing, &[0.3, 0.0]), (1.0, true));
+        assert_eq!(relabel.decision_reward(&passing, &[0.0, 0.3]), (0.0, false));
+        // A flat decision is one base step: its path is where it ended.
+        let mut env = nav_task("");
+        let mut rng = Rng::new(1);
+        env.reset(&mut rng);
+        env.step(&[1.0, 0.0], &mut rng).unwrap();
+        assert_eq!(env.path(), &env.achieved()[..]);
     }
 
     #[test]

@@ -355,7 +355,8 @@ pub struct TaskTrainConfig {
     /// Hindsight experience replay on goal tasks (SB3's `HerReplayBuffer`): `"future"`
     /// relabels a sampled transition, with probability `her_goals / (her_goals + 1)`, with
     /// the goal achieved at the end of a transition drawn uniformly from the rest of its
-    /// episode (itself included), and recomputes its reward and terminal for that goal.
+    /// episode (itself included), and recomputes its reward and terminal for that goal (a
+    /// manager's decision from where each of its base steps ended).
     pub her: Her,
     /// Relabelled goals per real one (SB3's `n_sampled_goal`).
     pub her_goals: usize,

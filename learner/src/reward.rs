@@ -249,10 +249,11 @@ mod tests {
         let noisy = thesis_reward(&mu, &z, 0.1, &samples)[0];
         let clean = expected_reward(&mu, &z, 2, 0.1, 200_000)[0];
         assert!((noisy - clean).abs() < 0.05, "{noisy} vs {clean}");
-        // Bounded above by log(L+1).
-        assert!(
-            expected_reward(&mu, &[0.3f32.tanh(), 0.1f32.tanh()], 2, 0.1, 400)[0] < 401f32.ln()
-        );
+        // By hand, d = 1, z = mu = 0, sigma = 0.1, L = 400: log q = -ln(0.1) - ln(2 pi) / 2 =
+        // 1.383647, p(z) / q = exp(-ln 2 - 1.383647) = 0.125331, and the reward is
+        // ln(401) - ln(1 + 400 * 0.125331) = 2.059540.
+        let by_hand = expected_reward(&[0.0], &[0.0], 1, 0.1, 400)[0];
+        assert!((by_hand - 2.059_54).abs() < 1e-5, "{by_hand}");
     }
 
     #[test]

@@ -632,52 +632,57 @@ mod tests {
         assert!(timed < 0.1, "with time it fits: loss {timed}");
     }
 
-    /// A one-step bandit: reward = -|a - 0.5|^2 per coordinate. SAC must learn to act near 0.5.
+    /// A one-step bandit: reward = -|a - 0.5|^2 per coordinate. SAC must learn to act near 0.5,
+    /// and the learned temperature must steer the policy's entropy toward its target: from
+    /// the same start (alpha 0.1, where a fixed temperature settles near -1), a high target
+    /// raises alpha and the entropy, a low one lowers both.
     #[test]
     fn sac_solves_a_one_step_bandit_and_learned_alpha_moves() {
-        let mut rng = Rng::new(11);
-        let config = SacConfig {
-            hidden: vec![32, 32],
-            lr: 3e-3,
-            ..Default::default()
-        };
-        let mut sac = Sac::new(
-            1,
-            1,
-            1,
-            &config,
-            AlphaSchedule::Learned {
-                initial: 0.1,
-                target_entropy: -1.0,
-            },
-            &mut rng,
-        )
-        .unwrap();
-        let alpha0 = sac.alpha().unwrap();
-        for _ in 0..600 {
-            let n = 64;
-            let actions: Vec<f32> = (0..n).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
-            let reward: Vec<f32> = actions
-                .iter()
-                .map(|a| -(a - 0.5) * (a - 0.5) * 10.0)
-                .collect();
-            let batch = SacBatch {
-                rows: n,
-                input: vec![0.0; n],
-                critic_input: vec![0.0; n],
-                action: actions,
-                reward,
-                next_input: vec![0.0; n],
-                next_critic_input: vec![0.0; n],
-                done: vec![1.0; n],
-                noise: rng.normals(n),
-                next_noise: rng.normals(n),
+        let bandit = |target_entropy: f64| {
+            let mut rng = Rng::new(11);
+            let config = SacConfig {
+                hidden: vec![32, 32],
+                lr: 3e-3,
+                ..Default::default()
             };
-            sac.update(&batch).unwrap();
-        }
-        let mean = sac.actor().act(vec![0.0], 1, None).unwrap()[0];
-        assert!((mean - 0.5).abs() < 0.1, "mean action {mean}");
-        assert!(sac.alpha().unwrap() != alpha0);
-        assert_eq!(sac.steps(), 600);
+            let schedule = AlphaSchedule::Learned {
+                initial: 0.1,
+                target_entropy,
+            };
+            let mut sac = Sac::new(1, 1, 1, &config, schedule, &mut rng).unwrap();
+            let mut entropy = 0.0;
+            for step in 0..600 {
+                let n = 64;
+                let actions: Vec<f32> = (0..n).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
+                let reward: Vec<f32> = actions
+                    .iter()
+                    .map(|a| -(a - 0.5) * (a - 0.5) * 10.0)
+                    .collect();
+                let batch = SacBatch {
+                    rows: n,
+                    input: vec![0.0; n],
+                    critic_input: vec![0.0; n],
+                    action: actions,
+                    reward,
+                    next_input: vec![0.0; n],
+                    next_critic_input: vec![0.0; n],
+                    done: vec![1.0; n],
+                    noise: rng.normals(n),
+                    next_noise: rng.normals(n),
+                };
+                let m = sac.update(&batch).unwrap();
+                if step >= 500 {
+                    entropy += m.entropy / 100.0;
+                }
+            }
+            assert_eq!(sac.steps(), 600);
+            let mean = sac.actor().act(vec![0.0], 1, None).unwrap()[0];
+            assert!((mean - 0.5).abs() < 0.1, "mean action {mean}");
+            (sac.alpha().unwrap(), entropy)
+        };
+        let (high, low) = (bandit(-0.2), bandit(-2.5));
+        eprintln!("target -0.2: {high:?}; target -2.5: {low:?}");
+        assert!(high.0 > 0.12 && low.0 < 0.08, "alpha {high:?} {low:?}");
+        assert!(high.1 > low.1 + 0.5, "entropy {high:?} {low:?}");
     }
 }

@@ -151,6 +151,22 @@ pub fn skip_outside_ci(test: &str, why: &str) {
     eprintln!("SKIPPED {test}: {why}");
 }
 
+/// Fails the test when `what`, which `scripts/setup-test-deps.sh` installs, is missing (the
+/// tests install nothing themselves).
+pub fn set_up(what: &str, present: bool) {
+    assert!(
+        present,
+        "{what} is missing: scripts/setup-test-deps.sh installs it (the README's test \
+         command, scripts/test.sh, runs it first)"
+    );
+}
+
+/// Mesa's EGL, through which MuJoCo renders frames offscreen.
+pub fn needs_egl() {
+    let vendor = Path::new("/usr/share/glvnd/egl_vendor.d/50_mesa.json");
+    set_up("Mesa's EGL (Debian's libegl-mesa0)", vendor.exists());
+}
+
 /// `strata ARGS`, run from the repository root.
 pub fn strata(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_strata"))
@@ -160,14 +176,15 @@ pub fn strata(args: &[&str]) -> Output {
         .expect("running strata")
 }
 
-/// Asserts that a `strata` command succeeded, showing its output otherwise.
-pub fn ok(out: &Output) {
+/// Asserts that a `strata` command succeeded, showing its output otherwise; its stdout.
+pub fn ok(out: &Output) -> String {
     assert!(
         out.status.success(),
         "strata failed:\nstdout: {}\nstderr: {}",
         String::from_utf8_lossy(&out.stdout),
         stderr(out)
     );
+    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 /// Asserts that a `strata` command stopped on request, resumably (exit code 3).
@@ -188,6 +205,34 @@ pub fn stderr(out: &Output) -> String {
 /// The files of a one-layer run in `dir`, or of one layer whose directory `dir` is.
 pub fn layer(dir: &Path) -> LayerDir {
     RunDir::new(dir).layer(1, 1)
+}
+
+/// The `summary.json` of a one-layer run in `dir`, or of the layer whose directory `dir` is.
+pub fn summary(dir: &Path) -> serde_json::Value {
+    let path = layer(dir).summary();
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Looks at `look()` every `every` until `done` holds of it and returns it; fails the test,
+/// showing `what` and the last value, once `limit` has passed.
+pub fn wait_for(
+    what: &str,
+    limit: Duration,
+    every: Duration,
+    mut look: impl FnMut() -> serde_json::Value,
+    done: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let start = Instant::now();
+    loop {
+        let seen = look();
+        if done(&seen) {
+            return seen;
+        }
+        assert!(start.elapsed() < limit, "{what} after {limit:?}: {seen}");
+        std::thread::sleep(every);
+    }
 }
 
 /// metrics.csv without the wall-clock columns.

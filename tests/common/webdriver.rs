@@ -1,5 +1,5 @@
 //! Headless Chromium driven over WebDriver: Debian's `chromium` and `chromium-driver`
-//! (`scripts/install-chromium.sh` installs them when missing), the driver on a free loopback
+//! (`scripts/setup-test-deps.sh` installs them), the driver on a free loopback
 //! port, one browser session per [`Browser`], both stopped when it is dropped.
 
 use super::http;
@@ -16,19 +16,13 @@ pub struct Browser {
     session: String,
 }
 
-/// `chromedriver`, installed first if this machine has none.
+/// `chromedriver`, which must be here.
 fn chromedriver() -> &'static str {
-    let found = |p: &str| {
-        Command::new(p)
-            .arg("--version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if !found("chromedriver") {
-        let script = super::repo().join("scripts/install-chromium.sh");
-        let status = Command::new("bash").arg(&script).status().unwrap();
-        assert!(status.success(), "{} failed", script.display());
-    }
+    let found = Command::new("chromedriver")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    super::set_up("chromedriver (Debian's chromium-driver)", found);
     "chromedriver"
 }
 

@@ -765,58 +765,42 @@ mod tests {
 
     #[test]
     fn actors_on_both_transports_get_their_share_when_the_learner_is_the_bottleneck() {
-        // Two actors over shared memory and two over gRPC, all with a batch always ready.
+        // Two actors over shared memory and two over gRPC, every queue full when the learner
+        // takes.
         let c = config(4);
         let (inbox, url) = serve(&c);
+        let grpc = inbox.shared.clone();
         let mut learner = intake(
             &c,
             vec![Box::new(ShmInbox::new(&c).unwrap()), Box::new(inbox)],
         );
-        let (stop, taking) = (
-            Arc::new(AtomicBool::new(false)),
-            Arc::new(AtomicBool::new(false)),
-        );
-        let actors: Vec<_> = (0..4u32)
-            .map(|a| {
-                let (c, url, stop, taking) = (c.clone(), url.clone(), stop.clone(), taking.clone());
-                std::thread::spawn(move || {
-                    let mut sink: Box<dyn TransitionSink> = if a < 2 {
-                        Box::new(TransitionPublisher::new(&c, a, 1, DIMS, stop.clone()).unwrap())
-                    } else {
-                        Box::new(connect(&url, &c, a, 1, DIMS, stop.clone()).unwrap().0)
-                    };
-                    while !stop.load(Ordering::Relaxed) {
-                        // Backpressure only: while the learner takes, nothing is lost.
-                        let while_taking = taking.load(Ordering::Relaxed);
-                        match sink.send(&batch(10, 0)) {
-                            Ok(()) | Err(TransportError::Aborted(_)) => {}
-                            Err(e) if while_taking && !stop.load(Ordering::Relaxed) => {
-                                panic!("actor {a}: {e}")
-                            }
-                            Err(_) => {}
-                        }
-                    }
-                })
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut actors: Vec<Box<dyn TransitionSink>> = (0..4u32)
+            .map(|a| -> Box<dyn TransitionSink> {
+                if a < 2 {
+                    Box::new(TransitionPublisher::new(&c, a, 1, DIMS, stop.clone()).unwrap())
+                } else {
+                    Box::new(connect(&url, &c, a, 1, DIMS, stop.clone()).unwrap().0)
+                }
             })
             .collect();
-        std::thread::sleep(Duration::from_millis(500));
-        taking.store(true, Ordering::Relaxed);
-        for _ in 0..80 {
-            learner.next_transitions(20).unwrap();
-            std::thread::sleep(Duration::from_millis(5));
+        for actor in &mut actors {
+            for k in 0..c.buffer_batches {
+                actor.send(&batch(10, 10 * k)).unwrap();
+            }
         }
-        stop.store(true, Ordering::Relaxed);
-        for a in actors {
-            a.join().unwrap();
-        }
-        let taken = learner.batches_by_actor();
-        let share = taken.iter().sum::<u64>() as f64 / 4.0;
-        for (actor, &n) in taken.iter().enumerate() {
+        // A gRPC batch is sent once it is on the stream: wait until the server has queued
+        // every one.
+        let start = Instant::now();
+        while (2..4).any(|slot| lock(&grpc.slots[slot]).queue.len() < c.buffer_batches) {
             assert!(
-                (n as f64 - share).abs() <= 0.2 * share,
-                "actor {actor}: {n} batches of {taken:?}"
+                start.elapsed() < Duration::from_secs(30),
+                "gRPC batches never arrived"
             );
+            std::thread::sleep(Duration::from_millis(1));
         }
+        learner.assert_serves_in_turn(4, 8, 20);
+        assert_eq!(learner.batches_by_actor(), [4, 4, 4, 4]);
         let by = learner.batches_by_transport();
         assert!(by[0][1] == 0 && by[3][0] == 0, "{by:?}");
     }

@@ -117,6 +117,23 @@ impl Intake {
         &self.by_actor
     }
 
+    /// Takes `count` transitions `rounds` times and asserts that after each take no actor
+    /// slot of the first `actors` is more than one batch ahead of another: with every queue
+    /// full (the tests fill them first), the slots are served in turn.
+    #[cfg(test)]
+    pub(crate) fn assert_serves_in_turn(&mut self, actors: usize, rounds: usize, count: usize) {
+        for round in 0..rounds {
+            self.next_transitions_with(count, &mut || {})
+                .unwrap_or_else(|e| panic!("take {round}: {e}"));
+            let taken = &self.batches_by_actor()[..actors];
+            let (least, most) = (taken.iter().min(), taken.iter().max());
+            assert!(
+                most.zip(least).is_some_and(|(m, l)| m - l <= 1),
+                "after take {round}: batches by actor {taken:?}"
+            );
+        }
+    }
+
     /// Take one batch, if one waits, from the first slot after the last one served that has
     /// one. Returns whether one arrived.
     fn receive_one(&mut self) -> Result<bool, TransportError> {

@@ -679,58 +679,22 @@ mod tests {
 
     #[test]
     fn every_actor_gets_its_share_when_the_learner_is_the_bottleneck() {
-        // Actors that always have a batch ready: with one service for both, the learner took
-        // the first publisher's queue whole before the second's, every time.
-        let c = ShmConfig {
-            buffer_batches: 4,
-            ..config(5)
-        };
+        // Every queue full when the learner takes: with one service for both, the learner
+        // took the first publisher's queue whole before the second's, every time.
+        let c = config(5);
         let mut learner = subscriber(&c, (2, 1, 1, 1)).unwrap();
-        let (stop, taking) = (
-            Arc::new(AtomicBool::new(false)),
-            Arc::new(AtomicBool::new(false)),
-        );
-        let actors: Vec<_> = (0..3u32)
-            .map(|a| {
-                let (c, stop, taking) = (c.clone(), stop.clone(), taking.clone());
-                std::thread::spawn(move || {
-                    let mut p =
-                        TransitionPublisher::new(&c, a, 1, (2, 1, 1, 1), stop.clone()).unwrap();
-                    while !stop.load(Ordering::Relaxed) {
-                        // Backpressure only: while the learner takes, nothing is lost.
-                        let while_taking = taking.load(Ordering::Relaxed);
-                        match p.send(&batch(10, 0, 0)) {
-                            Ok(()) | Err(TransportError::Aborted(_)) => {}
-                            Err(e) if while_taking && !stop.load(Ordering::Relaxed) => {
-                                panic!("actor {a}: {e}")
-                            }
-                            Err(_) => {}
-                        }
-                    }
-                })
-            })
-            .collect();
-        // Every actor connected and waiting on a full queue; a learner slower than they are
-        // (each refills its queue while it sleeps), so that every queue is full whenever it
-        // takes, however the threads are scheduled.
-        std::thread::sleep(Duration::from_millis(300));
-        taking.store(true, Ordering::Relaxed);
-        for _ in 0..60 {
-            learner.next_transitions(20).unwrap();
-            std::thread::sleep(Duration::from_millis(5));
+        let mut actors: Vec<_> = (0..3u32)
+            .map(|a| TransitionPublisher::new(&c, a, 1, (2, 1, 1, 1), Default::default()))
+            .collect::<Result<_, _>>()
+            .unwrap();
+        for actor in &mut actors {
+            for k in 0..c.buffer_batches {
+                actor.send(&batch(10, 10 * k, 0)).unwrap();
+            }
         }
-        stop.store(true, Ordering::Relaxed);
-        for a in actors {
-            a.join().unwrap();
-        }
-        let taken = &learner.batches_by_actor()[..3];
-        let share = taken.iter().sum::<u64>() as f64 / 3.0;
-        for (actor, &n) in taken.iter().enumerate() {
-            assert!(
-                (n as f64 - share).abs() <= 0.2 * share,
-                "actor {actor}: {n} batches of {taken:?}"
-            );
-        }
+        // Two batches a take: 12 batches in 6 takes, each slot at most one batch ahead.
+        learner.assert_serves_in_turn(3, 6, 20);
+        assert_eq!(learner.batches_by_actor()[..3], [4, 4, 4]);
     }
 
     #[test]

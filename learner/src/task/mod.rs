@@ -218,12 +218,13 @@ impl TaskLearner {
         let obs = env.reset(&mut env_rng);
         // The replay never holds more than the budget's decisions.
         let capacity = config.sac.buffer_size.min(config.train.steps as usize);
+        let her = hindsight(config, env.base_steps_per_decision());
         Ok(Self {
             config: config.clone(),
             env,
             eval_env,
             sac,
-            replay: TaskReplay::new(capacity, obs_dim, action_dim, hindsight(config)),
+            replay: TaskReplay::new(capacity, obs_dim, action_dim, her),
             threads,
             rng,
             env_rng,
@@ -260,11 +261,10 @@ impl TaskLearner {
                     self.sac.actor().act(obs.clone(), 1, Some(&mut self.rng))?
                 };
                 // Hindsight relabels with what the transitions achieved.
-                let achieved_by = |env: &TaskEnv| match self.replay.her {
-                    Some(_) => env.achieved(),
+                let achieved = match self.replay.her {
+                    Some(_) => self.env.achieved(),
                     None => Vec::new(),
                 };
-                let achieved = achieved_by(&self.env);
                 let (next, step) = self.env.step(&action, &mut self.lower_rng)?;
                 self.decisions += 1;
                 self.env_steps += step.base_steps as u64;
@@ -285,7 +285,10 @@ impl TaskLearner {
                         next_obs: &next,
                         terminal: step.terminated || time_end,
                         achieved: &achieved,
-                        achieved_next: &achieved_by(&self.env),
+                        path: match self.replay.her {
+                            Some(_) => self.env.path(),
+                            None => &[],
+                        },
                         time_end,
                     });
                 }

@@ -33,6 +33,13 @@ pub(super) struct Hindsight {
     /// The achieved goal where the transition starts and where it ends.
     achieved: Vec<f32>,
     achieved_next: Vec<f32>,
+    /// Base steps a decision takes at most: 1 flat, a manager's skill length above. Above
+    /// 1, `path` keeps the achieved goal after each base step of a row (`steps` of them, the
+    /// last repeated past the row's `path_len`), so that a relabelled decision earns what
+    /// its base steps would have toward the new goal.
+    steps: usize,
+    path: Vec<f32>,
+    path_len: Vec<f32>,
     /// The return ended at a time limit (`train.bootstrap_time_limit = false`), whatever
     /// the goal.
     time_end: Vec<f32>,
@@ -63,7 +70,8 @@ pub(super) struct Row<'a> {
     pub(super) next_obs: &'a [f32],
     pub(super) terminal: bool,
     pub(super) achieved: &'a [f32],
-    pub(super) achieved_next: &'a [f32],
+    /// The achieved goal after each base step of the decision (the last: where it ends).
+    pub(super) path: &'a [f32],
     pub(super) time_end: bool,
 }
 
@@ -104,8 +112,18 @@ impl TaskReplay {
         put(&mut self.next_obs, i, row.next_obs);
         put(&mut self.terminal, i, &[f32::from(u8::from(row.terminal))]);
         if let Some(h) = &mut self.her {
+            let g = h.relabel.goal_dim();
+            let end = &row.path[row.path.len().saturating_sub(g)..];
             put(&mut h.achieved, i, row.achieved);
-            put(&mut h.achieved_next, i, row.achieved_next);
+            put(&mut h.achieved_next, i, end);
+            if h.steps > 1 {
+                let mut path = row.path.to_vec();
+                while path.len() < h.steps * g {
+                    path.extend_from_slice(end);
+                }
+                put(&mut h.path, i, &path);
+                put(&mut h.path_len, i, &[(row.path.len() / g) as f32]);
+            }
             put(&mut h.time_end, i, &[f32::from(u8::from(row.time_end))]);
             if h.end.len() <= i {
                 h.end.push(OPEN);
@@ -161,7 +179,7 @@ impl TaskReplay {
                     let rows = b.input.len() - o;
                     h.relabel.set_goal(&mut b.input[rows..], at, goal);
                     h.relabel.set_goal(&mut b.next_input[rows..], at_next, goal);
-                    let (reward, terminal) = h.relabel.reward(at_next, goal);
+                    let (reward, terminal) = h.relabel.decision_reward(h.path_of(i), goal);
                     (reward, f32::from(u8::from(terminal || h.time_end[i] > 0.0)))
                 }
                 _ => (self.reward[i], self.terminal[i]),
@@ -211,6 +229,12 @@ impl TaskReplay {
                 ("achieved_next", &mut h.achieved_next, g),
                 ("time_end", &mut h.time_end, 1),
             ]);
+            if h.steps > 1 {
+                columns.extend([
+                    ("path", &mut h.path, h.steps * g),
+                    ("path_len", &mut h.path_len, 1),
+                ]);
+            }
         }
         columns
     }
@@ -238,6 +262,9 @@ impl Checkpointable for TaskReplay {
                 ("achieved_next", &h.achieved_next, g),
                 ("time_end", &h.time_end, 1),
             ]);
+            if h.steps > 1 {
+                columns.extend([("path", &h.path, h.steps * g), ("path_len", &h.path_len, 1)]);
+            }
             let end = Tensor::from_slice(&h.end, n, &Device::Cpu)?;
             snap.put_tensor("task_replay/end", &end)?;
             snap.put("task_replay/open", &h.open)?;
@@ -297,8 +324,21 @@ impl Checkpointable for TaskReplay {
     }
 }
 
-/// The replay's hindsight relabelling, where `train.her` asks for it.
-pub(super) fn hindsight(config: &TaskConfig) -> Option<Hindsight> {
+impl Hindsight {
+    /// The achieved goal after each base step of row `i`.
+    fn path_of(&self, i: usize) -> &[f32] {
+        let g = self.relabel.goal_dim();
+        if self.steps == 1 {
+            return &self.achieved_next[i * g..(i + 1) * g];
+        }
+        let at = i * self.steps * g;
+        &self.path[at..at + self.path_len[i] as usize * g]
+    }
+}
+
+/// The replay's hindsight relabelling, where `train.her` asks for it, for decisions of at
+/// most `steps` base steps.
+pub(super) fn hindsight(config: &TaskConfig, steps: usize) -> Option<Hindsight> {
     if config.train.her != Her::Future {
         return None;
     }
@@ -307,6 +347,9 @@ pub(super) fn hindsight(config: &TaskConfig) -> Option<Hindsight> {
         goals: config.train.her_goals,
         achieved: Vec::new(),
         achieved_next: Vec::new(),
+        steps: steps.max(1),
+        path: Vec::new(),
+        path_len: Vec::new(),
         time_end: Vec::new(),
         end: Vec::new(),
         open: Vec::new(),
@@ -328,7 +371,7 @@ mod tests {
             &[],
         )
         .unwrap();
-        let mut replay = TaskReplay::new(5, 4, 1, hindsight(&config));
+        let mut replay = TaskReplay::new(5, 4, 1, hindsight(&config, 1));
         let mut achieved_next = vec![Vec::new(); 7];
         let mut id = 0;
         for (base, rows, ends) in [(0.0, 3, true), (10.0, 2, true), (20.0, 2, false)] {
@@ -341,7 +384,7 @@ mod tests {
                     next_obs: &[next[0], next[1], 9.0, 9.0],
                     terminal: false,
                     achieved: &at,
-                    achieved_next: &next,
+                    path: &next,
                     time_end: false,
                 });
                 achieved_next[id] = next.to_vec();
@@ -392,6 +435,68 @@ mod tests {
         assert!(
             own_goal > 0 && own_goal < relabelled,
             "{own_goal} of {relabelled}"
+        );
+    }
+
+    /// A manager's decisions of up to 3 base steps on a dense nav goal task: row 0 goes
+    /// (0, 0) -> (1, 0) -> (2, 0) -> (3, 0), row 1 (3, 0) -> (4, 0) -> (5, 0) (the episode
+    /// ended after 2 of its base steps). Relabelled, each earns what its base steps would
+    /// have: `-distance` after each, up to the first within the radius, which ends it.
+    #[test]
+    fn hindsight_pays_a_relabelled_decision_what_each_of_its_base_steps_would_have() {
+        let config = TaskConfig::from_toml(
+            "[task]\ngoal = [9.0, 9.0]\nradius = 0.1\nreward = \"dense\"\n\
+             [train]\nher = \"future\"\nher_goals = 1000\n",
+            &[],
+        )
+        .unwrap();
+        let mut replay = TaskReplay::new(4, 4, 1, hindsight(&config, 3));
+        let paths: [&[f32]; 2] = [&[1.0, 0.0, 2.0, 0.0, 3.0, 0.0], &[4.0, 0.0, 5.0, 0.0]];
+        for (id, (from, path)) in [[0.0, 0.0], [3.0, 0.0]].iter().zip(paths).enumerate() {
+            let end = &path[path.len() - 2..];
+            replay.push(Row {
+                obs: &[from[0], from[1], 9.0, 9.0],
+                action: &[id as f32],
+                reward: 0.5,
+                next_obs: &[end[0], end[1], 9.0, 9.0],
+                terminal: false,
+                achieved: from,
+                path,
+                time_end: false,
+            });
+        }
+        replay.end_episode();
+        // By hand: (row, goal) -> (reward, done).
+        let by_hand = |id: usize, goal: &[f32]| match (id, goal) {
+            (0, [3.0, 0.0]) => (-3.0, 1.0), // -2 - 1 - 0, arriving at the third base step
+            (0, [5.0, 0.0]) => (-9.0, 0.0), // -4 - 3 - 2
+            (1, [5.0, 0.0]) => (-1.0, 1.0), // -1 - 0
+            other => panic!("{other:?} is not from the row's future"),
+        };
+        let b = replay.sample(2000, &mut Rng::new(5));
+        let mut seen = std::collections::BTreeSet::new();
+        for r in 0..b.rows {
+            let (id, goal) = (b.action[r] as usize, &b.input[4 * r + 2..4 * r + 4]);
+            if goal == [9.0, 9.0] {
+                continue;
+            }
+            assert_eq!(
+                (b.reward[r], b.done[r]),
+                by_hand(id, goal),
+                "row {id}, {goal:?}"
+            );
+            seen.insert((id, goal[0] as i32));
+        }
+        assert_eq!(seen.len(), 3, "every (row, future goal) drawn: {seen:?}");
+        // A checkpoint keeps the paths.
+        let mut snap = Snapshot::default();
+        replay.save(&mut snap).unwrap();
+        let mut back = TaskReplay::new(4, 4, 1, hindsight(&config, 3));
+        back.restore(&snap).unwrap();
+        let again = back.sample(2000, &mut Rng::new(5));
+        assert_eq!(
+            (b.input, b.reward, b.done),
+            (again.input, again.reward, again.done)
         );
     }
 

@@ -359,10 +359,11 @@ fn environment_threads_do_not_change_what_is_collected() {
 fn a_rendered_fetch_frame_shows_the_arm_moving() {
     use super::render::{Frame, Renderer};
     let config = EnvConfig::FetchPush(FetchConfig::default());
-    // EGL and Mesa from Debian, when this machine lacks them.
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/install-egl.sh");
-    let installed = std::process::Command::new(&script).status().unwrap();
-    assert!(installed.success(), "{}", script.display());
+    // EGL and Mesa from Debian: scripts/setup-test-deps.sh installs them.
+    assert!(
+        std::path::Path::new("/usr/share/glvnd/egl_vendor.d/50_mesa.json").exists(),
+        "Mesa's EGL is missing: scripts/setup-test-deps.sh installs it"
+    );
     let mut renderer = Renderer::new(&config, 240, 180).unwrap();
     let mut env = fetch(FetchTask::Push);
     env.reset(&mut Rng::new(3));
