@@ -88,7 +88,11 @@ fn succeeded(url: &str, id: i64) -> Value {
 fn recovered(url: &str, id: i64, wanted: &[&str]) {
     let done = succeeded(url, id);
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
-    assert!(ratio > 1.0, "still beats random actions: {done}");
+    eprintln!("run {id} recovered: coverage ratio {ratio}");
+    assert!(
+        ratio >= common::FAULT_BAR,
+        "learns despite the loss: {done}"
+    );
     let events = events(url, id);
     for wanted in wanted {
         assert!(
@@ -359,7 +363,7 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
     );
     let done = succeeded(&up.url, id);
     assert!(
-        done["summary"]["coverage_ratio"].as_f64().unwrap() > 1.0,
+        done["summary"]["coverage_ratio"].as_f64().unwrap() >= common::FAULT_BAR,
         "{done}"
     );
     adopted_all_three(&up.url, id);
@@ -624,7 +628,7 @@ fn actors_over_shared_memory_and_grpc_feed_one_learner_in_proportion() {
         });
         assert_eq!(done["state"], "SUCCEEDED", "{done}");
         assert!(
-            done["summary"]["coverage_ratio"].as_f64().unwrap() > 1.0,
+            done["summary"]["coverage_ratio"].as_f64().unwrap() >= common::FAULT_BAR,
             "{done}"
         );
     }

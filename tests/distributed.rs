@@ -180,9 +180,9 @@ impl Cluster {
 
 /// The same bar as `strata train`'s 15-epoch test: the algorithm code is the same.
 const CLEAN: f64 = 1.8;
-/// A run that lost a process mid-way (and the batches in flight with it) must still beat
-/// random actions, as the fault tests of `tests/cli.rs` hold theirs.
-const FAULTS: f64 = 1.0;
+/// A run that lost a process mid-way (and the batches in flight with it), or ran free,
+/// must still learn, as the fault tests of `tests/cli.rs` hold theirs.
+const FAULTS: f64 = common::FAULT_BAR;
 
 /// In lockstep a seed fixes the run: two clusters side by side, racing each other for the
 /// cores, learn the same skills to the last digit.

@@ -151,6 +151,10 @@ pub fn skip_outside_ci(test: &str, why: &str) {
     eprintln!("SKIPPED {test}: {why}");
 }
 
+/// The coverage ratio a nav2d run that lost a process (or was adopted, or ran free) must
+/// still reach: runs that learn nothing sit at 0.96-1.03, these tests' runs at 2.3-3.2.
+pub const FAULT_BAR: f64 = 1.5;
+
 /// Fails the test when `what`, which `scripts/setup-test-deps.sh` installs, is missing (the
 /// tests install nothing themselves).
 pub fn set_up(what: &str, present: bool) {
