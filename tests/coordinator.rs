@@ -4,6 +4,7 @@
 mod common;
 
 use common::Coordinator;
+use std::time::Duration;
 use strata_proto::v1::members_client::MembersClient;
 use strata_proto::v1::runs_client::RunsClient;
 use strata_proto::v1::{
@@ -35,6 +36,27 @@ fn start(name: &str, epochs: usize) -> StartRunRequest {
         ],
         actors: 2,
         ..Default::default()
+    }
+}
+
+/// Asks for run `id` every `every` until `done` holds of it and returns it; fails the test,
+/// showing `what` and the run, once `limit` has passed.
+async fn wait_for_run(
+    c: &mut RunsClient<tonic::transport::Channel>,
+    id: i64,
+    what: &str,
+    limit: Duration,
+    every: Duration,
+    done: impl Fn(&Run) -> bool,
+) -> Run {
+    let start = std::time::Instant::now();
+    loop {
+        let r = c.get_run(GetRunRequest { id }).await.unwrap().into_inner();
+        if done(&r) {
+            return r;
+        }
+        assert!(start.elapsed() < limit, "{what} after {limit:?}: {r:?}");
+        tokio::time::sleep(every).await;
     }
 }
 
@@ -422,7 +444,7 @@ async fn hostile_requests_are_refused_by_name_and_the_coordinator_stays_up() {
             ..start("x", 5)
         });
         let e = refused(
-            tokio::time::timeout(std::time::Duration::from_secs(60), asked)
+            tokio::time::timeout(Duration::from_secs(60), asked)
                 .await
                 .unwrap_or_else(|_| panic!("{layout}: no answer in 60 s")),
         );
@@ -564,19 +586,11 @@ async fn runs_get_fresh_ids_their_own_outcome_and_no_forged_reports() {
         .unwrap_err();
     assert_eq!(e.code(), Code::PermissionDenied, "{e:?}");
 
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    let done = loop {
-        let r = c
-            .get_run(GetRunRequest { id: run.id })
-            .await
-            .unwrap()
-            .into_inner();
-        if r.state == RunState::Succeeded as i32 || r.state == RunState::Failed as i32 {
-            break r;
-        }
-        assert!(std::time::Instant::now() < deadline, "{r:?}");
-        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
-    };
+    let (limit, every) = (Duration::from_secs(120), Duration::from_millis(200));
+    let done = wait_for_run(&mut c, run.id, "no end", limit, every, |r| {
+        r.state == RunState::Succeeded as i32 || r.state == RunState::Failed as i32
+    })
+    .await;
     assert_eq!(done.state, RunState::Succeeded as i32, "{}", done.reason);
     let summary = done.summary.unwrap();
     assert_eq!(summary.epochs, 3, "its own summary");
@@ -659,7 +673,7 @@ async fn a_token_and_tls_guard_every_rpc_of_every_service() {
         tls_ca: Some(ca.clone()),
         tls_domain: None,
     };
-    let timeout = std::time::Duration::from_secs(5);
+    let timeout = Duration::from_secs(5);
 
     // Plain text to a TLS server: refused.
     let plain = ClientAuth::default().connect(&server.url, timeout).await;
@@ -711,7 +725,7 @@ async fn a_token_and_tls_guard_every_rpc_of_every_service() {
         .await
         .unwrap()
         .into_inner();
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
     loop {
         let r = c
             .get_run(GetRunRequest { id: run.id })
@@ -726,7 +740,7 @@ async fn a_token_and_tls_guard_every_rpc_of_every_service() {
                 && std::time::Instant::now() < deadline,
             "{r:?}"
         );
-        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        tokio::time::sleep(Duration::from_millis(200)).await;
     }
     drop(server);
 
@@ -769,19 +783,11 @@ async fn health_says_not_serving_while_the_coordinator_shuts_down() {
     let mut server = start_server(&data);
     let mut c = RunsClient::connect(server.url.clone()).await.unwrap();
     let run = c.start_run(start("long", 50)).await.unwrap().into_inner();
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    let running = loop {
-        let r = c
-            .get_run(GetRunRequest { id: run.id })
-            .await
-            .unwrap()
-            .into_inner();
-        if r.epoch >= 1 {
-            break r;
-        }
-        assert!(std::time::Instant::now() < deadline, "no first epoch");
-        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
-    };
+    let (limit, every) = (Duration::from_secs(60), Duration::from_millis(100));
+    let running = wait_for_run(&mut c, run.id, "no first epoch", limit, every, |r| {
+        r.epoch >= 1
+    })
+    .await;
     // Its actors SIGSTOPped cannot act on SIGTERM, so the shutdown waits out the stop grace
     // period (10 s): the NOT_SERVING window is that long, not a learner's last checkpoint.
     for actor in pids(&running, Role::Actor) {
@@ -807,7 +813,7 @@ async fn health_says_not_serving_while_the_coordinator_shuts_down() {
             Some(s) => seen.push(s),
             None => break,
         }
-        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+        tokio::time::sleep(Duration::from_millis(10)).await;
     }
     assert!(
         seen.contains(&(ServingStatus::NotServing as i32)),
@@ -841,9 +847,9 @@ async fn other_runs_are_answered_while_a_run_waits_out_its_stop_grace() {
     signal("-KILL", pids(&slow, Role::Learner)[0]);
     let began = std::time::Instant::now();
     let state = |r: &Run| RunState::try_from(r.state).unwrap();
-    let mut slowest = std::time::Duration::ZERO;
+    let mut slowest = Duration::ZERO;
     let mut failed_after = None;
-    while began.elapsed() < std::time::Duration::from_secs(30) {
+    while began.elapsed() < Duration::from_secs(30) {
         let asked = std::time::Instant::now();
         let o = c
             .get_run(GetRunRequest { id: other.id })
@@ -858,12 +864,12 @@ async fn other_runs_are_answered_while_a_run_waits_out_its_stop_grace() {
             failed_after = Some(began.elapsed());
             break;
         }
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
     let failed_after = failed_after.expect("the slow run never failed");
     eprintln!("slowest GetRun + ListRuns: {slowest:?}; the run failed after {failed_after:?}");
     assert!(
-        failed_after >= std::time::Duration::from_secs(8),
+        failed_after >= Duration::from_secs(8),
         "its actors were not waited for: {failed_after:?}"
     );
     // Held up by the stop, one GetRun + ListRuns would take the whole grace period; answered

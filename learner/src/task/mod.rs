@@ -261,10 +261,8 @@ impl TaskLearner {
                     self.sac.actor().act(obs.clone(), 1, Some(&mut self.rng))?
                 };
                 // Hindsight relabels with what the transitions achieved.
-                let achieved = match self.replay.her {
-                    Some(_) => self.env.achieved(),
-                    None => Vec::new(),
-                };
+                let her = self.replay.her.is_some();
+                let achieved = if her { self.env.achieved() } else { Vec::new() };
                 let (next, step) = self.env.step(&action, &mut self.lower_rng)?;
                 self.decisions += 1;
                 self.env_steps += step.base_steps as u64;
@@ -285,10 +283,7 @@ impl TaskLearner {
                         next_obs: &next,
                         terminal: step.terminated || time_end,
                         achieved: &achieved,
-                        path: match self.replay.her {
-                            Some(_) => self.env.path(),
-                            None => &[],
-                        },
+                        path: if her { self.env.path() } else { &[] },
                         time_end,
                     });
                 }

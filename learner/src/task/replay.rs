@@ -34,8 +34,8 @@ pub(super) struct Hindsight {
     achieved: Vec<f32>,
     achieved_next: Vec<f32>,
     /// Base steps a decision takes at most: 1 flat, a manager's skill length above. Above
-    /// 1, `path` keeps the achieved goal after each base step of a row (`steps` of them, the
-    /// last repeated past the row's `path_len`), so that a relabelled decision earns what
+    /// 1, `path` keeps the achieved goal after each base step of a row (room for `steps`,
+    /// the row's own `path_len` of them first), so that a relabelled decision earns what
     /// its base steps would have toward the new goal.
     steps: usize,
     path: Vec<f32>,
@@ -117,10 +117,9 @@ impl TaskReplay {
             put(&mut h.achieved, i, row.achieved);
             put(&mut h.achieved_next, i, end);
             if h.steps > 1 {
+                // Fixed-width rows: `path_len` says how much of one is the row's.
                 let mut path = row.path.to_vec();
-                while path.len() < h.steps * g {
-                    path.extend_from_slice(end);
-                }
+                path.resize(h.steps * g, 0.0);
                 put(&mut h.path, i, &path);
                 put(&mut h.path_len, i, &[(row.path.len() / g) as f32]);
             }
