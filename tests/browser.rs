@@ -1,6 +1,6 @@
 //! The dashboard in a real browser (headless Chromium over WebDriver): a run started from
 //! the page, its curves growing while it runs, stopped from the page; the page with a run of
-//! 10,000 epochs of metrics, timed; the skill explorer drawing a frozen skill's path, as
+//! 1,000 and of 10,000 epochs of metrics, timed against each other; the skill explorer drawing a frozen skill's path, as
 //! `strata eval rollout` gives it. Screenshots go to target/browser-screenshots/.
 
 mod common;
@@ -95,43 +95,56 @@ fn a_run_started_from_the_page_draws_growing_curves_and_stops_from_the_page() {
     assert_eq!(run["run"]["state"], "STOPPED", "{}", run["run"]);
     assert_eq!(run["run"]["name"], "from-the-page");
 
-    // The same page with 10,000 epochs of metrics: it loads and draws without stalling.
+    // The same page with 1,000 and then 10,000 epochs of metrics, timed in the same browser
+    // one after the other (a loaded machine slows both): ten times the epochs cost at most
+    // ten times the drawing and the loading, no worse than linear. On 2 cores busy with three
+    // training runs: drawn in 22 and 115 ms, loaded in 371 and 1174 ms.
     let csv = common::run_dir(&c.data, &run["run"]).layer(1, 1).metrics();
-    let mut text = EpochMetrics::csv_header() + "\n";
-    for epoch in 1..=10_000usize {
-        let m = EpochMetrics {
-            epoch,
-            env_steps: epoch as u64 * 1000,
-            log_q: -(1.0 + (epoch as f64 / 300.0).sin()) / (1.0 + epoch as f64 / 1000.0),
-            intrinsic_reward: epoch as f64 / 10_000.0,
-            alpha: 0.1,
-            coverage: (epoch % 10 == 0).then_some(epoch / 100),
-            time_epoch: 0.5,
-            ..Default::default()
-        };
-        text += &(m.to_csv_row() + "\n");
-    }
-    std::fs::write(&csv, text).unwrap();
-    // A new document (the query differs), so that the page's clock starts at its load.
-    browser.goto(&format!("http://{addr}/?again#/runs/{id}"));
-    let loaded = browser
-        .wait_for(
-            "10,000 epochs drawn",
+    let drawn = |epochs: usize| -> (f64, f64) {
+        let mut text = EpochMetrics::csv_header() + "\n";
+        for epoch in 1..=epochs {
+            let m = EpochMetrics {
+                epoch,
+                env_steps: epoch as u64 * 1000,
+                log_q: -(1.0 + (epoch as f64 / 300.0).sin()) / (1.0 + epoch as f64 / 1000.0),
+                intrinsic_reward: epoch as f64 / 10_000.0,
+                alpha: 0.1,
+                coverage: (epoch % 10 == 0).then_some(epoch / 100),
+                time_epoch: 0.5,
+                ..Default::default()
+            };
+            text += &(m.to_csv_row() + "\n");
+        }
+        std::fs::write(&csv, text).unwrap();
+        // A new document (the query differs), so that the page's clock starts at its load.
+        browser.goto(&format!("http://{addr}/?epochs={epochs}#/runs/{id}"));
+        let loaded = browser.wait_for(
+            &format!("{epochs} epochs drawn"),
             60,
             &format!(
                 "const n = (() => {{ {POINTS} }})(); const ms = document.querySelector('[data-draw-ms]'); \
-                 return n === 10000 && ms && {{draw_ms: Number(ms.dataset.drawMs), since_load_ms: performance.now()}};"
+                 return n === {epochs} && ms && {{draw_ms: Number(ms.dataset.drawMs), since_load_ms: performance.now()}};"
             ),
         );
-    let draw_ms = loaded["draw_ms"].as_f64().unwrap();
-    let since_load = loaded["since_load_ms"].as_f64().unwrap();
-    eprintln!("10,000 epochs: drawn in {draw_ms:.0} ms, {since_load:.0} ms after the page loaded");
-    assert!(draw_ms < 2000.0, "drawing 10,000 epochs took {draw_ms} ms");
-    assert!(since_load < 15_000.0, "the page took {since_load} ms");
-    // Responsive afterwards: a script runs at once.
-    let t = std::time::Instant::now();
-    browser.eval("return 1;");
-    assert!(t.elapsed().as_secs_f64() < 2.0);
+        let draw_ms = loaded["draw_ms"].as_f64().unwrap();
+        let since_load = loaded["since_load_ms"].as_f64().unwrap();
+        eprintln!(
+            "{epochs} epochs: drawn in {draw_ms:.0} ms, {since_load:.0} ms after the page loaded"
+        );
+        (draw_ms, since_load)
+    };
+    let (small, small_load) = drawn(1_000);
+    let (large, large_load) = drawn(10_000);
+    assert!(
+        large <= 10.0 * small.max(5.0),
+        "10,000 epochs drew in {large} ms, 1,000 in {small} ms"
+    );
+    assert!(
+        large_load <= 10.0 * small_load,
+        "the page with 10,000 epochs loaded in {large_load} ms, with 1,000 in {small_load} ms"
+    );
+    // Responsive afterwards: a script runs (WebDriver's own timeout bounds the wait).
+    assert_eq!(browser.eval("return 1;"), serde_json::json!(1));
     std::fs::write(
         screenshots().join("run-page-10000-epochs.png"),
         browser.screenshot(),

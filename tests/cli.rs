@@ -10,6 +10,7 @@ use common::{
 use serde_json::Value;
 use std::sync::Mutex;
 use std::time::Duration;
+use strata_core::exit_code;
 use strata_core::run_dir::Figure;
 
 /// One cluster at a time: on 2 cores, parallel runs would slow each other's epochs enough to
@@ -264,6 +265,14 @@ fn a_run_started_with_the_cli_learns_like_strata_train_and_another_stops_on_requ
     assert!(
         checkpoint.ends_with(&format!("epoch-{epoch:06}")) && tmp.path().join(checkpoint).exists(),
         "the final checkpoint is the last epoch's: {stopped}"
+    );
+    // `watch` ends as the run did: a stopped run's exit code is the resumable one.
+    let watched = strata_run(&up.url, &["watch", &long.to_string()]);
+    assert_eq!(
+        watched.status.code(),
+        Some(exit_code::STOPPED),
+        "{}",
+        String::from_utf8_lossy(&watched.stdout)
     );
 
     let listed = json(&up.url, &["list", "--state", "succeeded"]);

@@ -45,7 +45,7 @@ fn text(url: &str, args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-const BASE: &str = "seed = 2\ncheckpoint = { every = 1 }\n[env]\nkind = \"nav\"\nbox = 10.0\n";
+const BASE: &str = "seed = 3\ncheckpoint = { every = 1 }\n[env]\nkind = \"nav\"\nbox = 10.0\n";
 
 fn layers(lengths: &[usize], env_steps: usize, epochs: usize) -> String {
     let mut t = BASE.to_string();
@@ -124,7 +124,7 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
     let up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
     let url = up.url.as_str();
     let two = tmp.path().join("two.toml");
-    std::fs::write(&two, layers(&[10, 10], 400, 4)).unwrap();
+    std::fs::write(&two, layers(&[10, 10], 1000, 6)).unwrap();
     let three = tmp.path().join("three.toml");
     std::fs::write(&three, layers(&[5, 5, 5], 500, 3)).unwrap();
 
@@ -137,19 +137,29 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
             "two",
             "--actors",
             "2",
+            // In lockstep, so that its coverage does not depend on how quick each process is.
+            "--set",
+            "collect.lockstep_actors=2",
         ],
     )["id"]
         .as_i64()
         .unwrap();
     let run2 = finished(url, id2);
     check_layers(url, tmp.path(), &run2, 2, 1);
-    let cov: Vec<u64> = run2["summary"]["layers"]
+    // Each layer against random skills of its own at its own horizon (layer 2 against random
+    // layer-1 skills for its 100 base steps), not layer 2 against layer 1: its 10x horizon
+    // makes that nearly automatic. In lockstep seed 3 reaches 1.50 and 1.92 (the same on
+    // every run); with SAC's learning rate at 1e-12 0.07 and 0.21.
+    let ratios: Vec<f64> = run2["summary"]["layers"]
         .as_array()
         .unwrap()
         .iter()
-        .map(|l| l["coverage"].as_u64().unwrap())
+        .map(|l| l["coverage_ratio"].as_f64().unwrap())
         .collect();
-    assert!(cov[1] > cov[0], "layer 2 covers more base cells: {cov:?}");
+    assert!(
+        ratios.iter().all(|&r| r >= common::LAYER_BAR),
+        "each layer beats random skills at its horizon: {ratios:?}"
+    );
 
     let id3 = json(
         url,

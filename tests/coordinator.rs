@@ -675,15 +675,18 @@ async fn a_token_and_tls_guard_every_rpc_of_every_service() {
     };
     let timeout = Duration::from_secs(5);
 
-    // Plain text to a TLS server: refused.
-    let plain = ClientAuth::default().connect(&server.url, timeout).await;
-    if let Ok(channel) = plain {
-        let e = RunsClient::new(channel)
+    // Plain text to a TLS server: refused, at the connection or at the first call.
+    let listed = match ClientAuth::default().connect(&server.url, timeout).await {
+        Ok(channel) => RunsClient::new(channel)
             .list_runs(ListRunsRequest::default())
             .await
-            .unwrap_err();
-        assert_ne!(e.code(), Code::Ok);
-    }
+            .is_ok(),
+        Err(_) => false,
+    };
+    assert!(
+        !listed,
+        "a plain-text client listed the runs of a TLS server"
+    );
 
     // TLS without the token, or with a wrong one: UNAUTHENTICATED on every service.
     for token in [None, Some("wrong-token")] {

@@ -359,7 +359,7 @@ fn the_image_trains_and_compose_serves_a_cluster_from_the_host() {
     );
     let ratio = done["summary"]["coverage_ratio"].as_f64().unwrap();
     assert!(
-        ratio > 1.0,
+        ratio >= common::FAULT_BAR,
         "beats random actions, as tests/cli.rs's killed processes do: {done}"
     );
     let events = succeeded(

@@ -44,7 +44,7 @@ epochs = 6
 "#;
 
 #[test]
-fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
+fn two_layers_train_bottom_up_and_each_beats_random_skills_at_its_horizon() {
     let tmp = tempfile::tempdir().unwrap();
     let config = tmp.path().join("two.toml");
     std::fs::write(&config, TWO_LAYERS).unwrap();
@@ -65,8 +65,18 @@ fn two_layers_train_bottom_up_and_layer_two_covers_more_base_cells() {
         layers[0]["coverage"].as_u64().unwrap(),
         layers[1]["coverage"].as_u64().unwrap(),
     );
-    assert!(c2 > c1, "layer 2 covers {c2} base cells, layer 1 {c1}: {s}");
-    assert!(layers[1]["coverage_ratio"].as_f64().unwrap() > 1.0, "{s}");
+    // Each layer against random skills of its own at its own horizon (layer 2's: random
+    // layer-1 skills for the same 100 base steps), not layer 2 against layer 1, which its 10x
+    // horizon makes nearly automatic. Seed 3 reaches 1.55 and 1.62; with SAC's learning rate
+    // at 1e-12 0.07 and 0.21.
+    for (k, layer) in layers.iter().enumerate() {
+        let ratio = layer["coverage_ratio"].as_f64().unwrap();
+        assert!(
+            ratio >= common::LAYER_BAR,
+            "layer {} covers {ratio:.2}x random: {s}",
+            k + 1
+        );
+    }
     assert_eq!(
         (
             layers[0]["env_steps"].as_u64(),

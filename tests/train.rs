@@ -419,7 +419,7 @@ fn metra_on_2dnav_beats_the_random_policy_keeps_its_constraint_and_resumes_exact
 /// decision of 4 steps and no task training reach many goals (of 32 at 15 epochs: 0.81 on
 /// the machine that set the bar, 0.56 on another with the same code and seed), random skills
 /// few (0.12; 0.03), and the same controller deciding once per 20-step skill fewer (0.38;
-/// 0.28: its skills pass the goal).
+/// 0.28: its skills pass the goal), and the best of 64 held skills at least as many as that.
 fn assert_aimed_skills_do_a_goal_task_untrained(dir: &Path, run: &Path) {
     let task = dir.join("nav-goals.toml");
     std::fs::write(
@@ -438,6 +438,7 @@ fn assert_aimed_skills_do_a_goal_task_untrained(dir: &Path, run: &Path) {
             task.to_str().unwrap(),
             "--skills",
             run.to_str().unwrap(),
+            "--oracle",
             "--json",
         ];
         for set in sets {
@@ -454,6 +455,12 @@ fn assert_aimed_skills_do_a_goal_task_untrained(dir: &Path, run: &Path) {
     assert!(aimed >= 0.45 && aimed >= 3.0 * random, "{r}");
     let held = eval(&["task.skill_length=20"]);
     assert!(success(&held, "aimed") < aimed - 0.2, "{held} against {r}");
+    // The best of 64 skills held for the episode, each tried from its start, does at least as
+    // well as the one skill aimed once.
+    assert!(
+        success(&held, "oracle") >= success(&held, "aimed"),
+        "{held}"
+    );
 }
 
 /// Re-aimed every 4 of the 20 steps (z named again from where the skill got to), the same

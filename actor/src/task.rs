@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use strata_core::Rng;
 use strata_core::config::ConfigError;
-use strata_core::env::FetchTask;
+use strata_core::env::{FetchTask, Selector};
 use strata_core::task::{ArrivalGoals, GoalReward, GoalSource, Observe, TaskConfig, TaskKind};
 
 #[derive(Debug, thiserror::Error)]
@@ -345,6 +345,11 @@ impl TaskEnv {
     /// The position the goal is measured against.
     pub fn achieved(&self) -> Vec<f32> {
         self.envs[0].features()[..self.goal_dim].to_vec()
+    }
+
+    /// What `selector` sees of the body now.
+    pub fn select(&self, selector: &Selector) -> Vec<f32> {
+        env::select(selector, self.envs[0].as_ref())
     }
 
     /// Where the goal was measured after each base step of the last decision, in order.

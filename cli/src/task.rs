@@ -131,15 +131,20 @@ pub struct ZeroShotArgs {
     /// Seed of the evaluation episodes (same as --set seed=N).
     #[arg(long)]
     seed: Option<u64>,
+    /// Also the best of 64 random skills per episode, each held for the whole episode and
+    /// tried from its start (the skills' reach; 64 times the evaluation's steps).
+    #[arg(long)]
+    oracle: bool,
     /// Print JSON: {"layer", "episodes", "decision_steps", "aimed": {"return",
-    /// "success_rate", "final_distance"}, "random": {...}}; "aimed" is null where the
-    /// skills run keeps no checkpoint of the layer (only frozen layers).
+    /// "success_rate", "final_distance"}, "random": {...}, "oracle": {...}}; "aimed" is
+    /// null where the skills run keeps no checkpoint of the layer (only frozen layers),
+    /// "oracle" without --oracle.
     #[arg(long)]
     json: bool,
 }
 
 /// `strata eval task`: the skills aimed at each goal by their discriminator, with no task
-/// training, beside random skills.
+/// training, beside random skills (and the best of 64 held for the whole episode).
 pub fn evaluate_zero_shot(args: ZeroShotArgs) -> Result<()> {
     let ZeroShotArgs {
         config,
@@ -147,6 +152,7 @@ pub fn evaluate_zero_shot(args: ZeroShotArgs) -> Result<()> {
         layer,
         mut set,
         seed,
+        oracle,
         json,
     } = args;
     if let Some(s) = seed {
@@ -154,7 +160,7 @@ pub fn evaluate_zero_shot(args: ZeroShotArgs) -> Result<()> {
     }
     let task =
         TaskConfig::load(&config, &set).with_context(|| format!("loading {}", config.display()))?;
-    let report = zero_shot(&task, &skills, layer)
+    let report = zero_shot(&task, &skills, layer, oracle)
         .with_context(|| format!("aiming the skills of {}", skills.display()))?;
     if report.aimed.is_none() {
         eprintln!(
@@ -175,6 +181,7 @@ pub fn evaluate_zero_shot(args: ZeroShotArgs) -> Result<()> {
     let rows = [
         ("aimed", report.aimed.as_ref()),
         ("random", Some(&report.random)),
+        ("oracle", report.oracle.as_ref()),
     ];
     for (how, e) in rows.into_iter().filter_map(|(how, e)| Some((how, e?))) {
         let success = e

@@ -179,6 +179,11 @@ impl Aimer {
         })
     }
 
+    /// Whether goals and states are measured from the skill's origin.
+    pub fn state_norm(&self) -> bool {
+        self.state_norm
+    }
+
     /// The skill named for each goal from the state `current[i]`, both measured from the
     /// skill's origin `origin` under state normalisation.
     pub fn name(

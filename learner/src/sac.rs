@@ -503,9 +503,10 @@ mod tests {
         Sac::new(3, 4, 2, &config, schedule, &mut Rng::new(seed)).unwrap()
     }
 
-    /// Each piece of an update runs whole on one thread, so two threads give one's bits.
+    /// Each piece of an update runs whole on one thread, so any number of threads (the pieces
+    /// shared differently among 2, 3 or 4) gives one's bits.
     #[test]
-    fn an_update_gives_the_same_bits_on_one_thread_or_two() {
+    fn an_update_gives_the_same_bits_on_any_number_of_threads() {
         let run = |threads: usize| {
             let mut sac = small_sac(vec![64, 48], 8);
             let threads = Threads::new(threads).unwrap();
@@ -530,7 +531,10 @@ mod tests {
                 .collect();
             (losses, weights)
         };
-        assert_eq!(run(1), run(2));
+        let one = run(1);
+        for threads in [2, 3, 4] {
+            assert!(run(threads) == one, "{threads} threads");
+        }
     }
 
     /// The hand-written update moves every weight as candle autograd's does (the critics

@@ -155,6 +155,11 @@ pub fn skip_outside_ci(test: &str, why: &str) {
 /// still reach: runs that learn nothing sit at 0.96-1.03, these tests' runs at 2.3-3.2.
 pub const FAULT_BAR: f64 = 1.5;
 
+/// The coverage ratio each layer of the small hierarchy tests' runs (6 epochs a layer) must
+/// reach against random skills of its own at its own horizon: they reach 1.50-1.92, runs
+/// that learn nothing 0.96-1.03, SAC with its learning rate at 1e-12 0.07-0.21.
+pub const LAYER_BAR: f64 = 1.2;
+
 /// Fails the test when `what`, which `scripts/setup-test-deps.sh` installs, is missing (the
 /// tests install nothing themselves).
 pub fn set_up(what: &str, present: bool) {

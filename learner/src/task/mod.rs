@@ -385,30 +385,76 @@ fn run_episodes(
     env: &mut TaskEnv,
     mut act: impl FnMut(&TaskEnv, Vec<f32>) -> Result<Vec<f32>, TaskRunError>,
 ) -> Result<Evaluation, TaskRunError> {
+    best_episodes(config, env, 1, |env, obs, _| act(env, obs))
+}
+
+/// How one episode ended.
+#[derive(Clone, Copy)]
+struct Ending {
+    ret: f64,
+    success: bool,
+    distance: f64,
+}
+
+impl Ending {
+    /// Success first, then nearer the goal, then the higher return.
+    fn better_than(&self, other: &Ending) -> bool {
+        (self.success, -self.distance, self.ret) > (other.success, -other.distance, other.ret)
+    }
+}
+
+/// [`run_episodes`] where each episode is tried `tries` times from the same start and goal
+/// (`act` is told which try) and scored by its best try: what a controller that may pick one
+/// of `tries` ways per episode could reach.
+fn best_episodes(
+    config: &TaskConfig,
+    env: &mut TaskEnv,
+    tries: usize,
+    mut act: impl FnMut(&TaskEnv, Vec<f32>, usize) -> Result<Vec<f32>, TaskRunError>,
+) -> Result<Evaluation, TaskRunError> {
     let (mut rng, mut lower) = (
         Rng::stream(config.seed, EVAL_STREAM),
         Rng::stream(config.seed, EVAL_STREAM + 1),
     );
-    let goal_task = config.task.kind.has_goal();
     let episodes = config.train.eval_episodes;
     let (mut ret, mut successes, mut distance) = (0.0, 0usize, 0.0);
     for _ in 0..episodes {
-        let mut obs = env.reset(&mut rng);
-        // The last decision's success: a goal task's arrival ends its episode, and a Fetch
-        // episode succeeds where it ends (gymnasium-robotics's is_success).
-        let success = loop {
-            let action = act(env, obs)?;
-            let (next, step) = env.step(&action, &mut lower)?;
-            ret += step.reward;
-            obs = next;
-            if step.terminated || step.truncated {
-                break step.success;
+        let first = env.reset(&mut rng);
+        let start = env.state();
+        let mut best: Option<Ending> = None;
+        for t in 0..tries {
+            if t > 0 {
+                env.restore(start.clone()).map_err(TaskError::from)?;
             }
-        };
-        successes += usize::from(success);
-        distance += task::distance(&env.achieved(), env.goal());
+            let (mut obs, mut episode_return) = (first.clone(), 0.0);
+            // The last decision's success: a goal task's arrival ends its episode, and a
+            // Fetch episode succeeds where it ends (gymnasium-robotics's is_success).
+            let success = loop {
+                let action = act(env, obs, t)?;
+                let (next, step) = env.step(&action, &mut lower)?;
+                episode_return += step.reward;
+                obs = next;
+                if step.terminated || step.truncated {
+                    break step.success;
+                }
+            };
+            let ending = Ending {
+                ret: episode_return,
+                success,
+                distance: task::distance(&env.achieved(), env.goal()),
+            };
+            if best.is_none_or(|b| ending.better_than(&b)) {
+                best = Some(ending);
+            }
+        }
+        if let Some(b) = best {
+            ret += b.ret;
+            successes += usize::from(b.success);
+            distance += b.distance;
+        }
     }
     let n = episodes as f64;
+    let goal_task = config.task.kind.has_goal();
     Ok(Evaluation {
         ret: ret / n,
         success_rate: goal_task.then_some(successes as f64 / n),
@@ -683,6 +729,42 @@ mod tests {
             learner.replay.terminal.iter().sum(),
             learner.episodes.finished,
         )
+    }
+
+    /// Three ways through a 10-step episode toward a goal 0.3 ahead: away, toward, still.
+    /// Alone, only "toward" arrives; tried from the same start, the best of the three does.
+    #[test]
+    fn the_best_of_several_tries_scores_each_episode_by_its_best() {
+        let config = TaskConfig::from_toml(
+            "[env]\nkind = \"nav\"\n[task]\nkind = \"goal\"\ngoal = [0.3, 0.0]\n\
+             radius = 0.05\nepisode_length = 10\n[train]\neval_episodes = 3\n",
+            &[],
+        )
+        .unwrap();
+        let mut env = TaskEnv::new(&config, Arc::default()).unwrap();
+        let ways = [vec![-1.0, 0.0], vec![1.0, 0.0], vec![0.0, 0.0]];
+        let alone = |env: &mut TaskEnv, way: usize| {
+            run_episodes(&config, env, |_, _| Ok(ways[way].clone())).unwrap()
+        };
+        let (away, toward) = (alone(&mut env, 0), alone(&mut env, 1));
+        assert_eq!(
+            (away.success_rate, toward.success_rate),
+            (Some(0.0), Some(1.0))
+        );
+        let best = best_episodes(&config, &mut env, 3, |_, _, t| Ok(ways[t].clone())).unwrap();
+        assert_eq!(best, toward);
+        let without = best_episodes(
+            &config,
+            &mut env,
+            3,
+            |_, _, t| Ok(ways[2 * (t % 2)].clone()),
+        );
+        let without = without.unwrap();
+        assert_eq!(without.success_rate, Some(0.0));
+        assert!(
+            without.final_distance < away.final_distance,
+            "{without:?} {away:?}"
+        );
     }
 
     #[test]
