@@ -148,8 +148,8 @@ fn the_coordinator_trains_layer_after_layer_and_runs_build_on_frozen_layers() {
     check_layers(url, tmp.path(), &run2, 2, 1);
     // Each layer against random skills of its own at its own horizon (layer 2 against random
     // layer-1 skills for its 100 base steps), not layer 2 against layer 1: its 10x horizon
-    // makes that nearly automatic. In lockstep seed 3 reaches 1.50 and 1.92 (the same on
-    // every run); with SAC's learning rate at 1e-12 0.07 and 0.21.
+    // makes that nearly automatic. In lockstep seed 3 reaches 1.50 and 1.92 (the same in two
+    // runs); with SAC's learning rate at 1e-12 0.07 and 0.21.
     let ratios: Vec<f64> = run2["summary"]["layers"]
         .as_array()
         .unwrap()
