@@ -370,6 +370,11 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
         processes(&before),
         "the same processes, now adopted: {run}"
     );
+    // They keep the secrets they were launched with: the learner's pid alone is no member.
+    assert_eq!(
+        forged_heartbeat(&up.url, id, pid_of(run, "learner", 0)),
+        tonic::Code::PermissionDenied
+    );
     let done = succeeded(&up.url, id);
     assert!(
         done["summary"]["coverage_ratio"].as_f64().unwrap() >= common::FAULT_BAR,
@@ -409,6 +414,88 @@ fn a_restarted_coordinator_adopts_the_running_processes_and_the_run_finishes() {
             .unwrap()
             .ends_with(&format!("epoch-{epoch:06}")),
         "the final checkpoint is registered: {stopped}"
+    );
+}
+
+/// A heartbeat for run `id`'s learner `pid` with a made-up secret: the code it is answered.
+fn forged_heartbeat(url: &str, id: i64, pid: u64) -> tonic::Code {
+    use strata_proto::v1::members_client::MembersClient;
+    use strata_proto::v1::{HeartbeatRequest, Role};
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let mut members = MembersClient::connect(url.to_string()).await.unwrap();
+        let beat = HeartbeatRequest {
+            run_id: id,
+            role: Role::Learner as i32,
+            slot: 0,
+            pid: pid as u32,
+            token: "0".repeat(32),
+            ..Default::default()
+        };
+        match members.heartbeat(beat).await {
+            Ok(_) => tonic::Code::Ok,
+            Err(e) => e.code(),
+        }
+    })
+}
+
+/// A coordinator restarted on another address: the processes it adopted still dial the old
+/// one, so they fall silent; after the heartbeat timeout it kills them and relaunches the run
+/// where it can reach it, the learner from its latest checkpoint.
+#[test]
+fn a_coordinator_restarted_elsewhere_relaunches_the_processes_that_cannot_reach_it() {
+    let _one = exclusive();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
+    let id = start(&up.url, 15, "moved");
+    wait_for(&up.url, id, Duration::from_secs(120), |r| {
+        r["epoch"].as_u64() >= Some(3)
+    });
+    up.kill();
+    let moved = Coordinator::start(env!("CARGO_BIN_EXE_strata"), &up.data.clone());
+    assert_ne!(moved.url, up.url);
+    recovered(
+        &moved.url,
+        id,
+        &[
+            "coordinator restarted; adopting 3 processes",
+            "restart learner no heartbeat for 10 s; killed; restarting in 1 s from its latest checkpoint",
+        ],
+    );
+    assert_eq!(status(&moved.url, id)["learner_restarts"], 1);
+}
+
+/// Adam's first step of 1e300 overflows the networks: the learner stops at the NaN loss, the
+/// run fails naming its log, and `strata run watch` exits 1.
+#[test]
+fn a_run_whose_loss_turns_nan_fails_and_watching_it_exits_1() {
+    let _one = exclusive();
+    let tmp = tempfile::tempdir().unwrap();
+    let up = Coordinator::start(env!("CARGO_BIN_EXE_strata"), tmp.path());
+    let id = start_with(&up.url, 3, "overflow", &["--set", "sac.lr=1e300"]);
+    let watched = strata_run(&up.url, &["watch", &id.to_string()]);
+    assert_eq!(
+        watched.status.code(),
+        Some(exit_code::FAILED),
+        "{}",
+        String::from_utf8_lossy(&watched.stdout)
+    );
+    let failed = status(&up.url, id);
+    assert_eq!(failed["state"], "FAILED", "{failed}");
+    let log = format!("runs/{id}-learner-0.log");
+    let reason = failed["reason"].as_str().unwrap();
+    assert!(
+        reason.starts_with("learner ") && reason.ends_with(&format!("(log: {log})")),
+        "{reason}"
+    );
+    let text = std::fs::read_to_string(tmp.path().join(&log)).unwrap();
+    assert!(
+        text.contains("loss is NaN at epoch 1")
+            && text.contains("the last good checkpoint is kept"),
+        "{text}"
     );
 }
 

@@ -94,11 +94,18 @@ struct Cluster {
     config: Vec<&'static str>,
     learner: Process,
     actors: Vec<Process>,
+    /// Seconds an actor waits for a silent learner before it gives up.
+    learner_timeout: &'static str,
     _tmp: tempfile::TempDir,
 }
 
 impl Cluster {
     fn start(actors: usize, extra: &[&'static str]) -> Self {
+        Self::start_with(actors, extra, "15")
+    }
+
+    /// `start` with actors that wait `learner_timeout` seconds for a silent learner.
+    fn start_with(actors: usize, extra: &[&'static str], learner_timeout: &'static str) -> Self {
         let tmp = tempfile::tempdir().unwrap();
         let out = tmp.path().join("run");
         let run = run_id();
@@ -106,6 +113,7 @@ impl Cluster {
         let mut cluster = Cluster {
             learner: Self::learner(&out, &run, Some(&config)),
             actors: Vec::new(),
+            learner_timeout,
             config,
             out,
             run,
@@ -143,7 +151,7 @@ impl Cluster {
             "--actor",
             &id,
             "--learner-timeout",
-            "15",
+            self.learner_timeout,
         ];
         args.extend_from_slice(&self.config);
         spawn(env!("CARGO_BIN_EXE_strata-actor"), &args)
@@ -227,10 +235,12 @@ fn a_killed_actor_is_replaced_and_the_run_finishes() {
 }
 
 /// In lockstep the resumed learner's first policy asks the actors for the share its
-/// predecessor took with it.
+/// predecessor took with it. The actors wait a minute for a silent learner, far longer than a
+/// restart takes even on a loaded machine, so that what is tested is that they carry on, not
+/// how fast the new learner starts.
 #[test]
 fn a_killed_learner_resumes_from_its_checkpoint_and_the_actors_carry_on() {
-    let mut c = Cluster::start(2, &LOCKSTEP);
+    let mut c = Cluster::start_with(2, &LOCKSTEP, "60");
     wait_for_epoch(&c.out, 6, &mut c.learner);
     c.learner.0.kill().unwrap();
     c.learner.0.wait().unwrap();

@@ -125,18 +125,16 @@ impl CoordinatorError {
     }
 }
 
-/// The data dir this process serves, left out of every message a client sees: replies name
-/// paths relative to it.
-static DATA_ROOT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
-
 /// The most of a message a reply carries: an error never echoes a large input back.
 const MAX_MESSAGE: usize = 2048;
 
-/// `text` as a client sees it: paths relative to the data dir, at most [`MAX_MESSAGE`] bytes.
-fn for_client(text: &str) -> String {
-    let mut text = match DATA_ROOT.get() {
-        Some(root) if !root.is_empty() => text.replace(&format!("{root}/"), ""),
-        _ => text.to_string(),
+/// `text` as a client sees it: paths relative to the data dir `root` (a client never learns
+/// where on the host the coordinator keeps its files), at most [`MAX_MESSAGE`] bytes.
+fn for_client(root: &Path, text: &str) -> String {
+    let root = root.display().to_string();
+    let mut text = match root.is_empty() {
+        true => text.to_string(),
+        false => text.replace(&format!("{}/", root.trim_end_matches('/')), ""),
     };
     if text.len() > MAX_MESSAGE {
         let mut end = MAX_MESSAGE;
@@ -150,11 +148,13 @@ fn for_client(text: &str) -> String {
     text
 }
 
-impl From<CoordinatorError> for Status {
-    fn from(e: CoordinatorError) -> Self {
+impl CoordinatorError {
+    /// The gRPC status a client gets, its message as [`for_client`] gives it under the data
+    /// dir `root`.
+    pub fn into_status(self, root: &Path) -> Status {
         use CoordinatorError as E;
-        let message = for_client(&e.to_string());
-        match e {
+        let message = for_client(root, &self.to_string());
+        match self {
             E::Invalid { .. } | E::Config(_) => Status::invalid_argument(message),
             E::Forged { .. } => Status::permission_denied(message),
             E::Exhausted(_) => Status::resource_exhausted(message),
@@ -175,6 +175,17 @@ impl From<CoordinatorError> for Status {
 }
 
 type Result<T, E = CoordinatorError> = std::result::Result<T, E>;
+
+/// A coordinator's result as a reply: its error as [`Coordinator::status`] tells it.
+trait Reply<T> {
+    fn reply(self, to: &Coordinator) -> Result<T, Status>;
+}
+
+impl<T, E: Into<CoordinatorError>> Reply<T> for Result<T, E> {
+    fn reply(self, to: &Coordinator) -> Result<T, Status> {
+        self.map_err(|e| to.status(e))
+    }
+}
 
 /// An I/O error on `path`.
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CoordinatorError + '_ {
@@ -337,6 +348,8 @@ pub struct Coordinator {
     inner: Arc<Mutex<Inner>>,
     /// Also in `inner`: workers ask for work without taking the coordinator's lock.
     pool: Option<WorkerPool>,
+    /// The data dir, which no reply names (also in `inner`, read here without the lock).
+    root: Arc<Path>,
 }
 
 impl From<RunState> for v1::RunState {
@@ -406,6 +419,31 @@ fn timestamp(unix_seconds: i64) -> prost_types::Timestamp {
     }
 }
 
+/// A checkpoint directory a learner reports: it must lie inside its own run directory `root`
+/// (no `..`, no symbolic link out of it), so that the coordinator never serves or records a
+/// path the learner chose outside it.
+fn checkpoint_inside(root: &Path, reported: &str) -> Result<()> {
+    let invalid = |message: &str| CoordinatorError::Invalid {
+        field: "progress.checkpoint",
+        message: format!("{message}; refused"),
+    };
+    let path = Path::new(reported);
+    let plain = path.components().all(|c| {
+        matches!(
+            c,
+            std::path::Component::Normal(_) | std::path::Component::RootDir
+        )
+    });
+    if !plain || !path.starts_with(root) {
+        return Err(invalid("not a directory inside the run's own directory"));
+    }
+    match (path.canonicalize(), root.canonicalize()) {
+        (Ok(p), Ok(r)) if p.starts_with(&r) && p.is_dir() => Ok(()),
+        (Ok(_), Ok(_)) => Err(invalid("leads out of the run's directory")),
+        _ => Err(invalid("does not exist")),
+    }
+}
+
 /// A stored summary.json, if it still reads (a layer that never finished has none).
 fn stored_summary(run: i64, text: &str) -> Option<Summary> {
     Summary::from_json(text)
@@ -417,7 +455,7 @@ impl Coordinator {
     /// Open the registry under the data dir and adopt the processes of every run that a
     /// previous coordinator left live.
     pub fn new(settings: Settings) -> Result<Self> {
-        let _ = DATA_ROOT.set(settings.data_dir.root().display().to_string());
+        let root: Arc<Path> = settings.data_dir.root().into();
         let runs = settings.data_dir.runs();
         std::fs::create_dir_all(&runs).map_err(io(&runs))?;
         let registry = Registry::open(&settings.data_dir.registry())?;
@@ -459,7 +497,13 @@ impl Coordinator {
         Ok(Self {
             inner: Arc::new(Mutex::new(inner)),
             pool,
+            root,
         })
+    }
+
+    /// `e` as a client is told it: the status its kind maps to, no host path in its message.
+    pub fn status(&self, e: impl Into<CoordinatorError>) -> Status {
+        e.into().into_status(&self.root)
     }
 
     /// The counters `/metrics` shows.
@@ -479,11 +523,15 @@ impl Coordinator {
         })
     }
 
-    /// Run `id`'s events after number `after`, oldest first.
+    /// Run `id`'s events after number `after`, oldest first, as a client sees them.
     pub fn events(&self, id: i64, after: i64) -> Result<Vec<(i64, Event)>> {
         let inner = self.lock();
         inner.registry.get(id)?;
-        Ok(inner.registry.events(id, after)?)
+        let mut events = inner.registry.events(id, after)?;
+        for (_, e) in &mut events {
+            e.detail = for_client(&self.root, &e.detail);
+        }
+        Ok(events)
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -645,7 +693,7 @@ impl Inner {
             id: run.id,
             name: run.name,
             state: v1::RunState::from(run.state) as i32,
-            reason: for_client(run.reason.as_deref().unwrap_or_default()),
+            reason: for_client(data.root(), run.reason.as_deref().unwrap_or_default()),
             out_dir: data.relative(Path::new(&run.out_dir)),
             layer: run.layer,
             epoch: run.epoch,
@@ -1063,7 +1111,7 @@ impl Inner {
                 .last_checkpoint(id)?
                 .is_none_or(|c| c.path != p.checkpoint)
         {
-            self.check_checkpoint_path(&run, &p.checkpoint)?;
+            checkpoint_inside(Path::new(&run.out_dir), &p.checkpoint)?;
             self.registry
                 .record_checkpoint(id, run.layer, p.checkpoint_epoch, &p.checkpoint)?;
             self.registry
@@ -1275,32 +1323,6 @@ impl Inner {
         read_regular_text(&path, MAX_SUMMARY).ok()
     }
 
-    /// A checkpoint directory a learner reports: it must lie inside its own run directory
-    /// (no `..`, no symbolic link out of it).
-    fn check_checkpoint_path(&self, run: &RunRecord, reported: &str) -> Result<()> {
-        let invalid = |message: &str| CoordinatorError::Invalid {
-            field: "progress.checkpoint",
-            message: format!("{message}; refused"),
-        };
-        let path = Path::new(reported);
-        let root = Path::new(&run.out_dir);
-        let plain = path.components().all(|c| {
-            matches!(
-                c,
-                std::path::Component::Normal(_) | std::path::Component::RootDir
-            )
-        });
-        if !plain || !path.starts_with(root) {
-            return Err(invalid("not a directory inside the run's own directory"));
-        }
-        let real = (path.canonicalize(), root.canonicalize());
-        match real {
-            (Ok(p), Ok(r)) if p.starts_with(&r) && p.is_dir() => Ok(()),
-            (Ok(_), Ok(_)) => Err(invalid("leads out of the run's directory")),
-            _ => Err(invalid("does not exist")),
-        }
-    }
-
     /// Stop what is left of the run's processes and move the run to `next`.
     fn finish(&mut self, id: i64, next: RunState, reason: Option<&str>) -> Result<()> {
         self.relaunch.retain(|(run, _, _), _| *run != id);
@@ -1412,15 +1434,15 @@ impl v1::runs_server::Runs for Coordinator {
             return Err(CoordinatorError::Invalid {
                 field: "name",
                 message: "must not be empty".into(),
-            }
-            .into());
+            })
+            .reply(self);
         }
         if req.name.len() > MAX_NAME_BYTES {
             return Err(CoordinatorError::Invalid {
                 field: "name",
                 message: format!("{} bytes, more than {MAX_NAME_BYTES}", req.name.len()),
-            }
-            .into());
+            })
+            .reply(self);
         }
         let mut inner = self.lock();
         let actors = if req.actors == 0 {
@@ -1432,12 +1454,11 @@ impl v1::runs_server::Runs for Coordinator {
             return Err(CoordinatorError::Invalid {
                 field: "actors",
                 message: format!("{actors} is more than {MAX_ACTORS}"),
-            }
-            .into());
+            })
+            .reply(self);
         }
-        inner.check_capacity(actors)?;
-        let config =
-            Config::from_toml(&req.config_toml, &req.overrides).map_err(CoordinatorError::from)?;
+        inner.check_capacity(actors).reply(self)?;
+        let config = Config::from_toml(&req.config_toml, &req.overrides).reply(self)?;
         let lockstep = config.collect.lockstep_actors;
         if lockstep > 0 && lockstep != actors as usize {
             return Err(CoordinatorError::Invalid {
@@ -1446,16 +1467,20 @@ impl v1::runs_server::Runs for Coordinator {
                     "{actors} actors, but collect.lockstep_actors = {lockstep} takes exactly \
                      {lockstep}"
                 ),
-            }
-            .into());
+            })
+            .reply(self);
         }
         let from = if req.from_run != 0 || req.from_layers != 0 {
-            Some(inner.check_from_run(&config, req.from_run, req.from_layers)?)
+            Some(
+                inner
+                    .check_from_run(&config, req.from_run, req.from_layers)
+                    .reply(self)?,
+            )
         } else {
             None
         };
-        let run = inner.start(&req.name, &config, actors, from)?;
-        Ok(Response::new(inner.run_message(run)?))
+        let run = inner.start(&req.name, &config, actors, from).reply(self)?;
+        Ok(Response::new(inner.run_message(run).reply(self)?))
     }
 
     async fn stop_run(
@@ -1464,7 +1489,7 @@ impl v1::runs_server::Runs for Coordinator {
     ) -> Result<Response<v1::Run>, Status> {
         let id = request.into_inner().id;
         let inner = self.lock();
-        let run = inner.registry.get(id).map_err(CoordinatorError::from)?;
+        let run = inner.registry.get(id).reply(self)?;
         let run = match run.state {
             RunState::Running => {
                 if let Some(p) = inner.live.get(&id) {
@@ -1479,8 +1504,8 @@ impl v1::runs_server::Runs for Coordinator {
             }
             _ => Ok(run),
         }
-        .map_err(CoordinatorError::from)?;
-        Ok(Response::new(inner.run_message(run)?))
+        .reply(self)?;
+        Ok(Response::new(inner.run_message(run).reply(self)?))
     }
 
     async fn get_run(
@@ -1488,11 +1513,8 @@ impl v1::runs_server::Runs for Coordinator {
         request: Request<v1::GetRunRequest>,
     ) -> Result<Response<v1::Run>, Status> {
         let inner = self.lock();
-        let run = inner
-            .registry
-            .get(request.into_inner().id)
-            .map_err(CoordinatorError::from)?;
-        Ok(Response::new(inner.run_message(run)?))
+        let run = inner.registry.get(request.into_inner().id).reply(self)?;
+        Ok(Response::new(inner.run_message(run).reply(self)?))
     }
 
     async fn list_runs(
@@ -1504,15 +1526,17 @@ impl v1::runs_server::Runs for Coordinator {
             .states
             .into_iter()
             .map(run_state)
-            .collect::<Result<Vec<_>>>()?;
+            .collect::<Result<Vec<_>>>()
+            .reply(self)?;
         let inner = self.lock();
         let runs = inner
             .registry
             .list(&states)
-            .map_err(CoordinatorError::from)?
+            .reply(self)?
             .into_iter()
             .map(|r| inner.run_message(r))
-            .collect::<Result<Vec<_>>>()?;
+            .collect::<Result<Vec<_>>>()
+            .reply(self)?;
         Ok(Response::new(v1::ListRunsResponse { runs }))
     }
 
@@ -1523,7 +1547,7 @@ impl v1::runs_server::Runs for Coordinator {
         self.lock()
             .registry
             .delete(request.into_inner().id)
-            .map_err(CoordinatorError::from)?;
+            .reply(self)?;
         Ok(Response::new(()))
     }
 
@@ -1535,10 +1559,7 @@ impl v1::runs_server::Runs for Coordinator {
     ) -> Result<Response<Self::WatchRunStream>, Status> {
         let req = request.into_inner();
         let (id, mut after) = (req.id, req.after_event);
-        self.lock()
-            .registry
-            .get(id)
-            .map_err(CoordinatorError::from)?;
+        self.lock().registry.get(id).reply(self)?;
         let (tx, rx) = tokio::sync::mpsc::channel(64);
         let me = self.clone();
         tokio::spawn(async move {
@@ -1557,7 +1578,7 @@ impl v1::runs_server::Runs for Coordinator {
                 let (events, over, run) = match batch {
                     Ok(b) => b,
                     Err(e) => {
-                        let _ = tx.send(Err(Status::from(e))).await;
+                        let _ = tx.send(Err(me.status(e))).await;
                         return;
                     }
                 };
@@ -1568,7 +1589,7 @@ impl v1::runs_server::Runs for Coordinator {
                         number,
                         time: Some(timestamp(e.at)),
                         kind: v1::run_event::Kind::from(e.kind) as i32,
-                        detail: for_client(&e.detail),
+                        detail: for_client(&me.root, &e.detail),
                         run: Some(run.clone()),
                     };
                     if tx.send(Ok(event)).await.is_err() {
@@ -1591,7 +1612,7 @@ impl v1::runs_server::Runs for Coordinator {
         let req = request.into_inner();
         let which = match req.role {
             r if r == v1::Role::Unspecified as i32 => None,
-            r => Some(role(r)?),
+            r => Some(role(r).reply(self)?),
         };
         let tail = match req.tail_bytes {
             0 => LOG_TAIL,
@@ -1599,12 +1620,13 @@ impl v1::runs_server::Runs for Coordinator {
         };
         let data_dir = {
             let inner = self.lock();
-            inner.registry.get(req.id).map_err(CoordinatorError::from)?;
+            inner.registry.get(req.id).reply(self)?;
             inner.settings.data_dir.clone()
         };
         let logs = tokio::task::spawn_blocking(move || read_logs(&data_dir, req.id, which, tail))
             .await
-            .map_err(|e| Status::internal(format!("reading logs: {e}")))??;
+            .map_err(|e| Status::internal(format!("reading logs: {e}")))?
+            .reply(self)?;
         Ok(Response::new(v1::GetLogsResponse { logs }))
     }
 
@@ -1616,7 +1638,9 @@ impl v1::runs_server::Runs for Coordinator {
     ) -> Result<Response<Self::ExportWeightsStream>, Status> {
         let req = request.into_inner();
         Ok(Response::new(
-            self.weights(req.id, req.layer, req.frozen).await?,
+            self.weights(req.id, req.layer, req.frozen)
+                .await
+                .reply(self)?,
         ))
     }
 
@@ -1627,13 +1651,13 @@ impl v1::runs_server::Runs for Coordinator {
         request: Request<v1::ExportFiguresRequest>,
     ) -> Result<Response<Self::ExportFiguresStream>, Status> {
         let req = request.into_inner();
-        let files = self.run_files(req.id)?;
+        let files = self.run_files(req.id).reply(self)?;
         if req.layer > files.layers {
             return Err(CoordinatorError::NoLayer {
                 run: req.id,
                 layer: req.layer,
-            }
-            .into());
+            })
+            .reply(self);
         }
         let layers: Vec<u32> = match req.layer {
             0 => (1..=files.layers).collect(),
@@ -1737,8 +1761,8 @@ impl v1::members_server::Members for Coordinator {
     ) -> Result<Response<v1::Assignment>, Status> {
         let who = request.into_inner();
         let inner = self.lock();
-        let assignment = inner.assignment(&who)?;
-        let r = role(who.role)?;
+        let assignment = inner.assignment(&who).reply(self)?;
+        let r = role(who.role).reply(self)?;
         inner
             .registry
             .event(
@@ -1746,7 +1770,7 @@ impl v1::members_server::Members for Coordinator {
                 EventKind::Registered,
                 &format!("{r} {} (pid {})", who.slot, who.pid),
             )
-            .map_err(CoordinatorError::from)?;
+            .reply(self)?;
         Ok(Response::new(assignment))
     }
 
@@ -1765,7 +1789,7 @@ impl v1::members_server::Members for Coordinator {
                     ..Default::default()
                 }));
             }
-            Err(e) => return Err(e.into()),
+            Err(e) => return Err(self.status(e)),
         };
         if let Some(p) = inner.live.get_mut(&hb.run_id) {
             p.heartbeat(r, hb.slot, hb.pid, &hb.token);
@@ -1773,9 +1797,9 @@ impl v1::members_server::Members for Coordinator {
         inner
             .registry
             .heartbeat(hb.run_id, r, hb.slot)
-            .map_err(CoordinatorError::from)?;
+            .reply(self)?;
         if let (Some(progress), Role::Learner) = (&hb.progress, r) {
-            inner.record_report(hb.run_id, progress)?;
+            inner.record_report(hb.run_id, progress).reply(self)?;
         }
         let streams = inner.streams.entry(hb.run_id).or_default();
         let mut reply = v1::HeartbeatResponse::default();
@@ -1811,9 +1835,12 @@ impl v1::members_server::Members for Coordinator {
     ) -> Result<Response<Self::FetchWeightsStream>, Status> {
         let req = request.into_inner();
         self.lock()
-            .check_member(req.run_id, req.role, req.slot, req.pid, &req.token)?;
+            .check_member(req.run_id, req.role, req.slot, req.pid, &req.token)
+            .reply(self)?;
         Ok(Response::new(
-            self.weights(req.run_id, req.layer, req.frozen).await?,
+            self.weights(req.run_id, req.layer, req.frozen)
+                .await
+                .reply(self)?,
         ))
     }
 
@@ -1821,10 +1848,12 @@ impl v1::members_server::Members for Coordinator {
         &self,
         request: Request<v1::WorkRequest>,
     ) -> Result<Response<v1::WorkOrder>, Status> {
-        let pool = self.pool.as_ref().ok_or(CoordinatorError::NoWorkers)?;
-        let order = pool
-            .work(&request.into_inner())
-            .map_err(CoordinatorError::from)?;
+        let pool = self
+            .pool
+            .as_ref()
+            .ok_or(CoordinatorError::NoWorkers)
+            .reply(self)?;
+        let order = pool.work(&request.into_inner()).reply(self)?;
         Ok(Response::new(order))
     }
 }
@@ -2160,15 +2189,58 @@ mod tests {
 
     #[test]
     fn client_messages_are_short_and_name_no_host_path() {
-        let _ = DATA_ROOT.set("/srv/strata".into());
+        let root = Path::new("/srv/strata");
         assert_eq!(
-            for_client("/srv/strata/runs/7/summary.json: gone"),
+            for_client(root, "/srv/strata/runs/7/summary.json: gone"),
             "runs/7/summary.json: gone"
         );
-        let long = for_client(&"é".repeat(5000));
+        // Each coordinator strips its own data dir, and only that.
+        assert_eq!(
+            for_client(Path::new("/srv/other"), "/srv/strata/runs/7: gone"),
+            "/srv/strata/runs/7: gone"
+        );
+        let long = for_client(root, &"é".repeat(5000));
         assert!(
             long.len() < MAX_MESSAGE + 40 && long.ends_with("bytes more)"),
             "{long}"
         );
+    }
+
+    #[test]
+    fn a_reported_checkpoint_must_be_a_directory_inside_the_run() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = tmp.path().join("runs/7");
+        let good = run.join("checkpoints/epoch-000003");
+        std::fs::create_dir_all(&good).unwrap();
+        std::fs::create_dir_all(tmp.path().join("runs/8/checkpoints")).unwrap();
+        std::fs::write(run.join("config.toml"), "").unwrap();
+        std::os::unix::fs::symlink("/etc", run.join("checkpoints/escape")).unwrap();
+        let check = |p: &Path| checkpoint_inside(&run, p.to_str().unwrap());
+        assert!(check(&good).is_ok());
+        for (path, why) in [
+            (
+                tmp.path().join("runs/8/checkpoints"),
+                "inside the run's own",
+            ),
+            (
+                run.join("checkpoints/../../8/checkpoints"),
+                "inside the run's own",
+            ),
+            (PathBuf::from("/etc"), "inside the run's own"),
+            (
+                PathBuf::from("checkpoints/epoch-000003"),
+                "inside the run's own",
+            ),
+            (run.join("checkpoints/escape"), "leads out"),
+            (run.join("config.toml"), "leads out"),
+            (run.join("checkpoints/epoch-000004"), "does not exist"),
+        ] {
+            let e = check(&path).unwrap_err().to_string();
+            assert!(
+                e.starts_with("progress.checkpoint: ") && e.contains(why) && e.ends_with("refused"),
+                "{}: {e}",
+                path.display()
+            );
+        }
     }
 }

@@ -14,10 +14,28 @@ use std::any::Any;
 use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Condvar, Mutex, PoisonError};
-use std::thread::JoinHandle;
+use std::sync::PoisonError;
 use std::time::{Duration, Instant};
+use sync::{
+    Arc, AtomicBool, AtomicUsize, Condvar, JoinHandle, Mutex, MutexGuard, Ordering, spin_loop,
+};
+
+/// std's primitives, or loom's where `nn/loom` model-checks this file (`--cfg loom`,
+/// scripts/loom.sh): every interleaving of a caller, its helpers and their sleeps.
+#[cfg(not(loom))]
+mod sync {
+    pub use std::hint::spin_loop;
+    pub use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    pub use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+    pub use std::thread::{Builder, JoinHandle};
+}
+#[cfg(loom)]
+mod sync {
+    pub use loom::hint::spin_loop;
+    pub use loom::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    pub use loom::sync::{Arc, Condvar, Mutex, MutexGuard};
+    pub use loom::thread::{Builder, JoinHandle};
+}
 
 /// How long a helper spins after its last piece before it sleeps.
 const SPIN: Duration = Duration::from_millis(1);
@@ -25,7 +43,7 @@ const SPIN: Duration = Duration::from_millis(1);
 /// A piece handed to a helper; its borrows outlive it (see [`Team::run`]).
 type Job = Box<dyn FnOnce() + Send + 'static>;
 
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
@@ -66,6 +84,14 @@ impl Shared {
         }
     }
 
+    /// Whether a helper with nothing to do spins on rather than sleeps.
+    fn keep_spinning(&self, spins: u32, last: Instant) -> bool {
+        // Reading the clock every spin would cost more than the spin.
+        let recently = || !spins.is_multiple_of(64) || last.elapsed() < SPIN;
+        // The model checker explores every schedule; a clock would make them differ.
+        self.busy.load(Ordering::SeqCst) > 0 || (!cfg!(loom) && recently())
+    }
+
     fn helper(&self) {
         let mut last = Instant::now();
         let mut spins = 0u32;
@@ -76,12 +102,8 @@ impl Shared {
                 continue;
             }
             spins = spins.wrapping_add(1);
-            // Reading the clock every spin would cost more than the spin.
-            if self.busy.load(Ordering::SeqCst) > 0
-                || !spins.is_multiple_of(64)
-                || last.elapsed() < SPIN
-            {
-                std::hint::spin_loop();
+            if self.keep_spinning(spins, last) {
+                spin_loop();
                 continue;
             }
             let mut guard = lock(&self.park);
@@ -122,7 +144,7 @@ impl Team {
         };
         for i in 1..threads {
             let shared = shared.clone();
-            let helper = std::thread::Builder::new()
+            let helper = sync::Builder::new()
                 .name(format!("strata-learner-{i}"))
                 .spawn(move || shared.helper())?;
             team.helpers.push(helper);
@@ -162,7 +184,7 @@ impl Team {
                 // Run what no helper has taken yet (ours or anyone's) rather than wait for it.
                 match self.shared.pop() {
                     Some(job) => job(),
-                    None => std::hint::spin_loop(),
+                    None => spin_loop(),
                 }
             }
         }
@@ -228,9 +250,14 @@ impl Threads {
     }
 }
 
+#[cfg(not(loom))]
 thread_local! {
     /// The team of the [`Threads::busy`] this thread is in, if any.
     static CURRENT: RefCell<Option<Arc<Team>>> = const { RefCell::new(None) };
+}
+#[cfg(loom)]
+loom::thread_local! {
+    static CURRENT: RefCell<Option<Arc<Team>>> = RefCell::new(None);
 }
 
 fn team() -> Option<Arc<Team>> {
@@ -278,7 +305,7 @@ pub fn map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync) -> Vec<R>
     results
 }
 
-#[cfg(test)]
+#[cfg(all(test, not(loom)))]
 mod tests {
     use super::*;
 
@@ -337,5 +364,53 @@ mod tests {
         }
         // The team still works after a panic.
         assert_eq!(threads.busy(|| join(|| 1, || 2)), (1, 2));
+    }
+}
+
+/// Run by scripts/loom.sh: loom runs each body once per interleaving of its threads' atomic
+/// operations and locks (up to `PREEMPTIONS` forced switches), so an order in which a caller
+/// returns before a helper has finished with its borrows, a lost wake-up, or a helper that
+/// never stops would show up as a failed assertion, a deadlock or a leak.
+#[cfg(all(test, loom))]
+mod model {
+    use super::*;
+
+    const PREEMPTIONS: usize = 3;
+
+    fn check(body: impl Fn() + Sync + Send + 'static) {
+        let mut model = loom::model::Builder::new();
+        model.preemption_bound = Some(PREEMPTIONS);
+        model.check(body);
+    }
+
+    #[test]
+    fn both_halves_of_a_join_run_once_and_are_done_when_it_returns() {
+        check(|| {
+            let threads = Threads::new(2).unwrap();
+            // Atomics, so that the checker can switch threads inside each half too.
+            let (a, b) = (AtomicUsize::new(0), AtomicUsize::new(0));
+            let add = |n: &AtomicUsize| n.fetch_add(1, Ordering::SeqCst);
+            let out = threads.busy(|| join(|| add(&a), || add(&b)));
+            let now = (a.load(Ordering::SeqCst), b.load(Ordering::SeqCst));
+            assert_eq!((out, now), ((0, 0), (1, 1)));
+        });
+    }
+
+    #[test]
+    fn a_map_over_a_team_gives_every_result_in_order() {
+        check(|| {
+            let threads = Threads::new(2).unwrap();
+            let squares = threads.busy(|| map(vec![1u32, 2, 3], |i| i * i));
+            assert_eq!(squares, [1, 4, 9]);
+        });
+    }
+
+    #[test]
+    fn a_helper_asleep_between_two_calls_wakes_for_the_second() {
+        check(|| {
+            let threads = Threads::new(2).unwrap();
+            assert_eq!(threads.busy(|| join(|| 1, || 2)), (1, 2));
+            assert_eq!(threads.busy(|| join(|| 3, || 4)), (3, 4));
+        });
     }
 }

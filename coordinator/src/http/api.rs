@@ -203,7 +203,9 @@ async fn run_message(d: &Dashboard, id: i64) -> Result<v1::Run, ApiError> {
 
 /// The run directory's files, read off the async threads.
 pub(super) async fn files(d: &Dashboard, id: i64) -> Result<RunFiles, ApiError> {
-    Ok(d.coordinator.run_files(id)?)
+    d.coordinator
+        .run_files(id)
+        .map_err(|e| d.coordinator.status(e).into())
 }
 
 /// A layer's figures (the file names present) and checkpoints (epoch and checksums).
@@ -328,7 +330,8 @@ pub async fn delete_run(
 /// The events of run `id` after number `after`, as the page lists them.
 pub(super) fn events_json(d: &Dashboard, id: i64, after: i64) -> Result<Vec<Value>, ApiError> {
     Ok(d.coordinator
-        .events(id, after)?
+        .events(id, after)
+        .map_err(|e| d.coordinator.status(e))?
         .into_iter()
         .map(|(number, e)| {
             json!({"number": number, "at": e.at, "kind": e.kind.as_str(), "detail": e.detail})

@@ -53,11 +53,6 @@ pub async fn rollout(
             format!("{frames} is more than {MAX_FRAMES}"),
         ));
     }
-    let files = files(&d, id).await?;
-    let layer = match layer {
-        Some(k) => Some(layer_of(id, &files, Some(k))?.0 as usize),
-        None => None,
-    };
     let explorer = d.explorer.clone().ok_or_else(|| {
         ApiError::new(
             StatusCode::NOT_IMPLEMENTED,
@@ -65,6 +60,7 @@ pub async fn rollout(
             "this coordinator has no skill explorer (its binary does not link the environments)",
         )
     })?;
+    // Before the run is looked up: a busy explorer answers at once, whatever was asked.
     let permit = d.rollouts.clone().try_acquire_owned().map_err(|_| {
         ApiError::new(
             StatusCode::TOO_MANY_REQUESTS,
@@ -72,6 +68,11 @@ pub async fn rollout(
             "another rollout is running; try again when it has ended",
         )
     })?;
+    let files = files(&d, id).await?;
+    let layer = match layer {
+        Some(k) => Some(layer_of(id, &files, Some(k))?.0 as usize),
+        None => None,
+    };
     let request = RolloutRequest {
         layer,
         z,
@@ -99,4 +100,67 @@ pub async fn rollout(
         .map(|png| Value::String(format!("data:image/png;base64,{}", engine.encode(png))))
         .collect();
     Ok(ok(json))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data_dir::DataDir;
+    use crate::explore::Rollout;
+    use crate::server::{Binaries, Coordinator, Limits, Settings};
+    use axum::body::Body;
+    use std::sync::Arc;
+    use tower::Service;
+
+    /// Never reached while another rollout holds the explorer.
+    struct NoRuns;
+
+    impl crate::explore::Explorer for NoRuns {
+        fn rollout(
+            &self,
+            _: &std::path::Path,
+            _: &RolloutRequest,
+        ) -> Result<Rollout, ExploreError> {
+            Err(ExploreError::NotFound("no runs here".into()))
+        }
+    }
+
+    async fn status_of(router: &mut axum::Router, path: &str) -> (StatusCode, String) {
+        let request = axum::http::Request::get(path).body(Body::empty()).unwrap();
+        let response = router.call(request).await.unwrap();
+        let status = response.status();
+        let body = axum::body::to_bytes(response.into_body(), 1 << 16)
+            .await
+            .unwrap();
+        (status, String::from_utf8_lossy(&body).into_owned())
+    }
+
+    #[tokio::test]
+    async fn a_second_rollout_while_one_runs_is_told_to_come_back() {
+        let tmp = tempfile::tempdir().unwrap();
+        let coordinator = Coordinator::new(Settings {
+            data_dir: DataDir::new(tmp.path()),
+            bins: Binaries {
+                learner: "strata-learner".into(),
+                actor: "strata-actor".into(),
+            },
+            url: "http://127.0.0.1:1".into(),
+            client_env: Vec::new(),
+            default_actors: 1,
+            limits: Limits::default(),
+            workers: false,
+        })
+        .unwrap();
+        let dashboard = Dashboard::new(coordinator, None).with_explorer(Some(Arc::new(NoRuns)));
+        let running = dashboard.rollouts.clone().try_acquire_owned().unwrap();
+        let mut router = dashboard.router();
+        let path = "/api/runs/1/rollout?z=0.5,0.5";
+        let (status, body) = status_of(&mut router, path).await;
+        assert_eq!(status, StatusCode::TOO_MANY_REQUESTS, "{body}");
+        assert!(body.contains("another rollout is running"), "{body}");
+        drop(running);
+        let (status, body) = status_of(&mut router, path).await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{body}");
+        assert!(body.contains("run 1 not found"), "{body}");
+    }
 }

@@ -221,12 +221,6 @@ impl From<tonic::Status> for ApiError {
     }
 }
 
-impl From<crate::server::CoordinatorError> for ApiError {
-    fn from(e: crate::server::CoordinatorError) -> Self {
-        tonic::Status::from(e).into()
-    }
-}
-
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let body = json!({"error": {"code": self.code, "message": self.message}});
