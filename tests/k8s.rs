@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{repo, skip_outside_ci};
+use common::{ok_of, repo, skip_outside_ci};
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -19,17 +19,6 @@ fn output(program: &Path, args: &[&str]) -> Output {
         .current_dir(repo())
         .output()
         .unwrap_or_else(|e| panic!("running {}: {e}", program.display()))
-}
-
-fn ok(what: &str, out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "{what}: {}\n{}{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 /// `kubernetes-validate`, in the virtual environment `scripts/setup-test-deps.sh` makes.
@@ -63,12 +52,12 @@ fn the_kustomized_manifests_validate_against_the_kubernetes_schema() {
         );
         return;
     }
-    let rendered = ok(
+    let rendered = ok_of(
         "kubectl kustomize deploy/k8s",
         &output(kubectl, &["kustomize", "deploy/k8s"]),
     );
     let bin = validator();
-    let report = ok("kubernetes-validate", &validate(&bin, &rendered));
+    let report = ok_of("kubernetes-validate", &validate(&bin, &rendered));
     let passed: Vec<&str> = report
         .lines()
         .filter(|l| l.contains(" passed for resource "))

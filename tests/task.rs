@@ -235,11 +235,11 @@ fn the_discriminators_skill_for_a_goal_gets_closer_than_a_random_one() {
         "the named skills end nearer their goals: {r}"
     );
     assert!(distance("oracle") < distance("discriminator"), "{r}");
-    assert!(
-        r["discriminator"]["success_rate"].as_f64().unwrap()
-            >= r["random"]["success_rate"].as_f64().unwrap(),
-        "{r}"
-    );
+    // Seeded, the best of 64 skills reaches 16 of the 32 goals and a random one none; skills
+    // that learned nothing (sac.lr = 1e-12) reach 1 either way. (The named skill reaches 2:
+    // too few to hold to a margin, hence its distance above.)
+    let success = |who: &str| r[who]["success_rate"].as_f64().unwrap();
+    assert!(success("oracle") >= success("random") + 0.25, "{r}");
 
     let tmp = tempfile::tempdir().unwrap();
     let file = tmp.path().join("goals.txt");

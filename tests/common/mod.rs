@@ -187,9 +187,15 @@ pub fn strata(args: &[&str]) -> Output {
 
 /// Asserts that a `strata` command succeeded, showing its output otherwise; its stdout.
 pub fn ok(out: &Output) -> String {
+    ok_of("strata", out)
+}
+
+/// Asserts that the command `what` succeeded, showing its output otherwise; its stdout.
+pub fn ok_of(what: &str, out: &Output) -> String {
     assert!(
         out.status.success(),
-        "strata failed:\nstdout: {}\nstderr: {}",
+        "{what} failed ({}):\nstdout: {}\nstderr: {}",
+        out.status,
         String::from_utf8_lossy(&out.stdout),
         stderr(out)
     );
