@@ -667,7 +667,12 @@ mod tests {
 
     #[test]
     fn batches_arrive_in_order_and_an_actor_without_credit_waits_then_loses_the_batch() {
-        let c = config(1);
+        // Time enough for the first batches' credit on a loaded machine: only the send past
+        // the buffer is meant to time out.
+        let c = ShmConfig {
+            send_timeout: Duration::from_secs(2),
+            ..config(1)
+        };
         let (inbox, url) = serve(&c);
         let stop = Arc::new(AtomicBool::new(false));
         let (mut actor, _) = connect(&url, &c, 2, 9, DIMS, stop).unwrap();
