@@ -132,9 +132,10 @@ const MAX_MESSAGE: usize = 2048;
 /// where on the host the coordinator keeps its files), at most [`MAX_MESSAGE`] bytes.
 fn for_client(root: &Path, text: &str) -> String {
     let root = root.display().to_string();
-    let mut text = match root.is_empty() {
-        true => text.to_string(),
-        false => text.replace(&format!("{}/", root.trim_end_matches('/')), ""),
+    let mut text = if root.is_empty() {
+        text.to_string()
+    } else {
+        text.replace(&format!("{}/", root.trim_end_matches('/')), "")
     };
     if text.len() > MAX_MESSAGE {
         let mut end = MAX_MESSAGE;
